@@ -1,0 +1,44 @@
+"""Stage collect_metrics: the per-subject metrics table, one row per variant and split."""
+
+import logging
+from pathlib import Path
+
+import pandas as pd
+
+from avatar.io.atomic import atomic_path
+from avatar.io.frames import open_frames
+
+log = logging.getLogger(__name__)
+
+METRIC_COLUMNS = [
+    "dataset", "subject", "variant", "split", "n_frames",
+    "chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error",
+    "psnr", "ssim", "lpips",
+    "data_source",
+]
+GEOMETRY = ["chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error"]
+
+
+def collect_metrics(frames_path, geometry_csvs, variants, dataset, subject, out_csv) -> pd.DataFrame:
+    """Average each variant's per-frame rows per split into `out_csv`.
+
+    Rendering columns (psnr, ssim, lpips) stay empty until a stage measures them.
+    """
+    data_source = open_frames(frames_path).provenance.get("data_source", "unknown")
+    rows = []
+    for variant, path in zip(variants, geometry_csvs):
+        df = pd.read_csv(path)
+        if df.empty:
+            rows.append({"variant": variant, "split": "all", "n_frames": 0})
+            continue
+        for split, part in df.groupby("split", sort=False):
+            row = {"variant": variant, "split": split, "n_frames": len(part)}
+            row.update({c: part[c].mean() for c in GEOMETRY})
+            rows.append(row)
+    table = pd.DataFrame(rows)
+    table["dataset"], table["subject"], table["data_source"] = dataset, subject, data_source
+    table = table.reindex(columns=METRIC_COLUMNS)
+    log.info("metrics:\n%s", table.to_string(index=False))
+    with atomic_path(out_csv) as tmp:
+        table.to_csv(tmp, index=False, float_format="%.6g")
+    return table

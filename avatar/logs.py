@@ -1,0 +1,43 @@
+"""Readable logs for pipeline stages: one file per rule, timestamps, progress bars included."""
+
+import contextlib
+import logging
+import sys
+import time
+from pathlib import Path
+
+FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
+
+
+@contextlib.contextmanager
+def stage_logging(log_path: str | Path, stage: str):
+    """Send logging, warnings and stderr (tqdm) of one stage to `log_path`.
+
+    Errors are logged with their traceback before they propagate, so a failed job's log says why.
+    """
+    log_path = Path(log_path)
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "w", buffering=1) as stream:
+        handler = logging.StreamHandler(stream)
+        handler.setFormatter(logging.Formatter(FORMAT, "%H:%M:%S"))
+        root = logging.getLogger()
+        old_level, old_stderr = root.level, sys.stderr
+        root.addHandler(handler)
+        root.setLevel(logging.INFO)
+        logging.captureWarnings(True)
+        sys.stderr = stream
+        log = logging.getLogger(stage)
+        start = time.perf_counter()
+        log.info("start")
+        try:
+            yield log
+        except BaseException:
+            log.exception("failed after %.1f s", time.perf_counter() - start)
+            raise
+        else:
+            log.info("done in %.1f s", time.perf_counter() - start)
+        finally:
+            sys.stderr = old_stderr
+            logging.captureWarnings(False)
+            root.removeHandler(handler)
+            root.setLevel(old_level)

@@ -1,0 +1,76 @@
+# JacobianAvatar pipeline configuration.
+# Every key is explained here and in config/schema.yaml (which also holds the defaults).
+# Presets override parts of this file: `snakemake --configfile config/cpu.yaml ...`.
+# Threads, GPUs and output folders are command-line matters (--cores, --resources, --directory).
+
+# Datasets: results land in results/{dataset}/{subject}/.
+datasets:
+  synwild:
+    # Folder holding one sub-folder per subject: {root}/{subject}/ (see docs/data-format.md).
+    root: data/synwild
+    # Reader that turns a subject folder into frames.zarr (avatar/io/readers.py registry).
+    # "video": video.mp4|avi or images/ plus cameras.npz and poses.npz.
+    reader: video
+    # Options passed to the reader: keep every frame (stride 1), no frame limit (0),
+    # no resize (0 = native; otherwise the target long side in pixels).
+    reader_options:
+      stride: 1
+      max_frames: 0
+      resize: 0
+    # When a subject's folder is missing, generate the synthetic stand-in instead
+    # (logged as a warning, recorded in provenance and in metrics.csv's data_source).
+    synthetic_fallback: false
+    subjects:
+      00000_random:
+        # The demo subject: falls back to the synthetic subject when data/synwild/00000_random is absent.
+        synthetic_fallback: true
+
+# The synthetic subject (avatar/synth), used by the fallback and by reader "synthetic".
+synthetic:
+  # Random seed: the same seed gives the same subject, bit for bit.
+  seed: 0
+  # Number of frames and image size in pixels.
+  n_frames: 48
+  height: 256
+  width: 256
+  # Anny phenotype of the subject (label -> value in [0, 1]); it differs from the template's default.
+  phenotype:
+    gender: 0.3
+    age: 0.5
+    muscle: 0.7
+    weight: 0.7
+    height: 0.6
+    proportions: 0.5
+  # Garment thickness in millimetres: shirt over torso and arms, trousers over the legs.
+  garment_torso_mm: 12.0
+  garment_legs_mm: 8.0
+  # Pose-dependent wrinkle amplitude in millimetres at full joint bend.
+  wrinkle_amplitude_mm: 10.0
+  # Procedural motion: "turn_and_bend" = a full turn while elbows and knees bend.
+  motion: turn_and_bend
+  # Noise added to the true poses handed to the pipeline (the true ones go to gt/).
+  pose_noise_deg: 3.0
+  trans_noise_m: 0.01
+
+# Body template exported by build_template.
+template:
+  # Body model: "anny" (built in, Apache-2.0).
+  model: anny
+  # Anny phenotype of the template; empty = Anny's default body.
+  phenotype: {}
+
+# Evaluation (evaluate_geometry, collect_metrics).
+evaluation:
+  # Variants measured and listed in metrics.csv, one row per variant and split.
+  variants:
+    - template_lbs
+  # Evaluate every k-th frame of each split (1 = all frames).
+  frame_stride: 1
+  # Area-weighted surface samples per mesh for Chamfer and F1.
+  n_samples: 10000
+  # Resolution (pixels, square) of the four orthogonal normal renders for NE.
+  ne_resolution: 256
+  # Rigidly align each reconstruction to the ground truth with ICP before measuring.
+  icp: true
+  # Seed for the surface sampling.
+  seed: 0

@@ -1,0 +1,10 @@
+# tiny preset: minutes-scale end-to-end runs for tests and CI.
+# Use: snakemake --cores 2 --configfile config/tiny.yaml results/synwild/00000_random/metrics.csv
+synthetic:
+  n_frames: 10
+  height: 96
+  width: 96
+evaluation:
+  frame_stride: 2
+  n_samples: 2000
+  ne_resolution: 64

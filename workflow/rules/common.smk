@@ -1,0 +1,60 @@
+# Input functions, config validation and wildcard constraints shared by every rule.
+
+import re
+from pathlib import Path
+
+from snakemake.utils import validate
+
+
+validate(config, schema="../../config/schema.yaml")
+
+SUBJECTS = [
+    (dataset, subject)
+    for dataset, dcfg in config["datasets"].items()
+    for subject in dcfg["subjects"]
+]
+VARIANTS = list(config["evaluation"]["variants"])
+
+
+def _alternation(names):
+    return "|".join(re.escape(str(n)) for n in sorted(set(names)))
+
+
+wildcard_constraints:
+    dataset=_alternation(d for d, _ in SUBJECTS),
+    subject=_alternation(s for _, s in SUBJECTS),
+    variant=_alternation(VARIANTS),
+
+
+def subject_source(wildcards):
+    """Where a subject's frames come from: reader name, folder, options and fallback flag."""
+    dcfg = config["datasets"][wildcards.dataset]
+    scfg = dcfg["subjects"].get(wildcards.subject) or {}
+    return {
+        "reader": dcfg.get("reader", "video"),
+        "folder": str(Path(dcfg["root"]) / wildcards.subject),
+        "reader_options": dict(dcfg.get("reader_options", {})),
+        "synthetic_fallback": scfg.get(
+            "synthetic_fallback", dcfg.get("synthetic_fallback", False)
+        ),
+        "synthetic": dict(config.get("synthetic", {})),
+    }
+
+
+def subject_folder(wildcards):
+    """The subject's data folder when it exists; nothing when it is missing (fallback decides)."""
+    folder = Path(subject_source(wildcards)["folder"])
+    return [str(folder)] if folder.exists() else []
+
+
+def variant_geometry_csvs(wildcards):
+    """Per-variant geometry CSVs collected into metrics.csv."""
+    return [
+        f"results/{wildcards.dataset}/{wildcards.subject}/{variant}/eval/geometry.csv"
+        for variant in VARIANTS
+    ]
+
+
+def all_metrics():
+    """metrics.csv of every configured subject."""
+    return [f"results/{d}/{s}/metrics.csv" for d, s in SUBJECTS]

@@ -1,0 +1,18 @@
+# Frame extraction: a dataset reader, a video or image folder, or the synthetic generator.
+
+
+rule ingest_subject:
+    input:
+        subject_folder,
+    output:
+        frames=directory("results/{dataset}/{subject}/frames.zarr"),
+    params:
+        source=subject_source,
+    log:
+        "results/{dataset}/{subject}/logs/ingest_subject.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/ingest_subject.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/ingest_subject.py"
