@@ -1,0 +1,97 @@
+"""Workflow tests: dry run, DAG, lint, and a real end-to-end run of the tiny preset.
+
+Real runs go through a subprocess with one temporary working directory per test.
+"""
+
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+TARGET = "results/synwild/00000_random/metrics.csv"
+
+
+def snakemake(workdir: Path, *args: str, timeout: int = 1800) -> subprocess.CompletedProcess:
+    cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"),
+           "--directory", str(workdir), *args]
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=workdir)
+
+
+@pytest.fixture
+def workdir(tmp_path):
+    """A fresh working directory with the repository's config (the Snakefile reads config/)."""
+    shutil.copytree(REPO / "config", tmp_path / "config")
+    return tmp_path
+
+
+def test_dry_run_lists_every_stage(workdir):
+    res = snakemake(workdir, TARGET, "-n", "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stderr
+    out = res.stdout + res.stderr
+    for rule in ["ingest_subject", "build_template", "evaluate_geometry", "collect_metrics"]:
+        assert rule in out, f"{rule} missing from the dry run"
+
+
+def test_dag_is_dot(workdir):
+    res = snakemake(workdir, TARGET, "--dag")
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.lstrip().startswith("digraph"), res.stdout[:200]
+    assert "collect_metrics" in res.stdout and "ingest_subject" in res.stdout
+
+
+def test_lint_is_clean(workdir):
+    res = snakemake(workdir, "--lint")
+    assert res.returncode == 0, res.stdout + res.stderr
+    assert "Congratulations" in res.stdout + res.stderr, res.stdout + res.stderr
+
+
+def test_config_schema_rejects_unknown_keys(workdir):
+    (workdir / "config" / "bad.yaml").write_text("evaluation:\n  frame_strid: 2\n")
+    res = snakemake(workdir, TARGET, "-n", "--configfile", "config/bad.yaml")
+    assert res.returncode != 0
+    assert "frame_strid" in res.stdout + res.stderr
+
+
+def test_missing_subject_without_fallback_fails_clearly(workdir):
+    (workdir / "config" / "nofb.yaml").write_text(
+        "datasets:\n  synwild:\n    root: data/synwild\n    subjects:\n      00000_random:\n"
+        "        synthetic_fallback: false\n"
+    )
+    res = snakemake(workdir, "results/synwild/00000_random/frames.zarr", "--cores", "1",
+                    "--configfile", "config/nofb.yaml")
+    assert res.returncode != 0
+    log = (workdir / "results/synwild/00000_random/logs/ingest_subject.log").read_text()
+    assert "does not exist and synthetic_fallback is off" in log
+    assert not (workdir / "results/synwild/00000_random/frames.zarr").exists()
+
+
+@pytest.mark.slow
+def test_tiny_end_to_end(workdir):
+    res = snakemake(workdir, TARGET, "--cores", "2", "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    metrics = pd.read_csv(workdir / TARGET)
+    expected = ["dataset", "subject", "variant", "split", "n_frames", "chamfer_mm", "chamfer_sq_cm2",
+                "f1_1cm", "f1_2cm", "normal_error", "psnr", "ssim", "lpips", "data_source"]
+    assert list(metrics.columns) == expected
+    assert set(metrics["split"]) == {"train", "test"}
+    assert (metrics["variant"] == "template_lbs").all()
+    assert (metrics["data_source"] == "synthetic_fallback").all()
+    # The unfitted template is a different body without clothes: clearly off, but not absurd.
+    assert (metrics["chamfer_mm"] > 1).all() and (metrics["chamfer_mm"] < 100).all()
+    assert metrics[["f1_1cm", "f1_2cm"]].apply(lambda c: c.between(0, 1)).all().all()
+    assert (metrics["f1_2cm"] >= metrics["f1_1cm"]).all()
+    assert metrics["psnr"].isna().all()
+    base = workdir / "results/synwild/00000_random"
+    for rule in ["ingest_subject", "build_template", "evaluate_geometry_template_lbs", "collect_metrics"]:
+        assert (base / "benchmarks" / f"{rule}.tsv").exists()
+        assert (base / "logs" / f"{rule}.log").stat().st_size > 0
+    assert "SYNTHETIC" in (base / "logs/ingest_subject.log").read_text()
+    # Nothing left to do: a rerun is a no-op.
+    res = snakemake(workdir, TARGET, "-n", "--configfile", "config/tiny.yaml")
+    assert "Nothing to be done" in res.stdout + res.stderr
