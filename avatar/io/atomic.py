@@ -21,7 +21,11 @@ def atomic_path(target: str | os.PathLike):
         if target.is_dir() and not target.is_symlink():
             old = target.parent / f".old-{uuid.uuid4().hex[:8]}-{target.name}"
             os.replace(target, old)
-            os.replace(tmp, target)
+            try:
+                os.replace(tmp, target)
+            except BaseException:
+                os.replace(old, target)  # put the previous artifact back
+                raise
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, target)
