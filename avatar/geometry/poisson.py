@@ -1,0 +1,220 @@
+"""Screened Poisson solve from per-face Jacobians (paper Eq. 3-4), differentiable.
+
+    min_Phi  sum_f a_f |grad_f Phi - J_f|^2 + lam |Phi - V|_S^2
+    =>  (L + lam S) Phi = G^T A J + lam S V,      L = G^T A G = -cotmatrix
+
+S is the identity (paper) or the Voronoi vertex mass (`screen="mass"`; then lam is in 1/length^2
+and independent of resolution). The system matrix is factored once per mesh with cholespy
+(CHOLMOD on the CPU; CUDA triangular solves when the device is CUDA). The solve is an autograd
+Function whose backward is one more solve with the same factor (the matrix is symmetric), so it
+is differentiable any number of times. Frames are solved together as one multi-RHS solve.
+
+Jacobian convention: J[..., f, c, d] = dPhi_c / dx_d (rows are output coordinates), the same as
+`operators.gradient`'s interleaved layout transposed. Only the tangent part of J matters: J and
+J (I - n n^T) give the same right-hand side.
+"""
+
+import numpy as np
+import scipy.sparse as sp
+import torch
+from cholespy import CholeskySolverD, MatrixType
+
+from avatar.geometry import operators
+
+# cholespy's CUDA solver handles at most this many right-hand sides per call.
+CUDA_MAX_RHS = 128
+
+
+class CholeskyFactor:
+    """A prefactored sparse SPD matrix (cholespy CholeskySolverD) on a device.
+
+    Not picklable (cholespy objects cannot be serialised): rebuild it where it is used.
+    """
+
+    def __init__(self, matrix: sp.spmatrix, device: torch.device | str = "cpu", name: str = "matrix"):
+        m = sp.csr_matrix(matrix, dtype=np.float64)
+        if m.shape[0] != m.shape[1]:
+            raise ValueError(f"CholeskyFactor: {name} must be square, got {m.shape}")
+        asym = abs(m - m.T).max() if m.nnz else 0.0
+        scale = abs(m).max() if m.nnz else 1.0
+        if asym > 1e-10 * max(scale, 1e-300):
+            raise ValueError(f"CholeskyFactor: {name} is not symmetric (max |M - M^T| = {asym:.3g})")
+        self.device = torch.device(device)
+        if self.device.type == "cuda" and (self.device.index or 0) != 0:
+            raise ValueError(
+                f"CholeskyFactor: cholespy always uses CUDA device 0, got {self.device}; "
+                "select the GPU with CUDA_VISIBLE_DEVICES instead"
+            )
+        self.n = m.shape[0]
+        # CHOLMOD reads only the lower triangle (stype=-1): never pass an upper-triangle-only matrix.
+        low = sp.tril(m).tocoo()
+        rows = torch.from_numpy(low.row.astype(np.int32)).to(self.device)
+        cols = torch.from_numpy(low.col.astype(np.int32)).to(self.device)
+        vals = torch.from_numpy(low.data.astype(np.float64)).to(self.device)
+        try:
+            self.solver = CholeskySolverD(self.n, rows, cols, vals, MatrixType.COO)
+        except ValueError as err:
+            raise ValueError(f"CholeskyFactor: {name} ({self.n}x{self.n}) is not positive definite") from err
+
+    def __reduce__(self):
+        raise TypeError("CholeskyFactor cannot be pickled (cholespy factor); rebuild it from the mesh")
+
+    def solve(self, b: torch.Tensor) -> torch.Tensor:
+        """x = M^-1 b for b [n] or [n,k] (no autograd; see `cholesky_solve`). Returns b's dtype."""
+        if b.ndim not in (1, 2) or b.shape[0] != self.n:
+            raise ValueError(f"CholeskyFactor.solve: b must be [{self.n}] or [{self.n},k], got {tuple(b.shape)}")
+        if b.device != self.device and not (b.device.type == self.device.type == "cuda"):
+            raise ValueError(f"CholeskyFactor.solve: b is on {b.device}, the factor on {self.device}")
+        out_dtype = b.dtype
+        b64 = b.detach().to(device=self.device, dtype=torch.float64)
+        vec = b64.ndim == 1
+        if vec:
+            b64 = b64[:, None]
+        k = b64.shape[1]
+        chunk = CUDA_MAX_RHS if self.device.type == "cuda" else max(k, 1)
+        if k <= chunk:
+            b64 = b64.contiguous()
+            x = torch.empty_like(b64)
+            self.solver.solve(b64, x)
+        else:
+            x = torch.empty_like(b64)
+            for s in range(0, k, chunk):
+                bc = b64[:, s : s + chunk].contiguous()
+                xc = torch.empty_like(bc)
+                self.solver.solve(bc, xc)
+                x[:, s : s + chunk] = xc
+        if vec:
+            x = x[:, 0]
+        return x.to(out_dtype)
+
+
+class _CholeskySolve(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, b, factor):  # b [n,k]
+        ctx.factor = factor
+        return factor.solve(b)
+
+    @staticmethod
+    def backward(ctx, grad):  # grad [n,k]
+        # M symmetric: d(M^-1 b)/db^T g = M^-1 g. `apply` again keeps it twice differentiable.
+        return _CholeskySolve.apply(grad, ctx.factor), None
+
+
+def cholesky_solve(b: torch.Tensor, factor: CholeskyFactor) -> torch.Tensor:
+    """Differentiable x = M^-1 b for b [n], [n,k] or batched [B,n,k] (folded into one multi-RHS solve)."""
+    if b.ndim == 3:
+        bsz, n, k = b.shape
+        x = _CholeskySolve.apply(b.permute(1, 0, 2).reshape(n, bsz * k), factor)  # [n,B*k]
+        return x.reshape(n, bsz, k).permute(1, 0, 2)
+    if b.ndim == 1:
+        return _CholeskySolve.apply(b[:, None], factor)[:, 0]
+    return _CholeskySolve.apply(b, factor)
+
+
+class ScreenedPoisson:
+    """Prefactored screened Poisson system of one mesh: J [B,F,3,3] -> Phi [B,n,3].
+
+    verts [n,3] rest positions V, faces [F,3], lam > 0 the screening weight lambda_Phi
+    (paper: 5 coarse, 1 fine, with screen="identity"). device: where the factor and the per-face
+    operators live; inputs must be on it. Output dtype follows J.
+    """
+
+    def __init__(
+        self,
+        verts,
+        faces,
+        lam: float,
+        screen: str = "identity",
+        device: torch.device | str | None = None,
+    ):
+        v, f = operators.check_mesh(verts, faces, "ScreenedPoisson")
+        if not (np.isfinite(lam) and lam > 0):
+            raise ValueError(f"ScreenedPoisson: lam must be > 0 (screening makes the system SPD), got {lam}")
+        if screen not in ("identity", "mass"):
+            raise ValueError(f"ScreenedPoisson: screen must be 'identity' or 'mass', got {screen!r}")
+        if device is None:
+            device = verts.device if isinstance(verts, torch.Tensor) else "cpu"
+        self.device = torch.device(device)
+        self.lam = float(lam)
+        self.screen = screen
+        self.n_verts, self.n_faces = len(v), len(f)
+
+        self.grad = operators.gradient(v, f)  # csr [3F,n], interleaved rows
+        self.areas = operators.face_areas(v, f)  # [F]
+        self.laplacian = operators.poisson_laplacian(self.grad, self.areas)  # [n,n] PSD
+        if screen == "identity":
+            s_diag = np.ones(len(v))
+        else:
+            s_diag = operators.voronoi_mass(v, f).diagonal()
+        if (s_diag <= 0).any():
+            raise ValueError(
+                f"ScreenedPoisson: {(s_diag <= 0).sum()} vertices have zero mass (unreferenced?); "
+                "remove them or use screen='identity'"
+            )
+        self.system = (self.laplacian + self.lam * sp.diags(s_diag)).tocsr()
+        self.factor = CholeskyFactor(self.system, self.device, "L + lam*S")
+
+        # Per-face hat-function gradients grads[f,i,d] = d phi_{f_i} / dx_d, and area-weighted copy.
+        grads = operators.hat_gradients(v, f)  # [F,3(i),3(d)]
+        self._grads64 = torch.from_numpy(grads).to(self.device)  # [F,3(i),3(d)]
+        self._wgrads64 = self._grads64 * torch.from_numpy(self.areas).to(self.device)[:, None, None]
+        self._faces_flat = torch.from_numpy(f.reshape(-1)).to(self.device)  # [3F]
+        self.faces = torch.from_numpy(f).to(self.device)  # [F,3]
+        self.rest_verts = torch.from_numpy(v).to(self.device)  # [n,3] float64
+        self._screen_rhs64 = (self.lam * torch.from_numpy(s_diag)[:, None] * torch.from_numpy(v)).to(self.device)
+        self._cache: dict = {}
+
+    def _const(self, name: str, dtype: torch.dtype) -> torch.Tensor:
+        key = (name, dtype)
+        if key not in self._cache:
+            self._cache[key] = getattr(self, f"_{name}64").to(dtype)
+        return self._cache[key]
+
+    def _check_jacobians(self, jac: torch.Tensor) -> torch.Tensor:
+        if not isinstance(jac, torch.Tensor):
+            raise TypeError(f"ScreenedPoisson: J must be a torch tensor, got {type(jac).__name__}")
+        if jac.ndim != 4 or jac.shape[1:] != (self.n_faces, 3, 3):
+            raise ValueError(
+                f"ScreenedPoisson: J must be [B,{self.n_faces},3,3], got {tuple(jac.shape)}"
+            )
+        if jac.device != self.device and not (jac.device.type == self.device.type == "cuda"):
+            raise ValueError(f"ScreenedPoisson: J is on {jac.device}, the solver on {self.device}")
+        return jac
+
+    def divergence_t(self, jac: torch.Tensor) -> torch.Tensor:
+        """(G^T A J) transposed, folded: [3B, n] with row b*3+c. jac [B,F,3,3]."""
+        jac = self._check_jacobians(jac)
+        bsz = jac.shape[0]
+        w = self._const("wgrads", jac.dtype)  # [F,3(i),3(d)]
+        contrib = jac @ w.transpose(1, 2)  # [B,F,3(c),3(i)]
+        contrib = contrib.permute(0, 2, 1, 3).reshape(bsz * 3, self.n_faces * 3)  # [3B,3F]
+        out = torch.zeros(bsz * 3, self.n_verts, dtype=jac.dtype, device=jac.device)
+        return out.index_add(1, self._faces_flat, contrib)  # [3B,n]
+
+    def divergence(self, jac: torch.Tensor) -> torch.Tensor:
+        """G^T A J: [B,n,3] for J [B,F,3,3]."""
+        bsz = jac.shape[0]
+        return self.divergence_t(jac).reshape(bsz, 3, self.n_verts).transpose(1, 2)
+
+    def __call__(self, jac: torch.Tensor) -> torch.Tensor:
+        """Phi [B,n,3] for J [B,F,3,3] (or [F,3,3] -> [n,3])."""
+        single = jac.ndim == 3
+        if single:
+            jac = jac[None]
+        self._check_jacobians(jac)
+        bsz = jac.shape[0]
+        rhs_t = self.divergence_t(jac) + self._const("screen_rhs", jac.dtype).T.repeat(bsz, 1)  # [3B,n]
+        x = _CholeskySolve.apply(rhs_t.T, self.factor)  # [n,3B]
+        phi = x.reshape(self.n_verts, bsz, 3).permute(1, 0, 2)  # [B,n,3]
+        return phi[0] if single else phi
+
+    def jacobians_of(self, verts: torch.Tensor) -> torch.Tensor:
+        """Per-face Jacobians of a vertex map X: J[b,f,c,d] = dX_c/dx_d. verts [B,n,3] -> [B,F,3,3].
+
+        The normal column is zero (J n = 0): only the tangent part is defined.
+        """
+        if verts.ndim != 3 or verts.shape[1:] != (self.n_verts, 3):
+            raise ValueError(f"ScreenedPoisson.jacobians_of: verts must be [B,{self.n_verts},3], got {tuple(verts.shape)}")
+        g = self._const("grads", verts.dtype)  # [F,3(i),3(d)]
+        corners = verts[:, self.faces]  # [B,F,3(i),3(c)]
+        return corners.transpose(2, 3) @ g  # [B,F,3(c),3(d)]
