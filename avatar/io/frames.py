@@ -1,0 +1,438 @@
+"""The subject schema `frames.zarr`: images, cameras, initial poses, split, provenance, optional gt/.
+
+Layout (schema_version 1, see docs/data-format.md):
+  images uint8 [T,H,W,3], K float32 [T,3,3], world_to_cam float32 [T,4,4],
+  rotations float32 [T,J,3], translation float32 [T,3];
+  gt/ verts [T,N,3], faces int64 [F,3], canonical_verts [N,3], masks uint8 [T,H,W],
+      normals [T,H,W,3], flow [T,H,W,2], rotations [T,J,3], translation [T,3];
+  attrs: schema_version, kind="frames", T, H, W, J, has_gt, split, provenance.
+Validation runs on write and on read; every error names the file, the array and the problem.
+"""
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from avatar.io import store
+
+SCHEMA_VERSION = 1
+KIND = "frames"
+
+FRAME_ARRAYS = ("images", "K", "world_to_cam", "rotations", "translation")
+GT_ARRAYS = ("verts", "faces", "canonical_verts", "masks", "normals", "flow", "rotations", "translation")
+
+# Tolerances for float32 data.
+_ORTHO_TOL = 1e-4  # |R^T R - I| for world_to_cam rotations
+_UNIT_TOL = 1e-3  # | |n| - 1 | for normals on foreground
+_MAX_LISTED = 10  # frame indices quoted in an error message
+
+
+class SubjectError(store.StoreError):
+    """A subject (frames.zarr, a dataset folder, a video) is missing or invalid."""
+
+
+@dataclass
+class GroundTruth:
+    """Ground truth of a synthetic or captured subject (all arrays share the frame count T)."""
+
+    verts: np.ndarray  # float32 [T,N,3] posed world-space meshes
+    faces: np.ndarray  # int64 [F,3]
+    canonical_verts: np.ndarray  # float32 [N,3] clothed rest-pose mesh, same topology
+    masks: np.ndarray  # uint8 [T,H,W] 0/255
+    normals: np.ndarray  # float32 [T,H,W,3] camera frame, unit, 0 on background
+    flow: np.ndarray  # float32 [T,H,W,2] flow[t]: t-1 -> t on frame t-1's grid; flow[0] = 0
+    rotations: np.ndarray  # float32 [T,J,3] true axis-angle local rotations
+    translation: np.ndarray  # float32 [T,3] true root translation
+
+
+@dataclass
+class Frames:
+    """One subject's frames with cameras and initial poses."""
+
+    images: np.ndarray  # uint8 [T,H,W,3] RGB
+    K: np.ndarray  # float32 [T,3,3] OpenCV intrinsics
+    world_to_cam: np.ndarray  # float32 [T,4,4] OpenCV extrinsics
+    rotations: np.ndarray  # float32 [T,J,3] axis-angle local joint rotations, relative to rest
+    translation: np.ndarray  # float32 [T,3] root translation in world
+    split: dict = field(default_factory=dict)  # {"train": list[int], "test": list[int]}
+    provenance: dict = field(default_factory=dict)
+    gt: GroundTruth | None = None
+
+    @property
+    def T(self) -> int:
+        return int(self.images.shape[0])
+
+    @property
+    def H(self) -> int:
+        return int(self.images.shape[1])
+
+    @property
+    def W(self) -> int:
+        return int(self.images.shape[2])
+
+    @property
+    def J(self) -> int:
+        return int(self.rotations.shape[1])
+
+
+def default_split(T: int, train_fraction: float = 0.8) -> dict:
+    """First `train_fraction` of frames train, the rest test (MonoPerfCap / Vid2Avatar-Pro)."""
+    if T < 1:
+        raise SubjectError(f"default_split: need at least one frame, got T={T}")
+    if not 0.0 < train_fraction <= 1.0:
+        raise SubjectError(f"default_split: train_fraction must be in (0, 1], got {train_fraction}")
+    n_train = min(T, max(1, int(round(T * train_fraction))))
+    return {"train": list(range(n_train)), "test": list(range(n_train, T))}
+
+
+# --- validation helpers ---------------------------------------------------------------------
+
+
+def _frames_list(mask_t: np.ndarray) -> str:
+    idx = np.flatnonzero(mask_t).tolist()
+    more = f" ... ({len(idx)} frames)" if len(idx) > _MAX_LISTED else ""
+    return f"{idx[:_MAX_LISTED]}{more}"
+
+
+def check_finite(where: str, name: str, arr: np.ndarray, per_frame: bool = True) -> list[str]:
+    """Messages for NaN/inf values, quoting the frames (axis 0) that hold them."""
+    bad = ~np.isfinite(arr)
+    if not bad.any():
+        return []
+    parts = []
+    for label, sel in (("NaN", np.isnan(arr)), ("infinite", np.isinf(arr))):
+        n = int(sel.sum())
+        if n:
+            loc = f" at frames {_frames_list(sel.reshape(len(arr), -1).any(1))}" if per_frame and arr.ndim else ""
+            parts.append(f"{where}: {name} has {n} {label} values{loc}")
+    return parts
+
+
+def _check_dtype(where: str, name: str, arr, kind: str, errors: list, cast: bool) -> np.ndarray | None:
+    """kind "f": any float accepted on write (stored float32); "u8"/"i64": exact integer kinds."""
+    if not isinstance(arr, np.ndarray):
+        errors.append(f"{where}: {name} must be a numpy array, got {type(arr).__name__}")
+        return None
+    if kind == "f":
+        if arr.dtype == np.float32 or (cast and arr.dtype.kind == "f"):
+            return arr.astype(np.float32, copy=False)
+        errors.append(f"{where}: {name} has dtype {arr.dtype}, expected float32")
+        return None
+    if kind == "u8":
+        if arr.dtype == np.uint8:
+            return arr
+        errors.append(f"{where}: {name} has dtype {arr.dtype}, expected uint8")
+        return None
+    if kind == "i64":
+        if arr.dtype == np.int64 or (cast and arr.dtype.kind in "iu"):
+            return arr.astype(np.int64, copy=False)
+        errors.append(f"{where}: {name} has dtype {arr.dtype}, expected int64")
+        return None
+    raise AssertionError(kind)
+
+
+def _check_shape(where: str, name: str, arr: np.ndarray, expect: tuple, errors: list) -> bool:
+    """expect: ints for fixed sizes, None for free sizes. Returns True when the shape fits."""
+    ok = arr.ndim == len(expect) and all(e is None or s == e for s, e in zip(arr.shape, expect))
+    if not ok:
+        want = "[" + ",".join("*" if e is None else str(e) for e in expect) + "]"
+        errors.append(f"{where}: {name} has shape {list(arr.shape)}, expected {want}")
+    return ok
+
+
+def _check_frame_count(where: str, name: str, arr: np.ndarray, T: int, ref: str, errors: list) -> bool:
+    if arr.shape[0] != T:
+        errors.append(f"{where}: {name} has {arr.shape[0]} frames but {ref} has {T}")
+        return False
+    return True
+
+
+def check_intrinsics(where: str, name: str, K: np.ndarray) -> list[str]:
+    """K [T,3,3]: finite, positive focal lengths, zero lower triangle, K[2,2] = 1."""
+    errors = check_finite(where, name, K)
+    if errors:
+        return errors
+    focal_bad = (K[:, 0, 0] <= 0) | (K[:, 1, 1] <= 0)
+    if focal_bad.any():
+        errors.append(f"{where}: {name} has non-positive focal length at frames {_frames_list(focal_bad)}")
+    lower = np.stack([K[:, 1, 0], K[:, 2, 0], K[:, 2, 1], K[:, 2, 2] - 1.0], axis=1)
+    form_bad = np.abs(lower).max(1) > 1e-6
+    if form_bad.any():
+        errors.append(
+            f"{where}: {name} is not of the form [[fx,s,cx],[0,fy,cy],[0,0,1]] at frames {_frames_list(form_bad)}"
+        )
+    return errors
+
+
+def check_extrinsics(where: str, name: str, M: np.ndarray) -> list[str]:
+    """world_to_cam [T,4,4]: finite, last row [0,0,0,1], rotation orthonormal with det +1."""
+    errors = check_finite(where, name, M)
+    if errors:
+        return errors
+    row_bad = np.abs(M[:, 3, :] - np.array([0, 0, 0, 1], M.dtype)).max(1) > 1e-6
+    if row_bad.any():
+        errors.append(f"{where}: {name} last row is not [0,0,0,1] at frames {_frames_list(row_bad)}")
+    R = M[:, :3, :3].astype(np.float64)
+    gram = np.einsum("tji,tjk->tik", R, R) - np.eye(3)
+    rot_bad = (np.abs(gram).max((1, 2)) > _ORTHO_TOL) | (np.linalg.det(R) < 0)
+    if rot_bad.any():
+        errors.append(
+            f"{where}: {name} rotation is not orthonormal with det +1 at frames {_frames_list(rot_bad)}"
+        )
+    return errors
+
+
+def check_split(where: str, split, T: int) -> list[str]:
+    """split: dict with lists "train" and "test" (others allowed) of in-range, disjoint frame indices."""
+    if not isinstance(split, dict):
+        return [f"{where}: split must be a dict, got {type(split).__name__}"]
+    errors = [f"{where}: split has no {k!r} list" for k in ("train", "test") if k not in split]
+    parsed: dict[str, np.ndarray] = {}
+    for key, idx in split.items():
+        try:
+            arr = np.asarray(idx)
+        except ValueError:
+            arr = np.zeros((0, 0))
+        if arr.ndim != 1 or (arr.size and arr.dtype.kind not in "iu"):
+            errors.append(f"{where}: split[{key!r}] must be a list of frame indices")
+            continue
+        out = arr[(arr < 0) | (arr >= T)]
+        if out.size:
+            errors.append(f"{where}: split[{key!r}] has indices out of range [0,{T}): {out[:_MAX_LISTED].tolist()}")
+        uniq, counts = np.unique(arr, return_counts=True)
+        if (counts > 1).any():
+            errors.append(f"{where}: split[{key!r}] repeats indices {uniq[counts > 1][:_MAX_LISTED].tolist()}")
+        parsed[key] = uniq
+    keys = list(parsed)
+    for i, a in enumerate(keys):
+        for b in keys[i + 1 :]:
+            shared = np.intersect1d(parsed[a], parsed[b])
+            if shared.size:
+                errors.append(f"{where}: split[{a!r}] and split[{b!r}] share frames {shared[:_MAX_LISTED].tolist()}")
+    if isinstance(split.get("train"), (list, tuple, np.ndarray)) and len(split["train"]) == 0:
+        errors.append(f"{where}: split['train'] is empty")
+    return errors
+
+
+def _split_as_lists(split: dict) -> dict:
+    return {str(k): [int(i) for i in np.asarray(v).reshape(-1)] for k, v in split.items()}
+
+
+def validate_ground_truth(where: str, gt: GroundTruth, T: int, H: int, W: int, J: int | None, cast: bool = True):
+    """Validate (and on write cast) a GroundTruth; returns (gt, errors)."""
+    errors: list[str] = []
+    if not isinstance(gt, GroundTruth):
+        return gt, [f"{where}: gt must be a GroundTruth, got {type(gt).__name__}"]
+    kinds = {"faces": "i64", "masks": "u8"}
+    vals = {}
+    for name in GT_ARRAYS:
+        vals[name] = _check_dtype(where, f"gt/{name}", getattr(gt, name), kinds.get(name, "f"), errors, cast)
+    if errors:
+        return gt, errors
+    v = vals
+    shapes = {
+        "verts": (None, None, 3),
+        "faces": (None, 3),
+        "canonical_verts": (None, 3),
+        "masks": (None, H, W),
+        "normals": (None, H, W, 3),
+        "flow": (None, H, W, 2),
+        "rotations": (None, J, 3),
+        "translation": (None, 3),
+    }
+    shape_ok = {n: _check_shape(where, f"gt/{n}", v[n], s, errors) for n, s in shapes.items()}
+    for n in ("verts", "masks", "normals", "flow", "rotations", "translation"):
+        if shape_ok[n] and not _check_frame_count(where, f"gt/{n}", v[n], T, "images", errors):
+            shape_ok[n] = False
+    for n in ("verts", "canonical_verts", "normals", "flow", "rotations", "translation"):
+        if shape_ok[n]:
+            errors += check_finite(where, f"gt/{n}", v[n], per_frame=(n != "canonical_verts"))
+    if shape_ok["verts"] and shape_ok["canonical_verts"] and v["verts"].shape[1] != v["canonical_verts"].shape[0]:
+        errors.append(
+            f"{where}: gt/verts has {v['verts'].shape[1]} vertices but gt/canonical_verts has {v['canonical_verts'].shape[0]}"
+        )
+    if shape_ok["faces"] and shape_ok["canonical_verts"] and v["faces"].size:
+        N = v["canonical_verts"].shape[0]
+        if v["faces"].min() < 0 or v["faces"].max() >= N:
+            errors.append(f"{where}: gt/faces has vertex indices outside [0,{N})")
+    if shape_ok["normals"] and shape_ok["masks"] and not errors:
+        norm = np.linalg.norm(v["normals"], axis=-1)  # [T,H,W]
+        fg = v["masks"] >= 128
+        bad = (fg & (np.abs(norm - 1) > _UNIT_TOL)) | (~fg & (norm > _UNIT_TOL) & (np.abs(norm - 1) > _UNIT_TOL))
+        if bad.any():
+            errors.append(
+                f"{where}: gt/normals are not unit on foreground (or 0/unit on background) at "
+                f"{int(bad.sum())} pixels in frames {_frames_list(bad.reshape(T, -1).any(1))}"
+            )
+    if shape_ok["flow"] and T and np.abs(v["flow"][0]).max(initial=0) > 0:
+        errors.append(f"{where}: gt/flow[0] must be 0 (flow[t] is from frame t-1 to t)")
+    return GroundTruth(**v), errors
+
+
+def validate_frames(frames: Frames, where: str = "frames", cast: bool = True) -> Frames:
+    """Check every schema rule; raise one SubjectError listing all problems.
+
+    cast=True (write side) stores any float array as float32 and integer faces as int64;
+    cast=False (read side) requires the stored dtypes exactly. Returns the (cast) Frames.
+    """
+    if not isinstance(frames, Frames):
+        raise SubjectError(f"{where}: expected a Frames, got {type(frames).__name__}")
+    errors: list[str] = []
+    kinds = {"images": "u8"}
+    v = {n: _check_dtype(where, n, getattr(frames, n), kinds.get(n, "f"), errors, cast) for n in FRAME_ARRAYS}
+    if errors:
+        raise SubjectError("\n".join(errors))
+    ok = _check_shape(where, "images", v["images"], (None, None, None, 3), errors)
+    if ok and v["images"].shape[0] < 1:
+        errors.append(f"{where}: images has no frames")
+        ok = False
+    if not ok:
+        raise SubjectError("\n".join(errors))
+    T, H, W = v["images"].shape[:3]
+    shapes = {"K": (None, 3, 3), "world_to_cam": (None, 4, 4), "rotations": (None, None, 3), "translation": (None, 3)}
+    shape_ok = {n: _check_shape(where, n, v[n], s, errors) for n, s in shapes.items()}
+    for n in shapes:
+        if shape_ok[n] and not _check_frame_count(where, n, v[n], T, "images", errors):
+            shape_ok[n] = False
+    if shape_ok["K"]:
+        errors += check_intrinsics(where, "K", v["K"])
+    if shape_ok["world_to_cam"]:
+        errors += check_extrinsics(where, "world_to_cam", v["world_to_cam"])
+    for n in ("rotations", "translation"):
+        if shape_ok[n]:
+            errors += check_finite(where, n, v[n])
+    if shape_ok["rotations"] and v["rotations"].shape[1] < 1:
+        errors.append(f"{where}: rotations has no joints")
+    errors += check_split(where, frames.split, T)
+    if not isinstance(frames.provenance, dict):
+        errors.append(f"{where}: provenance must be a dict, got {type(frames.provenance).__name__}")
+    else:
+        try:
+            store.json_safe(frames.provenance, f"{where}: provenance")
+        except store.StoreError as err:
+            errors.append(str(err))
+    gt = frames.gt
+    if gt is not None:
+        J = v["rotations"].shape[1] if shape_ok["rotations"] else None
+        gt, gt_errors = validate_ground_truth(where, gt, T, H, W, J, cast)
+        errors += gt_errors
+    if errors:
+        raise SubjectError("\n".join(errors))
+    split = _split_as_lists(frames.split)
+    return Frames(**v, split=split, provenance=dict(frames.provenance), gt=gt)
+
+
+# --- write / read ---------------------------------------------------------------------------
+
+
+def write_frames(path: str | os.PathLike, frames: Frames) -> Path:
+    """Validate and write `frames.zarr` atomically. Returns the path."""
+    path = Path(path)
+    f = validate_frames(frames, where=path.name, cast=True)
+    arrays: dict = {n: getattr(f, n) for n in FRAME_ARRAYS}
+    chunks = {"images": (1, f.H, f.W, 3)}
+    if f.gt is not None:
+        arrays["gt"] = {n: getattr(f.gt, n) for n in GT_ARRAYS}
+        chunks.update({"gt/masks": (1, f.H, f.W), "gt/normals": (1, f.H, f.W, 3), "gt/flow": (1, f.H, f.W, 2)})
+    attrs = {
+        "schema_version": SCHEMA_VERSION,
+        "kind": KIND,
+        "T": f.T,
+        "H": f.H,
+        "W": f.W,
+        "J": f.J,
+        "has_gt": f.gt is not None,
+        "split": f.split,
+        "provenance": f.provenance,
+    }
+    return store.write_group(path, arrays, attrs, chunks)
+
+
+def _open_checked(path: Path) -> store.LazyGroup:
+    try:
+        g = store.open_group(path)
+    except store.MissingArtifactError as err:
+        raise SubjectError(f"{path}: frames store does not exist") from err
+    except store.StoreError as err:
+        raise SubjectError(str(err)) from err
+    attrs = g.attrs
+    where = path.name
+    if attrs.get("kind") != KIND:
+        raise SubjectError(f"{where}: attrs kind is {attrs.get('kind')!r}, expected {KIND!r} (not a frames store)")
+    if attrs.get("schema_version") != SCHEMA_VERSION:
+        raise SubjectError(
+            f"{where}: schema_version is {attrs.get('schema_version')!r}, this code reads {SCHEMA_VERSION}"
+        )
+    missing = [n for n in FRAME_ARRAYS if n not in g.array_names()]
+    if missing:
+        raise SubjectError(f"{where}: arrays {missing} are missing")
+    return g
+
+
+def read_frames(path: str | os.PathLike, gt: bool = True) -> Frames:
+    """Load and validate `frames.zarr`. gt=False skips the gt/ subgroup (faster)."""
+    path = Path(path)
+    g = _open_checked(path)
+    attrs = g.attrs
+    arrays = {n: g.read(n) for n in FRAME_ARRAYS}
+    truth = None
+    if gt and "gt" in g.group_names():
+        sub = g["gt"]
+        missing = [n for n in GT_ARRAYS if n not in sub.array_names()]
+        if missing:
+            raise SubjectError(f"{path.name}: gt arrays {missing} are missing")
+        truth = GroundTruth(**{n: sub.read(n) for n in GT_ARRAYS})
+    frames = Frames(**arrays, split=attrs.get("split"), provenance=attrs.get("provenance"), gt=truth)
+    return validate_frames(frames, where=path.name, cast=False)
+
+
+class FramesReader:
+    """Lazy view of `frames.zarr`: metadata and small arrays loaded, images read per frame.
+
+    `reader.image(t)` -> uint8 [H,W,3]; `reader.images[a:b]` slices the zarr array lazily.
+    """
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        self._group = _open_checked(self.path)
+        attrs = self._group.attrs
+        where = self.path.name
+        self.images = self._group["images"]  # zarr array [T,H,W,3], lazy
+        self.T, self.H, self.W = (int(s) for s in self.images.shape[:3])
+        if self.images.dtype != np.uint8 or self.images.ndim != 4 or self.images.shape[3] != 3:
+            raise SubjectError(f"{where}: images has shape {list(self.images.shape)} dtype {self.images.dtype}, expected uint8 [T,H,W,3]")
+        small = Frames(
+            images=np.zeros((self.T, 1, 1, 3), np.uint8),  # stand-in: only the frame count is checked
+            **{n: self._group.read(n) for n in FRAME_ARRAYS[1:]},
+            split=attrs.get("split"),
+            provenance=attrs.get("provenance"),
+        )
+        small = validate_frames(small, where=where, cast=False)
+        self.K, self.world_to_cam = small.K, small.world_to_cam  # [T,3,3], [T,4,4]
+        self.rotations, self.translation = small.rotations, small.translation  # [T,J,3], [T,3]
+        self.J = small.J
+        self.split, self.provenance = small.split, small.provenance
+        self.has_gt = "gt" in self._group.group_names()
+        self.attrs = attrs
+
+    def __len__(self) -> int:
+        return self.T
+
+    def image(self, t: int) -> np.ndarray:
+        """One frame, uint8 [H,W,3]."""
+        if not -self.T <= t < self.T:
+            raise IndexError(f"{self.path.name}: frame {t} out of range [0,{self.T})")
+        return np.asarray(self.images[t])
+
+    def gt_array(self, name: str):
+        """Lazy zarr array of gt/<name> (e.g. "masks"), without validation."""
+        if not self.has_gt:
+            raise SubjectError(f"{self.path.name}: has no gt/ group")
+        return self._group["gt"][name]
+
+
+def open_frames(path: str | os.PathLike) -> FramesReader:
+    """Open `frames.zarr` lazily (metadata validated, images not loaded)."""
+    return FramesReader(path)

@@ -1,0 +1,228 @@
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from avatar.io import frames as fr
+from avatar.io import store
+from avatar.io.frames import Frames, GroundTruth, SubjectError
+
+
+def make_frames(T=6, H=12, W=16, J=5, N=8, gt=True, seed=0) -> Frames:
+    rng = np.random.default_rng(seed)
+    K = np.tile(np.array([[20.0, 0, W / 2], [0, 21.0, H / 2], [0, 0, 1]], np.float32), (T, 1, 1))
+    M = np.tile(np.eye(4, dtype=np.float32), (T, 1, 1))
+    M[:, :3, :3] = Rotation.random(T, random_state=seed).as_matrix()
+    M[:, :3, 3] = rng.normal(size=(T, 3))
+    truth = None
+    if gt:
+        masks = np.zeros((T, H, W), np.uint8)
+        masks[:, 3:9, 4:12] = 255
+        n = rng.normal(size=(T, H, W, 3)).astype(np.float32)
+        n /= np.linalg.norm(n, axis=-1, keepdims=True)
+        n[masks == 0] = 0
+        flow = rng.normal(size=(T, H, W, 2)).astype(np.float32)
+        flow[0] = 0
+        truth = GroundTruth(
+            verts=rng.normal(size=(T, N, 3)).astype(np.float32),
+            faces=rng.integers(0, N, (10, 3)).astype(np.int64),
+            canonical_verts=rng.normal(size=(N, 3)).astype(np.float32),
+            masks=masks, normals=n, flow=flow,
+            rotations=rng.normal(size=(T, J, 3)).astype(np.float32),
+            translation=rng.normal(size=(T, 3)).astype(np.float32),
+        )
+    return Frames(
+        images=rng.integers(0, 256, (T, H, W, 3), dtype=np.uint8),
+        K=K, world_to_cam=M,
+        rotations=rng.normal(scale=0.3, size=(T, J, 3)).astype(np.float32),
+        translation=rng.normal(size=(T, 3)).astype(np.float32),
+        split=fr.default_split(T),
+        provenance={"source": "test", "seed": np.int64(seed)},
+        gt=truth,
+    )
+
+
+def _assert_same(a: Frames, b: Frames):
+    for name in fr.FRAME_ARRAYS:
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype, name
+        np.testing.assert_array_equal(x, y, err_msg=name)
+    assert a.split == b.split and a.provenance == b.provenance
+    assert (a.gt is None) == (b.gt is None)
+    if a.gt is not None:
+        for name in fr.GT_ARRAYS:
+            np.testing.assert_array_equal(getattr(a.gt, name), getattr(b.gt, name), err_msg=name)
+            assert getattr(a.gt, name).dtype == getattr(b.gt, name).dtype
+
+
+def test_default_split():
+    assert fr.default_split(10) == {"train": list(range(8)), "test": [8, 9]}
+    assert fr.default_split(1) == {"train": [0], "test": []}
+    assert fr.default_split(5, 0.5) == {"train": [0, 1], "test": [2, 3, 4]}  # round half to even
+    with pytest.raises(SubjectError):
+        fr.default_split(0)
+    with pytest.raises(SubjectError):
+        fr.default_split(4, 0.0)
+
+
+@pytest.mark.parametrize("gt", [True, False])
+def test_round_trip(tmp_path, gt):
+    f = make_frames(gt=gt)
+    p = fr.write_frames(tmp_path / "frames.zarr", f)
+    g = fr.read_frames(p)
+    f.provenance = {"source": "test", "seed": 0}
+    _assert_same(f, g)
+    assert g.T == 6 and g.H == 12 and g.W == 16 and g.J == 5
+    g2 = fr.read_frames(p, gt=False)
+    assert g2.gt is None
+    attrs = store.open_group(p).attrs
+    assert attrs["schema_version"] == fr.SCHEMA_VERSION and attrs["kind"] == "frames"
+    assert attrs["split"] == f.split and attrs["has_gt"] is gt
+    assert store.open_group(p)["images"].chunks == (1, 12, 16, 3)
+    if gt:
+        assert store.open_group(p)["gt"]["normals"].chunks == (1, 12, 16, 3)
+
+
+def test_float64_inputs_are_stored_float32(tmp_path):
+    f = make_frames(gt=True)
+    f.K = f.K.astype(np.float64)
+    f.gt.faces = f.gt.faces.astype(np.int32)
+    g = fr.read_frames(fr.write_frames(tmp_path / "frames.zarr", f))
+    assert g.K.dtype == np.float32 and g.gt.faces.dtype == np.int64
+
+
+def test_open_frames_lazy(tmp_path):
+    f = make_frames(T=7)
+    fr.write_frames(tmp_path / "frames.zarr", f)
+    r = fr.open_frames(tmp_path / "frames.zarr")
+    assert (r.T, r.H, r.W, r.J, len(r)) == (7, 12, 16, 5, 7)
+    assert r.split == f.split and r.provenance["source"] == "test" and r.has_gt
+    np.testing.assert_array_equal(r.image(3), f.images[3])
+    np.testing.assert_array_equal(r.image(-1), f.images[-1])
+    np.testing.assert_array_equal(r.images[2:4], f.images[2:4])
+    np.testing.assert_array_equal(r.K, f.K)
+    np.testing.assert_array_equal(r.gt_array("masks")[1], f.gt.masks[1])
+    with pytest.raises(IndexError, match="frame 7 out of range"):
+        r.image(7)
+
+
+def _nan_rotations(f):
+    f.rotations[4, 1, 0] = np.nan
+    f.rotations[7, 0, :2] = np.nan
+
+
+@pytest.mark.parametrize(
+    "mutate, msg",
+    [
+        (_nan_rotations, r"frames\.zarr: rotations has 3 NaN values at frames \[4, 7\]"),
+        (lambda f: setattr(f, "K", f.K[:10]), r"frames\.zarr: K has 10 frames but images has 12"),
+        (lambda f: setattr(f, "translation", f.translation[:11]), r"translation has 11 frames but images has 12"),
+        (lambda f: setattr(f, "images", f.images.astype(np.float32)), r"images has dtype float32, expected uint8"),
+        (lambda f: setattr(f, "rotations", f.rotations.astype(np.int32)), r"rotations has dtype int32, expected float32"),
+        (lambda f: setattr(f, "images", f.images[..., :1]), r"images has shape \[12, 12, 16, 1\], expected \[\*,\*,\*,3\]"),
+        (lambda f: f.K.__setitem__((5, 0, 0), -3.0), r"K has non-positive focal length at frames \[5\]"),
+        (lambda f: f.K.__setitem__((2, 2, 0), 0.1), r"K is not of the form .* at frames \[2\]"),
+        (lambda f: f.world_to_cam.__setitem__((3, 3, 0), 1.0), r"world_to_cam last row is not \[0,0,0,1\] at frames \[3\]"),
+        (lambda f: f.world_to_cam.__setitem__((6, slice(0, 3), 0), 2.0 * f.world_to_cam[6, :3, 0]),
+         r"world_to_cam rotation is not orthonormal with det \+1 at frames \[6\]"),
+        (lambda f: f.world_to_cam.__setitem__((1, slice(0, 3), 2), -f.world_to_cam[1, :3, 2]),
+         r"world_to_cam rotation is not orthonormal with det \+1 at frames \[1\]"),  # reflection
+        (lambda f: f.translation.__setitem__((0, 0), np.inf), r"translation has 1 infinite values at frames \[0\]"),
+        (lambda f: setattr(f, "split", {"train": [0, 1, 12], "test": [3]}), r"split\['train'\] has indices out of range \[0,12\): \[12\]"),
+        (lambda f: setattr(f, "split", {"train": [0, 1, 2], "test": [2, 3]}), r"split\['train'\] and split\['test'\] share frames \[2\]"),
+        (lambda f: setattr(f, "split", {"train": [0, 0], "test": []}), r"split\['train'\] repeats indices \[0\]"),
+        (lambda f: setattr(f, "split", {"train": [0]}), r"split has no 'test' list"),
+        (lambda f: setattr(f, "split", {"train": [], "test": [1]}), r"split\['train'\] is empty"),
+        (lambda f: setattr(f, "provenance", {"loss": float("nan")}), r"provenance\['loss'\]: non-finite"),
+        (lambda f: setattr(f.gt, "masks", f.gt.masks.astype(np.float32)), r"gt/masks has dtype float32, expected uint8"),
+        (lambda f: setattr(f.gt, "verts", f.gt.verts[:-1]), r"gt/verts has 11 frames but images has 12"),
+        (lambda f: setattr(f.gt, "normals", f.gt.normals[:, :, :-1]), r"gt/normals has shape \[12, 12, 15, 3\], expected \[\*,12,16,3\]"),
+        (lambda f: f.gt.normals.__setitem__((9, 5, 6), [0.5, 0, 0]), r"gt/normals are not unit on foreground .* at 1 pixels in frames \[9\]"),
+        (lambda f: f.gt.normals.__setitem__((2, 0, 0), [0.2, 0, 0]), r"gt/normals .* frames \[2\]"),  # background not 0/unit
+        (lambda f: f.gt.faces.__setitem__((0, 0), 8), r"gt/faces has vertex indices outside \[0,8\)"),
+        (lambda f: setattr(f.gt, "canonical_verts", f.gt.canonical_verts[:7]), r"gt/verts has 8 vertices but gt/canonical_verts has 7"),
+        (lambda f: f.gt.flow.__setitem__((0, 0, 0, 0), 1.0), r"gt/flow\[0\] must be 0"),
+        (lambda f: setattr(f.gt, "rotations", f.gt.rotations[:, :4]), r"gt/rotations has shape \[12, 4, 3\], expected \[\*,5,3\]"),
+        (lambda f: f.gt.rotations.__setitem__((11, 0, 0), np.nan), r"gt/rotations has 1 NaN values at frames \[11\]"),
+    ],
+)
+def test_write_rejects_bad_frames(tmp_path, mutate, msg):
+    f = make_frames(T=12)
+    mutate(f)
+    with pytest.raises(SubjectError, match=msg):
+        fr.write_frames(tmp_path / "frames.zarr", f)
+    assert list(tmp_path.iterdir()) == []  # nothing written, not even a temp dir
+
+
+def test_all_problems_reported_at_once(tmp_path):
+    f = make_frames(T=12)
+    f.K = f.K[:10]
+    f.rotations[3, 0, 0] = np.nan
+    with pytest.raises(SubjectError) as err:
+        fr.write_frames(tmp_path / "frames.zarr", f)
+    assert "K has 10 frames" in str(err.value) and "rotations has 1 NaN values at frames [3]" in str(err.value)
+
+
+def test_nan_frame_list_is_truncated():
+    f = make_frames(T=30, gt=False)
+    f.rotations[:, 0, 0] = np.nan
+    with pytest.raises(SubjectError, match=r"30 NaN values at frames \[0, 1, 2, 3, 4, 5, 6, 7, 8, 9\] \.\.\. \(30 frames\)"):
+        fr.validate_frames(f, "x")
+
+
+def test_read_validates_stored_data(tmp_path):
+    """A store edited behind our back (NaN pose, wrong dtype, missing array) is rejected on read."""
+    f = make_frames(gt=False)
+    p = fr.write_frames(tmp_path / "frames.zarr", f)
+    arrays, attrs = store.read_group(p)
+    arrays["rotations"][2, 0, 0] = np.nan
+    store.write_group(p, arrays, attrs)
+    with pytest.raises(SubjectError, match=r"frames\.zarr: rotations has 1 NaN values at frames \[2\]"):
+        fr.read_frames(p)
+    with pytest.raises(SubjectError, match=r"rotations has 1 NaN"):
+        fr.open_frames(p)
+    arrays["rotations"][2, 0, 0] = 0
+    arrays["K"] = arrays["K"].astype(np.float64)  # read side is strict about dtypes
+    store.write_group(p, arrays, attrs)
+    with pytest.raises(SubjectError, match=r"frames\.zarr: K has dtype float64, expected float32"):
+        fr.read_frames(p)
+    del arrays["K"]
+    store.write_group(p, arrays, attrs)
+    with pytest.raises(SubjectError, match=r"frames\.zarr: arrays \['K'\] are missing"):
+        fr.read_frames(p)
+
+
+def test_read_rejects_missing_and_foreign_stores(tmp_path):
+    with pytest.raises(SubjectError, match="frames.zarr: frames store does not exist"):
+        fr.read_frames(tmp_path / "frames.zarr")
+    store.write_group(tmp_path / "rig.zarr", {"x": np.zeros(2)}, {"kind": "rig"})
+    with pytest.raises(SubjectError, match="rig.zarr: attrs kind is 'rig', expected 'frames'"):
+        fr.read_frames(tmp_path / "rig.zarr")
+    p = fr.write_frames(tmp_path / "frames.zarr", make_frames(gt=False))
+    arrays, attrs = store.read_group(p)
+    store.write_group(p, arrays, {**attrs, "schema_version": 99})
+    with pytest.raises(SubjectError, match="schema_version is 99"):
+        fr.read_frames(p)
+
+
+def test_failed_write_leaves_no_artifact(tmp_path, monkeypatch):
+    real = store._write_array
+
+    def fail_on_gt(group, name, arr, chunks):
+        if name == "normals":
+            raise OSError("killed mid-write")
+        real(group, name, arr, chunks)
+
+    monkeypatch.setattr(store, "_write_array", fail_on_gt)
+    with pytest.raises(OSError, match="killed"):
+        fr.write_frames(tmp_path / "frames.zarr", make_frames())
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_frames_fields_match_contract():
+    assert [f.name for f in dataclasses.fields(Frames)] == [
+        "images", "K", "world_to_cam", "rotations", "translation", "split", "provenance", "gt"]
+    assert [f.name for f in dataclasses.fields(GroundTruth)] == [
+        "verts", "faces", "canonical_verts", "masks", "normals", "flow", "rotations", "translation"]
+    assert issubclass(SubjectError, ValueError)
