@@ -151,3 +151,158 @@ def test_scale_intrinsics_matches_projection_and_cv2_resize():
     # batched K [T,3,3]
     Kb = video.scale_intrinsics(np.stack([K, 2 * K]), src, dst)
     np.testing.assert_allclose(Kb[0], Ks)
+
+
+# --- the "video" / "folder" dataset reader -------------------------------------------------------
+
+from avatar.io import readers  # noqa: E402
+from avatar.io.frames import read_frames, write_frames  # noqa: E402
+
+J = 4
+
+
+def make_subject(folder, source="video.mp4", cameras=True, split=None, seed=0):
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    if source == "images":
+        _write_folder(folder / "images", names=[f"{i:04d}.png" for i in range(T)])
+    else:
+        write_video(folder / source, fourcc="mp4v" if source.endswith("mp4") else "MJPG")
+    poses = {"rotations": rng.normal(scale=0.2, size=(T, J, 3)), "translation": rng.normal(size=(T, 3))}
+    np.savez(folder / "poses.npz", **poses)
+    cams = None
+    if cameras:
+        K = np.tile(np.array([[60.0, 0, 23.5], [0, 60.0, 15.5], [0, 0, 1]]), (T, 1, 1))
+        K[:, 0, 0] += np.arange(T)  # per-frame focal to check frame selection
+        M = np.tile(np.eye(4), (T, 1, 1))
+        M[:, 2, 3] = 3.0 + np.arange(T)
+        cams = {"K": K, "world_to_cam": M}
+        np.savez(folder / "cameras.npz", **cams)
+    if split is not None:
+        import json
+
+        (folder / "split.json").write_text(json.dumps(split))
+    return poses, cams
+
+
+def test_reader_defaults(tmp_path):
+    poses, _ = make_subject(tmp_path / "s1", cameras=False)
+    f = readers.read_subject("video", tmp_path / "s1", {})
+    assert f.images.shape == (T, H, W, 3) and f.gt is None
+    np.testing.assert_allclose(f.K[0], [[48, 0, 23.5], [0, 48, 15.5], [0, 0, 1]])
+    np.testing.assert_array_equal(f.world_to_cam, np.tile(np.eye(4, dtype=np.float32), (T, 1, 1)))
+    np.testing.assert_allclose(f.rotations, poses["rotations"], rtol=1e-6)
+    assert f.rotations.dtype == np.float32 and f.K.dtype == np.float32
+    assert f.split == {"train": list(range(10)), "test": [10, 11]}
+    p = f.provenance
+    assert p["source"] == "video" and p["input"] == "video.mp4" and p["stride"] == 1 and p["source_frames"] == T
+    assert p["path"] == str(tmp_path / "s1") and p["cameras"].startswith("default")
+
+
+def test_reader_stride_max_resize_cameras(tmp_path):
+    poses, cams = make_subject(tmp_path / "s", source="video.avi")
+    f = readers.read_subject("video", tmp_path / "s", {"stride": 2, "max_frames": 4, "resize": 24})
+    idx = [0, 2, 4, 6]
+    assert f.images.shape == (4, 16, 24, 3)
+    np.testing.assert_allclose(f.rotations, poses["rotations"][idx], rtol=1e-6)
+    np.testing.assert_allclose(f.translation, poses["translation"][idx], rtol=1e-6)
+    np.testing.assert_allclose(f.world_to_cam, cams["world_to_cam"][idx])
+    np.testing.assert_allclose(f.K, video.scale_intrinsics(cams["K"][idx], (H, W), (16, 24)), rtol=1e-6)
+    np.testing.assert_allclose(f.K[:, 0, 0], (60.0 + np.array(idx)) / 2)
+    assert f.provenance["frame_indices"] == idx and f.provenance["resize"] == 24
+    assert f.split == {"train": [0, 1, 2], "test": [3]}
+
+
+def test_reader_image_folder_alias_and_split(tmp_path):
+    make_subject(tmp_path / "s", source="images", split={"train": [0, 1, 2, 3, 4, 5, 6, 7], "test": [8, 9, 10, 11]})
+    f = readers.read_subject("folder", tmp_path / "s", {"stride": 3})
+    assert f.provenance["input"] == "images" and f.provenance["split"] == "split.json"
+    assert f.split == {"train": [0, 1, 2], "test": [3]}  # source frames 0,3,6 train; 9 test
+    np.testing.assert_allclose(_grey(f.images), [0, 60, 120, 180], atol=3)
+    p = write_frames(tmp_path / "frames.zarr", f)
+    g = read_frames(p)
+    np.testing.assert_array_equal(g.images, f.images)
+    assert g.provenance == f.provenance
+
+
+def _nan_poses(folder):
+    z = dict(np.load(folder / "poses.npz"))
+    z["rotations"][5, 2, 1] = np.nan
+    np.savez(folder / "poses.npz", **z)
+
+
+def _short_poses(folder):
+    z = dict(np.load(folder / "poses.npz"))
+    np.savez(folder / "poses.npz", rotations=z["rotations"][:10], translation=z["translation"][:10])
+
+
+def _short_cameras(folder):
+    z = dict(np.load(folder / "cameras.npz"))
+    np.savez(folder / "cameras.npz", K=z["K"][:11], world_to_cam=z["world_to_cam"])
+
+
+@pytest.mark.parametrize(
+    "mutate, options, msg",
+    [
+        (_nan_poses, {}, r"poses\.npz: rotations has 1 NaN values at frames \[5\]"),
+        (_short_poses, {}, r"poses\.npz: rotations has 10 frames but video\.mp4 has 12"),
+        (_short_cameras, {"stride": 2}, r"cameras\.npz: K has 11 frames but video\.mp4 has 12"),
+        (lambda d: (d / "poses.npz").unlink(), {}, r"poses\.npz: missing"),
+        (lambda d: np.savez(d / "cameras.npz", K=np.eye(3), w2c=np.eye(4)), {}, r"cameras\.npz: unknown arrays \['w2c'\]"),
+        (lambda d: np.savez(d / "cameras.npz", K=np.zeros((3, 4))), {}, r"cameras\.npz: K has shape \[3, 4\]"),
+        (lambda d: np.savez(d / "cameras.npz", K=np.diag([-5.0, 5.0, 1.0])), {}, r"K has non-positive focal length"),
+        (lambda d: np.savez(d / "poses.npz", rotations=np.zeros((T, J)), translation=np.zeros((T, 3))), {},
+         r"poses\.npz: rotations has shape \[12, 4\], expected \[T,J,3\]"),
+        (lambda d: np.savez(d / "poses.npz", rotations=np.array([None] * 3), translation=np.zeros((T, 3))), {},
+         r"poses\.npz: cannot read npz"),  # pickled object arrays are never loaded
+        (lambda d: (d / "video.mp4").write_bytes(b"\x00" * 2000), {}, r"video\.mp4: (cannot open|no decodable)"),
+        (lambda d: write_video(d / "video.avi", fourcc="MJPG"), {}, r"holds several sources \['video\.mp4', 'video\.avi'\]"),
+        (lambda d: None, {"strde": 2}, r"unknown options \['strde'\]"),
+        (lambda d: (d / "split.json").write_text('{"train": [0, 1], "test": [12]}'), {},
+         r"split\.json: 'test' has indices outside the 12 source frames: \[12\]"),
+        (lambda d: (d / "split.json").write_text('{"train": [11], "test": [0]}'), {"max_frames": 5},
+         r"split\.json: no train frame survives"),
+        (lambda d: (d / "split.json").write_text("{train"), {}, r"split\.json: invalid JSON"),
+    ],
+)
+def test_reader_errors(tmp_path, mutate, options, msg):
+    make_subject(tmp_path / "s")
+    mutate(tmp_path / "s")
+    with pytest.raises(SubjectError, match=msg):
+        readers.read_subject("video", tmp_path / "s", options)
+
+
+def test_reader_source_option_resolves_ambiguity(tmp_path):
+    make_subject(tmp_path / "s")
+    _write_folder(tmp_path / "s" / "images", names=[f"{i:03d}.png" for i in range(T)])
+    f = readers.read_subject("video", tmp_path / "s", {"source": "images"})
+    assert f.provenance["input"] == "images"
+    np.testing.assert_array_equal(f.images[1], frame_bgr(1)[..., ::-1])
+
+
+def test_registry(tmp_path):
+    with pytest.raises(SubjectError, match=r"unknown dataset reader 'synthetic'.*avatar\.synth"):
+        readers.read_subject("synthetic", None, {})
+    with pytest.raises(SubjectError, match="subject folder does not exist"):
+        readers.read_subject("video", tmp_path / "nothing", {})
+    assert readers.READERS["video"] is readers.READERS["folder"] is readers.read_video_folder
+
+    calls = []
+
+    @readers.register_reader("test_reader")
+    def fake(folder, options):
+        calls.append((folder, options))
+        f = readers.read_video_folder(tmp_path / "s", {"max_frames": 2})
+        f.rotations[0, 0, 0] = np.nan  # read_subject validates what a reader returns
+        return f
+
+    try:
+        make_subject(tmp_path / "s")
+        with pytest.raises(SubjectError, match=r"rotations has 1 NaN values at frames \[0\]"):
+            readers.read_subject("test_reader", None, {"a": 1})
+        assert calls == [(None, {"a": 1})]
+        readers.register_reader("test_reader")(fake)  # same function again: fine (module reload)
+        with pytest.raises(ValueError, match="already registered"):
+            readers.register_reader("test_reader")(lambda folder, options: None)
+    finally:
+        readers.READERS.pop("test_reader", None)
