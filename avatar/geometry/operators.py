@@ -9,6 +9,8 @@ Conventions
 - Laplacians are returned **positive semi-definite** (L = G^T A G = -igl.cotmatrix).
 """
 
+import warnings
+
 import numpy as np
 import scipy.sparse as sp
 import torch
@@ -158,16 +160,22 @@ def to_torch_sparse(
         m = sp.csr_matrix(matrix)
         m.sum_duplicates()
         m.sort_indices()
-        return torch.sparse_csr_tensor(
-            torch.from_numpy(m.indptr.astype(np.int64)),
-            torch.from_numpy(m.indices.astype(np.int64)),
-            torch.from_numpy(m.data.astype(np.float64)),
-            size=m.shape,
-        ).to(device=device, dtype=dtype)
+        with warnings.catch_warnings():  # "Sparse CSR tensor support is in beta state"
+            warnings.simplefilter("ignore", UserWarning)
+            t = torch.sparse_csr_tensor(
+                torch.from_numpy(m.indptr.astype(np.int64)),
+                torch.from_numpy(m.indices.astype(np.int64)),
+                torch.from_numpy(m.data.astype(np.float64)),
+                size=m.shape,
+                check_invariants=False,
+            )
+            return t.to(device=device, dtype=dtype)
     if layout == "coo":
         m = sp.coo_matrix(matrix)
         m.sum_duplicates()
         idx = torch.from_numpy(np.stack([m.row, m.col]).astype(np.int64))
-        t = torch.sparse_coo_tensor(idx, torch.from_numpy(m.data.astype(np.float64)), size=m.shape)
+        t = torch.sparse_coo_tensor(
+            idx, torch.from_numpy(m.data.astype(np.float64)), size=m.shape, check_invariants=False
+        )
         return t.coalesce().to(device=device, dtype=dtype)
     raise ValueError(f"to_torch_sparse: layout must be 'csr' or 'coo', got {layout!r}")

@@ -1,0 +1,194 @@
+import pickle
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+import scipy.sparse.linalg as sla
+import torch
+
+import igl
+from avatar.geometry import operators as op
+from avatar.geometry.poisson import CholeskyFactor, ScreenedPoisson, cholesky_solve
+
+
+def icosphere(level: int):
+    v, f = igl.icosahedron()
+    if level:
+        v, f = igl.upsample(v, f, number_of_subdivs=level)
+    return v / np.linalg.norm(v, axis=1, keepdims=True), f.astype(np.int64)
+
+
+def deform(v):
+    """Smooth non-rigid map, shifted so its mean equals the rest mean (S = I screening)."""
+    x, y, z = v[:, 0], v[:, 1], v[:, 2]
+    out = np.stack([1.3 * x + 0.2 * y * y, 0.8 * y + 0.3 * np.sin(2 * x), z + 0.25 * x * y], 1)
+    return out - out.mean(0) + v.mean(0)
+
+
+def slow_face_jacobians(v, vd, f):
+    """Reference: J_f = [e1' e2' n'] [e1 e2 n]^-1 per face (maps the rest normal to the deformed one)."""
+    out = np.zeros((len(f), 3, 3))
+    for k, (a, b, c) in enumerate(f):
+        e1, e2 = v[b] - v[a], v[c] - v[a]
+        d1, d2 = vd[b] - vd[a], vd[c] - vd[a]
+        n = np.cross(e1, e2)
+        nd = np.cross(d1, d2)
+        src = np.stack([e1, e2, n / np.linalg.norm(n)], 1)
+        dst = np.stack([d1, d2, nd / np.linalg.norm(nd)], 1)
+        out[k] = dst @ np.linalg.inv(src)
+    return out
+
+
+def scipy_reference(v, f, lam, jac, screen="identity"):
+    """Independent assembly: spsolve((L + lam S), G^T A J + lam S V) for one frame jac [F,3,3]."""
+    g = igl.grad(v, f)  # stacked blocks: row d*F + f
+    nf = len(f)
+    a = 0.5 * igl.doublearea(v, f)
+    lap = -igl.cotmatrix(v, f)
+    s = sp.identity(len(v)) if screen == "identity" else igl.massmatrix(v, f, igl.MASSMATRIX_TYPE_VORONOI)
+    # target of G Phi in stacked layout: row d*F+f, column c -> J[f, c, d]
+    target = np.transpose(jac, (2, 0, 1)).reshape(3 * nf, 3)
+    rhs = g.T @ sp.diags(np.tile(a, 3)) @ target + lam * (s @ v)
+    return sla.spsolve((lap + lam * s).tocsc(), rhs)
+
+
+@pytest.mark.parametrize("screen", ["identity", "mass"])
+def test_identity_jacobians_reproduce_rest_mesh(screen):
+    v, f = icosphere(2)
+    v = v * np.array([1.0, 1.5, 0.7])
+    solver = ScreenedPoisson(v, f, lam=0.3, screen=screen)
+    eye = torch.eye(3, dtype=torch.float64).expand(2, len(f), 3, 3)
+    phi = solver(eye)
+    assert phi.shape == (2, len(v), 3) and phi.dtype == torch.float64
+    np.testing.assert_allclose(phi.numpy(), np.broadcast_to(v, phi.shape), atol=1e-10)
+    phi1 = solver(eye[0])  # unbatched
+    assert phi1.shape == (len(v), 3)
+
+
+@pytest.mark.parametrize("screen", ["identity", "mass"])
+def test_matches_scipy_spsolve(screen):
+    v, f = icosphere(2)
+    rng = np.random.default_rng(0)
+    jac = np.eye(3) + 0.3 * rng.normal(size=(3, len(f), 3, 3))
+    solver = ScreenedPoisson(v, f, lam=2.0, screen=screen)
+    phi = solver(torch.from_numpy(jac)).numpy()
+    for b in range(3):
+        ref = scipy_reference(v, f, 2.0, jac[b], screen)
+        assert np.abs(phi[b] - ref).max() <= 1e-8 * np.abs(ref).max()
+
+
+def test_jacobians_of_match_frame_reference():
+    v, f = icosphere(1)
+    vd = deform(v)
+    solver = ScreenedPoisson(v, f, lam=1.0)
+    jac = solver.jacobians_of(torch.from_numpy(vd)[None])[0].numpy()
+    ref = slow_face_jacobians(v, vd, f)
+    normals, _ = op.face_normals_areas(v, f)
+    tangent = np.eye(3)[None] - normals[:, :, None] * normals[:, None, :]
+    np.testing.assert_allclose(jac, ref @ tangent, atol=1e-10)
+
+
+def test_true_jacobians_recover_deformed_mesh_as_lambda_shrinks():
+    v, f = icosphere(2)
+    vd = deform(v)
+    jac = torch.from_numpy(slow_face_jacobians(v, vd, f))[None]  # full 3x3, normal column included
+    errors = []
+    for lam in (1.0, 1e-2, 1e-4, 1e-6):
+        phi = ScreenedPoisson(v, f, lam=lam)(jac)[0].numpy()
+        errors.append(np.abs(phi - vd).max())
+    assert errors[0] > errors[1] > errors[2] > errors[3]
+    assert errors[0] > 1e-1  # screening visibly pulls toward the rest shape at lam = 1
+    # the residual is O(lam): (L + lam I)^-1 lam (V - V') with the means matched
+    assert errors[2] < 2e-2 * errors[1] and errors[3] < 2e-2 * errors[2]
+    assert errors[3] < 1e-5
+
+
+def test_gradcheck_through_jacobians():
+    v, f = icosphere(1)
+    solver = ScreenedPoisson(v, f, lam=0.5)
+    weights = torch.randn(2, len(v), 3, dtype=torch.float64)
+    jac = (torch.eye(3, dtype=torch.float64) + 0.2 * torch.randn(2, len(f), 3, 3, dtype=torch.float64))
+    jac.requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda j: (solver(j) * weights).sum(-1), (jac,))
+    assert torch.autograd.gradgradcheck(lambda j: solver(j).square().sum(), (jac,))
+
+
+def test_cholesky_solve_twice_differentiable():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(6, 6))
+    m = a @ a.T + 6 * np.eye(6)
+    factor = CholeskyFactor(sp.csr_matrix(m))
+    b = torch.randn(6, 2, dtype=torch.float64, requires_grad=True)
+    np.testing.assert_allclose(cholesky_solve(b, factor).detach().numpy(), np.linalg.solve(m, b.detach().numpy()), atol=1e-12)
+    assert torch.autograd.gradcheck(lambda x: cholesky_solve(x, factor), (b,))
+    assert torch.autograd.gradgradcheck(lambda x: cholesky_solve(x, factor).pow(3).sum(), (b,))
+    bb = torch.randn(3, 6, 2, dtype=torch.float64)
+    np.testing.assert_allclose(
+        cholesky_solve(bb, factor).numpy(), np.linalg.solve(m[None], bb.numpy()), atol=1e-12
+    )
+
+
+def test_factor_reads_full_matrix_not_just_upper():
+    rng = np.random.default_rng(2)
+    a = rng.normal(size=(5, 5))
+    m = a @ a.T + 5 * np.eye(5)
+    b = torch.randn(5, dtype=torch.float64)
+    x = CholeskyFactor(sp.csr_matrix(m)).solve(b).numpy()
+    np.testing.assert_allclose(x, np.linalg.solve(m, b.numpy()), atol=1e-12)
+    with pytest.raises(ValueError, match="not symmetric"):
+        CholeskyFactor(sp.triu(sp.csr_matrix(m)))
+
+
+def test_two_components_and_large_batch():
+    v1, f1 = icosphere(1)
+    v2 = v1 * 0.5 + np.array([3.0, 0, 0])
+    v = np.concatenate([v1, v2])
+    f = np.concatenate([f1, f1 + len(v1)])
+    solver = ScreenedPoisson(v, f, lam=0.1)
+    rng = np.random.default_rng(3)
+    jac = torch.from_numpy(np.eye(3) + 0.2 * rng.normal(size=(150, len(f), 3, 3)))  # 450 RHS columns
+    phi = solver(jac)
+    for b in (0, 77, 149):
+        ref = scipy_reference(v, f, 0.1, jac[b].numpy())
+        np.testing.assert_allclose(phi[b].numpy(), ref, atol=1e-9 * np.abs(ref).max())
+    eye = torch.eye(3, dtype=torch.float64).expand(1, len(f), 3, 3)
+    np.testing.assert_allclose(solver(eye)[0].numpy(), v, atol=1e-10)
+
+
+def test_float32_follows_input_dtype():
+    v, f = icosphere(2)
+    solver = ScreenedPoisson(v, f, lam=5.0)
+    jac = torch.eye(3).expand(1, len(f), 3, 3).requires_grad_(True)
+    phi = solver(jac)
+    assert phi.dtype == torch.float32
+    phi.sum().backward()
+    assert jac.grad.dtype == torch.float32 and torch.isfinite(jac.grad).all()
+    np.testing.assert_allclose(phi[0].detach().numpy(), v, atol=1e-5)
+
+
+def test_bad_inputs_raise_clear_errors():
+    v, f = icosphere(1)
+    with pytest.raises(ValueError, match="lam must be > 0"):
+        ScreenedPoisson(v, f, lam=0.0)
+    with pytest.raises(ValueError, match="screen must be"):
+        ScreenedPoisson(v, f, lam=1.0, screen="none")
+    solver = ScreenedPoisson(v, f, lam=1.0)
+    with pytest.raises(ValueError, match=r"J must be \[B,80,3,3\]"):
+        solver(torch.zeros(1, 79, 3, 3))
+    with pytest.raises(ValueError, match="b must be"):
+        solver.factor.solve(torch.zeros(len(v) + 1, 3, dtype=torch.float64))
+    with pytest.raises(TypeError, match="cannot be pickled"):
+        pickle.dumps(solver.factor)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (cholespy GPU solver)")
+def test_cuda_matches_cpu_with_chunked_rhs():
+    v, f = icosphere(2)
+    jac = torch.eye(3, dtype=torch.float64) + 0.2 * torch.randn(50, len(f), 3, 3, dtype=torch.float64)
+    cpu = ScreenedPoisson(v, f, lam=1.0)(jac)
+    gpu_solver = ScreenedPoisson(v, f, lam=1.0, device="cuda")
+    jg = jac.cuda().requires_grad_(True)
+    phi = gpu_solver(jg)  # 150 RHS > 128: chunked
+    np.testing.assert_allclose(phi.detach().cpu().numpy(), cpu.numpy(), atol=1e-9)
+    phi.square().sum().backward()
+    assert torch.isfinite(jg.grad).all()
