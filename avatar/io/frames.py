@@ -251,7 +251,8 @@ def validate_ground_truth(where: str, gt: GroundTruth, T: int, H: int, W: int, J
             errors += check_finite(where, f"gt/{n}", v[n], per_frame=(n != "canonical_verts"))
     if shape_ok["verts"] and shape_ok["canonical_verts"] and v["verts"].shape[1] != v["canonical_verts"].shape[0]:
         errors.append(
-            f"{where}: gt/verts has {v['verts'].shape[1]} vertices but gt/canonical_verts has {v['canonical_verts'].shape[0]}"
+            f"{where}: gt/verts has {v['verts'].shape[1]} vertices but "
+            f"gt/canonical_verts has {v['canonical_verts'].shape[0]}"
         )
     if shape_ok["faces"] and shape_ok["canonical_verts"] and v["faces"].size:
         N = v["canonical_verts"].shape[0]
@@ -402,7 +403,10 @@ class FramesReader:
         self.images = self._group["images"]  # zarr array [T,H,W,3], lazy
         self.T, self.H, self.W = (int(s) for s in self.images.shape[:3])
         if self.images.dtype != np.uint8 or self.images.ndim != 4 or self.images.shape[3] != 3:
-            raise SubjectError(f"{where}: images has shape {list(self.images.shape)} dtype {self.images.dtype}, expected uint8 [T,H,W,3]")
+            raise SubjectError(
+                f"{where}: images has shape {list(self.images.shape)} dtype {self.images.dtype}, "
+                "expected uint8 [T,H,W,3]"
+            )
         small = Frames(
             images=np.zeros((self.T, 1, 1, 3), np.uint8),  # stand-in: only the frame count is checked
             **{n: self._group.read(n) for n in FRAME_ARRAYS[1:]},

@@ -21,7 +21,10 @@ _PLY_TO_NP = {
     "int": "<i4", "int32": "<i4", "uint": "<u4", "uint32": "<u4",
     "float": "<f4", "float32": "<f4", "double": "<f8", "float64": "<f8",
 }  # fmt: skip
-_NP_TO_PLY = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int", "u4": "uint", "f4": "float", "f8": "double"}
+_NP_TO_PLY = {
+    "i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort",
+    "i4": "int", "u4": "uint", "f4": "float", "f8": "double",
+}  # fmt: skip
 _RESERVED = {"x", "y", "z", "nx", "ny", "nz", "red", "green", "blue", "alpha"}
 _NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
@@ -85,7 +88,9 @@ def write_ply(
         if not _NAME.match(name) or name in _RESERVED:
             raise PlyError(f"{path.name}: vertex_attrs name {name!r} is reserved or not an identifier")
         if arr.ndim not in (1, 2) or arr.shape[0] != N:
-            raise PlyError(f"{path.name}: vertex_attrs[{name!r}] has shape {list(arr.shape)}, expected [{N}] or [{N},C]")
+            raise PlyError(
+                f"{path.name}: vertex_attrs[{name!r}] has shape {list(arr.shape)}, expected [{N}] or [{N},C]"
+            )
         dt = _attr_dtype(name, arr)
         if arr.ndim == 1:
             cols.append((name, dt, arr))
@@ -104,7 +109,9 @@ def write_ply(
     if faces is not None:
         faces = np.asarray(faces)
         if faces.ndim != 2 or faces.shape[1] != 3 or (faces.size and faces.dtype.kind not in "iu"):
-            raise PlyError(f"{path.name}: faces has shape {list(faces.shape)} dtype {faces.dtype}, expected integer [F,3]")
+            raise PlyError(
+                f"{path.name}: faces has shape {list(faces.shape)} dtype {faces.dtype}, expected integer [F,3]"
+            )
         if faces.size and (faces.min() < 0 or faces.max() >= N):
             raise PlyError(f"{path.name}: faces index vertices outside [0,{N})")
         fdata = np.empty(len(faces), dtype=[("n", "u1"), ("v", "<i4", (3,))])

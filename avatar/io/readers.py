@@ -85,7 +85,8 @@ def _per_frame(where: str, name: str, arr: np.ndarray, single: tuple, n_source: 
     if arr.shape == single:
         return np.broadcast_to(arr, (n_source, *single))
     if arr.shape[1:] != single or arr.ndim != len(single) + 1:
-        raise SubjectError(f"{where}: {name} has shape {list(arr.shape)}, expected {list(single)} or [T,{','.join(map(str, single))}]")
+        per_frame = "[T," + ",".join(map(str, single)) + "]"
+        raise SubjectError(f"{where}: {name} has shape {list(arr.shape)}, expected {list(single)} or {per_frame}")
     if arr.shape[0] != n_source:
         raise SubjectError(
             f"{where}: {name} has {arr.shape[0]} frames but {src} has {n_source} "
@@ -123,7 +124,9 @@ def _remap_split(where: str, split: dict, indices: np.ndarray, n_source: int) ->
             raise SubjectError(f"{where}: {key!r} must be a list of frame indices")
         bad = arr[(arr < 0) | (arr >= n_source)]
         if bad.size:
-            raise SubjectError(f"{where}: {key!r} has indices outside the {n_source} source frames: {bad[:10].tolist()}")
+            raise SubjectError(
+                f"{where}: {key!r} has indices outside the {n_source} source frames: {bad[:10].tolist()}"
+            )
         kept = pos[arr.astype(np.int64)]
         out[str(key)] = kept[kept >= 0].tolist()
     if not out["train"]:
@@ -175,7 +178,8 @@ def read_video_folder(folder: Path, options: dict) -> Frames:
     f0 = float(max(H0, W0))
     K_default = np.array([[f0, 0, (W0 - 1) / 2], [0, f0, (H0 - 1) / 2], [0, 0, 1]])
     K0 = _per_frame("cameras.npz", "K", cams.get("K", K_default).astype(np.float64), (3, 3), T0, src.name)
-    M0 = _per_frame("cameras.npz", "world_to_cam", cams.get("world_to_cam", np.eye(4)).astype(np.float64), (4, 4), T0, src.name)
+    M_given = cams.get("world_to_cam", np.eye(4)).astype(np.float64)
+    M0 = _per_frame("cameras.npz", "world_to_cam", M_given, (4, 4), T0, src.name)
     K = scale_intrinsics(K0[idx], (H0, W0), (H, W))  # [T,3,3]
 
     split_path = folder / "split.json"
@@ -204,7 +208,10 @@ def read_video_folder(folder: Path, options: dict) -> Frames:
     }
     if "joint_names" in poses:
         if poses["joint_names"].shape != (rot.shape[1],):
-            raise SubjectError(f"poses.npz: joint_names has shape {list(poses['joint_names'].shape)} but rotations has {rot.shape[1]} joints")
+            raise SubjectError(
+                f"poses.npz: joint_names has shape {list(poses['joint_names'].shape)} "
+                f"but rotations has {rot.shape[1]} joints"
+            )
         provenance["joint_names"] = [str(n) for n in poses["joint_names"].tolist()]
     return Frames(
         images=ex.images,

@@ -41,7 +41,8 @@ def resize_shape(hw: tuple[int, int], resize) -> tuple[int, int]:
             raise SubjectError(f"resize long side must be >= 1, got {resize}")
         s = float(resize) / max(H, W)
         return max(1, int(round(H * s))), max(1, int(round(W * s)))
-    if isinstance(resize, (tuple, list)) and len(resize) == 2 and all(isinstance(r, (int, np.integer)) and r >= 1 for r in resize):
+    pair = isinstance(resize, (tuple, list)) and len(resize) == 2
+    if pair and all(isinstance(r, (int, np.integer)) and r >= 1 for r in resize):
         return int(resize[0]), int(resize[1])
     raise SubjectError(f"resize must be None, a long side in pixels or (H, W), got {resize!r}")
 
