@@ -139,3 +139,12 @@ def test_atomic_path_file_and_dir(tmp_path):
             (tmp / "x").write_text("partial")
             raise KeyError("boom")
     assert not (tmp_path / "d").exists() and _leftovers(tmp_path) == []
+
+
+def test_corrupt_chunk_names_the_array(tmp_path):
+    store.write_group(tmp_path / "c.zarr", {"a": np.random.default_rng(0).random((3, 8, 8)), "b": np.ones(2)}, {})
+    chunk = next(p for p in (tmp_path / "c.zarr" / "a").rglob("*") if p.is_file() and p.name != "zarr.json")
+    chunk.write_bytes(b"garbage")
+    with pytest.raises(store.StoreError, match=r"c\.zarr: array 'a' cannot be read"):
+        store.read_group(tmp_path / "c.zarr")
+    np.testing.assert_array_equal(store.read_array(tmp_path / "c.zarr", "b"), np.ones(2))

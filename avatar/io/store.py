@@ -177,7 +177,11 @@ class LazyGroup:
 
     def read(self, name: str) -> np.ndarray:
         """Load one array fully into numpy."""
-        return np.asarray(self[name][...])
+        arr = self[name]
+        try:
+            return np.asarray(arr[...])
+        except Exception as err:  # corrupt chunk: zarr/codecs raise many kinds
+            raise StoreError(f"{self.path.name}: array {(self.prefix + name)!r} cannot be read ({err})") from err
 
 
 def open_group(path: str | os.PathLike) -> LazyGroup:
