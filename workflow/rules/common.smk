@@ -58,3 +58,23 @@ def variant_geometry_csvs(wildcards):
 def all_metrics():
     """metrics.csv of every configured subject."""
     return [f"results/{d}/{s}/metrics.csv" for d, s in SUBJECTS]
+
+
+def label_models(wildcards):
+    """Configured ONNX model paths (empty string = not configured, use the OpenCV fallback)."""
+    return {k: str(v or "") for k, v in config.get("models", {}).items()}
+
+
+def _existing(paths):
+    return [p for p in paths if p and Path(p).is_file()]
+
+
+def label_model_files(wildcards):
+    """Sapiens model files that exist, so a changed model reruns infer_labels."""
+    models = label_models(wildcards)
+    return _existing([models.get("sapiens_seg"), models.get("sapiens_normal")])
+
+
+def flow_model_files(wildcards):
+    """The WAFT model file when it exists."""
+    return _existing([label_models(wildcards).get("waft")])

@@ -1,0 +1,39 @@
+# Pseudo-labels: masks and normals (Sapiens ONNX or OpenCV fallbacks), and optical flow (WAFT ONNX or OpenCV).
+
+
+rule infer_labels:
+    input:
+        frames=rules.ingest_subject.output.frames,
+        models=label_model_files,
+    output:
+        labels=directory("results/{dataset}/{subject}/labels.zarr"),
+    params:
+        models=label_models,
+        options=config["labels"],
+    log:
+        "results/{dataset}/{subject}/logs/infer_labels.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/infer_labels.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/infer_labels.py"
+
+
+rule infer_flow:
+    input:
+        frames=rules.ingest_subject.output.frames,
+        models=flow_model_files,
+    output:
+        flow=directory("results/{dataset}/{subject}/flow.zarr"),
+    params:
+        models=label_models,
+        options=config["flow"],
+    log:
+        "results/{dataset}/{subject}/logs/infer_flow.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/infer_flow.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/infer_flow.py"

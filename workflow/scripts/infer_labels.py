@@ -1,0 +1,12 @@
+"""Rule infer_labels: frames.zarr -> labels.zarr (ONNX models when configured, else OpenCV fallbacks)."""
+
+from typing import TYPE_CHECKING
+
+from avatar.labels.stage import infer_labels
+from avatar.logs import stage_logging
+
+if TYPE_CHECKING:
+    from snakemake.script import snakemake
+
+with stage_logging(snakemake.log[0], "infer_labels"):
+    infer_labels(snakemake.input.frames, snakemake.output.labels, snakemake.params.models, snakemake.params.options)
