@@ -1,0 +1,205 @@
+"""Classical person masks for a static camera: median background, robust colour difference,
+morphology, largest components, GrabCut refinement.
+
+1. Background: the per-pixel median of up to `max_background_frames` evenly spaced frames, in
+   CIE Lab, with a robust per-pixel noise scale sigma = 1.4826 * MAD (floored at `noise_floor`).
+2. Score: z = sqrt((w_L dL / s_L)^2 + (da / s_a)^2 + (db / s_b)^2); luminance is down-weighted
+   (w_L < 1) so shadows count less than chroma changes.
+3. z > threshold, opening then closing, components of at least `keep_fraction` x the largest,
+   holes smaller than `max_hole_fraction` x the mask filled.
+4. GrabCut (mask mode) on the mask's bounding box: eroded core = sure foreground, the rest of the
+   mask = probable foreground, a band around it = probable background (sure background where
+   z < low_threshold), outside = sure background. Then components and holes again.
+
+Limitations:
+- The camera must be static. `static_camera_check` flags a moving camera (most pixels far from
+  the median in most frames, or a global shift between consecutive frames by phase correlation);
+  the result is then logged as a warning and recorded in the provenance, and the masks are unusable.
+- A person who stays on the same pixels in more than about half of the sampled frames (standing
+  still, turning on the spot) is absorbed into the median there and those parts go missing; pass
+  a clean `background` plate (uint8 [H,W,3]) in that case, or use a segmentation model.
+- Foreground colours equal to the background's (within the noise) are lost unless GrabCut's
+  colour model recovers them.
+"""
+
+import logging
+from dataclasses import asdict, dataclass
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class MaskParams:
+    max_background_frames: int = 25  # frames used for the median (evenly spaced)
+    threshold: float = 4.0  # robust z-score above which a pixel is foreground
+    low_threshold: float = 1.5  # below: sure background in GrabCut's band
+    luminance_weight: float = 0.5  # weight of dL relative to the chroma channels
+    noise_floor: float = 2.0  # minimum per-pixel sigma (Lab, 0-255 units)
+    open_px: int = 1  # opening radius (removes speckle)
+    close_px: int = 3  # closing radius (bridges small gaps)
+    keep_fraction: float = 0.1  # keep components >= this x the largest
+    max_hole_fraction: float = 0.01  # fill enclosed holes smaller than this x the mask area
+    grabcut_iters: int = 2  # 0 disables GrabCut
+    band_px: int = 6  # width of the probable zone on each side of the boundary
+    moving_fraction: float = 0.5  # static check: median foreground fraction above this -> moving
+    moving_shift_px: float = 1.0  # static check: median inter-frame global shift above this -> moving
+
+
+def _disk(r: int) -> np.ndarray:
+    return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+
+
+def to_lab(images: np.ndarray) -> np.ndarray:
+    """uint8 RGB [...,W,3] -> float32 Lab of the same shape (OpenCV 8-bit scaling), one cv2 call."""
+    a = np.ascontiguousarray(images)
+    flat = a.reshape(-1, a.shape[-2], 3)  # [(...),W,3]: stacked frames are one tall image
+    return cv2.cvtColor(flat, cv2.COLOR_RGB2Lab).reshape(a.shape).astype(np.float32)
+
+
+def sample_indices(T: int, k: int) -> np.ndarray:
+    """Up to k evenly spaced frame indices in [0, T)."""
+    return np.unique(np.linspace(0, T - 1, min(T, max(1, k))).round().astype(int))
+
+
+def background_model(images: np.ndarray, params: MaskParams, background: np.ndarray | None = None):
+    """-> (median Lab [H,W,3], sigma [H,W,3], sampled frame indices).
+
+    With a `background` plate (uint8 [H,W,3]) the median is the plate; sigma still comes from the frames."""
+    idx = sample_indices(len(images), params.max_background_frames)
+    lab = to_lab(np.stack([np.asarray(images[int(i)]) for i in idx]))  # [S,H,W,3]; images may be lazy
+    med = np.median(lab, axis=0) if background is None else to_lab(np.asarray(background)[None])[0]
+    sigma = 1.4826 * np.median(np.abs(lab - med), axis=0)
+    return med, np.maximum(sigma, params.noise_floor), idx
+
+
+def foreground_score(image: np.ndarray, med: np.ndarray, sigma: np.ndarray, params: MaskParams) -> np.ndarray:
+    """Robust colour-difference z-score of one uint8 RGB frame [H,W,3] -> float32 [H,W]."""
+    d = (to_lab(image[None])[0] - med) / sigma
+    d[..., 0] *= params.luminance_weight
+    return np.sqrt((d * d).sum(-1))
+
+
+def keep_components(mask: np.ndarray, keep_fraction: float, max_hole_fraction: float) -> np.ndarray:
+    """bool [H,W]: components >= keep_fraction x the largest, small enclosed holes filled."""
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+    if n <= 1:
+        return np.zeros(mask.shape, bool)
+    area = stats[1:, cv2.CC_STAT_AREA]
+    keep = np.zeros(n, bool)
+    keep[1:] = area >= keep_fraction * area.max()
+    out = keep[lab]
+    # holes: background components not touching the border
+    n2, lab2, stats2, _ = cv2.connectedComponentsWithStats((~out).astype(np.uint8), connectivity=4)
+    x, y, w, h = (stats2[:, k] for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
+    H, W = mask.shape
+    inner = (x > 0) & (y > 0) & (x + w < W) & (y + h < H)
+    small = stats2[:, cv2.CC_STAT_AREA] < max_hole_fraction * max(1, out.sum())
+    fill = inner & small
+    fill[0] = False  # label 0 of the inverse image is the kept mask itself
+    return out | fill[lab2]
+
+
+def grabcut_refine(image: np.ndarray, mask: np.ndarray, score: np.ndarray, params: MaskParams) -> np.ndarray:
+    """Refine a bool mask [H,W] of one uint8 RGB frame with cv2.grabCut on its bounding box."""
+    if params.grabcut_iters <= 0 or not mask.any():
+        return mask
+    b = params.band_px
+    m8 = mask.astype(np.uint8)
+    core = cv2.erode(m8, _disk(b)).astype(bool)
+    ring = cv2.dilate(m8, _disk(b)).astype(bool) & ~mask
+    tri = np.full(mask.shape, cv2.GC_BGD, np.uint8)
+    tri[ring] = cv2.GC_PR_BGD
+    tri[ring & (score < params.low_threshold)] = cv2.GC_BGD
+    tri[mask] = cv2.GC_PR_FGD
+    tri[core] = cv2.GC_FGD
+    ys, xs = np.nonzero(mask)
+    H, W = mask.shape
+    pad = 3 * b
+    y0, y1 = max(0, ys.min() - pad), min(H, ys.max() + pad + 1)
+    x0, x1 = max(0, xs.min() - pad), min(W, xs.max() + pad + 1)
+    roi = np.ascontiguousarray(tri[y0:y1, x0:x1])
+    if not (np.isin(roi, (cv2.GC_BGD, cv2.GC_PR_BGD)).any() and np.isin(roi, (cv2.GC_FGD, cv2.GC_PR_FGD)).any()):
+        return mask
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    bgr = cv2.cvtColor(np.ascontiguousarray(image[y0:y1, x0:x1]), cv2.COLOR_RGB2BGR)
+    cv2.grabCut(bgr, roi, None, bgd, fgd, params.grabcut_iters, cv2.GC_INIT_WITH_MASK)
+    out = np.zeros_like(mask)
+    out[y0:y1, x0:x1] = (roi == cv2.GC_FGD) | (roi == cv2.GC_PR_FGD)
+    return out
+
+
+def static_camera_check(images: np.ndarray, fg_fraction: np.ndarray, params: MaskParams) -> dict:
+    """Does a static background model hold? fg_fraction: per-frame fraction of pixels with z > threshold.
+
+    Also measures the global shift between consecutive frames (cv2.phaseCorrelate, Hanning window)
+    at up to `max_background_frames` evenly spaced positions."""
+    T = len(images)
+    shifts = []
+    if T >= 2:
+        idx = sample_indices(T - 1, params.max_background_frames)
+        H, W = images.shape[1:3]
+        win = cv2.createHanningWindow((W, H), cv2.CV_32F)
+        for t in idx:
+            a = cv2.cvtColor(np.asarray(images[t]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+            b = cv2.cvtColor(np.asarray(images[t + 1]), cv2.COLOR_RGB2GRAY).astype(np.float32)
+            (dx, dy), _ = cv2.phaseCorrelate(a, b, win)
+            shifts.append(float(np.hypot(dx, dy)))
+    frac = float(np.median(fg_fraction)) if len(fg_fraction) else 0.0
+    shift = float(np.median(shifts)) if shifts else 0.0
+    reasons = []
+    if frac > params.moving_fraction:
+        reasons.append(f"median foreground fraction {frac:.2f} > {params.moving_fraction}")
+    if shift > params.moving_shift_px:
+        reasons.append(f"median global shift between consecutive frames {shift:.2f} px > {params.moving_shift_px}")
+    return {"static": not reasons, "foreground_fraction_median": frac, "global_shift_px_median": shift, "reasons": reasons}
+
+
+def classical_masks(
+    images: np.ndarray, params: MaskParams | None = None, background: np.ndarray | None = None, progress: bool = True
+) -> tuple[np.ndarray, dict]:
+    """uint8 RGB frames [T,H,W,3] (numpy or a lazy array) -> (uint8 masks [T,H,W] 0/255, provenance)."""
+    params = params or MaskParams()
+    shape = tuple(images.shape)
+    if len(shape) != 4 or shape[-1] != 3 or images.dtype != np.uint8:
+        raise ValueError(f"classical masks: frames must be uint8 RGB [T,H,W,3], got {images.dtype} {list(shape)}")
+    if background is not None and (background.shape != shape[1:] or background.dtype != np.uint8):
+        raise ValueError(f"classical masks: background plate must be uint8 {list(shape[1:])}, got {background.dtype} {list(background.shape)}")
+    med, sigma, idx = background_model(images, params, background)
+    masks = np.zeros(shape[:3], np.uint8)
+    fg_fraction = np.zeros(shape[0], np.float64)
+    for t in tqdm(range(shape[0]), desc="classical masks", unit="frame", disable=not progress):
+        image = np.asarray(images[t])
+        z = foreground_score(image, med, sigma, params)
+        raw = z > params.threshold
+        fg_fraction[t] = raw.mean()
+        m = cv2.morphologyEx(raw.astype(np.uint8), cv2.MORPH_OPEN, _disk(params.open_px))
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(params.close_px))
+        m = keep_components(m.astype(bool), params.keep_fraction, params.max_hole_fraction)
+        m = grabcut_refine(image, m, z, params)
+        m = keep_components(m, params.keep_fraction, params.max_hole_fraction)
+        masks[t] = np.where(m, 255, 0)
+    check = static_camera_check(images, fg_fraction, params)
+    warnings = []
+    if not check["static"]:
+        msg = (
+            "classical masks: the static-camera background model does not hold ("
+            + "; ".join(check["reasons"])
+            + "): the camera seems to move, so these masks are unreliable. "
+            "Configure a segmentation model (models.sapiens_seg) for this subject."
+        )
+        log.warning(msg)
+        warnings.append(msg)
+    prov = {
+        "method": "opencv:median_background+grabcut",
+        "kind": "classical",
+        "params": asdict(params),
+        "background_frames": [int(i) for i in idx],
+        "background": "plate" if background is not None else "median",
+        "static_camera": check,
+        "warnings": warnings,
+    }
+    return masks, prov
