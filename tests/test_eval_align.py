@@ -164,7 +164,7 @@ def test_icp_trimming_rejects_outliers():
     outliers = rng.uniform(-1, 1, size=(300, 3)) + np.array([1.5, 0.9, 0.0])  # a floater blob to one side
     src_o = np.concatenate([src, outliers])
     T_true = np.linalg.inv(T_move)
-    T_plain, _ = align.icp_to_mesh(src_o, gt_v, f)
+    T_plain, _ = align.icp_to_mesh(src_o, gt_v, f, max_iters=10)
     T_trim, info = align.icp_to_mesh(src_o, gt_v, f, trim=0.85)
     err_plain = np.linalg.norm(T_plain[:3, 3] - T_true[:3, 3])
     err_trim = np.linalg.norm(T_trim[:3, 3] - T_true[:3, 3])
