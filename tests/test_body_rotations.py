@@ -54,7 +54,6 @@ def test_matrix_to_axis_angle_matches_scipy():
 
 
 def test_matrix_to_axis_angle_batch_shape_and_angle_range():
-    rng = np.random.default_rng(3)
     R = torch.tensor(Rotation.random(24, random_state=3).as_matrix()).reshape(2, 3, 4, 3, 3)
     aa = matrix_to_axis_angle(R)
     assert aa.shape == (2, 3, 4, 3)

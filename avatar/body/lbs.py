@@ -119,8 +119,9 @@ def lbs(
     if translation.shape != (B, 3):
         raise ValueError(f"translation: expected [{B},3], got {tuple(translation.shape)}")
     G = forward_kinematics(rotations, rest_joints, parents)  # [B,J,4,4]
-    blend = torch.einsum("nj,bjik->bnik", weights.to(G.dtype), G[:, :, :3, :])  # [B,N,3,4]
-    posed = (blend[..., :3] @ verts[..., None].to(G.dtype))[..., 0] + blend[..., 3]  # [B,N,3]
+    # Blend the 3x4 joint transforms per vertex with one matmul, then apply them.
+    blend = (weights.to(G.dtype) @ G[:, :, :3, :].reshape(B, J, 12)).view(B, N, 3, 4)  # [B,N,3,4]
+    posed = (blend[..., :3] * verts.to(G.dtype)[..., None, :]).sum(-1) + blend[..., 3]  # [B,N,3]
     return posed + translation[:, None, :].to(G.dtype)
 
 

@@ -53,7 +53,9 @@ class Rig:
             raise RigError(f"{where}: joint_names has duplicates {dup}")
         p = self.parents
         if p.shape != (J,) or p.dtype.kind not in "iu":
-            raise RigError(f"{where}: parents must be integer [{J}] (one per joint name), got {p.dtype} {list(p.shape)}")
+            raise RigError(
+                f"{where}: parents must be integer [{J}] (one per joint name), got {p.dtype} {list(p.shape)}"
+            )
         if J == 0:
             raise RigError(f"{where}: rig has no joints")
         if p[0] != -1:
@@ -66,7 +68,10 @@ class Rig:
                 f"parents[{j}] = {int(p[j])} ({self.joint_names[j]})"
             )
         if self.rest_joints.shape != (J, 3) or self.rest_joints.dtype.kind != "f":
-            raise RigError(f"{where}: rest_joints must be float [{J},3], got {self.rest_joints.dtype} {list(self.rest_joints.shape)}")
+            raise RigError(
+                f"{where}: rest_joints must be float [{J},3], "
+                f"got {self.rest_joints.dtype} {list(self.rest_joints.shape)}"
+            )
         if not np.isfinite(self.rest_joints).all():
             raise RigError(f"{where}: rest_joints has non-finite values")
         w = self.weights
@@ -80,7 +85,8 @@ class Rig:
         err = np.abs(w.sum(1, dtype=np.float64) - 1)
         if w.shape[0] and err.max() > _WEIGHT_SUM_TOL:
             i = int(err.argmax())
-            raise RigError(f"{where}: weights rows must sum to 1; vertex {i} sums to {float(w[i].sum(dtype=np.float64))}")
+            total = float(w[i].sum(dtype=np.float64))
+            raise RigError(f"{where}: weights rows must sum to 1; vertex {i} sums to {total}")
 
 
 def write_rig(path: str | os.PathLike, rig: Rig, attrs: dict | None = None) -> Path:

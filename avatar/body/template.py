@@ -178,6 +178,12 @@ def _body_component() -> tuple[np.ndarray, np.ndarray]:
 
 def _anny_rest(phen: dict[str, float]) -> dict:
     """Anny's rest state for a phenotype (Anny frame, float64 torch, batch 1) and the canonical offset."""
+    return _anny_rest_cached(tuple(sorted(phen.items())))
+
+
+@functools.lru_cache(maxsize=8)
+def _anny_rest_cached(phen_items: tuple) -> dict:
+    phen = dict(phen_items)
     model = _model_for(phen)
     with torch.no_grad():
         out = model(pose_parameters=None, phenotype_kwargs={k: phen[k] for k in model.phenotype_labels})
@@ -244,11 +250,14 @@ def anny_posed_vertices(phenotype: dict | None, rotations: torch.Tensor, transla
     -> posed body vertices [B,N,3] (float64 computation, returned in rotations' dtype and device).
 
     Conversion to Anny's 'local-ref' deltas [D_c | d_c] (derived from anny.utils.kinematics.forward_kinematic).
-    Anny's posed bone transforms are T_c = T_p [A_p^T D_c A_c | h_c - A_p^T D_c A_c h_c + B_c], with rest bone
-    orientations R_c, reference orientations U_c, A_c = U_c R_c^T, and B_c a translation term; ours are
-    G_c = G_p [X_c | h_c - X_c h_c] with X_c = C^T exp(rot_c) C in Anny axes. So D_c = A_p X_c A_c^T and
-    d_c = (A_p - A'_p)(h_c - h_p), where A'_p is the A Anny uses for head offsets (I for the root). The root's
-    delta is its world pose: D_0 = U_0 X_0 A_0^T, d_0 = U_0 (h_0 + C^T t).
+    With rest bone heads h_c, rest (procrustes) orientations R_c, reference orientations U_c, A_c = U_c R_c^T
+    (a few degrees from I for the "anny" rig) and A'_p = A_p except A'_root = I (what Anny uses for head
+    offsets), Anny's skinning transforms are
+        T_c = T_p [A_p^T D_c A_c | h_c - A_p^T D_c A_c h_c + A_p^T d_c + (A_p^T A'_p - I)(h_c - h_p)],
+    and ours are G_c = G_p [X_c | h_c - X_c h_c] with X_c = C^T exp(rot_c) C (our rotation in Anny axes).
+    They are equal for D_c = A_p X_c A_c^T and d_c = (A_p - A'_p)(h_c - h_p). The root's delta is its world
+    pose: D_0 = U_0 X_0 A_0^T, d_0 = U_0 (h_0 + C^T t) puts the translation in too. Skinning is Anny's dense
+    LBS, so the result equals our LBS up to round-off (measured < 1e-12 m in float64).
     """
     B, J = rotations.shape[0], rotations.shape[1]
     phen = resolve_phenotype(phenotype)
@@ -259,6 +268,14 @@ def anny_posed_vertices(phenotype: dict | None, rotations: torch.Tensor, transla
             f"rotations/translation: expected [B,{model.bone_count},3] and [B,3], "
             f"got {tuple(rotations.shape)} and {tuple(translation.shape)}"
         )
+    with torch.no_grad():
+        verts = _anny_forward(rest, phen, rotations, translation)  # [B,N,3]
+    return verts.to(dtype=rotations.dtype, device=rotations.device)
+
+
+def _anny_forward(rest: dict, phen: dict, rotations: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+    model = rest["model"]
+    B, J = rotations.shape[:2]
     f64 = dict(dtype=torch.float64, device=model.device)
     C = rest["C"].to(**f64)
     P = rest["rest_bone_poses"]  # [J,4,4]
@@ -281,14 +298,12 @@ def anny_posed_vertices(phenotype: dict | None, rotations: torch.Tensor, transla
     deltas[..., 3, 3] = 1.0
 
     keep, _ = _body_component()
-    with torch.no_grad():
-        out = model(
-            pose_parameters=deltas,
-            phenotype_kwargs={k: phen[k] for k in model.phenotype_labels},
-            pose_parameterization="local-ref",
-        )
-    verts = out["vertices"][:, keep] @ C.T + rest["offset"]  # [B,N,3] canonical
-    return verts.to(dtype=rotations.dtype, device=rotations.device)
+    out = model(
+        pose_parameters=deltas,
+        phenotype_kwargs={k: phen[k] for k in model.phenotype_labels},
+        pose_parameterization="local-ref",
+    )
+    return out["vertices"][:, keep] @ C.T + rest["offset"]  # [B,N,3] canonical
 
 
 def export_template(
