@@ -7,10 +7,12 @@ configfile: "config/config.yaml"
 include: "workflow/rules/common.smk"
 include: "workflow/rules/frames.smk"
 include: "workflow/rules/template.smk"
+include: "workflow/rules/labels.smk"
+include: "workflow/rules/canonical.smk"
 include: "workflow/rules/evaluate.smk"
 
 
 rule all:
     default_target: True
     input:
-        all_metrics(),
+        all_targets(),

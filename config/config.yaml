@@ -59,11 +59,72 @@ template:
   # Anny phenotype of the template; empty = Anny's default body.
   phenotype: {}
 
+# User-provided ONNX models for the pseudo-labels (paths; empty = use the OpenCV fallback).
+# No weights ship with this tool: export your own (see docs/architecture.md, "Pseudo-labels").
+models:
+  # Sapiens body-part segmentation (28 classes, 0 = background); foreground = argmax > 0.
+  sapiens_seg: ""
+  # Sapiens surface normals (camera frame, converted to the OpenCV convention).
+  sapiens_normal: ""
+  # WAFT optical flow (two RGB frames, optional initial-flow input).
+  waft: ""
+
+# infer_labels options.
+labels:
+  # Frames per ONNX call.
+  batch_size: 1
+  # Overrides of the classical mask parameters (avatar/labels/classical_masks.py MaskParams), e.g. threshold: 4.0.
+  masks: {}
+  # Overrides of the silhouette-inflation normal prior (avatar/labels/classical_normals.py).
+  normals: {}
+
+# infer_flow options.
+flow:
+  # Classical fallback estimator: "dis" or "farneback".
+  method: dis
+  # DIS preset: "ultrafast", "fast" or "medium".
+  dis_preset: medium
+  # Frames per ONNX call.
+  batch_size: 1
+
+# fit_canonical: template remeshed, vertices and per-frame poses fitted to masks and normals.
+canonical:
+  # Face count of the coarse canonical mesh (the paper: MHR LoD 3; small on a CPU).
+  target_faces: 6000
+  # Optimisation steps, each on a mini-batch of frames.
+  iterations: 300
+  # Frames rendered per step.
+  batch_frames: 4
+  # AdamUniform learning rate of the Large Steps vertex variable.
+  lr_verts: 0.003
+  # Large Steps lambda in u = (I + lambda L) x.
+  smooth_lambda: 20.0
+  # Adam learning rate of the per-frame pose corrections.
+  lr_pose: 0.003
+  # Loss weights: silhouette, normals (times the labels' recommended weight), Laplacian, pose priors.
+  w_mask: 1.0
+  w_normal: 0.5
+  w_laplacian: 10.0
+  w_pose: 1.0
+  w_trans: 10.0
+  # Render and compare at this fraction of the frame resolution.
+  resolution_scale: 1.0
+  # Save a resumable checkpoint every this many steps.
+  checkpoint_every: 50
+
+# subdivide_canonical: the fine mesh.
+subdivision:
+  # Subdivision levels (the paper: 2).
+  levels: 2
+  # "midpoint" (vertices stay on the coarse surface) or "loop".
+  method: midpoint
+
 # Evaluation (evaluate_geometry, collect_metrics).
 evaluation:
   # Variants measured and listed in metrics.csv, one row per variant and split.
   variants:
     - template_lbs
+    - canonical_lbs
   # Evaluate every k-th frame of each split (1 = all frames).
   frame_stride: 1
   # Area-weighted surface samples per mesh for Chamfer and F1.

@@ -148,6 +148,122 @@ properties:
           minimum: 0
           maximum: 1
 
+  models:
+    description: User-provided ONNX model files for the pseudo-labels; an empty or missing path falls back to the OpenCV method with one warning, a model with the wrong signature stops with an error.
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      sapiens_seg:
+        description: Sapiens segmentation ONNX (input [B,3,1024,768] normalised RGB; output 28-class logits).
+        type: string
+        default: ""
+      sapiens_normal:
+        description: Sapiens normal ONNX (input [B,3,1024,768] normalised RGB; output 3-channel normals).
+        type: string
+        default: ""
+      waft:
+        description: WAFT optical-flow ONNX (two RGB frames 0-255 [B,3,H,W], optional initial flow; output flow [B,2,H,W]).
+        type: string
+        default: ""
+
+  labels:
+    description: infer_labels options.
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      batch_size:
+        description: Frames per ONNX call.
+        type: integer
+        minimum: 1
+        default: 1
+      sapiens_input_hw:
+        description: Model input size [H, W] for ONNX models with a dynamic size (default 1024x768, Sapiens' own).
+        type: [array, "null"]
+        items: {type: integer, minimum: 16}
+        minItems: 2
+        maxItems: 2
+        default: null
+      masks:
+        description: Overrides of the classical mask parameters (avatar.labels.classical_masks.MaskParams field -> value).
+        type: object
+        default: {}
+      normals:
+        description: Overrides of the silhouette-inflation normal prior parameters (avatar.labels.classical_normals).
+        type: object
+        default: {}
+      progress:
+        description: Show progress bars.
+        type: boolean
+        default: true
+
+  flow:
+    description: infer_flow options.
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      method:
+        description: Classical fallback estimator.
+        type: string
+        enum: [dis, farneback]
+        default: dis
+      dis_preset:
+        description: DIS preset.
+        type: string
+        enum: [ultrafast, fast, medium]
+        default: medium
+      farneback:
+        description: Overrides of the Farneback parameters (avatar.labels.flow_cv.FarnebackParams).
+        type: object
+        default: {}
+      waft_stride:
+        description: Pad WAFT inputs to a multiple of this many pixels.
+        type: integer
+        minimum: 1
+        default: 112
+      batch_size:
+        description: Frames per ONNX call.
+        type: integer
+        minimum: 1
+        default: 1
+      progress:
+        description: Show progress bars.
+        type: boolean
+        default: true
+
+  canonical:
+    description: fit_canonical (avatar.train.canonical.FitConfig).
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      target_faces: {description: Face count of the remeshed template (the coarse canonical mesh)., type: integer, minimum: 100, default: 6000}
+      iterations: {description: Optimisation steps (one mini-batch of frames each)., type: integer, minimum: 0, default: 300}
+      batch_frames: {description: Frames rendered per step., type: integer, minimum: 1, default: 4}
+      lr_verts: {description: AdamUniform learning rate of the Large Steps variable u., type: number, exclusiveMinimum: 0, default: 0.003}
+      smooth_lambda: {description: Large Steps lambda in u = (I + lambda L) x (uniform Laplacian)., type: number, minimum: 0, default: 20.0}
+      lr_pose: {description: Adam learning rate of the per-frame pose corrections (radians and metres)., type: number, minimum: 0, default: 0.003}
+      w_mask: {description: Weight of the L1 silhouette loss., type: number, minimum: 0, default: 1.0}
+      w_normal: {description: Weight of the normal loss (1 - cos) times the labels' recommended weight., type: number, minimum: 0, default: 0.5}
+      w_laplacian: {description: Weight of the uniform-Laplacian regulariser on the displacement from the template., type: number, minimum: 0, default: 10.0}
+      w_pose: {description: Weight of the L2 prior keeping rotation corrections small., type: number, minimum: 0, default: 1.0}
+      w_trans: {description: Weight of the L2 prior keeping translation corrections small., type: number, minimum: 0, default: 10.0}
+      resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+      checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 50}
+      log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
+      seed: {description: Seed of the mini-batch sampling., type: integer, default: 0}
+
+  subdivision:
+    description: subdivide_canonical.
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      levels: {description: Subdivision levels (the paper uses 2)., type: integer, minimum: 0, default: 2}
+      method: {description: '"midpoint" keeps vertices on the coarse surface; "loop" smooths.', type: string, enum: [midpoint, loop], default: midpoint}
+
   evaluation:
     description: Geometry evaluation and metrics.csv.
     type: object
@@ -159,9 +275,9 @@ properties:
         type: array
         items:
           type: string
-          enum: [template_lbs]
+          enum: [template_lbs, canonical_lbs]
         minItems: 1
-        default: [template_lbs]
+        default: [template_lbs, canonical_lbs]
       frame_stride:
         description: Evaluate every k-th frame of each split.
         type: integer

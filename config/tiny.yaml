@@ -8,3 +8,10 @@ evaluation:
   frame_stride: 2
   n_samples: 2000
   ne_resolution: 64
+canonical:
+  target_faces: 1500
+  iterations: 30
+  batch_frames: 2
+  checkpoint_every: 10
+subdivision:
+  levels: 1

@@ -15,6 +15,7 @@ from avatar.eval.geometry import evaluate_sequence
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply
+from avatar.io.store import read_group
 
 log = logging.getLogger(__name__)
 
@@ -42,14 +43,25 @@ def pose_mesh(verts, weights, rig, rotations, translation, batch: int = 8):
     return np.concatenate(out, 0)
 
 
-def variant_poses(variant: str, frames) -> tuple[np.ndarray, np.ndarray]:
-    """The poses a variant is driven by: [T,J,3] rotations and [T,3] translation."""
-    if variant == "template_lbs":
+def variant_poses(frames, poses_path=None) -> tuple[np.ndarray, np.ndarray]:
+    """The poses a variant is driven by: the input poses, or refined ones from poses.zarr.
+
+    Returns rotations [T,J,3] and translation [T,3].
+    """
+    if poses_path is None:
         return frames.rotations, frames.translation
-    raise ValueError(f"unknown geometry variant {variant!r}")
+    arrays, _ = read_group(poses_path)
+    rot, trans = arrays["rotations"], arrays["translation"]
+    if rot.shape != frames.rotations.shape or trans.shape != frames.translation.shape:
+        raise ValueError(
+            f"{poses_path}: poses {rot.shape}/{trans.shape} do not match the frames' {frames.rotations.shape}"
+        )
+    return rot, trans
 
 
-def evaluate_geometry(frames_path, mesh_path, rig_path, variant: str, out_csv, options: dict) -> pd.DataFrame:
+def evaluate_geometry(
+    frames_path, mesh_path, rig_path, variant: str, out_csv, options: dict, poses_path=None
+) -> pd.DataFrame:
     """Write one row per evaluated frame (with its split) to `out_csv`."""
     frames = read_frames(frames_path, gt=True)
     verts, faces = read_ply(mesh_path)
@@ -65,7 +77,7 @@ def evaluate_geometry(frames_path, mesh_path, rig_path, variant: str, out_csv, o
         log.warning("%s has no ground truth: geometry metrics are left empty", frames_path)
         table = pd.DataFrame(columns=columns)
     else:
-        rotations, translation = variant_poses(variant, frames)
+        rotations, translation = variant_poses(frames, poses_path)
         parts = []
         for split, ids in tqdm(evaluation_frames(frames.split, options["frame_stride"]).items(), desc="splits"):
             posed = pose_mesh(verts, rig.weights, rig, rotations[ids], translation[ids])

@@ -47,6 +47,28 @@ def subject_folder(wildcards):
     return [str(folder)] if folder.exists() else []
 
 
+# What each variant is made of: its canonical mesh, rig and (optionally) refined poses.
+VARIANT_MODELS = {
+    "template_lbs": {
+        "mesh": "results/{dataset}/{subject}/template/mesh.ply",
+        "rig": "results/{dataset}/{subject}/template/rig.zarr",
+    },
+    "canonical_lbs": {
+        "mesh": "results/{dataset}/{subject}/canonical/coarse.ply",
+        "rig": "results/{dataset}/{subject}/canonical/rig_coarse.zarr",
+        "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
+    },
+}
+
+
+def variant_model(wildcards):
+    """Named inputs (mesh, rig, poses) of one variant."""
+    return {
+        key: path.format(dataset=wildcards.dataset, subject=wildcards.subject)
+        for key, path in VARIANT_MODELS[wildcards.variant].items()
+    }
+
+
 def variant_geometry_csvs(wildcards):
     """Per-variant geometry CSVs collected into metrics.csv."""
     return [
@@ -55,9 +77,13 @@ def variant_geometry_csvs(wildcards):
     ]
 
 
-def all_metrics():
-    """metrics.csv of every configured subject."""
-    return [f"results/{d}/{s}/metrics.csv" for d, s in SUBJECTS]
+def all_targets():
+    """Every configured subject's metrics.csv, fine canonical mesh and flow."""
+    return [
+        f"results/{d}/{s}/{name}"
+        for d, s in SUBJECTS
+        for name in ("metrics.csv", "canonical/fine.ply", "flow.zarr")
+    ]
 
 
 def label_models(wildcards):

@@ -3,9 +3,8 @@
 
 rule evaluate_geometry:
     input:
+        unpack(variant_model),
         frames=rules.ingest_subject.output.frames,
-        mesh=rules.build_template.output.mesh,
-        rig=rules.build_template.output.rig,
     output:
         csv="results/{dataset}/{subject}/{variant}/eval/geometry.csv",
     params:

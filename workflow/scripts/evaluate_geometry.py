@@ -13,6 +13,7 @@ with stage_logging(snakemake.log[0], "evaluate_geometry"):
         frames_path=snakemake.input.frames,
         mesh_path=snakemake.input.mesh,
         rig_path=snakemake.input.rig,
+        poses_path=snakemake.input.get("poses"),
         variant=snakemake.wildcards.variant,
         out_csv=snakemake.output.csv,
         options=snakemake.params.evaluation,

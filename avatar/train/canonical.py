@@ -1,0 +1,293 @@
+"""Stage fit_canonical: the template remeshed, then its vertices and the per-frame poses refined jointly.
+
+The paper's pre-processing (Section 3): the canonical mesh is posed by LBS and rendered with the
+differentiable mesh renderer; rendered masks and normals are compared with the pseudo-labels.
+Vertices use the Large Steps parameterisation u = (I + lambda L) x, optimised by AdamUniform;
+pose corrections (joint rotations and root translation, per frame) use Adam. Rest joints follow the
+mesh: each moves with the skin-weighted mean displacement of its vertices.
+"""
+
+import dataclasses
+import json
+import logging
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from avatar.body.lbs import lbs
+from avatar.body.rig import Rig, read_rig, write_rig
+from avatar.body.rotations import axis_angle_to_matrix
+from avatar.body.skin_transfer import transfer_skin_weights
+from avatar.device import get_device
+from avatar.eval.geometry import geometry_metrics
+from avatar.geometry.large_steps import AdamUniform, LargeSteps
+from avatar.geometry.operators import to_torch_sparse, uniform_laplacian
+from avatar.geometry.remesh import remesh
+from avatar.io.atomic import atomic_path
+from avatar.io.frames import read_frames
+from avatar.io.ply import read_ply, write_ply
+from avatar.io.store import read_group, write_group
+from avatar.render.mesh import render_mesh
+from avatar.train.checkpoint import load_checkpoint, save_checkpoint
+from avatar.train.curves import write_curves
+from avatar.train.losses import laplacian_loss, mask_loss, normal_loss
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class FitConfig:
+    """Settings of the canonical fit (config key `canonical`)."""
+
+    target_faces: int = 6000
+    """Face count of the remeshed template (the coarse canonical mesh)."""
+    iterations: int = 300
+    """Optimisation steps (one mini-batch of frames each)."""
+    batch_frames: int = 4
+    """Frames rendered per step."""
+    lr_verts: float = 3e-3
+    """AdamUniform learning rate of the Large Steps variable u."""
+    smooth_lambda: float = 20.0
+    """Large Steps lambda in u = (I + lambda L) x (uniform Laplacian)."""
+    lr_pose: float = 3e-3
+    """Adam learning rate of the per-frame pose corrections (radians, metres)."""
+    w_mask: float = 1.0
+    """Weight of the L1 silhouette loss."""
+    w_normal: float = 0.5
+    """Weight of the normal loss, times the labels' own recommended weight (a prior gets less)."""
+    w_laplacian: float = 10.0
+    """Weight of the uniform-Laplacian regulariser on the displacement from the template."""
+    w_pose: float = 1.0
+    """Weight of the L2 prior that keeps rotation corrections small (radians squared)."""
+    w_trans: float = 10.0
+    """Weight of the L2 prior that keeps translation corrections small (metres squared)."""
+    resolution_scale: float = 1.0
+    """Render and compare at this fraction of the frame resolution."""
+    checkpoint_every: int = 50
+    """Save a resumable checkpoint every this many steps."""
+    log_every: int = 10
+    """Record the loss curve every this many steps."""
+    seed: int = 0
+    """Seed for mini-batch sampling."""
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "FitConfig":
+        d = dict(d or {})
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"canonical: unknown settings {unknown}; known: {sorted(names)}")
+        return cls(**d)
+
+
+def prepare_mesh(template_verts, template_faces, rig: Rig, target_faces: int):
+    """Remesh the template and transfer its skin weights robustly -> (V [n,3], F [m,3], W [n,J], matched [n])."""
+    V, F = remesh(template_verts, template_faces, target_faces)
+    W, matched = transfer_skin_weights(template_verts, template_faces, rig.weights, V, F)
+    log.info("remeshed template: %d -> %d faces, %d vertices, %.1f%% matched for skin weights",
+             len(template_faces), len(F), len(V), 100.0 * np.mean(matched))
+    return V.astype(np.float32), F.astype(np.int64), W.astype(np.float32), matched
+
+
+def joint_regressor(weights: np.ndarray) -> np.ndarray:
+    """[J,N] rows: each joint's skin weights normalised to sum 1 (zero rows for joints with no weight)."""
+    total = weights.sum(0, keepdims=True)  # [1,J]
+    return (weights / np.where(total > 0, total, 1.0)).T.astype(np.float32)
+
+
+def evaluated_joints(weights: np.ndarray) -> np.ndarray:
+    """Joints that dominate at least one vertex: the ones images can constrain. [J] bool."""
+    return weights.max(0) > 0.5
+
+
+def rotation_error_deg(rot_a, rot_b, joints: np.ndarray) -> float:
+    """Mean geodesic angle in degrees between axis-angle poses [T,J,3] over the selected joints."""
+    Ra = axis_angle_to_matrix(torch.as_tensor(rot_a, dtype=torch.float64)[:, joints])
+    Rb = axis_angle_to_matrix(torch.as_tensor(rot_b, dtype=torch.float64)[:, joints])
+    trace = (Ra.transpose(-1, -2) @ Rb).diagonal(dim1=-2, dim2=-1).sum(-1)
+    angle = torch.arccos(((trace - 1) / 2).clamp(-1, 1))
+    return float(torch.rad2deg(angle).mean())
+
+
+def translation_error_cm(trans_a, trans_b) -> float:
+    """Mean Euclidean distance in cm between translations [T,3]."""
+    return float(np.linalg.norm(np.asarray(trans_a) - np.asarray(trans_b), axis=-1).mean() * 100)
+
+
+class CanonicalModel(torch.nn.Module):
+    """The optimised quantities: Large Steps vertices u and per-frame pose corrections."""
+
+    def __init__(self, verts: np.ndarray, faces: np.ndarray, n_frames: int, n_joints: int, smooth_lambda: float):
+        super().__init__()
+        self.steps = LargeSteps(verts, faces, smooth_lambda)
+        x0 = torch.as_tensor(verts, dtype=torch.float32)
+        self.u = torch.nn.Parameter(self.steps.to_differential(x0))
+        self.d_rot = torch.nn.Parameter(torch.zeros(n_frames, n_joints, 3))
+        self.d_trans = torch.nn.Parameter(torch.zeros(n_frames, 3))
+
+    def verts(self) -> torch.Tensor:  # [N,3]
+        return self.steps.from_differential(self.u)
+
+
+def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, options: dict | None = None) -> dict:
+    """Fit the canonical mesh and poses; write every artifact named in `outputs`.
+
+    outputs keys: mesh (coarse.ply), rig (rig_coarse.zarr), poses (poses.zarr), report (fit_report.json),
+    curves_csv, curves_png, checkpoint (.pt, kept for resuming).
+    """
+    cfg = FitConfig.from_dict(options)
+    device = get_device()
+    frames = read_frames(frames_path, gt=True)
+    labels, label_attrs = read_group(labels_path)
+    masks_np, normals_np = labels["masks"], labels["normals"]
+    if masks_np.shape[0] != frames.T or normals_np.shape[0] != frames.T:
+        raise ValueError(f"{labels_path}: labels have {masks_np.shape[0]} frames but {frames_path} has {frames.T}")
+    if not (masks_np > 127).any(axis=(1, 2)).all():
+        empty = np.flatnonzero(~(masks_np > 127).any(axis=(1, 2))).tolist()
+        raise ValueError(f"{labels_path}: masks are empty in frames {empty[:10]}; cannot fit a silhouette there")
+    normal_weight = float(label_attrs.get("normal_loss_weight", 1.0))  # a silhouette prior gets less
+
+    t_verts, t_faces = read_ply(mesh_path)
+    rig = read_rig(rig_path)
+    if frames.J != rig.num_joints:
+        raise ValueError(f"{frames_path}: poses have {frames.J} joints but {rig_path} has {rig.num_joints}")
+    V0, F, W, matched = prepare_mesh(t_verts, t_faces, rig, cfg.target_faces)
+
+    # Frames at the fitting resolution.
+    H, Wd = int(round(frames.H * cfg.resolution_scale)), int(round(frames.W * cfg.resolution_scale))
+    K = torch.as_tensor(frames.K, dtype=torch.float32).clone()
+    K[:, :2] *= torch.tensor([Wd / frames.W, H / frames.H])[:, None]
+    masks = torch.as_tensor(masks_np, dtype=torch.float32)[:, None] / 255.0
+    normals = torch.as_tensor(normals_np, dtype=torch.float32).permute(0, 3, 1, 2)
+    if (H, Wd) != (frames.H, frames.W):
+        masks = torch.nn.functional.interpolate(masks, size=(H, Wd), mode="area")
+        normals = torch.nn.functional.interpolate(normals, size=(H, Wd), mode="area")
+    masks = masks[:, 0].to(device)
+    normals = torch.nn.functional.normalize(normals.permute(0, 2, 3, 1), dim=-1).to(device)
+    K, w2c = K.to(device), torch.as_tensor(frames.world_to_cam, dtype=torch.float32, device=device)
+    rot0 = torch.as_tensor(frames.rotations, dtype=torch.float32, device=device)
+    trans0 = torch.as_tensor(frames.translation, dtype=torch.float32, device=device)
+
+    model = CanonicalModel(V0, F, frames.T, frames.J, cfg.smooth_lambda).to(device)
+    faces_t = torch.as_tensor(F, device=device)
+    weights_t = torch.as_tensor(W, device=device)
+    regressor = torch.as_tensor(joint_regressor(W), device=device)
+    rest_joints0 = torch.as_tensor(rig.rest_joints, dtype=torch.float32, device=device)
+    parents = torch.as_tensor(rig.parents, device=device)
+    x0 = torch.as_tensor(V0, device=device)
+    lap = to_torch_sparse(uniform_laplacian(F, len(V0)), device=device, dtype=torch.float32)
+    opt_verts = AdamUniform([model.u], lr=cfg.lr_verts)
+    opt_pose = torch.optim.Adam([model.d_rot, model.d_trans], lr=cfg.lr_pose)
+
+    fingerprint = json.dumps({"cfg": dataclasses.asdict(cfg), "frames": frames.T, "verts": len(V0)}, sort_keys=True)
+    start, curves = 0, []
+    state = load_checkpoint(outputs["checkpoint"], fingerprint)
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt_verts.load_state_dict(state["opt_verts"])
+        opt_pose.load_state_dict(state["opt_pose"])
+        start, curves = state["iteration"], state["curves"]
+
+    rng = np.random.default_rng(cfg.seed + start)
+    all_frames = np.arange(frames.T)
+    bar = tqdm(range(start, cfg.iterations), desc="fit_canonical", initial=start, total=cfg.iterations)
+    for it in bar:
+        ids = torch.as_tensor(rng.choice(all_frames, size=min(cfg.batch_frames, frames.T), replace=False), device=device)
+        x = model.verts()
+        joints = rest_joints0 + regressor @ (x - x0)
+        posed = lbs(x, weights_t, rot0[ids] + model.d_rot[ids], trans0[ids] + model.d_trans[ids], joints, parents)
+        out = render_mesh(posed, faces_t, K[ids], w2c[ids], H, Wd)
+        valid = (masks[ids] > 0.5) & (out["face_id"] >= 0)
+        terms = {
+            "mask": cfg.w_mask * mask_loss(out["mask"], masks[ids]),
+            "normal": cfg.w_normal * normal_weight * normal_loss(out["normals"], normals[ids], valid),
+            "laplacian": cfg.w_laplacian * laplacian_loss(lap, x - x0),
+            "pose": cfg.w_pose * model.d_rot[ids].pow(2).sum(-1).mean() + cfg.w_trans * model.d_trans[ids].pow(2).sum(-1).mean(),
+        }
+        loss = sum(terms.values())
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"fit_canonical: loss became {loss.item()} at iteration {it}: {terms}")
+        opt_verts.zero_grad()
+        opt_pose.zero_grad()
+        loss.backward()
+        opt_verts.step()
+        opt_pose.step()
+        if it % cfg.log_every == 0 or it == cfg.iterations - 1:
+            curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
+            bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
+        if (it + 1) % cfg.checkpoint_every == 0 and it + 1 < cfg.iterations:
+            save_checkpoint(outputs["checkpoint"], {
+                "fingerprint": fingerprint, "iteration": it + 1, "curves": curves, "model": model.state_dict(),
+                "opt_verts": opt_verts.state_dict(), "opt_pose": opt_pose.state_dict(),
+            })
+
+    with torch.no_grad():
+        x = model.verts()
+        joints = rest_joints0 + regressor @ (x - x0)
+        rotations = (rot0 + model.d_rot).cpu().numpy()
+        translation = (trans0 + model.d_trans).cpu().numpy()
+    verts = x.cpu().numpy()
+    fitted_rig = Rig(list(rig.joint_names), rig.parents.copy(), joints.cpu().numpy(), W)
+
+    report = {"faces": int(len(F)), "vertices": int(len(V0)), "iterations": cfg.iterations,
+              "skin_weights_matched": float(np.mean(matched)), "final_loss": curves[-1] if curves else None}
+    report.update(measure_fit(frames, t_verts, t_faces, verts, F, rig.weights, W, rotations, translation))
+    log.info("fit report: %s", json.dumps(report))
+
+    provenance = {"stage": "fit_canonical", "config": dataclasses.asdict(cfg), "template": str(mesh_path)}
+    write_ply(outputs["mesh"], verts, F)
+    write_rig(outputs["rig"], fitted_rig, attrs={"provenance": provenance})
+    write_group(outputs["poses"], {"rotations": rotations, "translation": translation},
+                attrs={"provenance": provenance, "layout": "rotations [T,J,3] axis-angle local; translation [T,3] metres"})
+    write_curves(curves, outputs["curves_csv"], outputs["curves_png"], "fit_canonical")
+    with atomic_path(outputs["report"]) as tmp:
+        Path(tmp).write_text(json.dumps(report, indent=2))
+    return report
+
+
+def measure_fit(frames, t_verts, t_faces, verts, faces, t_weights, weights, rotations, translation) -> dict:
+    """Canonical-shape and pose errors against ground truth, when the subject has it."""
+    gt = frames.gt
+    if gt is None:
+        return {}
+    kw = dict(n_samples=10000, seed=0, align=False, ne_res=128)
+    before = geometry_metrics(t_verts, t_faces, gt.canonical_verts, gt.faces, **kw)
+    after = geometry_metrics(verts, faces, gt.canonical_verts, gt.faces, **kw)
+    joints = evaluated_joints(t_weights)
+    return {
+        "chamfer_template_mm": before["chamfer_mm"],
+        "chamfer_fitted_mm": after["chamfer_mm"],
+        "rot_err_deg_before": rotation_error_deg(frames.rotations, gt.rotations, joints),
+        "rot_err_deg_after": rotation_error_deg(rotations, gt.rotations, joints),
+        "trans_err_cm_before": translation_error_cm(frames.translation, gt.translation),
+        "trans_err_cm_after": translation_error_cm(translation, gt.translation),
+        "evaluated_joints": int(joints.sum()),
+    }
+
+
+def subdivide_canonical(mesh_path, rig_path, out_mesh, out_rig, levels: int = 2, method: str = "midpoint") -> dict:
+    """The fine canonical mesh: the coarse one subdivided `levels` times, skin weights interpolated.
+
+    Fails when subdivision creates degenerate faces or loses manifoldness the coarse mesh had.
+    """
+    from avatar.geometry.subdivide import mesh_quality, subdivide
+
+    verts, faces = read_ply(mesh_path)
+    rig = read_rig(rig_path)
+    before = mesh_quality(verts, faces)
+    V, F, W = subdivide(verts, faces, levels=levels, method=method, weights=rig.weights)
+    after = mesh_quality(V, F)
+    if after["degenerate_faces"] > before["degenerate_faces"]:
+        raise ValueError(f"subdivide_canonical: {after['degenerate_faces']} degenerate faces after subdivision")
+    for key in ("edge_manifold", "watertight"):
+        if before[key] and not after[key]:
+            raise ValueError(f"subdivide_canonical: subdivision broke {key} of {mesh_path}")
+    log.info("subdivided %d times (%s): %d -> %d vertices, %d -> %d faces; quality %s",
+             levels, method, len(verts), len(V), len(faces), len(F), after)
+    write_ply(out_mesh, V.astype(np.float32), F)
+    provenance = {"stage": "subdivide_canonical", "levels": levels, "method": method, "coarse": str(mesh_path)}
+    write_rig(out_rig, Rig(list(rig.joint_names), rig.parents.copy(), rig.rest_joints.copy(), W.astype(np.float32)),
+              attrs={"provenance": provenance})
+    return {"vertices": len(V), "faces": len(F), **after}

@@ -1,0 +1,46 @@
+# Canonical mesh: the template remeshed and fitted with the poses to the labels, then subdivided.
+
+
+rule fit_canonical:
+    input:
+        frames=rules.ingest_subject.output.frames,
+        labels=rules.infer_labels.output.labels,
+        mesh=rules.build_template.output.mesh,
+        rig=rules.build_template.output.rig,
+    output:
+        mesh="results/{dataset}/{subject}/canonical/coarse.ply",
+        rig=directory("results/{dataset}/{subject}/canonical/rig_coarse.zarr"),
+        poses=directory("results/{dataset}/{subject}/canonical/poses.zarr"),
+        report="results/{dataset}/{subject}/canonical/fit_report.json",
+        curves_csv="results/{dataset}/{subject}/canonical/fit_curves.csv",
+        curves_png="results/{dataset}/{subject}/canonical/fit_curves.png",
+    params:
+        options=config["canonical"],
+        checkpoint="results/{dataset}/{subject}/canonical/fit_checkpoint.pt",
+    log:
+        "results/{dataset}/{subject}/logs/fit_canonical.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/fit_canonical.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/fit_canonical.py"
+
+
+rule subdivide_canonical:
+    input:
+        mesh=rules.fit_canonical.output.mesh,
+        rig=rules.fit_canonical.output.rig,
+    output:
+        mesh="results/{dataset}/{subject}/canonical/fine.ply",
+        rig=directory("results/{dataset}/{subject}/canonical/rig_fine.zarr"),
+    params:
+        options=config["subdivision"],
+    log:
+        "results/{dataset}/{subject}/logs/subdivide_canonical.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/subdivide_canonical.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/subdivide_canonical.py"

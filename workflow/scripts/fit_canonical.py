@@ -1,0 +1,17 @@
+"""Rule fit_canonical: template + labels + poses -> fitted coarse mesh, its rig and refined poses."""
+
+from typing import TYPE_CHECKING
+
+from avatar.logs import stage_logging
+from avatar.train.canonical import fit_canonical
+
+if TYPE_CHECKING:
+    from snakemake.script import snakemake
+
+with stage_logging(snakemake.log[0], "fit_canonical"):
+    outputs = dict(snakemake.output.items())
+    outputs["checkpoint"] = snakemake.params.checkpoint
+    fit_canonical(
+        snakemake.input.frames, snakemake.input.labels, snakemake.input.mesh, snakemake.input.rig,
+        outputs, snakemake.params.options,
+    )
