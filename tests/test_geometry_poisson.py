@@ -192,3 +192,80 @@ def test_cuda_matches_cpu_with_chunked_rhs():
     np.testing.assert_allclose(phi.detach().cpu().numpy(), cpu.numpy(), atol=1e-9)
     phi.square().sum().backward()
     assert torch.isfinite(jg.grad).all()
+
+
+# ---------------------------------------------------------------- Large Steps (shares CholeskyFactor)
+
+from avatar.geometry.large_steps import AdamUniform, LargeSteps, large_steps_matrix  # noqa: E402
+
+
+@pytest.mark.parametrize("cotan", [False, True])
+def test_large_steps_round_trip_and_matrix(cotan):
+    v, f = icosphere(2)
+    ls = LargeSteps(v, f, lam=10.0, cotan=cotan)
+    x = torch.from_numpy(v) + 0.01 * torch.randn(len(v), 3, dtype=torch.float64)
+    u = ls.to_differential(x)
+    lap = -igl.cotmatrix(v, f) if cotan else op.uniform_laplacian(f, len(v))
+    np.testing.assert_allclose(u.numpy(), (sp.identity(len(v)) + 10.0 * lap) @ x.numpy(), atol=1e-10)
+    np.testing.assert_allclose(ls.from_differential(u).numpy(), x.numpy(), atol=1e-6)
+    xf = x.float()
+    assert (ls.from_differential(ls.to_differential(xf)) - xf).abs().max() < 1e-5
+    m = large_steps_matrix(v, f, alpha=0.9)
+    np.testing.assert_allclose((m @ np.ones(len(v))), 0.1, atol=1e-12)
+
+
+def test_large_steps_gradient_matches_finite_differences():
+    v, f = icosphere(1)
+    ls = LargeSteps(v, f, lam=5.0)
+    u = torch.randn(len(v), 3, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda a: ls.from_differential(a).sin(), (u,))
+    with pytest.raises(ValueError, match=r"input must be \[42,k\]"):
+        ls.from_differential(torch.zeros(41, 3))
+
+
+def test_adam_uniform_matches_reference_step():
+    g = torch.Generator().manual_seed(0)
+    p = torch.randn(5, 3, generator=g, requires_grad=True)
+    grads = [torch.randn(5, 3, generator=g) for _ in range(3)]
+    opt = AdamUniform([p], lr=0.1)
+    ref = p.detach().clone()
+    m = torch.zeros_like(ref)
+    s = torch.zeros_like(ref)
+    for t, gr in enumerate(grads, start=1):
+        p.grad = gr.clone()
+        opt.step()
+        m = 0.9 * m + 0.1 * gr
+        s = 0.999 * s + 0.001 * gr * gr
+        ref = ref - 0.1 * (m / (1 - 0.9**t)) / ((s / (1 - 0.999**t)).sqrt().max() + 1e-8)
+    torch.testing.assert_close(p.detach(), ref)
+
+
+def test_large_steps_toy_fit_converges_smoothly():
+    v, f = icosphere(3)
+    rng = np.random.default_rng(0)
+    noisy = torch.from_numpy(v + 0.05 * rng.normal(size=v.shape)).float()
+    target = torch.from_numpy(1.3 * v).float()
+    ls = LargeSteps(noisy, f, lam=20.0)
+    u = ls.to_differential(noisy).detach().requires_grad_(True)
+    opt = AdamUniform([u], lr=0.02)
+    lap = op.to_torch_sparse(op.uniform_laplacian(f, len(v)), dtype=torch.float32)
+
+    def roughness(d):  # relative high-frequency content of a vertex field
+        return ((lap @ d).norm() / d.norm()).item()
+
+    start = (noisy - target).square().sum(1).mean().item()
+    raw_grad = 2 * (noisy - target) / len(v)  # dloss/dx at the start
+    for it in range(300):
+        opt.zero_grad()
+        x = ls.from_differential(u)
+        loss = (x - target).square().sum(1).mean()
+        loss.backward()
+        opt.step()
+        if it == 0:  # the first step moves the vertices smoothly, unlike the raw gradient
+            step = ls.from_differential(u).detach() - x.detach()
+            assert roughness(step) < 0.2 * roughness(raw_grad)
+    x = ls.from_differential(u).detach()
+    end = (x - target).square().sum(1).mean().item()
+    assert end < 0.1 * start
+    # the smooth (low-frequency) part of the error is gone: the radius is fitted
+    assert abs(x.norm(dim=1).mean().item() - 1.3) < 0.01
