@@ -4,8 +4,9 @@ estimator for dW such that W + dW is the corrected flow prev -> next; the loss i
 
 Backends:
 - "opencv_dis" / "opencv_farneback": the estimator seeded with W, dW = flow - W. The defaults
-  (DIS "fast", Farneback with 2 levels and a 9 px window) keep a 256x256 call under 10 ms on
-  2 CPU cores: a seeded estimate only has to find a small correction.
+  (DIS "fast" ~2.5 ms; Farneback with 1 level, a 7 px window, 1 iteration ~8 ms) keep a 256x256 call under 10 ms on
+  2 CPU cores: a seeded estimate only has to find a small correction (a few px; raise
+  `levels` for larger seed errors).
 - "onnx": a WaftFlow (or a path to a WAFT-like ONNX model); seeded through its initial-flow input,
   or by warping next back by W and estimating the remaining flow (see avatar.labels.waft).
 
@@ -21,7 +22,7 @@ from avatar.labels.waft import WaftFlow
 BACKENDS = ("opencv_dis", "opencv_farneback", "onnx")
 RESIDUAL_DEFAULTS = {
     "opencv_dis": {"preset": "fast"},
-    "opencv_farneback": {"levels": 2, "winsize": 9, "iterations": 3},
+    "opencv_farneback": {"levels": 1, "winsize": 7, "iterations": 1},
 }
 
 
