@@ -30,13 +30,14 @@ from avatar.synth import motion as motion_mod
 REGIONS = ("shirt", "trousers", "skin")
 
 # Bend at which a site's wrinkles reach the full amplitude (degrees), fold wavelength and Gaussian
-# extent along the bone (metres).
+# extent along the bone (metres). Wavelengths are >= 4 edges of the once-subdivided Anny mesh near the
+# joints (8-14 mm), so the mesh resolves the folds instead of aliasing them.
 SITE_KINDS = {
-    "elbow": dict(full_deg=90.0, wavelength=0.030, sigma=0.050),
-    "knee": dict(full_deg=70.0, wavelength=0.035, sigma=0.060),
-    "hip": dict(full_deg=45.0, wavelength=0.040, sigma=0.060),
-    "shoulder": dict(full_deg=45.0, wavelength=0.035, sigma=0.050),
-    "spine": dict(full_deg=20.0, wavelength=0.045, sigma=0.070),
+    "elbow": dict(full_deg=90.0, wavelength=0.050, sigma=0.060),
+    "knee": dict(full_deg=70.0, wavelength=0.060, sigma=0.070),
+    "hip": dict(full_deg=45.0, wavelength=0.070, sigma=0.070),
+    "shoulder": dict(full_deg=45.0, wavelength=0.060, sigma=0.060),
+    "spine": dict(full_deg=20.0, wavelength=0.060, sigma=0.080),
 }
 MAX_BEND_RATIO = 1.5  # amplitude saturates at 1.5 x full bend
 
@@ -151,48 +152,47 @@ def _sites(rig) -> list[dict]:
 
 
 def build_wrinkles(canonical_verts: torch.Tensor, rig, amplitude_mm: float, seed: int) -> WrinkleField:
-    """Wrinkle field on the clothed rest mesh canonical_verts [N,3]; phases from `seed`."""
+    """Wrinkle field on the clothed rest mesh canonical_verts [N,3]; phases from `seed`. Vectorised over sites."""
     if amplitude_mm < 0:
         raise ValueError(f"wrinkles: amplitude_mm must be >= 0, got {amplitude_mm}")
-    V = canonical_verts.detach().to(torch.float64)
-    N, J = V.shape[0], len(rig.joint_names)
-    rest = torch.as_tensor(np.asarray(rig.rest_joints), dtype=torch.float64)
-    Wt = torch.as_tensor(np.asarray(rig.weights), dtype=torch.float64)  # [N,J]
-    clothed = smoothstep(1.0 - region_weights(rig)[:, 2].to(torch.float64))  # [N]
-    rng = np.random.default_rng([int(seed), 0x77726B])  # "wrk": wrinkle stream of this seed
+    dev = canonical_verts.device
+    V = canonical_verts.detach().to(torch.float32)  # [N,3]
+    J = len(rig.joint_names)
+    rest = torch.as_tensor(np.asarray(rig.rest_joints), dtype=torch.float32, device=dev)  # [J,3]
+    Wt = torch.as_tensor(np.asarray(rig.weights), dtype=torch.float32, device=dev)  # [N,J]
+    clothed = smoothstep(1.0 - region_weights(rig)[:, 2].to(dev))  # [N]
     sites = _sites(rig)
     S = len(sites)
-    select = torch.zeros(S, J, dtype=torch.float64)
-    axis = torch.zeros(S, 3, dtype=torch.float64)
-    full = torch.zeros(S, dtype=torch.float64)
-    profile = torch.zeros(S, N, dtype=torch.float64)
-    radial = torch.zeros(S, N, 3, dtype=torch.float64)
-    for s, site in enumerate(sites):  # ~9 sites, each vectorised over the vertices
-        k = SITE_KINDS[site["kind"]]
+    rng = np.random.default_rng([int(seed), 0x77726B])  # "wrk": wrinkle stream of this seed
+    phase = torch.as_tensor(rng.uniform(0.0, 2.0 * np.pi, size=(S, 2)), dtype=torch.float32, device=dev)  # [S,2]
+    select = torch.zeros(S, J, device=dev)
+    near = torch.zeros(J, S, device=dev)
+    for s, site in enumerate(sites):  # ~9 sites: index bookkeeping only
         select[s, site["joints"]] = 1.0
-        c = rest[site["centre"]]
-        e = rest[site["end"]] - c
-        e = e / e.norm()
-        ref = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
-        if abs(float(e @ ref)) > 0.9:
-            ref = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
-        p1 = torch.linalg.cross(e, ref)
-        p1 = p1 / p1.norm()
-        p2 = torch.linalg.cross(e, p1)
-        x = V - c  # [N,3]
-        along = x @ e  # [N]
-        perp = x - along[:, None] * e  # [N,3]
-        beta = torch.atan2(perp @ p2, perp @ p1)  # [N]
-        phi, psi = rng.uniform(0.0, 2.0 * np.pi, size=2)
-        region = smoothstep(Wt[:, site["region"]].sum(1))  # [N]
-        mask = region * torch.exp(-0.5 * (along / k["sigma"]) ** 2) * clothed  # [N]
-        pattern = torch.sin(2.0 * np.pi * along / k["wavelength"] + phi) * (0.75 + 0.25 * torch.cos(2.0 * beta + psi))
-        axis[s], full[s] = e, np.deg2rad(k["full_deg"])
-        profile[s] = mask * pattern
-        radial[s] = perp / perp.norm(dim=-1, keepdim=True).clamp_min(1e-8)
-    f32 = lambda t: t.to(device=canonical_verts.device, dtype=torch.float32)  # noqa: E731
-    return WrinkleField(f32(select), f32(axis), f32(full), f32(profile), f32(radial), 1e-3 * float(amplitude_mm),
-                        [s["name"] for s in sites])
+        near[site["region"], s] = 1.0
+    kinds = [SITE_KINDS[site["kind"]] for site in sites]
+    wavelength = torch.tensor([k["wavelength"] for k in kinds], device=dev)  # [S]
+    sigma = torch.tensor([k["sigma"] for k in kinds], device=dev)  # [S]
+    full = torch.tensor([np.deg2rad(k["full_deg"]) for k in kinds], dtype=torch.float32, device=dev)  # [S]
+    c = rest[[site["centre"] for site in sites]]  # [S,3]
+    e = rest[[site["end"] for site in sites]] - c
+    e = e / e.norm(dim=-1, keepdim=True)  # [S,3]
+    ref = torch.tensor([0.0, 0.0, 1.0], device=dev).expand(S, 3)
+    ref = torch.where((e[:, 2:3].abs() > 0.9), torch.tensor([1.0, 0.0, 0.0], device=dev), ref)
+    p1 = torch.linalg.cross(e, ref)
+    p1 = p1 / p1.norm(dim=-1, keepdim=True)
+    p2 = torch.linalg.cross(e, p1)  # [S,3]
+    x = V[None] - c[:, None]  # [S,N,3]
+    along = torch.einsum("snc,sc->sn", x, e)  # [S,N]
+    perp = x - along[..., None] * e[:, None]  # [S,N,3]
+    beta = torch.atan2(torch.einsum("snc,sc->sn", perp, p2), torch.einsum("snc,sc->sn", perp, p1))  # [S,N]
+    region = smoothstep((Wt @ near).T)  # [S,N]
+    mask = region * torch.exp(-0.5 * (along / sigma[:, None]) ** 2) * clothed[None]  # [S,N]
+    pattern = torch.sin(2.0 * np.pi * along / wavelength[:, None] + phase[:, :1]) * (
+        0.75 + 0.25 * torch.cos(2.0 * beta + phase[:, 1:])
+    )
+    radial = perp / perp.norm(dim=-1, keepdim=True).clamp_min(1e-8)  # [S,N,3]
+    return WrinkleField(select, e, full, mask * pattern, radial, 1e-3 * float(amplitude_mm), [s["name"] for s in sites])
 
 
 def pose_clothed(

@@ -7,6 +7,7 @@ handed to the pipeline are the true ones plus seeded noise; the true ones go to 
 Same config (seed included) -> the same subject, bit for bit, on the same device.
 """
 
+import dataclasses
 from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
@@ -15,6 +16,7 @@ import torch
 import avatar
 from avatar.body import template as template_mod
 from avatar.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from avatar.geometry.subdivide import subdivide
 from avatar.io.frames import Frames, GroundTruth, SubjectError, default_split
 from avatar.io.readers import register_reader
 from avatar.render import camera as camera_mod
@@ -39,6 +41,8 @@ class SynthConfig:
     """Image width W in pixels."""
     phenotype: dict = field(default_factory=lambda: dict(DEFAULT_PHENOTYPE))
     """Anny phenotype of the subject (label -> [0, 1]); differs from Anny's default (all 0.5): heavier, more muscular, taller, more male."""
+    subdivide: int = 1
+    """Midpoint subdivisions of the Anny body before dressing (1: 13k -> 53k vertices), so the mesh resolves the wrinkles."""
     garment_torso_mm: float = 12.0
     """Shirt thickness over torso and arms (mm, along the rest normal)."""
     garment_legs_mm: float = 8.0
@@ -77,7 +81,7 @@ class SynthConfig:
 
     def validate(self) -> None:
         errors = []
-        for name in ("seed", "n_frames", "height", "width", "batch_frames"):
+        for name in ("seed", "n_frames", "height", "width", "batch_frames", "subdivide"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 errors.append(f"{name} must be an integer, got {v!r}")
@@ -86,6 +90,8 @@ class SynthConfig:
                 errors.append(f"n_frames must be >= 2, got {self.n_frames}")
             if self.height < 16 or self.width < 16:
                 errors.append(f"height and width must be >= 16 pixels, got {self.height}x{self.width}")
+            if not 0 <= self.subdivide <= 2:
+                errors.append(f"subdivide must be 0, 1 or 2, got {self.subdivide}")
             if self.batch_frames < 1:
                 errors.append(f"batch_frames must be >= 1, got {self.batch_frames}")
         for name in ("garment_torso_mm", "garment_legs_mm", "wrinkle_amplitude_mm", "pose_noise_deg", "trans_noise_m"):
@@ -196,9 +202,10 @@ def generate_subject(cfg: SynthConfig | None = None) -> Frames:
     T, H, W = cfg.n_frames, cfg.height, cfg.width
 
     tpl = template_mod.build_anny_template(cfg.phenotype)
-    rig = tpl.rig
-    verts = torch.as_tensor(tpl.verts, dtype=torch.float32, device=dev)  # [N,3]
-    faces = torch.as_tensor(tpl.faces, dtype=torch.int64, device=dev)  # [F,3]
+    v, f, w = subdivide(tpl.verts, tpl.faces, levels=cfg.subdivide, method="midpoint", weights=tpl.rig.weights)
+    rig = dataclasses.replace(tpl.rig, weights=w.astype(np.float32))
+    verts = torch.as_tensor(v, dtype=torch.float32, device=dev)  # [N,3]
+    faces = torch.as_tensor(f, dtype=torch.int64, device=dev)  # [F,3]
     canonical = garment.dress(verts, faces, rig, cfg.garment_torso_mm, cfg.garment_legs_mm)  # [N,3]
     region = garment.region_weights(rig).to(dev)  # [N,3]
     wrinkles = garment.build_wrinkles(canonical, rig, cfg.wrinkle_amplitude_mm, cfg.seed)
@@ -246,7 +253,7 @@ def generate_subject(cfg: SynthConfig | None = None) -> Frames:
     rot_noisy, trans_noisy = add_pose_noise(mot.rotations, mot.translation, cfg.pose_noise_deg, cfg.trans_noise_m, cfg.seed)
     gt = GroundTruth(
         verts=posed.cpu().numpy().astype(np.float32),
-        faces=tpl.faces.astype(np.int64),
+        faces=f.astype(np.int64),
         canonical_verts=canonical.cpu().numpy().astype(np.float32),
         masks=masks,
         normals=normals,
@@ -263,6 +270,7 @@ def generate_subject(cfg: SynthConfig | None = None) -> Frames:
         "motion": cfg.motion,
         "motion_params": motion_mod.params_dict(cfg.motion, cfg.motion_params),
         "template": dict(tpl.provenance),
+        "mesh": {"subdivide": int(cfg.subdivide), "n_verts": int(v.shape[0]), "n_faces": int(f.shape[0])},
         "joint_names": list(rig.joint_names),
         "wrinkle_sites": list(wrinkles.names),
         "camera": {"focal_px": float(cam.K[0, 0]), "distance_m": float(cfg.camera_distance_m)},
