@@ -39,6 +39,8 @@ class MaskParams:
     low_threshold: float = 1.5  # below: sure background in GrabCut's band
     luminance_weight: float = 0.5  # weight of dL relative to the chroma channels
     noise_floor: float = 2.0  # minimum per-pixel sigma (Lab, 0-255 units)
+    cluster_radius: float = 10.0  # Lab distance (luminance weighted) of one background cluster
+    min_reliability: float = 0.4  # enclosed holes whose background showed less often are filled
     open_px: int = 1  # opening radius (removes speckle)
     close_px: int = 3  # closing radius (bridges small gaps)
     keep_fraction: float = 0.1  # keep components >= this x the largest
@@ -66,14 +68,53 @@ def sample_indices(T: int, k: int) -> np.ndarray:
 
 
 def background_model(images: np.ndarray, params: MaskParams, background: np.ndarray | None = None):
-    """-> (median Lab [H,W,3], sigma [H,W,3], sampled frame indices).
+    """-> (background Lab [H,W,3], sigma [H,W,3], reliability [H,W], sampled frame indices).
 
-    With a `background` plate (uint8 [H,W,3]) the median is the plate; sigma still comes from the frames."""
-    idx = sample_indices(len(images), params.max_background_frames)
+    Per pixel, over sampled frames t whose next frame t+1 is also read:
+    - a sample is *stable* when the pixel keeps its colour from t to t+1 (within half of
+      `cluster_radius`); a moving, textured person changes a pixel from frame to frame, the
+      background does not;
+    - among the stable samples, the densest colour cluster (the sample with the most others within
+      `cluster_radius`, luminance weighted) is the background: its inliers' mean, and their spread
+      as sigma (floored at `noise_floor`);
+    - reliability = the cluster's share of the samples; 0 where the pixel was never stable
+      (a person covering it in every sampled frame), and the plain densest cluster is used there.
+    A median needs the background visible in over half of the frames; this needs it in a few.
+    With a `background` plate (uint8 [H,W,3]) the plate is the background."""
+    T = len(images)
+    idx = sample_indices(max(1, T - 1), params.max_background_frames)
     lab = to_lab(np.stack([np.asarray(images[int(i)]) for i in idx]))  # [S,H,W,3]; images may be lazy
-    med = np.median(lab, axis=0) if background is None else to_lab(np.asarray(background)[None])[0]
-    sigma = 1.4826 * np.median(np.abs(lab - med), axis=0)
-    return med, np.maximum(sigma, params.noise_floor), idx
+    nxt = to_lab(np.stack([np.asarray(images[min(int(i) + 1, T - 1)]) for i in idx]))
+    S, H, W, _ = lab.shape
+    wl = np.float32([params.luminance_weight, 1.0, 1.0])
+    x, y = lab.reshape(S, H * W, 3), nxt.reshape(S, H * W, 3)
+    r2 = params.cluster_radius**2
+    bg = np.empty((H * W, 3), np.float32)
+    sigma = np.empty((H * W, 3), np.float32)
+    share = np.empty(H * W, np.float32)
+    plate = None if background is None else to_lab(np.asarray(background)[None])[0].reshape(H * W, 3)
+    step = max(1, (1 << 22) // (S * S))  # pixels per chunk: the [S,S,P] test stays ~4 M entries
+    for a in range(0, H * W, step):
+        c = x[:, a : a + step]  # [S,P,3]
+        stable = (((c - y[:, a : a + step]) * wl) ** 2).sum(-1) < r2 / 4 if T > 1 else np.ones(c.shape[:2], bool)
+        if plate is None:
+            d = (((c[:, None] - c[None]) * wl) ** 2).sum(-1) < r2  # [S,S,P]
+            dens = (d & stable[None]).sum(1)  # [S,P] stable neighbours of each sample
+            any_stable = stable.any(0)  # [P]
+            dens = np.where(stable | ~any_stable[None], dens + (~any_stable[None]) * d.sum(1), -1)
+            best = dens.argmax(0)  # [P]
+            inl = np.take_along_axis(d, best[None, None], 0)[0] & (stable | ~any_stable[None])  # [S,P]
+        else:
+            inl = (((c - plate[a : a + step]) * wl) ** 2).sum(-1) < r2
+            any_stable = np.ones(c.shape[1], bool)
+        w = inl.astype(np.float32)
+        n = np.maximum(w.sum(0), 1.0)  # [P]
+        mean = (c * w[..., None]).sum(0) / n[:, None]
+        bg[a : a + step] = mean if plate is None else plate[a : a + step]
+        sigma[a : a + step] = np.sqrt((((c - mean) ** 2) * w[..., None]).sum(0) / n[:, None])
+        share[a : a + step] = np.where(any_stable, w.sum(0) / S, 0.0)
+    sigma = np.maximum(sigma, params.noise_floor)
+    return bg.reshape(H, W, 3), sigma.reshape(H, W, 3), share.reshape(H, W), idx
 
 
 def foreground_score(image: np.ndarray, med: np.ndarray, sigma: np.ndarray, params: MaskParams) -> np.ndarray:
@@ -83,23 +124,28 @@ def foreground_score(image: np.ndarray, med: np.ndarray, sigma: np.ndarray, para
     return np.sqrt((d * d).sum(-1))
 
 
-def keep_components(mask: np.ndarray, keep_fraction: float, max_hole_fraction: float) -> np.ndarray:
-    """bool [H,W]: components >= keep_fraction x the largest, small enclosed holes filled."""
+def keep_components(mask: np.ndarray, params: MaskParams, unreliable: np.ndarray | None = None) -> np.ndarray:
+    """bool [H,W]: components >= keep_fraction x the largest; enclosed holes filled when small
+    (< max_hole_fraction x the mask) or mostly `unreliable` (bool [H,W]: no stable background seen)."""
     n, lab, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
     if n <= 1:
         return np.zeros(mask.shape, bool)
     area = stats[1:, cv2.CC_STAT_AREA]
     keep = np.zeros(n, bool)
-    keep[1:] = area >= keep_fraction * area.max()
+    keep[1:] = area >= params.keep_fraction * area.max()
     out = keep[lab]
-    # holes: background components not touching the border
+    # holes: components of the complement that do not touch the border
     n2, lab2, stats2, _ = cv2.connectedComponentsWithStats((~out).astype(np.uint8), connectivity=4)
     x, y, w, h = (stats2[:, k] for k in (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT))
     H, W = mask.shape
     inner = (x > 0) & (y > 0) & (x + w < W) & (y + h < H)
-    small = stats2[:, cv2.CC_STAT_AREA] < max_hole_fraction * max(1, out.sum())
-    fill = inner & small
-    fill[0] = False  # label 0 of the inverse image is the kept mask itself
+    hole_area = stats2[:, cv2.CC_STAT_AREA]
+    fill = hole_area < params.max_hole_fraction * max(1, out.sum())
+    if unreliable is not None:
+        bad = np.bincount(lab2.ravel(), weights=unreliable.ravel().astype(np.float64), minlength=n2)
+        fill |= bad > 0.5 * hole_area
+    fill &= inner
+    fill[0] = False  # label 0 of the complement is the kept mask itself
     return out | fill[lab2]
 
 
@@ -132,22 +178,25 @@ def grabcut_refine(image: np.ndarray, mask: np.ndarray, score: np.ndarray, param
     return out
 
 
+def global_shift(a: np.ndarray, b: np.ndarray, max_side: int = 256) -> float:
+    """Camera-motion proxy between two uint8 RGB frames: |median| of the dense DIS flow (px at
+    full size). The median over all pixels follows the background while the person covers less
+    than half the frame (phase correlation does not: it whitens the spectrum, and a fine texture
+    on the person outweighs a smooth background)."""
+    H, W = a.shape[:2]
+    s = min(1.0, max_side / max(H, W))
+    ga, gb = (cv2.resize(cv2.cvtColor(np.asarray(im), cv2.COLOR_RGB2GRAY), None, fx=s, fy=s, interpolation=cv2.INTER_AREA) for im in (a, b))
+    flow = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST).calc(ga, gb, None)
+    return float(np.hypot(*np.median(flow.reshape(-1, 2), 0)) / s)
+
+
 def static_camera_check(images: np.ndarray, fg_fraction: np.ndarray, params: MaskParams) -> dict:
     """Does a static background model hold? fg_fraction: per-frame fraction of pixels with z > threshold.
 
-    Also measures the global shift between consecutive frames (cv2.phaseCorrelate, Hanning window)
-    at up to `max_background_frames` evenly spaced positions."""
+    Also measures the global shift (global_shift) between consecutive frames at up to
+    `max_background_frames` evenly spaced positions."""
     T = len(images)
-    shifts = []
-    if T >= 2:
-        idx = sample_indices(T - 1, params.max_background_frames)
-        H, W = images.shape[1:3]
-        win = cv2.createHanningWindow((W, H), cv2.CV_32F)
-        for t in idx:
-            a = cv2.cvtColor(np.asarray(images[t]), cv2.COLOR_RGB2GRAY).astype(np.float32)
-            b = cv2.cvtColor(np.asarray(images[t + 1]), cv2.COLOR_RGB2GRAY).astype(np.float32)
-            (dx, dy), _ = cv2.phaseCorrelate(a, b, win)
-            shifts.append(float(np.hypot(dx, dy)))
+    shifts = [global_shift(images[int(t)], images[int(t) + 1]) for t in sample_indices(T - 1, params.max_background_frames)] if T >= 2 else []
     frac = float(np.median(fg_fraction)) if len(fg_fraction) else 0.0
     shift = float(np.median(shifts)) if shifts else 0.0
     reasons = []
@@ -168,7 +217,8 @@ def classical_masks(
         raise ValueError(f"classical masks: frames must be uint8 RGB [T,H,W,3], got {images.dtype} {list(shape)}")
     if background is not None and (background.shape != shape[1:] or background.dtype != np.uint8):
         raise ValueError(f"classical masks: background plate must be uint8 {list(shape[1:])}, got {background.dtype} {list(background.shape)}")
-    med, sigma, idx = background_model(images, params, background)
+    med, sigma, share, idx = background_model(images, params, background)
+    unreliable = share < params.min_reliability
     masks = np.zeros(shape[:3], np.uint8)
     fg_fraction = np.zeros(shape[0], np.float64)
     for t in tqdm(range(shape[0]), desc="classical masks", unit="frame", disable=not progress):
@@ -178,9 +228,9 @@ def classical_masks(
         fg_fraction[t] = raw.mean()
         m = cv2.morphologyEx(raw.astype(np.uint8), cv2.MORPH_OPEN, _disk(params.open_px))
         m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _disk(params.close_px))
-        m = keep_components(m.astype(bool), params.keep_fraction, params.max_hole_fraction)
+        m = keep_components(m.astype(bool), params, unreliable)
         m = grabcut_refine(image, m, z, params)
-        m = keep_components(m, params.keep_fraction, params.max_hole_fraction)
+        m = keep_components(m, params, unreliable)
         masks[t] = np.where(m, 255, 0)
     check = static_camera_check(images, fg_fraction, params)
     warnings = []
