@@ -81,7 +81,7 @@ def background_model(images: np.ndarray, params: MaskParams, background: np.ndar
       (a person covering it in every sampled frame), and the plain densest cluster is used there.
     A median needs the background visible in over half of the frames; this needs it in a few.
     With a `background` plate (uint8 [H,W,3]) the plate is the background."""
-    T = len(images)
+    T = int(images.shape[0])
     idx = sample_indices(max(1, T - 1), params.max_background_frames)
     lab = to_lab(np.stack([np.asarray(images[int(i)]) for i in idx]))  # [S,H,W,3]; images may be lazy
     nxt = to_lab(np.stack([np.asarray(images[min(int(i) + 1, T - 1)]) for i in idx]))
@@ -195,7 +195,7 @@ def static_camera_check(images: np.ndarray, fg_fraction: np.ndarray, params: Mas
 
     Also measures the global shift (global_shift) between consecutive frames at up to
     `max_background_frames` evenly spaced positions."""
-    T = len(images)
+    T = int(images.shape[0])
     shifts = [global_shift(images[int(t)], images[int(t) + 1]) for t in sample_indices(T - 1, params.max_background_frames)] if T >= 2 else []
     frac = float(np.median(fg_fraction)) if len(fg_fraction) else 0.0
     shift = float(np.median(shifts)) if shifts else 0.0

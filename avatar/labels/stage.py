@@ -23,8 +23,8 @@ from tqdm import tqdm
 import avatar
 from avatar.io.frames import open_frames
 from avatar.io.store import write_group
-from avatar.labels import classical_normals as cnormals
 from avatar.labels.classical_masks import MaskParams, classical_masks
+from avatar.labels.classical_normals import DEFAULT_WEIGHT, InflationParams, classical_normals
 from avatar.labels.flow_cv import make_estimator
 from avatar.labels.sapiens import SapiensNormals, SapiensSegmentation
 from avatar.labels.waft import DEFAULT_STRIDE, WaftFlow
@@ -104,9 +104,9 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
                 pbar.update(b - a)
         normal_prov, weight = {**net.provenance(), "background": "0 where mask < 128"}, 1.0
     else:
-        params = cnormals.InflationParams(**opt["normals"])
-        normals, normal_prov = cnormals.classical_normals(masks, params, progress=opt["progress"])
-        weight = cnormals.DEFAULT_WEIGHT
+        params = InflationParams(**opt["normals"])
+        normals, normal_prov = classical_normals(masks, params, progress=opt["progress"])
+        weight = DEFAULT_WEIGHT
         log.info("normals are a silhouette prior: recommended normal loss weight %.2f", weight)
 
     attrs = {
