@@ -422,6 +422,10 @@ def test_config_errors():
         SynthConfig.from_options({"frames": 3})
     with pytest.raises(SubjectError, match="motion"):
         SynthConfig(motion="moonwalk")
+    with pytest.raises(SubjectError, match="phenotype"):
+        SynthConfig(phenotype={"weight": 2.0})
+    with pytest.raises(SubjectError, match="subdivide"):
+        SynthConfig(subdivide=3)
     with pytest.raises(SubjectError, match="unknown keys"):
         SynthConfig(motion_params={"elbows": 3})
     cfg = SynthConfig.from_options({"seed": 3, "light_dir": [0, 1, 0], "height": 32})

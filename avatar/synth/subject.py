@@ -115,6 +115,11 @@ class SynthConfig:
             errors.append(f"light_dir must be a non-zero 3-vector, got {self.light_dir!r}")
         if not isinstance(self.phenotype, dict):
             errors.append(f"phenotype must be a dict of Anny labels, got {type(self.phenotype).__name__}")
+        else:
+            try:
+                template_mod.resolve_phenotype(self.phenotype)
+            except ValueError as err:
+                errors.append(str(err))
         if not isinstance(self.motion_params, dict):
             errors.append(f"motion_params must be a dict, got {type(self.motion_params).__name__}")
         else:
