@@ -157,3 +157,25 @@ def test_bad_input_names_the_problem():
         op.gradient(v, f.astype(float))
     with pytest.raises(ValueError, match="layout"):
         op.to_torch_sparse(sp.eye(3), layout="bsr")
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_sparse_operator_matches_scipy_and_is_differentiable(dtype):
+    v, f = icosphere(1)
+    g = op.gradient(v, f)
+    sop = op.SparseOperator(g)
+    x = torch.randn(len(v), 4, dtype=dtype)
+    out = sop(x)
+    assert out.dtype == dtype and out.shape == (3 * len(f), 4)
+    tol = 1e-12 if dtype == torch.float64 else 1e-5
+    np.testing.assert_allclose(out.double().numpy(), g @ x.double().numpy(), atol=tol)
+    np.testing.assert_allclose(sop(x[:, 0]).double().numpy(), g @ x[:, 0].double().numpy(), atol=tol)
+    # a transposed (non-contiguous) input view
+    xt = torch.randn(4, len(v), dtype=dtype).T
+    np.testing.assert_allclose(sop(xt).double().numpy(), g @ xt.double().numpy(), atol=tol)
+    if dtype == torch.float64:
+        xg = x.clone().requires_grad_(True)
+        assert torch.autograd.gradcheck(lambda a: sop(a).sin(), (xg,))
+        assert torch.autograd.gradgradcheck(lambda a: sop(a).pow(2).sum(), (xg,))
+    with pytest.raises(ValueError, match=r"x must be \[42,k\]"):
+        sop(torch.zeros(41, 2))

@@ -179,3 +179,57 @@ def to_torch_sparse(
         )
         return t.coalesce().to(device=device, dtype=dtype)
     raise ValueError(f"to_torch_sparse: layout must be 'csr' or 'coo', got {layout!r}")
+
+
+class SparseOperator:
+    """A fixed sparse matrix M (m x n) applied to dense tensors, differentiable: x [n,k] -> M x [m,k].
+
+    CPU tensors go through scipy CSR (much faster than torch's CPU sparse kernels); CUDA tensors through
+    torch CSR. The backward applies the prebuilt transpose (itself a SparseOperator), so it is
+    differentiable any number of times. No gradient flows to M.
+    """
+
+    def __init__(self, matrix: sp.spmatrix, device: torch.device | str = "cpu", _transpose=None):
+        self.matrix = sp.csr_matrix(matrix, dtype=np.float64)
+        self.matrix.sum_duplicates()
+        self.matrix.sort_indices()
+        self.shape = self.matrix.shape
+        self.device = torch.device(device)
+        self._cache: dict = {}
+        self._transpose = _transpose
+
+    @property
+    def T(self) -> "SparseOperator":
+        if self._transpose is None:
+            self._transpose = SparseOperator(self.matrix.T.tocsr(), self.device, _transpose=self)
+        return self._transpose
+
+    def _apply_nograd(self, x: torch.Tensor) -> torch.Tensor:
+        key = (x.device.type, x.dtype)
+        if x.device.type == "cpu":
+            if key not in self._cache:
+                self._cache[key] = self.matrix.astype(torch.empty(0, dtype=x.dtype).numpy().dtype)
+            out = self._cache[key] @ x.detach().numpy()
+            return torch.from_numpy(np.ascontiguousarray(out))
+        if key not in self._cache:
+            self._cache[key] = to_torch_sparse(self.matrix, x.device, x.dtype, layout="csr")
+        return self._cache[key] @ x.detach()
+
+    def __call__(self, x: torch.Tensor) -> torch.Tensor:
+        """M x for x [n,k] (or [n]) -> [m,k] (or [m]), same dtype and device."""
+        if not isinstance(x, torch.Tensor) or x.ndim not in (1, 2) or x.shape[0] != self.shape[1]:
+            raise ValueError(f"SparseOperator: x must be [{self.shape[1]},k], got {getattr(x, 'shape', type(x))}")
+        if x.ndim == 1:
+            return _SparseApply.apply(x[:, None], self)[:, 0]
+        return _SparseApply.apply(x, self)
+
+
+class _SparseApply(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x, op):  # x [n,k]
+        ctx.op = op
+        return op._apply_nograd(x)
+
+    @staticmethod
+    def backward(ctx, grad):  # grad [m,k]
+        return _SparseApply.apply(grad.contiguous(), ctx.op.T), None

@@ -66,18 +66,18 @@ class CholeskyFactor:
         if b.device != self.device and not (b.device.type == self.device.type == "cuda"):
             raise ValueError(f"CholeskyFactor.solve: b is on {b.device}, the factor on {self.device}")
         out_dtype = b.dtype
-        b64 = b.detach().to(device=self.device, dtype=torch.float64)
-        vec = b64.ndim == 1
+        vec = b.ndim == 1
         if vec:
-            b64 = b64[:, None]
-        k = b64.shape[1]
+            b = b[:, None]
+        k = b.shape[1]
+        # One copy does the dtype conversion and makes the layout C-contiguous (cholespy needs both).
+        b64 = torch.empty((self.n, k), dtype=torch.float64, device=self.device)
+        b64.copy_(b.detach())
         chunk = CUDA_MAX_RHS if self.device.type == "cuda" else max(k, 1)
+        x = torch.empty_like(b64)
         if k <= chunk:
-            b64 = b64.contiguous()
-            x = torch.empty_like(b64)
             self.solver.solve(b64, x)
         else:
-            x = torch.empty_like(b64)
             for s in range(0, k, chunk):
                 bc = b64[:, s : s + chunk].contiguous()
                 xc = torch.empty_like(bc)
@@ -157,12 +157,19 @@ class ScreenedPoisson:
         # Per-face hat-function gradients grads[f,i,d] = d phi_{f_i} / dx_d, and area-weighted copy.
         grads = operators.hat_gradients(v, f)  # [F,3(i),3(d)]
         self._grads64 = torch.from_numpy(grads).to(self.device)  # [F,3(i),3(d)]
-        self._wgrads64 = self._grads64 * torch.from_numpy(self.areas).to(self.device)[:, None, None]
-        self._faces_flat = torch.from_numpy(f.reshape(-1)).to(self.device)  # [3F]
         self.faces = torch.from_numpy(f).to(self.device)  # [F,3]
         self.rest_verts = torch.from_numpy(v).to(self.device)  # [n,3] float64
         self._screen_rhs64 = (self.lam * torch.from_numpy(s_diag)[:, None] * torch.from_numpy(v)).to(self.device)
         self._cache: dict = {}
+        # G^T A as one sparse operator D (3n x 9F) acting on flattened Jacobians: for one frame,
+        # D @ J.reshape(9F) = (G^T A J).reshape(3n), i.e. D[3v+c, 9f+3c+d] = (G^T A)[v, 3f+d].
+        # J's own memory order is the input and the solve's order the output: no strided copies.
+        r = (self.grad.T @ sp.diags(np.repeat(self.areas, 3))).tocoo()
+        fi, di = r.col // 3, r.col % 3
+        rows = np.concatenate([3 * r.row + c for c in range(3)])
+        cols = np.concatenate([9 * fi + 3 * c + di for c in range(3)])
+        d_mat = sp.coo_matrix((np.tile(r.data, 3), (rows, cols)), shape=(3 * len(v), 9 * len(f)))
+        self.divergence_op = operators.SparseOperator(d_mat, self.device)
 
     def _const(self, name: str, dtype: torch.dtype) -> torch.Tensor:
         key = (name, dtype)
@@ -181,30 +188,28 @@ class ScreenedPoisson:
             raise ValueError(f"ScreenedPoisson: J is on {jac.device}, the solver on {self.device}")
         return jac
 
-    def divergence_t(self, jac: torch.Tensor) -> torch.Tensor:
-        """(G^T A J) transposed, folded: [3B, n] with row b*3+c. jac [B,F,3,3]."""
+    def divergence_folded(self, jac: torch.Tensor) -> torch.Tensor:
+        """G^T A J folded for the solve: [n, 3B] with column b*3+c. jac [B,F,3,3]."""
         jac = self._check_jacobians(jac)
         bsz = jac.shape[0]
-        w = self._const("wgrads", jac.dtype)  # [F,3(i),3(d)]
-        contrib = jac @ w.transpose(1, 2)  # [B,F,3(c),3(i)]
-        contrib = contrib.permute(0, 2, 1, 3).reshape(bsz * 3, self.n_faces * 3)  # [3B,3F]
-        out = torch.zeros(bsz * 3, self.n_verts, dtype=jac.dtype, device=jac.device)
-        return out.index_add(1, self._faces_flat, contrib)  # [3B,n]
+        out = self.divergence_op(jac.reshape(bsz, 9 * self.n_faces).T)  # [3n,B], row 3v+c
+        if bsz == 1:
+            return out.reshape(self.n_verts, 3)
+        return out.reshape(self.n_verts, 3, bsz).transpose(1, 2).reshape(self.n_verts, 3 * bsz)
 
     def divergence(self, jac: torch.Tensor) -> torch.Tensor:
         """G^T A J: [B,n,3] for J [B,F,3,3]."""
         bsz = jac.shape[0]
-        return self.divergence_t(jac).reshape(bsz, 3, self.n_verts).transpose(1, 2)
+        return self.divergence_folded(jac).reshape(self.n_verts, bsz, 3).permute(1, 0, 2)
 
     def __call__(self, jac: torch.Tensor) -> torch.Tensor:
         """Phi [B,n,3] for J [B,F,3,3] (or [F,3,3] -> [n,3])."""
         single = jac.ndim == 3
         if single:
             jac = jac[None]
-        self._check_jacobians(jac)
         bsz = jac.shape[0]
-        rhs_t = self.divergence_t(jac) + self._const("screen_rhs", jac.dtype).T.repeat(bsz, 1)  # [3B,n]
-        x = _CholeskySolve.apply(rhs_t.T, self.factor)  # [n,3B]
+        rhs = self.divergence_folded(jac) + self._const("screen_rhs", jac.dtype).repeat(1, bsz)  # [n,3B]
+        x = _CholeskySolve.apply(rhs, self.factor)  # [n,3B]
         phi = x.reshape(self.n_verts, bsz, 3).permute(1, 0, 2)  # [B,n,3]
         return phi[0] if single else phi
 
