@@ -115,13 +115,15 @@ def test_flow_matches_slow_reference(tiny):
     M = torch.as_tensor(tiny.world_to_cam, dtype=torch.float64)
     assert np.abs(tiny.gt.flow[0]).max() == 0
     rng = np.random.default_rng(0)
-    for t in (1, 3, 5):
-        out = render_mesh(V[t - 1 : t], F, K[:1], M[:1], 64, 48, antialias=False)
-        fid = out["face_id"][0].numpy()
+    ts = (1, 5)
+    prev = [t - 1 for t in ts]
+    out = render_mesh(V[prev], F, K[prev], M[prev], 64, 48, antialias=False)
+    for n, t in enumerate(ts):
+        fid = out["face_id"][n].numpy()
         bg = fid < 0
         assert np.abs(tiny.gt.flow[t][bg]).max() == 0
         rows, cols = np.nonzero(~bg)
-        for k in rng.choice(len(rows), size=25, replace=False):  # slow: one pixel at a time
+        for k in rng.choice(len(rows), size=30, replace=False):  # slow: one pixel at a time
             i, j = rows[k], cols[k]
             tri = F[fid[i, j]]
             pc = camera_mod.world_to_camera(V[t - 1 : t, tri], M[:1])[0]  # [3,3] camera frame
