@@ -133,11 +133,11 @@ def _silhouette_background(img, fid, sil_flat, E0, E1, Z0, uvg, faces, B, N, F, 
             # Closest edge per pair (depth of the crossing: 1/z is linear in screen space), ties
             # to the larger candidate index.
             iz = (1 - sfr[idx]) / z0[m][sidx[idx]] + sfr[idx] / z1[m][sidx[idx]]
-            key = pa[idx]
+            key = torch.minimum(pa[idx], pb[idx])  # the pair, along this axis
             zb = torch.full((B * HW,), float("inf"), dtype=iz.dtype, device=dev)
             zb.scatter_reduce_(0, key, 1.0 / iz, reduce="amin", include_self=True)
             idx = idx[(1.0 / iz) == zb[key]]
-            key = pa[idx]
+            key = torch.minimum(pa[idx], pb[idx])  # the pair, along this axis
             best = torch.full((B * HW,), -1, dtype=torch.long, device=dev)
             best.scatter_reduce_(0, key, idx, reduce="amax", include_self=True)
             idx = idx[best[key] == idx]

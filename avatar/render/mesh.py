@@ -19,11 +19,12 @@ def vertex_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     check_mesh(verts, faces)
     f = faces.long()
     B, N, _ = verts.shape
-    v0, v1, v2 = verts[:, f[:, 0]], verts[:, f[:, 1]], verts[:, f[:, 2]]  # [B,F,3]
-    fn = torch.linalg.cross(v1 - v0, v2 - v0)  # [B,F,3], |fn| = 2 area
-    n = torch.zeros_like(verts)
-    for c in range(3):  # the three corners, not a loop over faces
-        n = n.index_add(1, f[:, c], fn)
+    tri = verts[:, f]  # [B,F,3,3]
+    fn = torch.linalg.cross(tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0])  # [B,F,3], |fn| = 2 area
+    # Scatter every face normal to its three corners in one index_add over the flattened batch.
+    idx = (f.reshape(1, -1) + N * torch.arange(B, device=f.device)[:, None]).reshape(-1)  # [B*3F]
+    src = fn[:, :, None, :].expand(B, f.shape[0], 3, 3).reshape(-1, 3)
+    n = torch.zeros(B * N, 3, dtype=verts.dtype, device=verts.device).index_add(0, idx, src).view(B, N, 3)
     n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-20)
     return n[0] if squeeze else n
 

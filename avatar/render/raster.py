@@ -119,7 +119,10 @@ def rasterize(
     for s in range(0, total, chunk_pairs):  # loop over memory chunks, not faces or pixels
         e = min(s + chunk_pairs, total)
         p = torch.arange(s, e, device=dev)
-        k = torch.searchsorted(ends, p, right=True)  # [P] face of each candidate
+        if s == 0 and e == total:  # one chunk: plain repeat_interleave
+            k = torch.repeat_interleave(torch.arange(counts.numel(), device=dev), counts, output_size=total)
+        else:
+            k = torch.searchsorted(ends, p, right=True)  # [P] face of each candidate
         local = p - starts[k]
         w = fbw[k]
         row = fi0[k] + torch.div(local, w, rounding_mode="floor")
