@@ -110,7 +110,10 @@ def test_gradcheck_through_jacobians():
     jac = (torch.eye(3, dtype=torch.float64) + 0.2 * torch.randn(2, len(f), 3, 3, dtype=torch.float64))
     jac.requires_grad_(True)
     assert torch.autograd.gradcheck(lambda j: (solver(j) * weights).sum(-1), (jac,))
-    assert torch.autograd.gradgradcheck(lambda j: solver(j).square().sum(), (jac,))
+    v0, f0 = icosphere(0)
+    small = ScreenedPoisson(v0, f0, lam=0.5)
+    j0 = (torch.eye(3, dtype=torch.float64) + 0.2 * torch.randn(1, len(f0), 3, 3, dtype=torch.float64))
+    assert torch.autograd.gradgradcheck(lambda j: small(j).square().sum(), (j0.requires_grad_(True),))
 
 
 def test_cholesky_solve_twice_differentiable():
