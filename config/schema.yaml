@@ -127,6 +127,63 @@ properties:
         type: number
         minimum: 0
         default: 0.01
+      subdivide:
+        description: Midpoint subdivisions of the Anny body before dressing, so the mesh resolves the wrinkles (1 = 53k vertices).
+        type: integer
+        minimum: 0
+        default: 1
+      motion_params:
+        description: Overrides of the motion's parameters (avatar.synth.motion.TurnAndBendParams), e.g. {knee_deg: 60}.
+        type: object
+        default: {}
+      camera_distance_m:
+        description: Distance of the static camera from the body's centre, in front of it.
+        type: number
+        exclusiveMinimum: 0
+        default: 3.0
+      fov_deg:
+        description: Vertical field of view in degrees; null fits the focal length so the whole motion stays in frame.
+        type: [number, "null"]
+        default: null
+      frame_margin:
+        description: Fraction of the half-image kept free around the body when fitting the focal length.
+        type: number
+        minimum: 0
+        maximum: 0.9
+        default: 0.08
+      light_dir:
+        description: World direction from the body toward the directional light.
+        type: array
+        items: {type: number}
+        minItems: 3
+        maxItems: 3
+        default: [0.4, 0.6, 0.7]
+      ambient:
+        description: Ambient share of the Lambertian shading.
+        type: number
+        minimum: 0
+        maximum: 1
+        default: 0.35
+      texture_scale_m:
+        description: Cell size of the body texture in metres.
+        type: number
+        exclusiveMinimum: 0
+        default: 0.04
+      train_fraction:
+        description: Share of frames in the train split (the first frames); the rest are test.
+        type: number
+        exclusiveMinimum: 0
+        exclusiveMaximum: 1
+        default: 0.8
+      batch_frames:
+        description: Frames rendered at once while generating (memory against speed).
+        type: integer
+        minimum: 1
+        default: 8
+      device:
+        description: Torch device of the generation; CPU by default, so a seed gives the same bits everywhere.
+        type: string
+        default: cpu
 
   template:
     description: Body template exported by build_template.
@@ -250,6 +307,7 @@ properties:
       w_laplacian: {description: Weight of the uniform-Laplacian regulariser on the displacement from the template., type: number, minimum: 0, default: 10.0}
       w_pose: {description: Weight of the L2 prior keeping rotation corrections small., type: number, minimum: 0, default: 1.0}
       w_trans: {description: Weight of the L2 prior keeping translation corrections small., type: number, minimum: 0, default: 10.0}
+      pose_joints: {description: 'Joints whose rotations are corrected: "major" (root, spine, neck, head, limbs) or "all".', type: string, enum: [major, all], default: major}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
       checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 50}
       log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}

@@ -20,6 +20,7 @@ from avatar.body.lbs import lbs
 from avatar.body.rig import Rig, read_rig, write_rig
 from avatar.body.rotations import axis_angle_to_matrix
 from avatar.body.skin_transfer import transfer_skin_weights
+from avatar.body.template import SEMANTIC_JOINTS, joint_indices
 from avatar.device import get_device
 from avatar.eval.geometry import geometry_metrics
 from avatar.geometry.large_steps import AdamUniform, LargeSteps
@@ -63,6 +64,11 @@ class FitConfig:
     """Weight of the L2 prior that keeps rotation corrections small (radians squared)."""
     w_trans: float = 10.0
     """Weight of the L2 prior that keeps translation corrections small (metres squared)."""
+    pose_start: float = 0.5
+    """Fraction of the iterations during which poses stay fixed, so the shape first absorbs the
+    template-subject difference instead of the poses compensating for it."""
+    pose_joints: str = "major"
+    """Joints whose rotations are corrected: "major" (root, spine, neck, head, limbs) or "all"."""
     resolution_scale: float = 1.0
     """Render and compare at this fraction of the frame resolution."""
     checkpoint_every: int = 50
@@ -95,6 +101,26 @@ def joint_regressor(weights: np.ndarray) -> np.ndarray:
     """[J,N] rows: each joint's skin weights normalised to sum 1 (zero rows for joints with no weight)."""
     total = weights.sum(0, keepdims=True)  # [1,J]
     return (weights / np.where(total > 0, total, 1.0)).T.astype(np.float32)
+
+
+def corrected_joints(rig: Rig, which: str) -> np.ndarray:
+    """[J] bool: the joints whose rotations fit_canonical corrects.
+
+    "major" keeps to the joints images can resolve (SEMANTIC_JOINTS: root, spine, neck, head, clavicles,
+    shoulders, elbows, wrists, hips, knees, ankles); fingers, toes and face keep their input rotations.
+    """
+    mask = np.zeros(rig.num_joints, bool)
+    if which == "all":
+        mask[:] = True
+    elif which == "major":
+        for name in SEMANTIC_JOINTS:
+            try:
+                mask[joint_indices(rig, name)] = True
+            except KeyError:
+                continue
+    else:
+        raise ValueError(f"canonical.pose_joints must be 'major' or 'all', got {which!r}")
+    return mask
 
 
 def evaluated_joints(weights: np.ndarray) -> np.ndarray:
@@ -177,6 +203,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     rest_joints0 = torch.as_tensor(rig.rest_joints, dtype=torch.float32, device=device)
     parents = torch.as_tensor(rig.parents, device=device)
     x0 = torch.as_tensor(V0, device=device)
+    pose_mask = torch.as_tensor(corrected_joints(rig, cfg.pose_joints), dtype=torch.float32, device=device)[:, None]
     lap = to_torch_sparse(uniform_laplacian(F, len(V0)), device=device, dtype=torch.float32)
     opt_verts = AdamUniform([model.u], lr=cfg.lr_verts)
     opt_pose = torch.optim.Adam([model.d_rot, model.d_trans], lr=cfg.lr_pose)
@@ -190,14 +217,14 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         opt_pose.load_state_dict(state["opt_pose"])
         start, curves = state["iteration"], state["curves"]
 
-    rng = np.random.default_rng(cfg.seed + start)
-    all_frames = np.arange(frames.T)
     bar = tqdm(range(start, cfg.iterations), desc="fit_canonical", initial=start, total=cfg.iterations)
     for it in bar:
-        ids = torch.as_tensor(rng.choice(all_frames, size=min(cfg.batch_frames, frames.T), replace=False), device=device)
+        # Batches depend only on (seed, iteration), so a resumed run repeats an uninterrupted one.
+        ids = np.random.default_rng([cfg.seed, it]).choice(frames.T, size=min(cfg.batch_frames, frames.T), replace=False)
+        ids = torch.as_tensor(ids, device=device)
         x = model.verts()
         joints = rest_joints0 + regressor @ (x - x0)
-        posed = lbs(x, weights_t, rot0[ids] + model.d_rot[ids], trans0[ids] + model.d_trans[ids], joints, parents)
+        posed = lbs(x, weights_t, rot0[ids] + pose_mask * model.d_rot[ids], trans0[ids] + model.d_trans[ids], joints, parents)
         out = render_mesh(posed, faces_t, K[ids], w2c[ids], H, Wd)
         valid = (masks[ids] > 0.5) & (out["face_id"] >= 0)
         terms = {
@@ -213,7 +240,8 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         opt_pose.zero_grad()
         loss.backward()
         opt_verts.step()
-        opt_pose.step()
+        if it >= cfg.pose_start * cfg.iterations:
+            opt_pose.step()
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
             bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
@@ -226,7 +254,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     with torch.no_grad():
         x = model.verts()
         joints = rest_joints0 + regressor @ (x - x0)
-        rotations = (rot0 + model.d_rot).cpu().numpy()
+        rotations = (rot0 + pose_mask * model.d_rot).cpu().numpy()
         translation = (trans0 + model.d_trans).cpu().numpy()
     verts = x.cpu().numpy()
     fitted_rig = Rig(list(rig.joint_names), rig.parents.copy(), joints.cpu().numpy(), W)
@@ -244,6 +272,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     write_curves(curves, outputs["curves_csv"], outputs["curves_png"], "fit_canonical")
     with atomic_path(outputs["report"]) as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2))
+    Path(outputs["checkpoint"]).unlink(missing_ok=True)  # done: nothing left to resume
     return report
 
 

@@ -1,0 +1,129 @@
+"""fit_canonical and subdivide_canonical on a tiny synthetic subject (labels taken from its ground truth)."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from avatar.body.rig import read_rig
+from avatar.body.template import export_template
+from avatar.io.frames import write_frames
+from avatar.io.ply import read_ply
+from avatar.io.store import read_group, write_group
+from avatar.synth.subject import SynthConfig, generate_subject
+from avatar.train import canonical
+from avatar.train.canonical import (
+    evaluated_joints, fit_canonical, joint_regressor, rotation_error_deg, subdivide_canonical,
+    translation_error_cm,
+)
+
+FIT = {"target_faces": 1500, "iterations": 24, "batch_frames": 2, "checkpoint_every": 8, "log_every": 4}
+
+
+@pytest.fixture(scope="module")
+def subject(tmp_path_factory):
+    """frames.zarr, labels.zarr (gt masks and normals) and the template of a tiny synthetic subject."""
+    root = tmp_path_factory.mktemp("subject")
+    frames = generate_subject(SynthConfig(n_frames=6, height=80, width=80, subdivide=0))
+    write_frames(root / "frames.zarr", frames)
+    write_group(root / "labels.zarr", {"masks": frames.gt.masks, "normals": frames.gt.normals},
+                {"normal_loss_weight": 1.0})
+    export_template(root / "mesh.ply", root / "rig.zarr")
+    return root
+
+
+def outputs(d):
+    names = {"mesh": "coarse.ply", "rig": "rig_coarse.zarr", "poses": "poses.zarr", "report": "fit_report.json",
+             "curves_csv": "curves.csv", "curves_png": "curves.png", "checkpoint": "ckpt.pt"}
+    return {k: str(d / v) for k, v in names.items()}
+
+
+def run_fit(subject, out_dir, **overrides):
+    out = outputs(out_dir)
+    report = fit_canonical(subject / "frames.zarr", subject / "labels.zarr", subject / "mesh.ply",
+                           subject / "rig.zarr", out, {**FIT, **overrides})
+    return out, report
+
+
+def test_rotation_error_known_angle():
+    a = np.zeros((2, 3, 3))
+    b = a.copy()
+    b[:, 1, 2] = np.deg2rad(10)
+    assert rotation_error_deg(a, a, np.ones(3, bool)) == pytest.approx(0, abs=1e-6)
+    assert rotation_error_deg(a, b, np.array([False, True, False])) == pytest.approx(10, abs=1e-6)
+    assert rotation_error_deg(a, b, np.ones(3, bool)) == pytest.approx(10 / 3, abs=1e-6)
+    assert translation_error_cm(np.zeros((2, 3)), np.full((2, 3), 0.01)) == pytest.approx(np.sqrt(3))
+
+
+def test_joint_regressor_moves_joints_with_their_vertices():
+    w = np.array([[1.0, 0, 0], [0.5, 0.5, 0], [0, 1.0, 0]], np.float32)
+    reg = joint_regressor(w)
+    assert np.allclose(reg.sum(1), [1, 1, 0])  # the third joint has no vertex and stays put
+    shift = np.array([0.1, 0.0, 0.0], np.float32)
+    moved = reg @ np.tile(shift, (3, 1))
+    assert np.allclose(moved[:2], shift) and np.allclose(moved[2], 0)
+    assert evaluated_joints(w).tolist() == [True, True, False]
+
+
+def test_fit_reduces_loss_and_improves_shape_and_poses(subject, tmp_path):
+    out, report = run_fit(subject, tmp_path)
+    curves = np.genfromtxt(out["curves_csv"], delimiter=",", names=True)
+    assert curves["mask"][-1] < 0.7 * curves["mask"][0]
+    assert report["chamfer_fitted_mm"] < report["chamfer_template_mm"]
+    assert report["rot_err_deg_after"] <= report["rot_err_deg_before"] + 1e-3
+    assert report["trans_err_cm_after"] < report["trans_err_cm_before"]
+    assert json.loads(open(out["report"]).read())["faces"] == report["faces"]
+    verts, faces = read_ply(out["mesh"])
+    rig = read_rig(out["rig"])
+    assert len(rig.weights) == len(verts) and abs(len(faces) - 1500) < 300
+    assert np.allclose(rig.weights.sum(1), 1, atol=1e-5)
+    poses, _ = read_group(out["poses"])
+    assert poses["rotations"].shape[0] == 6 and np.isfinite(poses["rotations"]).all()
+    assert not (tmp_path / "ckpt.pt").exists()  # removed once the stage is done
+
+
+def test_killed_fit_resumes_from_checkpoint(subject, tmp_path, monkeypatch):
+    full_out, _ = run_fit(subject, tmp_path / "full")
+    calls = {"n": 0}
+    real = canonical.render_mesh
+
+    def dying_render(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > 13:
+            raise KeyboardInterrupt("killed")
+        return real(*args, **kwargs)
+
+    (tmp_path / "resumed").mkdir()
+    monkeypatch.setattr(canonical, "render_mesh", dying_render)
+    with pytest.raises(KeyboardInterrupt):
+        run_fit(subject, tmp_path / "resumed")
+    ckpt = torch.load(tmp_path / "resumed" / "ckpt.pt", weights_only=True)
+    assert ckpt["iteration"] == 8
+    assert not (tmp_path / "resumed" / "coarse.ply").exists()
+    monkeypatch.setattr(canonical, "render_mesh", real)
+    resumed_out, _ = run_fit(subject, tmp_path / "resumed")
+    a, _ = read_ply(full_out["mesh"])
+    b, _ = read_ply(resumed_out["mesh"])
+    assert np.allclose(a, b, atol=1e-5)
+
+
+def test_fit_rejects_empty_masks(subject, tmp_path):
+    arrays, attrs = read_group(subject / "labels.zarr")
+    arrays["masks"][2] = 0
+    write_group(tmp_path / "labels.zarr", arrays, attrs)
+    with pytest.raises(ValueError, match="empty in frames \\[2\\]"):
+        fit_canonical(subject / "frames.zarr", tmp_path / "labels.zarr", subject / "mesh.ply",
+                      subject / "rig.zarr", outputs(tmp_path), FIT)
+
+
+def test_subdivide_canonical(subject, tmp_path):
+    out, _ = run_fit(subject, tmp_path, iterations=2)
+    info = subdivide_canonical(out["mesh"], out["rig"], tmp_path / "fine.ply", tmp_path / "rig_fine.zarr", levels=2)
+    coarse_v, coarse_f = read_ply(out["mesh"])
+    fine_v, fine_f = read_ply(tmp_path / "fine.ply")
+    assert len(fine_f) == 16 * len(coarse_f)
+    assert info["degenerate_faces"] == 0 and info["edge_manifold"]
+    rig = read_rig(tmp_path / "rig_fine.zarr")
+    assert rig.weights.shape[0] == len(fine_v)
+    assert (rig.weights >= 0).all() and np.allclose(rig.weights.sum(1), 1, atol=1e-5)
