@@ -133,7 +133,7 @@ properties:
         minimum: 0
         default: 1
       motion_params:
-        description: Overrides of the motion's parameters (avatar.synth.motion.TurnAndBendParams), e.g. {knee_deg: 60}.
+        description: "Overrides of the motion parameters (avatar.synth.motion.TurnAndBendParams), for example {knee_deg: 60}."
         type: object
         default: {}
       camera_distance_m:
