@@ -1,9 +1,9 @@
 """Edge antialiasing that gives silhouettes gradients w.r.t. vertex positions (nvdiffrast style).
 
 For every pair of horizontally or vertically adjacent pixels (p, q) with different face ids, the
-triangle in front (the foreground one of a foreground/background pair, else the one with the
-smaller depth) is the occluder and the pixel it covers is `a`, the other `b`. If one of its
-silhouette edges crosses the segment between the two pixel centres at fraction t from a, the
+surface in front (the foreground one of a foreground/background pair, else the one with the
+smaller depth) is the occluder and the pixel it covers is `a`, the other `b`. If an occluder
+silhouette edge crosses the segment between the two pixel centres at fraction t from a, the
 pixel on the far side of the midpoint is blended:
 
     out[a if t < 0.5 else b] += (0.5 - t) * (c_b - c_a)
@@ -50,21 +50,6 @@ def edge_opposites(faces: torch.Tensor) -> torch.Tensor:
     opp = opp.view(F, 3)
     _TOPO_CACHE[:] = [(faces, faces._version, opp)]
     return opp
-
-
-def _screen_bary(tri: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
-    """Screen-space barycentrics [M,3] of points p [M,2] in triangles tri [M,3,2]."""
-    a, b, c = tri.unbind(1)
-    w0 = (c[:, 0] - b[:, 0]) * (p[:, 1] - b[:, 1]) - (c[:, 1] - b[:, 1]) * (p[:, 0] - b[:, 0])
-    w1 = (a[:, 0] - c[:, 0]) * (p[:, 1] - c[:, 1]) - (a[:, 1] - c[:, 1]) * (p[:, 0] - c[:, 0])
-    w2 = (b[:, 0] - a[:, 0]) * (p[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (p[:, 0] - a[:, 0])
-    w = torch.stack([w0, w1, w2], -1)
-    return w / w.sum(-1, keepdim=True)
-
-
-# Where to look for the occluder's silhouette edge: the triangle at a first, then those at a's
-# 4-neighbours and diagonal neighbours (silhouette faces can be slivers that miss a's centre).
-_NEIGHBOURS = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
 
 
 def _silhouette_background(img, fid, sil_flat, E0, E1, Z0, uvg, faces, B, N, F, H, W):
@@ -159,6 +144,11 @@ def _silhouette_background(img, fid, sil_flat, E0, E1, Z0, uvg, faces, B, N, F, 
     return targets, deltas
 
 
+# Where to look for the occluder's silhouette edge in fg/fg pairs: the triangle at a first, then
+# those at a's 4-neighbours and diagonal neighbours.
+_NEIGHBOURS = ((0, 0), (-1, 0), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1))
+
+
 def antialias(
     image: torch.Tensor,  # [B,H,W,C]
     frags,  # raster.Fragments
@@ -169,13 +159,10 @@ def antialias(
 ) -> torch.Tensor:
     """Antialiased image [B,H,W,C]; differentiable w.r.t. image and verts_cam.
 
-    Rule per boundary pair (a, b) (a covered by the occluder), see the module docstring. The
-    crossing edge is searched among the silhouette edges of the triangles seen at a and at its
-    eight neighbours (foreground ones not behind b), a's own first; the first that crosses the
-    segment and has the pair's dominant direction is blended. A foreground/background pair with
-    no crossing silhouette edge at all (sub-pixel silhouette faces) gets a zero-valued term whose
-    gradient moves the silhouette with the surface point under a, half on a and half on b,
-    counted along both axes (DRTK's estimator; exact for a point moving with the edge).
+    Foreground/background pairs are found edge by edge (`_silhouette_background`), so silhouette
+    faces smaller than a pixel still count. Foreground/foreground (occlusion) pairs take the
+    first silhouette edge of the triangles seen at a and its eight neighbours (a's own first,
+    none behind b) that crosses the pair segment along its dominant direction.
     """
     fid = frags.face_id
     B, H, W = fid.shape
