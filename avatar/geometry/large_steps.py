@@ -9,7 +9,6 @@ With `alpha` given, M = (1 - alpha) I + alpha L instead (alpha in [0, 1)).
 Own implementation: the `largesteps` package hard-codes CUDA.
 """
 
-import numpy as np
 import scipy.sparse as sp
 import torch
 
