@@ -72,15 +72,15 @@ def brute_point_triangle_distance(P, V, F):
 
 
 def raycast_render(verts, faces, K, world_to_cam, H, W):
-    """Reference renderer for NE: cast a ray through every pixel centre, take the first hit's face
-    normal in the camera frame. Same dict keys as avatar.render.mesh.render_mesh."""
+    """Reference renderer for NE: cast a ray through every OpenCV pixel centre (u, v) = (j, i), take
+    the first hit's face normal in the camera frame. Same dict keys as avatar.render.mesh.render_mesh."""
     v = verts[0].double().cpu().numpy()
     f = faces.cpu().numpy()
     mesh = trimesh.Trimesh(v, f, process=False)
     ray = trimesh.ray.ray_triangle.RayMeshIntersector(mesh)
     normals = np.zeros((len(K), H, W, 3))
     face_id = np.full((len(K), H, W), -1, dtype=np.int64)
-    jj, ii = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    jj, ii = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
     for b in range(len(K)):
         Kb, M = K[b].double().numpy(), world_to_cam[b].double().numpy()
         R, t = M[:3, :3], M[:3, 3]

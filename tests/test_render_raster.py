@@ -24,11 +24,12 @@ def _view(eye, target=(0.0, 0.0, 0.0), up=(0.0, 1.0, 0.0), H=96, W=96, f=90.0):
 
 
 def _raycast(mesh: trimesh.Trimesh, w2c: torch.Tensor, K: torch.Tensor, H: int, W: int):
-    """Independent reference: first hit of the ray through every pixel centre -> (face id, camera z)."""
+    """Independent reference: first hit of the ray through every OpenCV pixel centre (u, v) = (j, i),
+    direction K^-1 (u, v, 1) -> (face id, camera z)."""
     R = w2c[:3, :3].numpy()
     t = w2c[:3, 3].numpy()
     origin = -R.T @ t
-    jj, ii = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    jj, ii = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
     pix = np.stack([jj, ii, np.ones_like(jj)], -1).reshape(-1, 3)
     d_cam = pix @ np.linalg.inv(K.numpy()).T
     d_world = d_cam @ R  # R^T d per row
@@ -89,14 +90,34 @@ def test_look_at_axes_and_pixel_convention():
     R = w2c[:3, :3]
     torch.testing.assert_close(R @ R.T, torch.eye(3, dtype=torch.float64))
     assert torch.det(R) > 0
-    # A point projecting to u = 10.5 is sampled by column 10 (centre at +0.5).
-    x = (10.5 - 32.0) / 50.0 * 3.0
-    fr = rasterize(
-        torch.tensor([[[x - 0.01, -1.0, 3.0], [x + 0.01, -1.0, 3.0], [x, 1.0, 3.0]]], dtype=torch.float64),
-        torch.tensor([[0, 1, 2]]), K[None], 64, 64,
-    )
-    cols = (fr.face_id[0] >= 0).any(0).nonzero()[:, 0]
-    assert cols.tolist() == [10]
+    # OpenCV pixels: column 10 is centred at u = 10 and covers [9.5, 10.5). A vertical strip
+    # [u - w, u + w] (rows all through) hits the columns whose centre it holds.
+    def cols_hit(u, w):
+        x, dx = (u - 32.0) / 50.0 * 3.0, w / 50.0 * 3.0
+        quad = [[x - dx, -1.0, 3.0], [x + dx, -1.0, 3.0], [x + dx, 1.0, 3.0], [x - dx, 1.0, 3.0]]
+        fr = rasterize(torch.tensor([quad], dtype=torch.float64), torch.tensor([[0, 1, 2], [0, 2, 3]]), K[None], 64, 64)
+        return (fr.face_id[0] >= 0).any(0).nonzero()[:, 0].tolist()
+
+    assert cols_hit(10.0, 0.02) == [10]  # a sliver at u = 10 is sampled by column 10
+    assert cols_hit(10.5, 0.02) == []  # a pixel boundary: no centre inside
+    # A 1 px strip centred on u holds exactly the centre of the pixel whose footprint contains u.
+    assert cols_hit(10.49, 0.5) == [10]
+    assert cols_hit(10.51, 0.5) == [11]
+    assert camera.raster_coords(pc, K[None])[0, 0].tolist() == [32.5, 32.5]  # raster frame: +0.5
+
+
+def test_tiny_square_covers_opencv_pixels():
+    # A square with projected corners u in [3.6, 6.4], v in [2.6, 5.4] (z = 2, f = 10, c = 0) contains
+    # the OpenCV centres u = 4, 5, 6 and v = 3, 4, 5: exactly columns 4..6 and rows 3..5.
+    K = camera.intrinsics(10.0, 10.0, 0.0, 0.0, dtype=torch.float64)[None]
+    z = 2.0
+    corners = [(3.6, 2.6), (6.4, 2.6), (6.4, 5.4), (3.6, 5.4)]
+    vc = torch.tensor([[[u * z / 10.0, v * z / 10.0, z] for u, v in corners]], dtype=torch.float64)
+    torch.testing.assert_close(camera.project(vc, K)[0], torch.tensor(corners, dtype=torch.float64))
+    fr = rasterize(vc, torch.tensor([[0, 1, 2], [0, 2, 3]]), K, 10, 10)
+    expect = torch.zeros(10, 10, dtype=torch.bool)
+    expect[3:6, 4:7] = True
+    assert torch.equal(fr.face_id[0] >= 0, expect)
 
 
 def test_camera_bad_input_raises():
@@ -150,14 +171,15 @@ def test_occluder_wins_and_batch_views_are_independent():
 
 
 def _slow_rasterize(vc: np.ndarray, faces: np.ndarray, K: np.ndarray, H: int, W: int, near=1e-3):
-    """Obvious reference: every pixel centre against every face, float64, solve for barycentrics."""
+    """Obvious reference: every OpenCV pixel centre (u, v) = (j, i) against every face, float64,
+    solve for barycentrics."""
     fid = np.full((H, W), -1)
     bary = np.zeros((H, W, 3))
     depth = np.zeros((H, W))
     uv = (vc / vc[:, 2:3]) @ K.T
     for i in range(H):
         for j in range(W):
-            p = np.array([j + 0.5, i + 0.5])
+            p = np.array([j, i], dtype=np.float64)
             best = (math.inf, -1)
             for f, (a, b, c) in enumerate(faces):
                 if min(vc[a, 2], vc[b, 2], vc[c, 2]) < near:
@@ -229,10 +251,12 @@ def test_interpolate_is_perspective_correct():
     frags, vc = _frags(mesh, w2c, K, H, W)
     xyz = interpolate(vc, frags, vc, torch.tensor(mesh.faces), K[None])[0]  # [H,W,3]
     cov = frags.face_id[0] >= 0
-    jj, ii = torch.meshgrid(torch.arange(W) + 0.5, torch.arange(H) + 0.5, indexing="xy")
-    # The interpolated camera point lies on the ray through the pixel centre, at the buffer depth.
-    torch.testing.assert_close(xyz[..., 0][cov] / xyz[..., 2][cov], ((jj - W / 2) / 50.0)[cov].double())
-    torch.testing.assert_close(xyz[..., 1][cov] / xyz[..., 2][cov], ((ii - H / 2) / 50.0)[cov].double())
+    jj, ii = torch.meshgrid(torch.arange(W, dtype=torch.float64), torch.arange(H, dtype=torch.float64), indexing="xy")
+    # The interpolated camera point lies on the ray through the OpenCV pixel centre (u, v) = (j, i),
+    # i.e. x / z = (j - cx) / fx, at the buffer depth.
+    cx, cy = K[0, 2].item(), K[1, 2].item()
+    torch.testing.assert_close(xyz[..., 0][cov] / xyz[..., 2][cov], ((jj - cx) / 50.0)[cov])
+    torch.testing.assert_close(xyz[..., 1][cov] / xyz[..., 2][cov], ((ii - cy) / 50.0)[cov])
     torch.testing.assert_close(xyz[..., 2], frags.depth[0])
     assert (xyz[~cov] == 0).all()
 
@@ -263,7 +287,8 @@ def test_edge_opposites_equals_loop():
 
 
 def _slow_antialias(img, fid, depth, uv, z, faces, opp):
-    """Loop reference of the rule in antialias.py.
+    """Loop reference of the rule in antialias.py, in OpenCV pixel coordinates uv [B,N,2] (`project`):
+    pixel (i, j) is centred at (j, i), row/column line k at coordinate k.
 
     Foreground/foreground pairs: the first silhouette edge (of the triangles at a and its 3x3
     neighbours, not behind b) crossing the pair segment along its dominant direction.
@@ -297,7 +322,7 @@ def _slow_antialias(img, fid, depth, uv, z, faces, opp):
                         continue
                     p, q = (i, j), (i2, j2)
                     a, o = (p, q) if depth[b][p] <= depth[b][q] else (q, p)
-                    centre = (a[1] + 0.5, a[0] + 0.5)
+                    centre = (a[1], a[0])
                     ax = 0 if dj == 1 else 1  # coordinate along the pair
                     sgn = 1 if (o[0] - a[0]) + (o[1] - a[1]) > 0 else -1
                     done = False
@@ -332,21 +357,21 @@ def _slow_antialias(img, fid, depth, uv, z, faces, opp):
                 n_lines, n_along = (H, W) if ax == 0 else (W, H)
                 lo, hi = sorted((P0[1 - ax], P1[1 - ax]))
                 for line in range(n_lines):
-                    lc = line + 0.5
+                    lc = line
                     if not lo <= lc < hi:
                         continue
                     s = (lc - P0[1 - ax]) / (P1[1 - ax] - P0[1 - ax])
                     x = P0[ax] + s * (P1[ax] - P0[ax])
-                    k = math.floor(x - 0.5)
+                    k = math.floor(x)  # pixel whose centre is just before the crossing
                     if k < 0 or k > n_along - 2:
                         continue
                     pix = [(line, k), (line, k + 1)] if ax == 0 else [(k, line), (k + 1, line)]
-                    low_centre = (k + 0.5, lc) if ax == 0 else (lc, k + 0.5)
+                    low_centre = (k, lc) if ax == 0 else (lc, k)
                     a, o = pix if side(P0, P1, low_centre) * side(P0, P1, Po) > 0 else pix[::-1]
                     if fid[b][a] < 0 or fid[b][o] >= 0:
                         continue
                     zc = 1.0 / ((1 - s) / z[b, faces[f, e]] + s / z[b, faces[f, (e + 1) % 3]])
-                    t = abs(x - (a[1 - ax] + 0.5))
+                    t = abs(x - a[1 - ax])
                     key = (a, o) if a < o else (o, a)
                     if key not in best or zc <= best[key][0]:
                         best[key] = (zc, t, a, o)

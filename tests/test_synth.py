@@ -55,6 +55,7 @@ def test_shapes_validate_and_split(tiny):
     assert f.gt.verts.shape[0] == T and f.gt.verts.shape[1] == f.gt.canonical_verts.shape[0]
     assert f.split == {"train": [0, 1, 2, 3, 4], "test": [5]}
     assert (f.K == f.K[0]).all() and (f.world_to_cam == f.world_to_cam[0]).all()  # static camera
+    np.testing.assert_allclose(f.K[0, :2, 2], [(W - 1) / 2, (H - 1) / 2])  # OpenCV image centre
     p = f.provenance
     assert p["source"] == "synthetic" and p["seed"] == 0 and p["generator"] == "avatar.synth"
     assert p["config"]["n_frames"] == T and p["config"]["phenotype"] == SynthConfig().phenotype
@@ -128,7 +129,7 @@ def test_flow_matches_slow_reference(tiny):
             tri = F[fid[i, j]]
             pc = camera_mod.world_to_camera(V[t - 1 : t, tri], M[:1])[0]  # [3,3] camera frame
             uv = camera_mod.project(pc[None], K[:1])[0]  # [3,2]
-            p = torch.tensor([j + 0.5, i + 0.5], dtype=torch.float64)
+            p = torch.tensor([j, i], dtype=torch.float64)  # OpenCV centre of pixel (i, j)
             A = torch.stack([uv[0] - uv[2], uv[1] - uv[2]], 1)  # screen barycentrics
             l01 = torch.linalg.solve(A, p - uv[2])
             ls = torch.cat([l01, 1 - l01.sum()[None]])

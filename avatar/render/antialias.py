@@ -13,11 +13,14 @@ edge's vertices through t. An edge counts only for pairs along its dominant dire
 edges for horizontal pairs, shallow ones for vertical pairs): counting both doubles the area
 gradient (notes: 1.83x too large). Silhouette edges: boundary edges, and edges whose neighbour
 triangle folds over (its opposite vertex projects to the same side of the edge as ours).
+
+2D coordinates here are in camera.raster_coords (OpenCV pixel coordinates + 0.5), where pixel
+(i, j) has its centre at (j + 0.5, i + 0.5), like in raster.py.
 """
 
 import torch
 
-from avatar.render.camera import project
+from avatar.render.camera import raster_coords
 
 _TOPO_CACHE: list = []  # [(faces tensor, version, opp)]: one entry, keyed on tensor identity
 
@@ -181,7 +184,7 @@ def antialias(
     # Per (view, face, edge) silhouette and orientation flags, without gradient.
     with torch.no_grad():
         opp = edge_opposites(faces)  # [F,3]
-        uv = project(verts_cam.detach(), K)  # [B,N,2]
+        uv = raster_coords(verts_cam.detach(), K)  # [B,N,2]
         zc = verts_cam.detach()[..., 2]  # [B,N]
         P0 = uv[:, faces]  # [B,F,3,2] edge starts
         P1 = P0.roll(-1, dims=2)  # edge ends
@@ -208,7 +211,7 @@ def antialias(
         sil_near = torch.nn.functional.max_pool2d(sil_px.view(B, 1, H, W).float(), 3, 1, 1).view(-1) > 0
         offs = torch.tensor(_NEIGHBOURS, device=dev)  # [9,2]
 
-    uvg = project(verts_cam, K).reshape(B * N, 2)  # grad-carrying pixel positions
+    uvg = raster_coords(verts_cam, K).reshape(B * N, 2)  # grad-carrying pixel positions
     targets, deltas = [], []
     for axis in (1, 0):  # 1: horizontal pairs (q = right neighbour), 0: vertical pairs (q = below)
         u_ax, o_ax = (0, 1) if axis == 1 else (1, 0)  # coordinate along / across the pair

@@ -2,9 +2,12 @@
 
 Conventions
 - Camera frame: x right, y down, z forward (points in front of the camera have z > 0).
-- Pixels: pixel (i, j) (row i, column j) covers [j, j+1) x [i, i+1) in pixel coordinates (u, v);
-  its centre is (u, v) = (j + 0.5, i + 0.5). `project` returns (u, v), so a principal point
-  cx = W / 2 sits on the boundary between the two middle columns of an even-width image.
+- Pixels (OpenCV): the centre of pixel (i, j) (row i, column j) is at (u, v) = (j, i), and the
+  pixel covers [j - 0.5, j + 0.5) x [i - 0.5, i + 0.5). `project` returns these (u, v), so a
+  calibrated OpenCV K applies unchanged and the image centre is ((W - 1) / 2, (H - 1) / 2).
+- Raster frame: `raster_coords` = `project` + 0.5, the continuous frame in which pixel (i, j)
+  covers [j, j+1) x [i, i+1) and has its centre at (j + 0.5, i + 0.5). The rasteriser and the
+  antialiaser work in it internally; nothing outside avatar/render needs it.
 - K = [[fx, s, cx], [0, fy, cy], [0, 0, 1]], u = fx x/z + s y/z + cx, v = fy y/z + cy.
 """
 
@@ -33,7 +36,7 @@ def world_to_camera(points: torch.Tensor, world_to_cam: torch.Tensor) -> torch.T
 
 
 def project(points_cam: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """points_cam [B,N,3], K [B,3,3] -> pixel coordinates (u, v) [B,N,2] (centres at +0.5).
+    """points_cam [B,N,3], K [B,3,3] -> OpenCV pixel coordinates (u, v) [B,N,2] (pixel (i, j) centred at (j, i)).
 
     No clamping of z: callers cull points with z <= 0 themselves.
     """
@@ -50,6 +53,15 @@ def project(points_cam: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
     fx, s, cx = K[:, 0, 0, None], K[:, 0, 1, None], K[:, 0, 2, None]
     fy, cy = K[:, 1, 1, None], K[:, 1, 2, None]
     return torch.stack([fx * xn + s * yn + cx, fy * yn + cy], dim=-1)
+
+
+def raster_coords(points_cam: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
+    """points_cam [B,N,3], K [B,3,3] -> raster-frame coordinates [B,N,2]: `project` + 0.5.
+
+    In this frame pixel (i, j) covers [j, j+1) x [i, i+1) and is sampled at (j + 0.5, i + 0.5),
+    i.e. exactly at its OpenCV centre (j, i). Differentiable like `project`.
+    """
+    return project(points_cam, K) + 0.5
 
 
 def look_at(eye, target, up=(0.0, 1.0, 0.0)) -> torch.Tensor:
@@ -84,5 +96,5 @@ def look_at(eye, target, up=(0.0, 1.0, 0.0)) -> torch.Tensor:
 
 
 def intrinsics(fx: float, fy: float, cx: float, cy: float, dtype=torch.float32, device=None) -> torch.Tensor:
-    """Pinhole intrinsics K [3,3] (zero skew), in the pixel convention of this module."""
+    """Pinhole intrinsics K [3,3] (zero skew), OpenCV pixel convention (image centre ((W-1)/2, (H-1)/2))."""
     return torch.tensor([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]], dtype=dtype, device=device)

@@ -5,7 +5,9 @@
    grad-carrying vertices and blends per-vertex attributes.
 3. `antialias` (in antialias.py, re-exported here): silhouette gradients.
 
-Pixel convention as in camera.py: samples at pixel centres (j + 0.5, i + 0.5). Both windings are
+Pixels are OpenCV (camera.py): pixel (i, j) is sampled at its centre (u, v) = (j, i). Internally
+the kernels work in camera.raster_coords (project + 0.5), where that centre is (j + 0.5, i + 0.5)
+and pixel (i, j) covers [j, j+1) x [i, i+1); every 2D coordinate below is in that frame. Both windings are
 drawn (no back-face culling). Faces with any vertex closer than `near` are culled (no clipping).
 """
 
@@ -13,7 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
-from avatar.render.camera import project
+from avatar.render.camera import raster_coords
 
 DEFAULT_CHUNK_PAIRS = 1 << 21  # (face, pixel) candidates handled at once; bounds memory
 
@@ -78,7 +80,7 @@ def rasterize(
     if F == 0 or B == 0:
         return Fragments(face_id.view(B, H, W), bary.view(B, H, W, 3), depth.view(B, H, W))
 
-    uv = project(verts_cam, K)  # [B,N,2]
+    uv = raster_coords(verts_cam, K)  # [B,N,2]
     tri = uv[:, faces]  # [B,F,3,2]
     tz = verts_cam[..., 2][:, faces]  # [B,F,3]
     x0, y0 = tri[..., 0, 0], tri[..., 0, 1]
@@ -89,7 +91,7 @@ def rasterize(
     xmax = torch.maximum(torch.maximum(x0, x1), x2)
     ymin = torch.minimum(torch.minimum(y0, y1), y2)
     ymax = torch.maximum(torch.maximum(y0, y1), y2)
-    # Columns j whose centre j+0.5 lies in [xmin, xmax], clamped to the image.
+    # Columns j whose centre j+0.5 (raster frame) lies in [xmin, xmax], clamped to the image.
     j0 = torch.ceil(xmin - 0.5).clamp(0, W)
     j1 = torch.floor(xmax - 0.5).clamp(-1, W - 1)
     i0 = torch.ceil(ymin - 0.5).clamp(0, H)
@@ -193,7 +195,7 @@ def pixel_barycentrics(
     row = torch.div(rem, W, rounding_mode="floor")
     col = rem - row * W
     vid = faces.long()[f] + (b * N)[:, None]  # [M,3]
-    uv = project(verts_cam, K).reshape(B * N, 2)
+    uv = raster_coords(verts_cam, K).reshape(B * N, 2)
     z = verts_cam[..., 2].reshape(B * N)
     t = uv[vid]  # [M,3,2]
     px = col.to(t.dtype) + 0.5

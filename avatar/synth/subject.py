@@ -172,7 +172,7 @@ def fit_camera(verts: torch.Tensor, cfg: SynthConfig) -> Camera:
         f = (1.0 - cfg.frame_margin) * min(0.5 * W / float(xn), 0.5 * H / float(yn))
     else:
         f = 0.5 * H / np.tan(0.5 * np.deg2rad(cfg.fov_deg))
-    K = camera_mod.intrinsics(f, f, 0.5 * W, 0.5 * H, dtype=verts.dtype, device=verts.device)
+    K = camera_mod.intrinsics(f, f, 0.5 * (W - 1), 0.5 * (H - 1), dtype=verts.dtype, device=verts.device)
     return Camera(K=K, world_to_cam=w2c)
 
 
