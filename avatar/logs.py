@@ -10,11 +10,16 @@ FORMAT = "%(asctime)s %(levelname)-7s %(name)s: %(message)s"
 
 
 @contextlib.contextmanager
-def stage_logging(log_path: str | Path, stage: str):
+def stage_logging(log_path: str | Path, stage: str, threads: int | None = None):
     """Send logging, warnings and stderr (tqdm) of one stage to `log_path`.
 
-    Errors are logged with their traceback before they propagate, so a failed job's log says why.
+    `threads` (the rule's Snakemake threads) caps torch's CPU threads so parallel jobs do not
+    oversubscribe the cores. Errors are logged with their traceback before they propagate.
     """
+    if threads:
+        import torch
+
+        torch.set_num_threads(max(1, int(threads)))
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "w", buffering=1) as stream:

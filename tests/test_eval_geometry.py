@@ -200,13 +200,13 @@ def test_view_cameras_frame_the_sphere():
         # the centre projects to the image centre; points on the sphere's silhouette stay inside
         pc = R[b] @ c + w2c[b, :3, 3].numpy()
         uv = (K[b].numpy() @ pc)[:2] / pc[2]
-        np.testing.assert_allclose(uv, [res / 2, res / 2], atol=1e-9)
+        np.testing.assert_allclose(uv, [(res - 1) / 2, (res - 1) / 2], atol=1e-9)  # OpenCV centre
         ang = np.linspace(0, 2 * np.pi, 50)
         rim = c + r * (np.cos(ang)[:, None] * R[b, 0] + np.sin(ang)[:, None] * R[b, 1])
         pr = rim @ R[b].T + w2c[b, :3, 3].numpy()
         uvr = (pr @ K[b].numpy().T)[:, :2] / pr[:, 2:]
-        assert (uvr > 0).all() and (uvr < res).all()
-        assert np.abs(uvr - res / 2).max() > 0.85 * res / 2  # ...and fill most of it
+        assert (uvr > -0.5).all() and (uvr < res - 0.5).all()
+        assert np.abs(uvr - (res - 1) / 2).max() > 0.85 * res / 2  # ...and fill most of it
     with pytest.raises(ValueError, match="radius"):
         geo.view_cameras(c, 0.0, res)
 

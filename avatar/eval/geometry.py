@@ -115,7 +115,7 @@ def view_cameras(center, radius: float, res: int, distance_factor: float = 100.0
                   torch.from_numpy(upv))  # [4,4,4]
     r = radius * margin
     f = (res / 2) * np.sqrt(dist**2 - r**2) / r  # tangent ray of the sphere hits the image edge
-    K = torch.tensor([[f, 0.0, res / 2], [0.0, f, res / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    K = torch.tensor([[f, 0.0, (res - 1) / 2], [0.0, f, (res - 1) / 2], [0.0, 0.0, 1.0]], dtype=torch.float64)
     return K.expand(len(VIEWS), 3, 3).clone(), w2c, list(VIEWS)
 
 

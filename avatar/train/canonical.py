@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from avatar.body.lbs import lbs
 from avatar.body.rig import Rig, read_rig, write_rig
-from avatar.body.rotations import axis_angle_to_matrix
+from avatar.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from avatar.body.skin_transfer import transfer_skin_weights
 from avatar.body.template import SEMANTIC_JOINTS, joint_indices
 from avatar.device import get_device
@@ -67,8 +67,9 @@ class FitConfig:
     pose_start: float = 0.5
     """Fraction of the iterations during which poses stay fixed, so the shape first absorbs the
     template-subject difference instead of the poses compensating for it."""
-    pose_joints: str = "major"
-    """Joints whose rotations are corrected: "major" (root, spine, neck, head, limbs) or "all"."""
+    pose_joints: str = "root"
+    """Joints whose rotations are corrected: "root" (global orientation), "major" (root, spine, neck,
+    head, limbs) or "all". Per-joint corrections need more resolution than a CPU run has; see docs."""
     resolution_scale: float = 1.0
     """Render and compare at this fraction of the frame resolution."""
     checkpoint_every: int = 50
@@ -106,12 +107,14 @@ def joint_regressor(weights: np.ndarray) -> np.ndarray:
 def corrected_joints(rig: Rig, which: str) -> np.ndarray:
     """[J] bool: the joints whose rotations fit_canonical corrects.
 
-    "major" keeps to the joints images can resolve (SEMANTIC_JOINTS: root, spine, neck, head, clavicles,
+    "root" corrects the global orientation only; "major" keeps to the joints images can resolve (SEMANTIC_JOINTS: root, spine, neck, head, clavicles,
     shoulders, elbows, wrists, hips, knees, ankles); fingers, toes and face keep their input rotations.
     """
     mask = np.zeros(rig.num_joints, bool)
     if which == "all":
         mask[:] = True
+    elif which == "root":
+        mask[rig.parents < 0] = True
     elif which == "major":
         for name in SEMANTIC_JOINTS:
             try:
@@ -119,8 +122,35 @@ def corrected_joints(rig: Rig, which: str) -> np.ndarray:
             except KeyError:
                 continue
     else:
-        raise ValueError(f"canonical.pose_joints must be 'major' or 'all', got {which!r}")
+        raise ValueError(f"canonical.pose_joints must be 'root', 'major' or 'all', got {which!r}")
     return mask
+
+
+def bone_axes(rig: Rig) -> np.ndarray:
+    """[J,3] unit rest direction from each joint to the mean of its children (0 for leaves)."""
+    J = rig.num_joints
+    child_sum = np.zeros((J, 3))
+    count = np.zeros(J)
+    for j, p in enumerate(rig.parents):  # one pass over the J joints of the skeleton
+        if p >= 0:
+            child_sum[p] += rig.rest_joints[j]
+            count[p] += 1
+    d = np.where(count[:, None] > 0, child_sum / np.maximum(count, 1)[:, None] - rig.rest_joints, 0.0)
+    n = np.linalg.norm(d, axis=1, keepdims=True)
+    return np.where(n > 1e-6, d / np.maximum(n, 1e-12), 0.0).astype(np.float32)
+
+
+def corrected_rotations(rot0: torch.Tensor, d_rot: torch.Tensor, mask: torch.Tensor, axes: torch.Tensor) -> torch.Tensor:
+    """Input poses with their corrections: [B,J,3] axis-angle.
+
+    The root's correction is added to its axis-angle. Every other corrected joint is turned by
+    exp(delta) after its input rotation, with the twist about its own bone removed: silhouettes and
+    normals of limbs barely see twist, and unconstrained twist only drifts. mask [J,1], axes [J,3].
+    """
+    swing = d_rot - (d_rot * axes).sum(-1, keepdim=True) * axes  # [B,J,3]
+    R = axis_angle_to_matrix(rot0) @ axis_angle_to_matrix(mask * swing)
+    out = matrix_to_axis_angle(R)
+    return torch.cat([rot0[:, :1] + mask[:1] * d_rot[:, :1], out[:, 1:]], dim=1)
 
 
 def evaluated_joints(weights: np.ndarray) -> np.ndarray:
@@ -204,6 +234,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     parents = torch.as_tensor(rig.parents, device=device)
     x0 = torch.as_tensor(V0, device=device)
     pose_mask = torch.as_tensor(corrected_joints(rig, cfg.pose_joints), dtype=torch.float32, device=device)[:, None]
+    axes = torch.as_tensor(bone_axes(rig), device=device)
     lap = to_torch_sparse(uniform_laplacian(F, len(V0)), device=device, dtype=torch.float32)
     opt_verts = AdamUniform([model.u], lr=cfg.lr_verts)
     opt_pose = torch.optim.Adam([model.d_rot, model.d_trans], lr=cfg.lr_pose)
@@ -224,7 +255,8 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         ids = torch.as_tensor(ids, device=device)
         x = model.verts()
         joints = rest_joints0 + regressor @ (x - x0)
-        posed = lbs(x, weights_t, rot0[ids] + pose_mask * model.d_rot[ids], trans0[ids] + model.d_trans[ids], joints, parents)
+        rot = corrected_rotations(rot0[ids], model.d_rot[ids], pose_mask, axes)
+        posed = lbs(x, weights_t, rot, trans0[ids] + model.d_trans[ids], joints, parents)
         out = render_mesh(posed, faces_t, K[ids], w2c[ids], H, Wd)
         valid = (masks[ids] > 0.5) & (out["face_id"] >= 0)
         terms = {
@@ -241,7 +273,13 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         loss.backward()
         opt_verts.step()
         if it >= cfg.pose_start * cfg.iterations:
+            # Only frames in the batch move: Adam's momentum must not push the others.
+            keep = torch.ones(frames.T, dtype=torch.bool, device=device)
+            keep[ids] = False
+            before = model.d_rot.detach()[keep].clone(), model.d_trans.detach()[keep].clone()
             opt_pose.step()
+            with torch.no_grad():
+                model.d_rot[keep], model.d_trans[keep] = before
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
             bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
@@ -254,7 +292,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     with torch.no_grad():
         x = model.verts()
         joints = rest_joints0 + regressor @ (x - x0)
-        rotations = (rot0 + pose_mask * model.d_rot).cpu().numpy()
+        rotations = corrected_rotations(rot0, model.d_rot, pose_mask, axes).cpu().numpy()
         translation = (trans0 + model.d_trans).cpu().numpy()
     verts = x.cpu().numpy()
     fitted_rig = Rig(list(rig.joint_names), rig.parents.copy(), joints.cpu().numpy(), W)
@@ -285,6 +323,8 @@ def measure_fit(frames, t_verts, t_faces, verts, faces, t_weights, weights, rota
     before = geometry_metrics(t_verts, t_faces, gt.canonical_verts, gt.faces, **kw)
     after = geometry_metrics(verts, faces, gt.canonical_verts, gt.faces, **kw)
     joints = evaluated_joints(t_weights)
+    root = np.zeros_like(joints)
+    root[0] = True
     return {
         "chamfer_template_mm": before["chamfer_mm"],
         "chamfer_fitted_mm": after["chamfer_mm"],
@@ -292,6 +332,8 @@ def measure_fit(frames, t_verts, t_faces, verts, faces, t_weights, weights, rota
         "rot_err_deg_after": rotation_error_deg(rotations, gt.rotations, joints),
         "trans_err_cm_before": translation_error_cm(frames.translation, gt.translation),
         "trans_err_cm_after": translation_error_cm(translation, gt.translation),
+        "rot_err_deg_root_before": rotation_error_deg(frames.rotations, gt.rotations, root),
+        "rot_err_deg_root_after": rotation_error_deg(rotations, gt.rotations, root),
         "evaluated_joints": int(joints.sum()),
     }
 

@@ -2,6 +2,7 @@
 
 
 rule fit_canonical:
+    threads: 2
     input:
         frames=rules.ingest_subject.output.frames,
         labels=rules.infer_labels.output.labels,
@@ -28,6 +29,7 @@ rule fit_canonical:
 
 
 rule subdivide_canonical:
+    threads: 1
     input:
         mesh=rules.fit_canonical.output.mesh,
         rig=rules.fit_canonical.output.rig,

@@ -2,6 +2,7 @@
 
 
 rule evaluate_geometry:
+    threads: 2
     input:
         unpack(variant_model),
         frames=rules.ingest_subject.output.frames,
@@ -20,6 +21,7 @@ rule evaluate_geometry:
 
 
 rule collect_metrics:
+    threads: 1
     input:
         frames=rules.ingest_subject.output.frames,
         geometry=variant_geometry_csvs,

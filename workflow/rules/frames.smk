@@ -2,6 +2,7 @@
 
 
 rule ingest_subject:
+    threads: 2
     input:
         subject_folder,
     output:

@@ -2,6 +2,7 @@
 
 
 rule infer_labels:
+    threads: 2
     input:
         frames=rules.ingest_subject.output.frames,
         models=label_model_files,
@@ -21,6 +22,7 @@ rule infer_labels:
 
 
 rule infer_flow:
+    threads: 1
     input:
         frames=rules.ingest_subject.output.frames,
         models=flow_model_files,

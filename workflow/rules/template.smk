@@ -2,6 +2,7 @@
 
 
 rule build_template:
+    threads: 1
     output:
         mesh="results/{dataset}/{subject}/template/mesh.ply",
         rig=directory("results/{dataset}/{subject}/template/rig.zarr"),

@@ -8,6 +8,6 @@ from avatar.logs import stage_logging
 if TYPE_CHECKING:
     from snakemake.script import snakemake
 
-with stage_logging(snakemake.log[0], "build_template"):
+with stage_logging(snakemake.log[0], "build_template", snakemake.threads):
     phenotype = dict(snakemake.params.template.get("phenotype") or {}) or None
     export_template(snakemake.output.mesh, snakemake.output.rig, phenotype=phenotype)

@@ -8,7 +8,7 @@ from avatar.logs import stage_logging
 if TYPE_CHECKING:
     from snakemake.script import snakemake
 
-with stage_logging(snakemake.log[0], "collect_metrics"):
+with stage_logging(snakemake.log[0], "collect_metrics", snakemake.threads):
     collect_metrics(
         frames_path=snakemake.input.frames,
         geometry_csvs=list(snakemake.input.geometry),

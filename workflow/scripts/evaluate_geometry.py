@@ -8,7 +8,7 @@ from avatar.logs import stage_logging
 if TYPE_CHECKING:
     from snakemake.script import snakemake
 
-with stage_logging(snakemake.log[0], "evaluate_geometry"):
+with stage_logging(snakemake.log[0], "evaluate_geometry", snakemake.threads):
     evaluate_geometry(
         frames_path=snakemake.input.frames,
         mesh_path=snakemake.input.mesh,

@@ -8,7 +8,7 @@ from avatar.train.canonical import fit_canonical
 if TYPE_CHECKING:
     from snakemake.script import snakemake
 
-with stage_logging(snakemake.log[0], "fit_canonical"):
+with stage_logging(snakemake.log[0], "fit_canonical", snakemake.threads):
     outputs = dict(snakemake.output.items())
     outputs["checkpoint"] = snakemake.params.checkpoint
     fit_canonical(

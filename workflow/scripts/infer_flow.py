@@ -8,5 +8,5 @@ from avatar.logs import stage_logging
 if TYPE_CHECKING:
     from snakemake.script import snakemake
 
-with stage_logging(snakemake.log[0], "infer_flow"):
+with stage_logging(snakemake.log[0], "infer_flow", snakemake.threads):
     infer_flow(snakemake.input.frames, snakemake.output.flow, snakemake.params.models, snakemake.params.options)

@@ -8,5 +8,5 @@ from avatar.logs import stage_logging
 if TYPE_CHECKING:
     from snakemake.script import snakemake
 
-with stage_logging(snakemake.log[0], "infer_labels"):
+with stage_logging(snakemake.log[0], "infer_labels", snakemake.threads):
     infer_labels(snakemake.input.frames, snakemake.output.labels, snakemake.params.models, snakemake.params.options)

@@ -8,5 +8,5 @@ from avatar.logs import stage_logging
 if TYPE_CHECKING:
     from snakemake.script import snakemake
 
-with stage_logging(snakemake.log[0], "ingest_subject"):
+with stage_logging(snakemake.log[0], "ingest_subject", snakemake.threads):
     ingest_subject(snakemake.params.source, snakemake.output.frames)

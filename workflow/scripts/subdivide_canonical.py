@@ -8,7 +8,7 @@ from avatar.train.canonical import subdivide_canonical
 if TYPE_CHECKING:
     from snakemake.script import snakemake
 
-with stage_logging(snakemake.log[0], "subdivide_canonical"):
+with stage_logging(snakemake.log[0], "subdivide_canonical", snakemake.threads):
     opts = snakemake.params.options
     subdivide_canonical(
         snakemake.input.mesh, snakemake.input.rig, snakemake.output.mesh, snakemake.output.rig,
