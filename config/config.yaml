@@ -107,6 +107,12 @@ canonical:
   w_laplacian: 10.0
   w_pose: 1.0
   w_trans: 10.0
+  # Temporal prior on the refined poses (second differences over consecutive frames).
+  w_smooth: 10.0
+  # Poses stay fixed for this fraction of the steps, so the shape absorbs the template-subject gap first.
+  pose_start: 0.5
+  # Joints whose rotations are corrected: root, major (root, spine, neck, head, limbs) or all.
+  pose_joints: all
   # Render and compare at this fraction of the frame resolution.
   resolution_scale: 1.0
   # Save a resumable checkpoint every this many steps.

@@ -67,9 +67,12 @@ class FitConfig:
     pose_start: float = 0.5
     """Fraction of the iterations during which poses stay fixed, so the shape first absorbs the
     template-subject difference instead of the poses compensating for it."""
-    pose_joints: str = "root"
+    pose_joints: str = "all"
     """Joints whose rotations are corrected: "root" (global orientation), "major" (root, spine, neck,
-    head, limbs) or "all". Per-joint corrections need more resolution than a CPU run has; see docs."""
+    head, limbs) or "all" (with the temporal prior, even joints the images barely see are denoised)."""
+    w_smooth: float = 10.0
+    """Weight of the temporal prior on the refined poses: squared second differences over consecutive
+    frames of the joint rotation matrices and of the root translation (0 = off)."""
     resolution_scale: float = 1.0
     """Render and compare at this fraction of the frame resolution."""
     checkpoint_every: int = 50
@@ -151,6 +154,16 @@ def corrected_rotations(rot0: torch.Tensor, d_rot: torch.Tensor, mask: torch.Ten
     R = axis_angle_to_matrix(rot0) @ axis_angle_to_matrix(mask * swing)
     out = matrix_to_axis_angle(R)
     return torch.cat([rot0[:, :1] + mask[:1] * d_rot[:, :1], out[:, 1:]], dim=1)
+
+
+def temporal_second_difference(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+    """Mean squared second difference over frames of rotations R [T,J,3,3] (Frobenius; no angle
+    wrap-around) and translations t [T,3] (metres). 0 for fewer than 3 frames."""
+    if R.shape[0] < 3:
+        return R.sum() * 0.0
+    dR = R[2:] - 2 * R[1:-1] + R[:-2]
+    dt = t[2:] - 2 * t[1:-1] + t[:-2]
+    return dR.pow(2).sum((-1, -2)).mean() + dt.pow(2).sum(-1).mean()
 
 
 def evaluated_joints(weights: np.ndarray) -> np.ndarray:
@@ -259,11 +272,17 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         posed = lbs(x, weights_t, rot, trans0[ids] + model.d_trans[ids], joints, parents)
         out = render_mesh(posed, faces_t, K[ids], w2c[ids], H, Wd)
         valid = (masks[ids] > 0.5) & (out["face_id"] >= 0)
+        if cfg.w_smooth > 0:
+            rot_all = corrected_rotations(rot0, model.d_rot, pose_mask, axes)
+            smooth = temporal_second_difference(axis_angle_to_matrix(rot_all), trans0 + model.d_trans)
+        else:
+            smooth = x.sum() * 0.0
         terms = {
             "mask": cfg.w_mask * mask_loss(out["mask"], masks[ids]),
             "normal": cfg.w_normal * normal_weight * normal_loss(out["normals"], normals[ids], valid),
             "laplacian": cfg.w_laplacian * laplacian_loss(lap, x - x0),
             "pose": cfg.w_pose * model.d_rot[ids].pow(2).sum(-1).mean() + cfg.w_trans * model.d_trans[ids].pow(2).sum(-1).mean(),
+            "smooth": cfg.w_smooth * smooth,
         }
         loss = sum(terms.values())
         if not torch.isfinite(loss):
@@ -273,9 +292,12 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         loss.backward()
         opt_verts.step()
         if it >= cfg.pose_start * cfg.iterations:
-            # Only frames in the batch move: Adam's momentum must not push the others.
+            # Without the temporal prior only frames in the batch have a gradient: Adam's momentum
+            # must not push the others.
             keep = torch.ones(frames.T, dtype=torch.bool, device=device)
             keep[ids] = False
+            if cfg.w_smooth > 0:
+                keep[:] = False
             before = model.d_rot.detach()[keep].clone(), model.d_trans.detach()[keep].clone()
             opt_pose.step()
             with torch.no_grad():
