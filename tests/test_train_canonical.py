@@ -13,10 +13,8 @@ from avatar.io.ply import read_ply
 from avatar.io.store import read_group, write_group
 from avatar.synth.subject import SynthConfig, generate_subject
 from avatar.train import canonical
-from avatar.train.canonical import (
-    evaluated_joints, fit_canonical, joint_regressor, rotation_error_deg, subdivide_canonical,
-    translation_error_cm,
-)
+from avatar.eval.pose import rotation_error_deg, translation_error_cm
+from avatar.train.canonical import fit_canonical, joint_regressor, subdivide_canonical
 
 FIT = {"target_faces": 1500, "iterations": 24, "batch_frames": 2, "checkpoint_every": 8, "log_every": 4}
 
@@ -25,7 +23,7 @@ FIT = {"target_faces": 1500, "iterations": 24, "batch_frames": 2, "checkpoint_ev
 def subject(tmp_path_factory):
     """frames.zarr, labels.zarr (gt masks and normals) and the template of a tiny synthetic subject."""
     root = tmp_path_factory.mktemp("subject")
-    frames = generate_subject(SynthConfig(n_frames=6, height=80, width=80, subdivide=0))
+    frames = generate_subject(SynthConfig(n_frames=48, height=128, width=128, subdivide=0))
     write_frames(root / "frames.zarr", frames)
     write_group(root / "labels.zarr", {"masks": frames.gt.masks, "normals": frames.gt.normals},
                 {"normal_loss_weight": 1.0})
@@ -52,7 +50,7 @@ def test_rotation_error_known_angle():
     b[:, 1, 2] = np.deg2rad(10)
     assert rotation_error_deg(a, a, np.ones(3, bool)) == pytest.approx(0, abs=1e-6)
     assert rotation_error_deg(a, b, np.array([False, True, False])) == pytest.approx(10, abs=1e-6)
-    assert rotation_error_deg(a, b, np.ones(3, bool)) == pytest.approx(10 / 3, abs=1e-6)
+    assert rotation_error_deg(a, b) == pytest.approx(10 / 3, abs=1e-6)
     assert translation_error_cm(np.zeros((2, 3)), np.full((2, 3), 0.01)) == pytest.approx(np.sqrt(3))
 
 
@@ -63,11 +61,10 @@ def test_joint_regressor_moves_joints_with_their_vertices():
     shift = np.array([0.1, 0.0, 0.0], np.float32)
     moved = reg @ np.tile(shift, (3, 1))
     assert np.allclose(moved[:2], shift) and np.allclose(moved[2], 0)
-    assert evaluated_joints(w).tolist() == [True, True, False]
 
 
 def test_fit_reduces_loss_and_improves_shape_and_poses(subject, tmp_path):
-    out, report = run_fit(subject, tmp_path)
+    out, report = run_fit(subject, tmp_path, iterations=150)
     curves = np.genfromtxt(out["curves_csv"], delimiter=",", names=True)
     assert curves["mask"][-1] < 0.7 * curves["mask"][0]
     assert report["chamfer_fitted_mm"] < report["chamfer_template_mm"]
@@ -79,7 +76,7 @@ def test_fit_reduces_loss_and_improves_shape_and_poses(subject, tmp_path):
     assert len(rig.weights) == len(verts) and abs(len(faces) - 1500) < 300
     assert np.allclose(rig.weights.sum(1), 1, atol=1e-5)
     poses, _ = read_group(out["poses"])
-    assert poses["rotations"].shape[0] == 6 and np.isfinite(poses["rotations"]).all()
+    assert poses["rotations"].shape[0] == 48 and np.isfinite(poses["rotations"]).all()
     assert not (tmp_path / "ckpt.pt").exists()  # removed once the stage is done
 
 

@@ -34,8 +34,16 @@ def test_dry_run_lists_every_stage(workdir):
     res = snakemake(workdir, TARGET, "-n", "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stderr
     out = res.stdout + res.stderr
-    for rule in ["ingest_subject", "build_template", "evaluate_geometry", "collect_metrics"]:
+    for rule in ["ingest_subject", "build_template", "infer_labels", "fit_canonical",
+                 "evaluate_geometry", "collect_metrics"]:
         assert rule in out, f"{rule} missing from the dry run"
+
+
+def test_rule_all_includes_flow_and_fine_mesh(workdir):
+    res = snakemake(workdir, "all", "-n", "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stderr
+    out = res.stdout + res.stderr
+    assert "infer_flow" in out and "subdivide_canonical" in out
 
 
 def test_dag_is_dot(workdir):
@@ -73,14 +81,15 @@ def test_missing_subject_without_fallback_fails_clearly(workdir):
 
 @pytest.mark.slow
 def test_tiny_end_to_end(workdir):
-    res = snakemake(workdir, TARGET, "--cores", "2", "--configfile", "config/tiny.yaml")
+    res = snakemake(workdir, TARGET, "all", "--cores", "2", "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     metrics = pd.read_csv(workdir / TARGET)
     expected = ["dataset", "subject", "variant", "split", "n_frames", "chamfer_mm", "chamfer_sq_cm2",
-                "f1_1cm", "f1_2cm", "normal_error", "psnr", "ssim", "lpips", "data_source"]
+                "f1_1cm", "f1_2cm", "normal_error", "psnr", "ssim", "lpips", "data_source",
+                "rot_err_deg", "trans_err_cm"]
     assert list(metrics.columns) == expected
     assert set(metrics["split"]) == {"train", "test"}
-    assert (metrics["variant"] == "template_lbs").all()
+    assert list(metrics["variant"].unique()) == ["template_lbs", "canonical_lbs"]
     assert (metrics["data_source"] == "synthetic_fallback").all()
     # The unfitted template is a different body without clothes: clearly off, but not absurd.
     assert (metrics["chamfer_mm"] > 1).all() and (metrics["chamfer_mm"] < 100).all()
@@ -88,10 +97,17 @@ def test_tiny_end_to_end(workdir):
     assert (metrics["f1_2cm"] >= metrics["f1_1cm"]).all()
     assert metrics["psnr"].isna().all()
     base = workdir / "results/synwild/00000_random"
-    for rule in ["ingest_subject", "build_template", "evaluate_geometry_template_lbs", "collect_metrics"]:
+    for name in ["frames.zarr", "labels.zarr", "flow.zarr", "canonical/coarse.ply", "canonical/poses.zarr",
+                 "canonical/fine.ply", "canonical/rig_fine.zarr", "canonical/fit_report.json",
+                 "canonical/fit_curves.png"]:
+        assert (base / name).exists(), name
+    assert not (base / "canonical/fit_checkpoint.pt").exists()
+    for rule in ["ingest_subject", "build_template", "infer_labels", "infer_flow", "fit_canonical",
+                 "subdivide_canonical", "evaluate_geometry_template_lbs", "evaluate_geometry_canonical_lbs",
+                 "collect_metrics"]:
         assert (base / "benchmarks" / f"{rule}.tsv").exists()
         assert (base / "logs" / f"{rule}.log").stat().st_size > 0
     assert "SYNTHETIC" in (base / "logs/ingest_subject.log").read_text()
     # Nothing left to do: a rerun is a no-op.
-    res = snakemake(workdir, TARGET, "-n", "--configfile", "config/tiny.yaml")
+    res = snakemake(workdir, TARGET, "all", "-n", "--configfile", "config/tiny.yaml")
     assert "Nothing to be done" in res.stdout + res.stderr

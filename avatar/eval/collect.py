@@ -15,14 +15,17 @@ METRIC_COLUMNS = [
     "chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error",
     "psnr", "ssim", "lpips",
     "data_source",
+    "rot_err_deg", "trans_err_cm",
 ]
-GEOMETRY = ["chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error"]
+MEANS = ["chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error", "rot_err_deg", "trans_err_cm"]
 
 
 def collect_metrics(frames_path, geometry_csvs, variants, dataset, subject, out_csv) -> pd.DataFrame:
     """Average each variant's per-frame rows per split into `out_csv`.
 
-    Rendering columns (psnr, ssim, lpips) stay empty until a stage measures them.
+    Rendering columns (psnr, ssim, lpips) stay empty until a stage measures them. The last two
+    columns are the pose errors of the poses the variant is driven by (mean geodesic angle over all
+    joints in degrees, and root translation in cm) against ground truth.
     """
     data_source = open_frames(frames_path).provenance.get("data_source", "unknown")
     rows = []
@@ -33,7 +36,7 @@ def collect_metrics(frames_path, geometry_csvs, variants, dataset, subject, out_
             continue
         for split, part in df.groupby("split", sort=False):
             row = {"variant": variant, "split": split, "n_frames": len(part)}
-            row.update({c: part[c].mean() for c in GEOMETRY})
+            row.update({c: part[c].mean() for c in MEANS if c in part})
             rows.append(row)
     table = pd.DataFrame(rows)
     table["dataset"], table["subject"], table["data_source"] = dataset, subject, data_source

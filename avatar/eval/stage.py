@@ -12,6 +12,7 @@ from avatar.body.lbs import lbs
 from avatar.body.rig import read_rig
 from avatar.device import get_device
 from avatar.eval.geometry import evaluate_sequence
+from avatar.eval.pose import rotation_errors_deg, translation_errors_cm
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply
@@ -20,6 +21,7 @@ from avatar.io.store import read_group
 log = logging.getLogger(__name__)
 
 GEOMETRY_COLUMNS = ["chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error"]
+POSE_COLUMNS = ["rot_err_deg", "trans_err_cm"]
 
 
 def evaluation_frames(split: dict, stride: int) -> dict[str, list[int]]:
@@ -72,7 +74,7 @@ def evaluate_geometry(
         raise ValueError(
             f"{frames_path}: poses have {frames.rotations.shape[1]} joints but {rig_path} has {len(rig.joint_names)}"
         )
-    columns = ["variant", "split", "frame", *GEOMETRY_COLUMNS]
+    columns = ["variant", "split", "frame", *GEOMETRY_COLUMNS, *POSE_COLUMNS]
     if frames.gt is None:
         log.warning("%s has no ground truth: geometry metrics are left empty", frames_path)
         table = pd.DataFrame(columns=columns)
@@ -87,9 +89,11 @@ def evaluate_geometry(
                 align=options["icp"], ne_res=options["ne_resolution"],
             )
             df.insert(0, "split", split)
+            df["rot_err_deg"] = rotation_errors_deg(rotations[ids], frames.gt.rotations[ids])
+            df["trans_err_cm"] = translation_errors_cm(translation[ids], frames.gt.translation[ids])
             parts.append(df)
             log.info("%s/%s: %d frames, %s", variant, split, len(ids),
-                     ", ".join(f"{c}={df[c].mean():.4g}" for c in GEOMETRY_COLUMNS))
+                     ", ".join(f"{c}={df[c].mean():.4g}" for c in GEOMETRY_COLUMNS + POSE_COLUMNS))
         table = pd.concat(parts, ignore_index=True)
         table.insert(0, "variant", variant)
         table = table[columns]

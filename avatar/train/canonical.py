@@ -23,6 +23,7 @@ from avatar.body.skin_transfer import transfer_skin_weights
 from avatar.body.template import SEMANTIC_JOINTS, joint_indices
 from avatar.device import get_device
 from avatar.eval.geometry import geometry_metrics
+from avatar.eval.pose import rotation_error_deg, translation_error_cm
 from avatar.geometry.large_steps import AdamUniform, LargeSteps
 from avatar.geometry.operators import to_torch_sparse, uniform_laplacian
 from avatar.geometry.remesh import remesh
@@ -166,25 +167,6 @@ def temporal_second_difference(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor
     return dR.pow(2).sum((-1, -2)).mean() + dt.pow(2).sum(-1).mean()
 
 
-def evaluated_joints(weights: np.ndarray) -> np.ndarray:
-    """Joints that dominate at least one vertex: the ones images can constrain. [J] bool."""
-    return weights.max(0) > 0.5
-
-
-def rotation_error_deg(rot_a, rot_b, joints: np.ndarray) -> float:
-    """Mean geodesic angle in degrees between axis-angle poses [T,J,3] over the selected joints."""
-    Ra = axis_angle_to_matrix(torch.as_tensor(rot_a, dtype=torch.float64)[:, joints])
-    Rb = axis_angle_to_matrix(torch.as_tensor(rot_b, dtype=torch.float64)[:, joints])
-    trace = (Ra.transpose(-1, -2) @ Rb).diagonal(dim1=-2, dim2=-1).sum(-1)
-    angle = torch.arccos(((trace - 1) / 2).clamp(-1, 1))
-    return float(torch.rad2deg(angle).mean())
-
-
-def translation_error_cm(trans_a, trans_b) -> float:
-    """Mean Euclidean distance in cm between translations [T,3]."""
-    return float(np.linalg.norm(np.asarray(trans_a) - np.asarray(trans_b), axis=-1).mean() * 100)
-
-
 class CanonicalModel(torch.nn.Module):
     """The optimised quantities: Large Steps vertices u and per-frame pose corrections."""
 
@@ -321,7 +303,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
 
     report = {"faces": int(len(F)), "vertices": int(len(V0)), "iterations": cfg.iterations,
               "skin_weights_matched": float(np.mean(matched)), "final_loss": curves[-1] if curves else None}
-    report.update(measure_fit(frames, t_verts, t_faces, verts, F, rig.weights, W, rotations, translation))
+    report.update(measure_fit(frames, t_verts, t_faces, verts, F, rotations, translation))
     log.info("fit report: %s", json.dumps(report))
 
     provenance = {"stage": "fit_canonical", "config": dataclasses.asdict(cfg), "template": str(mesh_path)}
@@ -336,7 +318,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     return report
 
 
-def measure_fit(frames, t_verts, t_faces, verts, faces, t_weights, weights, rotations, translation) -> dict:
+def measure_fit(frames, t_verts, t_faces, verts, faces, rotations, translation) -> dict:
     """Canonical-shape and pose errors against ground truth, when the subject has it."""
     gt = frames.gt
     if gt is None:
@@ -344,19 +326,17 @@ def measure_fit(frames, t_verts, t_faces, verts, faces, t_weights, weights, rota
     kw = dict(n_samples=10000, seed=0, align=False, ne_res=128)
     before = geometry_metrics(t_verts, t_faces, gt.canonical_verts, gt.faces, **kw)
     after = geometry_metrics(verts, faces, gt.canonical_verts, gt.faces, **kw)
-    joints = evaluated_joints(t_weights)
-    root = np.zeros_like(joints)
+    root = np.zeros(frames.J, bool)
     root[0] = True
     return {
         "chamfer_template_mm": before["chamfer_mm"],
         "chamfer_fitted_mm": after["chamfer_mm"],
-        "rot_err_deg_before": rotation_error_deg(frames.rotations, gt.rotations, joints),
-        "rot_err_deg_after": rotation_error_deg(rotations, gt.rotations, joints),
+        "rot_err_deg_before": rotation_error_deg(frames.rotations, gt.rotations),
+        "rot_err_deg_after": rotation_error_deg(rotations, gt.rotations),
         "trans_err_cm_before": translation_error_cm(frames.translation, gt.translation),
         "trans_err_cm_after": translation_error_cm(translation, gt.translation),
         "rot_err_deg_root_before": rotation_error_deg(frames.rotations, gt.rotations, root),
         "rot_err_deg_root_after": rotation_error_deg(rotations, gt.rotations, root),
-        "evaluated_joints": int(joints.sum()),
     }
 
 
