@@ -280,7 +280,8 @@ def test_reader_source_option_resolves_ambiguity(tmp_path):
     np.testing.assert_array_equal(f.images[1], frame_bgr(1)[..., ::-1])
 
 
-def test_registry(tmp_path):
+def test_registry(tmp_path, monkeypatch):
+    monkeypatch.delitem(readers.READERS, "synthetic", raising=False)  # as before avatar.synth is imported
     with pytest.raises(SubjectError, match=r"unknown dataset reader 'synthetic'.*avatar\.synth"):
         readers.read_subject("synthetic", None, {})
     with pytest.raises(SubjectError, match="subject folder does not exist"):
