@@ -175,6 +175,12 @@ properties:
         exclusiveMinimum: 0
         exclusiveMaximum: 1
         default: 0.8
+      supersample:
+        description: Images are rendered at this many samples per pixel side and box-filtered down (antialiased edges and texture, as a camera integrates over its pixels); ground truth stays point-sampled.
+        type: integer
+        minimum: 1
+        maximum: 4
+        default: 2
       batch_frames:
         description: Frames rendered at once while generating (memory against speed).
         type: integer

@@ -3,6 +3,7 @@
 import dataclasses
 
 import numpy as np
+import scipy.ndimage
 import pytest
 import torch
 
@@ -196,7 +197,9 @@ def test_images_textured_and_background_differs(tiny):
     hist = lambda x: np.histogramdd(x, bins=(4, 4, 4), range=[(0, 256)] * 3)[0].ravel() / len(x)  # noqa: E731
     assert np.abs(hist(body) - hist(back)).sum() > 0.6  # different colour statistics
     # the background is static: pixels that are background in two frames are equal there
-    both = ~fg[0] & ~fg[3]
+    # Supersampled images blend the body into pixels next to the silhouette: keep 1 px away from it.
+    near = [scipy.ndimage.binary_dilation(fg[t], structure=np.ones((3, 3))) for t in (0, 3)]
+    both = ~near[0] & ~near[1]
     assert np.array_equal(tiny.images[0][both], tiny.images[3][both])
 
 

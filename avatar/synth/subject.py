@@ -71,6 +71,9 @@ class SynthConfig:
     """Cell size of the body texture (metres)."""
     train_fraction: float = 0.8
     """Share of frames in the train split (first frames); the rest are test."""
+    supersample: int = 2
+    """Images are rendered at this many samples per pixel side and box-filtered down, as a camera
+    integrates over its pixels (antialiased edges and texture); ground truth stays point-sampled."""
     batch_frames: int = 8
     """Frames rendered at once (memory vs speed)."""
     device: str = "cpu"
@@ -81,7 +84,7 @@ class SynthConfig:
 
     def validate(self) -> None:
         errors = []
-        for name in ("seed", "n_frames", "height", "width", "batch_frames", "subdivide"):
+        for name in ("seed", "n_frames", "height", "width", "batch_frames", "subdivide", "supersample"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 errors.append(f"{name} must be an integer, got {v!r}")
@@ -94,6 +97,8 @@ class SynthConfig:
                 errors.append(f"subdivide must be 0, 1 or 2, got {self.subdivide}")
             if self.batch_frames < 1:
                 errors.append(f"batch_frames must be >= 1, got {self.batch_frames}")
+            if not 1 <= self.supersample <= 4:
+                errors.append(f"supersample must be 1 to 4, got {self.supersample}")
         for name in ("garment_torso_mm", "garment_legs_mm", "wrinkle_amplitude_mm", "pose_noise_deg", "trans_noise_m"):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
@@ -246,9 +251,16 @@ def generate_subject(cfg: SynthConfig | None = None) -> Frames:
                 attrs={"canonical": canonical, "region": region, "step": step[a:b]}, antialias=False,
             )
             cover = out["face_id"] >= 0  # [b,H,W]
-            img = bg.expand(b - a, H, W, 3).clone()  # [b,H,W,3]
-            alb = texture.albedo(out["canonical"][cover], out["region"][cover])  # [M,3] covered pixels only
-            img[cover] = appearance.shade(alb[None, None], out["normals"][cover][None, None], light_cam, cfg.ambient)[0, 0]
+            s = cfg.supersample
+            if s > 1:
+                Ks_s = supersampled_intrinsics(Ks[a:b], s)
+                out_s = render_mesh(posed[a:b], faces, Ks_s, w2c[a:b], H * s, W * s,
+                                    attrs={"canonical": canonical, "region": region}, antialias=False)
+                bg_s = torch.nn.functional.interpolate(bg.permute(2, 0, 1)[None], scale_factor=s, mode="nearest")[0]
+                img = shade_frames(out_s, bg_s.permute(1, 2, 0), texture, light_cam, cfg.ambient)  # [b,sH,sW,3]
+                img = torch.nn.functional.avg_pool2d(img.permute(0, 3, 1, 2), s).permute(0, 2, 3, 1)
+            else:
+                img = shade_frames(out, bg, texture, light_cam, cfg.ambient)
             images[a:b] = appearance.to_uint8(img)
             masks[a:b] = cover.to(torch.uint8).cpu().numpy() * 255
             normals[a:b] = out["normals"].cpu().numpy()
@@ -291,6 +303,24 @@ def generate_subject(cfg: SynthConfig | None = None) -> Frames:
         provenance=provenance,
         gt=gt,
     )
+
+
+def supersampled_intrinsics(K: torch.Tensor, s: int) -> torch.Tensor:
+    """K [B,3,3] for an image s times larger, in the OpenCV pixel convention (centres at integers)."""
+    Ks = K.clone()
+    Ks[:, :2, :2] *= s
+    Ks[:, :2, 2] = (K[:, :2, 2] + 0.5) * s - 0.5
+    return Ks
+
+
+def shade_frames(out: dict, bg: torch.Tensor, texture, light_cam, ambient: float) -> torch.Tensor:
+    """Shaded textured body over the background: render_mesh output, bg [H,W,3] in [0,1] -> [B,H,W,3]."""
+    cover = out["face_id"] >= 0  # [B,H,W]
+    B, H, W = cover.shape
+    img = bg.expand(B, H, W, 3).clone()
+    alb = texture.albedo(out["canonical"][cover], out["region"][cover])  # [M,3] covered pixels only
+    img[cover] = appearance.shade(alb[None, None], out["normals"][cover][None, None], light_cam, ambient)[0, 0]
+    return img
 
 
 @register_reader("synthetic")
