@@ -31,6 +31,7 @@ from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply, write_ply
 from avatar.io.store import read_group, write_group
+from avatar.io.video import scale_intrinsics
 from avatar.render.mesh import render_mesh
 from avatar.train.checkpoint import load_checkpoint, save_checkpoint
 from avatar.train.curves import write_curves
@@ -167,6 +168,43 @@ def temporal_second_difference(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor
     return dR.pow(2).sum((-1, -2)).mean() + dt.pow(2).sum(-1).mean()
 
 
+def load_targets(labels_path, frames, scale: float, device):
+    """labels.zarr at the fitting resolution.
+
+    Returns masks [T,H,W] in [0,1], unit normals [T,H,W,3] (0 off the mask), K [T,3,3] for that
+    resolution, and the labels' recommended normal loss weight (a silhouette prior gets less).
+    """
+    labels, attrs = read_group(labels_path)
+    masks_np, normals_np = labels["masks"], labels["normals"]
+    if masks_np.shape[0] != frames.T or normals_np.shape[0] != frames.T:
+        raise ValueError(f"{labels_path}: labels have {masks_np.shape[0]} frames but the frames have {frames.T}")
+    empty = np.flatnonzero(~(masks_np > 127).any(axis=(1, 2)))
+    if len(empty):
+        raise ValueError(f"{labels_path}: masks are empty in frames {empty[:10].tolist()}; cannot fit a silhouette there")
+    H, W = int(round(frames.H * scale)), int(round(frames.W * scale))
+    masks = torch.as_tensor(masks_np, dtype=torch.float32)[:, None] / 255.0  # [T,1,H,W]
+    normals = torch.as_tensor(normals_np, dtype=torch.float32).permute(0, 3, 1, 2)  # [T,3,H,W]
+    if (H, W) != (frames.H, frames.W):
+        masks = torch.nn.functional.interpolate(masks, size=(H, W), mode="area")
+        normals = torch.nn.functional.interpolate(normals, size=(H, W), mode="area")
+    normals = torch.nn.functional.normalize(normals.permute(0, 2, 3, 1), dim=-1)
+    K = torch.as_tensor(scale_intrinsics(frames.K, (frames.H, frames.W), (H, W)), dtype=torch.float32)
+    return masks[:, 0].to(device), normals.to(device), K.to(device), float(attrs.get("normal_loss_weight", 1.0))
+
+
+def step_frozen(optimizer, params: list[torch.Tensor], frozen: np.ndarray | None) -> None:
+    """optimizer.step(), then put rows `frozen` (indices along dim 0) of each param back."""
+    if frozen is None or len(frozen) == 0:
+        optimizer.step()
+        return
+    idx = torch.as_tensor(frozen, device=params[0].device)
+    saved = [p.detach()[idx].clone() for p in params]
+    optimizer.step()
+    with torch.no_grad():
+        for p, v in zip(params, saved):
+            p[idx] = v
+
+
 class CanonicalModel(torch.nn.Module):
     """The optimised quantities: Large Steps vertices u and per-frame pose corrections."""
 
@@ -191,14 +229,8 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     cfg = FitConfig.from_dict(options)
     device = get_device()
     frames = read_frames(frames_path, gt=True)
-    labels, label_attrs = read_group(labels_path)
-    masks_np, normals_np = labels["masks"], labels["normals"]
-    if masks_np.shape[0] != frames.T or normals_np.shape[0] != frames.T:
-        raise ValueError(f"{labels_path}: labels have {masks_np.shape[0]} frames but {frames_path} has {frames.T}")
-    if not (masks_np > 127).any(axis=(1, 2)).all():
-        empty = np.flatnonzero(~(masks_np > 127).any(axis=(1, 2))).tolist()
-        raise ValueError(f"{labels_path}: masks are empty in frames {empty[:10]}; cannot fit a silhouette there")
-    normal_weight = float(label_attrs.get("normal_loss_weight", 1.0))  # a silhouette prior gets less
+    masks, normals, K, normal_weight = load_targets(labels_path, frames, cfg.resolution_scale, device)
+    H, Wd = masks.shape[1:]
 
     t_verts, t_faces = read_ply(mesh_path)
     rig = read_rig(rig_path)
@@ -206,18 +238,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         raise ValueError(f"{frames_path}: poses have {frames.J} joints but {rig_path} has {rig.num_joints}")
     V0, F, W, matched = prepare_mesh(t_verts, t_faces, rig, cfg.target_faces)
 
-    # Frames at the fitting resolution.
-    H, Wd = int(round(frames.H * cfg.resolution_scale)), int(round(frames.W * cfg.resolution_scale))
-    K = torch.as_tensor(frames.K, dtype=torch.float32).clone()
-    K[:, :2] *= torch.tensor([Wd / frames.W, H / frames.H])[:, None]
-    masks = torch.as_tensor(masks_np, dtype=torch.float32)[:, None] / 255.0
-    normals = torch.as_tensor(normals_np, dtype=torch.float32).permute(0, 3, 1, 2)
-    if (H, Wd) != (frames.H, frames.W):
-        masks = torch.nn.functional.interpolate(masks, size=(H, Wd), mode="area")
-        normals = torch.nn.functional.interpolate(normals, size=(H, Wd), mode="area")
-    masks = masks[:, 0].to(device)
-    normals = torch.nn.functional.normalize(normals.permute(0, 2, 3, 1), dim=-1).to(device)
-    K, w2c = K.to(device), torch.as_tensor(frames.world_to_cam, dtype=torch.float32, device=device)
+    w2c = torch.as_tensor(frames.world_to_cam, dtype=torch.float32, device=device)
     rot0 = torch.as_tensor(frames.rotations, dtype=torch.float32, device=device)
     trans0 = torch.as_tensor(frames.translation, dtype=torch.float32, device=device)
 
@@ -274,16 +295,10 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         loss.backward()
         opt_verts.step()
         if it >= cfg.pose_start * cfg.iterations:
-            # Without the temporal prior only frames in the batch have a gradient: Adam's momentum
-            # must not push the others.
-            keep = torch.ones(frames.T, dtype=torch.bool, device=device)
-            keep[ids] = False
-            if cfg.w_smooth > 0:
-                keep[:] = False
-            before = model.d_rot.detach()[keep].clone(), model.d_trans.detach()[keep].clone()
-            opt_pose.step()
-            with torch.no_grad():
-                model.d_rot[keep], model.d_trans[keep] = before
+            # Without the temporal prior only the batch's frames have a gradient: Adam's momentum
+            # must not push the others, so they are put back.
+            frozen = None if cfg.w_smooth > 0 else np.setdiff1d(np.arange(frames.T), ids.cpu().numpy())
+            step_frozen(opt_pose, [model.d_rot, model.d_trans], frozen)
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
             bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
