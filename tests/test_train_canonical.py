@@ -124,3 +124,14 @@ def test_subdivide_canonical(subject, tmp_path):
     rig = read_rig(tmp_path / "rig_fine.zarr")
     assert rig.weights.shape[0] == len(fine_v)
     assert (rig.weights >= 0).all() and np.allclose(rig.weights.sum(1), 1, atol=1e-5)
+
+
+def test_fit_at_half_resolution(subject, tmp_path):
+    out, report = run_fit(subject, tmp_path, iterations=3, resolution_scale=0.5)
+    assert report["iterations"] == 3 and np.isfinite(report["chamfer_fitted_mm"])
+    assert (tmp_path / "coarse.ply").exists()
+
+
+def test_unknown_setting_is_rejected(subject, tmp_path):
+    with pytest.raises(ValueError, match="unknown settings \\['iters'\\]"):
+        run_fit(subject, tmp_path, iters=3)
