@@ -213,6 +213,14 @@ def test_reader_stride_max_resize_cameras(tmp_path):
     assert f.split == {"train": [0, 1, 2], "test": [3]}
 
 
+def test_reader_config_zeros_mean_all_frames_native_size(tmp_path):
+    """config.yaml's reader_options spell "all frames" and "native size" as 0."""
+    make_subject(tmp_path / "s")
+    f = readers.read_subject("video", tmp_path / "s", {"stride": 1, "max_frames": 0, "resize": 0})
+    assert f.images.shape == (T, H, W, 3)
+    assert f.provenance["max_frames"] is None and f.provenance["resize"] is None
+
+
 def test_reader_image_folder_alias_and_split(tmp_path):
     make_subject(tmp_path / "s", source="images", split={"train": [0, 1, 2, 3, 4, 5, 6, 7], "test": [8, 9, 10, 11]})
     f = readers.read_subject("folder", tmp_path / "s", {"stride": 3})

@@ -52,8 +52,8 @@ def read_subject(reader_name: str, folder: str | os.PathLike | None, options: di
 
 VIDEO_OPTIONS = {
     "stride": 1,  # keep every stride-th source frame
-    "max_frames": None,  # at most this many kept frames
-    "resize": None,  # None, target long side (int) or [H, W]
+    "max_frames": None,  # at most this many kept frames; None or 0 = all (the config's 0)
+    "resize": None,  # None or 0 = native size (the config's 0), target long side (int) or [H, W]
     "train_fraction": 0.8,  # default split when there is no split.json
     "source": None,  # "video.mp4", "video.avi" or "images"; None picks the one present
 }
@@ -148,8 +148,11 @@ def read_video_folder(folder: Path, options: dict) -> Frames:
         raise SubjectError(f"reader 'video': unknown options {unknown}; allowed: {sorted(VIDEO_OPTIONS)}")
     opt = {**VIDEO_OPTIONS, **options}
     src = _pick_source(folder, opt["source"])
-    resize = tuple(opt["resize"]) if isinstance(opt["resize"], list) else opt["resize"]
-    ex = extract_frames(src, stride=opt["stride"], max_frames=opt["max_frames"], resize=resize)
+    # The config spells "all frames" and "native size" as 0 (config/schema.yaml).
+    max_frames = None if opt["max_frames"] == 0 else opt["max_frames"]
+    resize = None if opt["resize"] == 0 else opt["resize"]
+    resize = tuple(resize) if isinstance(resize, list) else resize
+    ex = extract_frames(src, stride=opt["stride"], max_frames=max_frames, resize=resize)
     T0, idx = ex.n_source, ex.indices
     H0, W0 = ex.source_hw
     H, W = ex.images.shape[1:3]
@@ -197,7 +200,7 @@ def read_video_folder(folder: Path, options: dict) -> Frames:
         "path": str(folder),
         "input": src.name,
         "stride": int(opt["stride"]),
-        "max_frames": opt["max_frames"],
+        "max_frames": max_frames,
         "resize": list(resize) if isinstance(resize, tuple) else resize,
         "source_frames": int(T0),
         "source_hw": [int(H0), int(W0)],
