@@ -12,7 +12,8 @@ datasets:
     # "video": video.mp4|avi or images/ plus cameras.npz and poses.npz.
     reader: video
     # Options passed to the reader: keep every frame (stride 1), no frame limit (0),
-    # no resize (0 = native; otherwise the target long side in pixels).
+    # no resize (0 = native; otherwise the target long side in pixels, or [H, W]).
+    # Also accepted: train_fraction (default split without split.json) and source (see the schema).
     reader_options:
       stride: 1
       max_frames: 0

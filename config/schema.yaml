@@ -28,7 +28,7 @@ properties:
           type: string
           default: video
         reader_options:
-          description: Options passed to the reader.
+          description: Options passed to the reader (those listed are the "video" reader's).
           type: object
           default: {}
           properties:
@@ -43,10 +43,22 @@ properties:
               minimum: 0
               default: 0
             resize:
-              description: Resize frames so the long side has this many pixels, scaling K (0 = native size).
-              type: integer
+              description: Resize frames so the long side has this many pixels, or to [H, W], scaling K (0 = native size).
+              type: [integer, array]
               minimum: 0
+              items: {type: integer, minimum: 1}
+              minItems: 2
+              maxItems: 2
               default: 0
+            train_fraction:
+              description: Share of the kept frames in the train split (the first ones) when the subject has no split.json (reader default 0.8).
+              type: number
+              exclusiveMinimum: 0
+              maximum: 1
+            source:
+              description: Which input to read when the folder holds several (video.mp4, video.avi or images); unset or null picks the only one present.
+              type: [string, "null"]
+              enum: [video.mp4, video.avi, images, null]
         synthetic_fallback:
           description: >
             Dataset-wide default: when a subject's folder is missing, generate the synthetic
