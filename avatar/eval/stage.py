@@ -1,7 +1,6 @@
 """Stage evaluate_geometry: pose a variant's mesh on every evaluation frame and measure it against gt."""
 
 import logging
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -11,16 +10,16 @@ from tqdm import tqdm
 from avatar.body.lbs import lbs
 from avatar.body.rig import read_rig
 from avatar.device import get_device
+from avatar.eval.geometry import METRIC_COLUMNS as GEOMETRY_COLUMNS
 from avatar.eval.geometry import evaluate_sequence
 from avatar.eval.pose import rotation_errors_deg, translation_errors_cm
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply
-from avatar.io.store import read_group
+from avatar.io.store import read_array
 
 log = logging.getLogger(__name__)
 
-GEOMETRY_COLUMNS = ["chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error"]
 POSE_COLUMNS = ["rot_err_deg", "trans_err_cm"]
 
 
@@ -52,11 +51,11 @@ def variant_poses(frames, poses_path=None) -> tuple[np.ndarray, np.ndarray]:
     """
     if poses_path is None:
         return frames.rotations, frames.translation
-    arrays, _ = read_group(poses_path)
-    rot, trans = arrays["rotations"], arrays["translation"]
+    rot, trans = read_array(poses_path, "rotations"), read_array(poses_path, "translation")
     if rot.shape != frames.rotations.shape or trans.shape != frames.translation.shape:
         raise ValueError(
-            f"{poses_path}: poses {rot.shape}/{trans.shape} do not match the frames' {frames.rotations.shape}"
+            f"{poses_path}: rotations {list(rot.shape)} / translation {list(trans.shape)} do not match "
+            f"the frames' {list(frames.rotations.shape)} / {list(frames.translation.shape)}"
         )
     return rot, trans
 
