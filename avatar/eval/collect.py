@@ -1,7 +1,6 @@
 """Stage collect_metrics: the per-subject metrics table, one row per variant and split."""
 
 import logging
-from pathlib import Path
 
 import pandas as pd
 
@@ -27,6 +26,9 @@ def collect_metrics(frames_path, geometry_csvs, variants, dataset, subject, out_
     columns are the pose errors of the poses the variant is driven by (mean geodesic angle over all
     joints in degrees, and root translation in cm) against ground truth.
     """
+    variants, geometry_csvs = list(variants), list(geometry_csvs)
+    if len(variants) != len(geometry_csvs):
+        raise ValueError(f"collect_metrics: {len(variants)} variants {variants} but {len(geometry_csvs)} geometry CSVs")
     data_source = open_frames(frames_path).provenance.get("data_source", "unknown")
     rows = []
     for variant, path in zip(variants, geometry_csvs):
