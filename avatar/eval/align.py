@@ -28,6 +28,8 @@ import igl
 import numpy as np
 from scipy.spatial import cKDTree
 
+from avatar.geometry.operators import face_areas, face_normals_areas
+
 
 # ----------------------------------------------------------------------------- inputs
 
@@ -79,12 +81,6 @@ def apply_transform(T: np.ndarray, points: np.ndarray) -> np.ndarray:
 # ----------------------------------------------------------------------------- surface
 
 
-def face_areas(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Triangle areas [F] for verts [N,3], faces [F,3]."""
-    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    return 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-
-
 def sample_surface(verts, faces, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Area-weighted uniform samples on a triangle mesh.
 
@@ -124,10 +120,7 @@ class SurfaceQuery:
         self.faces = np.ascontiguousarray(as_faces(faces, "faces", len(self.verts)))
         self.tree = igl.AABB()
         self.tree.init(self.verts, self.faces)
-        n = np.cross(self.verts[self.faces[:, 1]] - self.verts[self.faces[:, 0]],
-                     self.verts[self.faces[:, 2]] - self.verts[self.faces[:, 0]])
-        norm = np.linalg.norm(n, axis=1, keepdims=True)
-        self.face_normals = np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)  # [F,3]
+        self.face_normals = face_normals_areas(self.verts, self.faces)[0]  # [F,3] unit, 0 if degenerate
 
     def closest(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         p = np.ascontiguousarray(points, dtype=np.float64)
