@@ -116,6 +116,29 @@ def test_gradcheck_through_jacobians():
     assert torch.autograd.gradgradcheck(lambda j: small(j).square().sum(), (j0.requires_grad_(True),))
 
 
+def test_fused_backward_matches_composed_pieces():
+    """The fused CPU backward (numpy) equals autograd through divergence_folded + cholesky_solve."""
+    v, f = icosphere(2)
+    solver = ScreenedPoisson(v, f, lam=2.0, screen="mass")
+    base = torch.eye(3, dtype=torch.float64) + 0.2 * torch.randn(len(f), 3, 3, 3, dtype=torch.float64)
+    weights = torch.randn(3, len(v), 3, dtype=torch.float64)
+    for dtype, tol in ((torch.float64, 1e-12), (torch.float32, 1e-5)):
+        jac = base.to(dtype).permute(1, 0, 2, 3).requires_grad_(True)  # [3,F,3,3], non-contiguous
+        (solver(jac) * weights.to(dtype)).sum().backward()
+        ref_jac = base.to(dtype).permute(1, 0, 2, 3).detach().requires_grad_(True)
+        rhs = solver.divergence_folded(ref_jac) + solver._const("screen_rhs", dtype).repeat(1, 3)
+        phi = cholesky_solve(rhs, solver.factor).reshape(len(v), 3, 3).permute(1, 0, 2)
+        (phi * weights.to(dtype)).sum().backward()
+        scale = ref_jac.grad.abs().max()
+        assert (jac.grad - ref_jac.grad).abs().max() <= tol * scale
+        np.testing.assert_allclose(solver(jac).detach(), phi.detach(), atol=tol * phi.abs().max().item())
+    j = (torch.eye(3, dtype=torch.float64) + 0.2 * torch.randn(2, len(f), 3, 3, dtype=torch.float64))
+    small_v, small_f = icosphere(0)
+    small = ScreenedPoisson(small_v, small_f, lam=0.5)
+    j = j[:, : len(small_f)].clone().requires_grad_(True)
+    assert torch.autograd.gradgradcheck(lambda x: (small(x) ** 3).sum(), (j,))
+
+
 def test_cholesky_solve_twice_differentiable():
     rng = np.random.default_rng(1)
     a = rng.normal(size=(6, 6))

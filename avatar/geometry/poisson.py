@@ -159,7 +159,8 @@ class ScreenedPoisson:
         self._grads64 = torch.from_numpy(grads).to(self.device)  # [F,3(i),3(d)]
         self.faces = torch.from_numpy(f).to(self.device)  # [F,3]
         self.rest_verts = torch.from_numpy(v).to(self.device)  # [n,3] float64
-        self._screen_rhs64 = (self.lam * torch.from_numpy(s_diag)[:, None] * torch.from_numpy(v)).to(self.device)
+        self._screen_rhs_np = self.lam * s_diag[:, None] * v  # [n,3] float64
+        self._screen_rhs64 = torch.from_numpy(self._screen_rhs_np).to(self.device)
         self._cache: dict = {}
         # G^T A as one sparse operator D (3n x 9F) acting on flattened Jacobians: for one frame,
         # D @ J.reshape(9F) = (G^T A J).reshape(3n), i.e. D[3v+c, 9f+3c+d] = (G^T A)[v, 3f+d].
@@ -177,6 +178,14 @@ class ScreenedPoisson:
             self._cache[key] = getattr(self, f"_{name}64").to(dtype)
         return self._cache[key]
 
+    def _numpy_op(self, name: str, dtype: torch.dtype):
+        """Cached scipy copy of D ("div") or D^T ("div_t") in the dtype of a CPU tensor."""
+        key = (name, dtype)
+        if key not in self._cache:
+            op = self.divergence_op if name == "div" else self.divergence_op.T
+            self._cache[key] = op.matrix.astype(torch.empty(0, dtype=dtype).numpy().dtype)
+        return self._cache[key]
+
     def _check_jacobians(self, jac: torch.Tensor) -> torch.Tensor:
         if not isinstance(jac, torch.Tensor):
             raise TypeError(f"ScreenedPoisson: J must be a torch tensor, got {type(jac).__name__}")
@@ -189,7 +198,7 @@ class ScreenedPoisson:
         return jac
 
     def divergence_folded(self, jac: torch.Tensor) -> torch.Tensor:
-        """G^T A J folded for the solve: [n, 3B] with column b*3+c. jac [B,F,3,3]."""
+        """G^T A J folded for the solve: [n, 3B] with column b*3+c. jac [B,F,3,3]. Differentiable."""
         jac = self._check_jacobians(jac)
         bsz = jac.shape[0]
         out = self.divergence_op(jac.reshape(bsz, 9 * self.n_faces).T)  # [3n,B], row 3v+c
@@ -202,14 +211,54 @@ class ScreenedPoisson:
         bsz = jac.shape[0]
         return self.divergence_folded(jac).reshape(self.n_verts, bsz, 3).permute(1, 0, 2)
 
+    def _solve_nograd(self, jac: torch.Tensor) -> torch.Tensor:
+        """(L + lam S)^-1 (G^T A J + lam S V) folded [n,3B] (column b*3+c), no autograd. jac [B,F,3,3].
+
+        On the CPU everything stays in numpy (scipy CSR product, in-place add, one float64 buffer
+        for cholespy); elsewhere the torch path of `divergence_folded` and `CholeskyFactor.solve`.
+        """
+        bsz, n = jac.shape[0], self.n_verts
+        jac = jac.detach()
+        if jac.device.type != "cpu":
+            rhs = self.divergence_op._apply_nograd(jac.reshape(bsz, 9 * self.n_faces).T)  # [3n,B]
+            rhs = rhs.reshape(n, 3, bsz).transpose(1, 2).reshape(n, 3 * bsz)
+            return self.factor.solve(rhs + self._const("screen_rhs", jac.dtype).repeat(1, bsz))
+        flat = jac.reshape(bsz, 9 * self.n_faces).numpy()  # [B,9F]
+        div = self._numpy_op("div", jac.dtype) @ flat.T  # [3n,B], row 3v+c
+        b64 = np.empty((n, bsz, 3))
+        np.add(div.reshape(n, 3, bsz).transpose(0, 2, 1), self._screen_rhs_np[:, None, :], out=b64)
+        x64 = np.empty_like(b64)
+        self.factor.solver.solve(b64.reshape(n, 3 * bsz), x64.reshape(n, 3 * bsz))
+        return torch.from_numpy(x64.reshape(n, 3 * bsz)).to(jac.dtype)
+
+    def _adjoint(self, grad: torch.Tensor, bsz: int, differentiable: bool) -> torch.Tensor:
+        """dLoss/dJ [B,F,3,3] = D^T (L + lam S)^-1 grad for grad [n,3B] (the folded solve's gradient)."""
+        n, nf = self.n_verts, self.n_faces
+        if differentiable or grad.device.type != "cpu":
+            if differentiable:  # create_graph: build the graph from differentiable pieces
+                y = _CholeskySolve.apply(grad, self.factor)
+            else:
+                y = self.factor.solve(grad)
+            y = y.reshape(n, bsz, 3).transpose(1, 2).reshape(3 * n, bsz)  # row 3v+c
+            op = self.divergence_op.T
+            gj = op(y) if differentiable else op._apply_nograd(y)  # [9F,B]
+            return gj.T.reshape(bsz, nf, 3, 3)
+        g64 = np.ascontiguousarray(grad.detach().numpy(), dtype=np.float64)  # [n,3B]
+        y64 = np.empty_like(g64)
+        self.factor.solver.solve(g64, y64)
+        y = y64.reshape(n, bsz, 3).transpose(0, 2, 1).reshape(3 * n, bsz)  # row 3v+c
+        np_dtype = torch.empty(0, dtype=grad.dtype).numpy().dtype
+        gj = self._numpy_op("div_t", grad.dtype) @ y.astype(np_dtype, copy=False)  # [9F,B]
+        return torch.from_numpy(np.ascontiguousarray(gj.T)).reshape(bsz, nf, 3, 3)
+
     def __call__(self, jac: torch.Tensor) -> torch.Tensor:
         """Phi [B,n,3] for J [B,F,3,3] (or [F,3,3] -> [n,3])."""
-        single = jac.ndim == 3
+        single = isinstance(jac, torch.Tensor) and jac.ndim == 3
         if single:
             jac = jac[None]
+        jac = self._check_jacobians(jac)
         bsz = jac.shape[0]
-        rhs = self.divergence_folded(jac) + self._const("screen_rhs", jac.dtype).repeat(1, bsz)  # [n,3B]
-        x = _CholeskySolve.apply(rhs, self.factor)  # [n,3B]
+        x = _PoissonSolve.apply(jac, self)  # [n,3B]
         phi = x.reshape(self.n_verts, bsz, 3).permute(1, 0, 2)  # [B,n,3]
         return phi[0] if single else phi
 
@@ -223,3 +272,21 @@ class ScreenedPoisson:
         g = self._const("grads", verts.dtype)  # [F,3(i),3(d)]
         corners = verts[:, self.faces]  # [B,F,3(i),3(c)]
         return corners.transpose(2, 3) @ g  # [B,F,3(c),3(d)]
+
+
+class _PoissonSolve(torch.autograd.Function):
+    """J [B,F,3,3] -> folded Phi [n,3B] as one autograd node (divergence, screening and solve fused).
+
+    The first-order backward runs without building a graph; with create_graph it is assembled from
+    the differentiable `_CholeskySolve` and `SparseOperator` pieces, so higher orders still work.
+    """
+
+    @staticmethod
+    def forward(ctx, jac, poisson):  # jac [B,F,3,3]
+        ctx.poisson = poisson
+        ctx.bsz = jac.shape[0]
+        return poisson._solve_nograd(jac)
+
+    @staticmethod
+    def backward(ctx, grad):  # grad [n,3B]
+        return ctx.poisson._adjoint(grad, ctx.bsz, torch.is_grad_enabled()), None
