@@ -101,9 +101,11 @@ def test_reads_ascii_and_binary_quads_via_trimesh(tmp_path):
         ({"verts": np.zeros((3, 2))}, r"verts has shape \[3, 2\]"),
         ({"faces": np.array([[0, 1, 3]])}, r"faces index vertices outside \[0,3\)"),
         ({"faces": np.zeros((1, 3), np.float32)}, r"faces has shape \[1, 3\] dtype float32"),
-        ({"vertex_colors": np.zeros((2, 3), np.uint8)}, r"vertex_colors has shape \[2, 3\]"),
+        ({"vertex_colors": np.zeros((2, 3), np.uint8)}, r"m\.ply: vertex_colors has shape \[2, 3\]"),
+        ({"vertex_colors": np.full((3, 3), np.nan)}, r"m\.ply: vertex_colors has non-finite values"),
+        ({"vertex_colors": np.zeros((3, 3), np.int64)}, r"m\.ply: vertex_colors has dtype int64"),
         ({"vertex_attrs": {"x": np.zeros(3)}}, r"name 'x' is reserved"),
-        ({"vertex_attrs": {"w": np.zeros(3, np.int64)}}, r"dtype int64, which PLY cannot store"),
+        ({"vertex_attrs": {"w": np.zeros(3, np.int64)}}, r"m\.ply: vertex_attrs\['w'\] has dtype int64, which PLY cannot store"),
         ({"vertex_attrs": {"w": np.zeros(4)}}, r"vertex_attrs\['w'\] has shape \[4\], expected \[3\]"),
     ],
 )

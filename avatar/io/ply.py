@@ -33,7 +33,7 @@ class PlyError(StoreError):
     """A PLY file is missing, corrupt or not what the caller asked for."""
 
 
-def _attr_dtype(name: str, arr: np.ndarray) -> np.dtype:
+def _attr_dtype(where: str, name: str, arr: np.ndarray) -> np.dtype:
     """PLY-storable little-endian dtype for an extra vertex property."""
     dt = arr.dtype
     if dt.kind == "b":
@@ -42,20 +42,20 @@ def _attr_dtype(name: str, arr: np.ndarray) -> np.dtype:
         return np.dtype("<f4" if dt.itemsize <= 4 else "<f8")
     if dt.kind in "iu" and dt.itemsize <= 4:
         return dt.newbyteorder("<")
-    raise PlyError(f"vertex_attrs[{name!r}] has dtype {dt}, which PLY cannot store")
+    raise PlyError(f"{where}: vertex_attrs[{name!r}] has dtype {dt}, which PLY cannot store")
 
 
-def _colors_u8(colors: np.ndarray, N: int) -> np.ndarray:
+def _colors_u8(where: str, colors: np.ndarray, N: int) -> np.ndarray:
     colors = np.asarray(colors)
     if colors.ndim != 2 or colors.shape[0] != N or colors.shape[1] not in (3, 4):
-        raise PlyError(f"vertex_colors has shape {list(colors.shape)}, expected [{N},3] or [{N},4]")
+        raise PlyError(f"{where}: vertex_colors has shape {list(colors.shape)}, expected [{N},3] or [{N},4]")
     if colors.dtype == np.uint8:
         return colors
     if colors.dtype.kind == "f":
         if not np.isfinite(colors).all():
-            raise PlyError("vertex_colors has non-finite values")
+            raise PlyError(f"{where}: vertex_colors has non-finite values")
         return np.round(np.clip(colors, 0.0, 1.0) * 255).astype(np.uint8)  # floats are [0,1]
-    raise PlyError(f"vertex_colors has dtype {colors.dtype}, expected uint8 or float in [0,1]")
+    raise PlyError(f"{where}: vertex_colors has dtype {colors.dtype}, expected uint8 or float in [0,1]")
 
 
 def write_ply(
@@ -81,7 +81,7 @@ def write_ply(
             raise PlyError(f"{path.name}: vertex_normals must be finite [{N},3], got shape {list(n.shape)}")
         cols += [("nx", "<f4", n[:, 0]), ("ny", "<f4", n[:, 1]), ("nz", "<f4", n[:, 2])]
     if vertex_colors is not None:
-        c = _colors_u8(vertex_colors, N)
+        c = _colors_u8(path.name, vertex_colors, N)
         cols += [(k, "u1", c[:, i]) for i, k in enumerate(("red", "green", "blue", "alpha")[: c.shape[1]])]
     for name, arr in (vertex_attrs or {}).items():
         arr = np.asarray(arr)
@@ -91,7 +91,7 @@ def write_ply(
             raise PlyError(
                 f"{path.name}: vertex_attrs[{name!r}] has shape {list(arr.shape)}, expected [{N}] or [{N},C]"
             )
-        dt = _attr_dtype(name, arr)
+        dt = _attr_dtype(path.name, name, arr)
         if arr.ndim == 1:
             cols.append((name, dt, arr))
         else:
