@@ -263,6 +263,8 @@ def _short_cameras(folder):
          r"poses\.npz: rotations has shape \[12, 4\], expected \[T,J,3\]"),
         (lambda d: np.savez(d / "poses.npz", rotations=np.array([None] * 3), translation=np.zeros((T, 3))), {},
          r"poses\.npz: cannot read npz"),  # pickled object arrays are never loaded
+        (lambda d: (d / "poses.npz").write_bytes((d / "poses.npz").read_bytes()[:-30]), {},
+         r"poses\.npz: cannot read npz"),  # truncated zip
         (lambda d: (d / "video.mp4").write_bytes(b"\x00" * 2000), {}, r"video\.mp4: (cannot open|no decodable)"),
         (lambda d: write_video(d / "video.avi", fourcc="MJPG"), {}, r"holds several sources \['video\.mp4', 'video\.avi'\]"),
         (lambda d: None, {"strde": 2}, r"unknown options \['strde'\]"),

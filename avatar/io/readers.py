@@ -10,6 +10,7 @@ Built in: "video" (alias "folder"), a subject folder with a video or images plus
 
 import json
 import os
+import zipfile
 from pathlib import Path
 from typing import Callable
 
@@ -66,7 +67,7 @@ def _load_npz(path: Path, allowed: set[str], required: set[str]) -> dict:
     try:
         with np.load(path, allow_pickle=False) as z:  # never unpickle user files
             data = {k: z[k] for k in z.files}
-    except (OSError, ValueError, EOFError) as err:
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:  # BadZipFile: truncated or corrupt
         raise SubjectError(f"{path}: cannot read npz ({err})") from err
     unknown = sorted(set(data) - allowed)
     if unknown:
