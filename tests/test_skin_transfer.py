@@ -137,6 +137,10 @@ def test_bad_input():
         transfer_skin_weights(sv, sf, np.ones((len(sv), 2)) / 2, sv, sf + 1000)
     with pytest.raises(ValueError, match="unreferenced"):
         transfer_skin_weights(sv, sf, np.ones((len(sv), 2)) / 2, np.vstack([sv, [[5, 5, 5]]]), sf)
+    bad = sv.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(ValueError, match="dst_verts contain NaN"):
+        transfer_skin_weights(sv, sf, np.ones((len(sv), 2)) / 2, bad, sf)
 
 
 def test_anny_body_remeshed_matches_direct_interpolation():

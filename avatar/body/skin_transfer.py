@@ -26,6 +26,8 @@ def _check(verts, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
     f = np.asarray(faces)
     if v.ndim != 2 or v.shape[1] != 3:
         raise ValueError(f"transfer_skin_weights: {name}_verts must be [n,3], got {v.shape}")
+    if not np.isfinite(v).all():
+        raise ValueError(f"transfer_skin_weights: {name}_verts contain NaN or Inf")
     if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu" or len(f) == 0:
         raise ValueError(f"transfer_skin_weights: {name}_faces must be a non-empty integer [F,3], got {f.shape} {f.dtype}")
     f = np.ascontiguousarray(f, dtype=np.int64)
