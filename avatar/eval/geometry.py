@@ -237,7 +237,7 @@ def evaluate_sequence(pred_verts, pred_faces, gt_verts, gt_faces, frame_ids: Seq
 
     pred_verts [T,N,3] and gt_verts [T,M,3] (torch or numpy), shared pred_faces [F,3] and
     gt_faces [G,3]; frame_ids [T] labels the rows (default 0..T-1). `options` go to
-    `geometry_metrics` (n_samples, seed, align, ne_res, icp_options, device, render).
+    `geometry_metrics` (n_samples, seed, align, ne_res, icp_options, icp_samples, device, render).
     """
     n_t = len(pred_verts)
     if len(gt_verts) != n_t:
