@@ -3,10 +3,13 @@ estimator for dW such that W + dW is the corrected flow prev -> next; the loss i
 |W - stopgrad(W + dW)| on foreground pixels.
 
 Backends:
-- "opencv_dis" / "opencv_farneback": the estimator seeded with W, dW = flow - W. The defaults
-  (DIS "fast" ~2.5 ms; Farneback with 1 level, a 7 px window, 1 iteration ~8 ms) keep a 256x256 call under 10 ms on
-  2 CPU cores: a seeded estimate only has to find a small correction (a few px; raise
-  `levels` for larger seed errors).
+- "opencv_dis" / "opencv_farneback": I_next is warped back onto I_prev's grid by W, the estimator
+  finds the remaining flow r from zero, and W + dW = r + W∘(id + r) (flow_cv.compose). Seeding the
+  estimator with W instead loses W's detail: OpenCV's DIS resamples an initial flow to its coarsest
+  level, so on the synthetic subject DIS "fast" seeded with the exact flow returns it with 3.4 px
+  EPE. The defaults (DIS "fast" at finest scale 1 ~5 ms; Farneback with 1 level, a 7 px window,
+  1 iteration ~7 ms) keep a 256x256 call under 10 ms on 2 CPU cores: the estimate only has to find
+  a small correction (a few px; raise `levels` for larger seed errors).
 - "onnx": a WaftFlow (or a path to a WAFT-like ONNX model); seeded through its initial-flow input,
   or by warping next back by W and estimating the remaining flow (see avatar.labels.waft).
 
@@ -16,12 +19,12 @@ numpy or torch in; torch inputs give torch dW on W's device and dtype.
 
 import numpy as np
 
-from avatar.labels.flow_cv import DisFlow, FarnebackFlow
+from avatar.labels.flow_cv import DisFlow, FarnebackFlow, compose, sample
 from avatar.labels.waft import WaftFlow
 
 BACKENDS = ("opencv_dis", "opencv_farneback", "onnx")
 RESIDUAL_DEFAULTS = {
-    "opencv_dis": {"preset": "fast"},
+    "opencv_dis": {"preset": "fast", "finest_scale": 1},
     "opencv_farneback": {"levels": 1, "winsize": 7, "iterations": 1},
 }
 
@@ -77,15 +80,20 @@ class ResidualFlow:
         if self.backend == "onnx":
             dw = self.estimator.residual(prev, nxt, w)
         else:
-            dw = np.stack([self.estimator(prev[i], nxt[i], init=w[i]) - w[i] for i in range(len(w))])
+            dw = np.stack([self._opencv_residual(prev[i], nxt[i], w[i]) for i in range(len(w))])
         if hasattr(like, "detach"):
             import torch
 
             return torch.from_numpy(dw).to(device=like.device, dtype=like.dtype)
         return dw
 
+    def _opencv_residual(self, prev: np.ndarray, nxt: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """prev, nxt uint8 [H,W,3], w [H,W,2] -> dW [H,W,2]: estimate what remains after warping by w."""
+        r = self.estimator(prev, sample(nxt, w))  # prev -> nxt∘(id + w)
+        return compose(r, w) - w
+
     def provenance(self) -> dict:
-        return {**self.estimator.provenance(), "use": "residual", "backend": self.backend}
+        return {**self.estimator.provenance(), "use": "residual", "backend": self.backend, "init": "warp"}
 
 
 def residual(prev, nxt, w, backend: str = "opencv_dis", model=None, **params):
