@@ -127,6 +127,10 @@ def test_camera_bad_input_raises():
         camera.look_at((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="faces"):
         rasterize(torch.zeros(1, 3, 3), torch.tensor([[0, 1, 5]]), torch.eye(3)[None], 8, 8)
+    with pytest.raises(ValueError, match=r"K: expected \[B,3,3\] with B=1, got <class 'list'>"):
+        rasterize(torch.zeros(1, 3, 3), torch.tensor([[0, 1, 2]]), [[1.0, 0, 0], [0, 1, 0], [0, 0, 1]], 8, 8)
+    with pytest.raises(ValueError, match="faces: expected int64 or int32"):
+        rasterize(torch.zeros(1, 3, 3), torch.tensor([[0.0, 1, 2]]), torch.eye(3)[None], 8, 8)
 
 
 # ---------------------------------------------------------------- rasterize vs ray casting

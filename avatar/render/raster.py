@@ -42,14 +42,14 @@ def check_mesh(verts: torch.Tensor, faces: torch.Tensor, K: torch.Tensor | None 
     if not isinstance(faces, torch.Tensor) or faces.dim() != 2 or faces.shape[-1] != 3:
         raise ValueError(f"faces: expected a [F,3] tensor, got {getattr(faces, 'shape', type(faces))}")
     if faces.dtype not in (torch.int64, torch.int32):
-        raise ValueError(f"faces: expected an integer dtype (int64), got {faces.dtype}")
+        raise ValueError(f"faces: expected int64 or int32, got {faces.dtype}")
     if faces.numel() and (int(faces.min()) < 0 or int(faces.max()) >= verts.shape[1]):
         raise ValueError(
             f"faces: indices must lie in [0, {verts.shape[1]}), got range "
             f"[{int(faces.min())}, {int(faces.max())}]"
         )
-    if K is not None and (K.dim() != 3 or tuple(K.shape[1:]) != (3, 3) or K.shape[0] != verts.shape[0]):
-        raise ValueError(f"K: expected [B,3,3] with B={verts.shape[0]}, got {tuple(K.shape)}")
+    if K is not None and (not isinstance(K, torch.Tensor) or K.dim() != 3 or tuple(K.shape[1:]) != (3, 3) or K.shape[0] != verts.shape[0]):
+        raise ValueError(f"K: expected [B,3,3] with B={verts.shape[0]}, got {getattr(K, 'shape', type(K))}")
 
 
 @torch.no_grad()
