@@ -437,3 +437,47 @@ def test_config_errors():
     cfg = SynthConfig.from_options({"seed": 3, "light_dir": [0, 1, 0], "height": 32})
     assert cfg.light_dir == (0, 1, 0) and cfg.height == 32
     assert dataclasses.asdict(cfg)["seed"] == 3
+
+
+def _quad(x0, x1, y0, y1, z):
+    v = torch.tensor([[x0, y0, z], [x1, y0, z], [x1, y1, z], [x0, y1, z]], dtype=torch.float32)
+    return v, torch.tensor([[0, 1, 2], [0, 2, 3]])  # facing the camera (-z) in OpenCV axes
+
+
+def test_covisible_two_planes_against_loop_reference():
+    """A front square (z = 2 m) slides right over a static back plane (z = 4 m): back-plane pixels it
+    covers at t are hidden, square pixels pushed out of the image are lost, the rest stay visible."""
+    from avatar.synth.visibility import covisible
+
+    H = W = 32
+    f = 32.0
+    back_v, back_f = _quad(-3.0, 3.0, -3.0, 3.0, 4.0)
+    shifts_m = [0.0, 0.125, 0.625]  # square x offset per frame (2 px, then 8 px more at z = 2)
+    verts = []
+    for s in shifts_m:
+        fv, _ = _quad(-0.5 + s, 0.5 + s, -0.25, 0.25, 2.0)
+        verts.append(torch.cat([back_v, fv]))
+    verts = torch.stack(verts)  # [3,8,3]
+    faces = torch.cat([back_f, back_f + 4])
+    K = camera_mod.intrinsics(f, f, (W - 1) / 2, (H - 1) / 2)[None].expand(3, 3, 3)
+    w2c = torch.eye(4)[None].expand(3, 4, 4)
+    vis = covisible(verts, faces, K, w2c, H, W).numpy()
+    assert vis.shape == (3, H, W) and not vis[0].any()
+
+    def in_square(j, i, s):  # pixel centre (u, v) = (j, i) inside the square's image at offset s
+        u0, u1 = f * (-0.5 + s) / 2.0 + (W - 1) / 2, f * (0.5 + s) / 2.0 + (W - 1) / 2
+        v0, v1 = f * -0.25 / 2.0 + (H - 1) / 2, f * 0.25 / 2.0 + (H - 1) / 2
+        return u0 <= j < u1 and v0 <= i < v1
+
+    ref = np.zeros((3, H, W), bool)
+    for t in (1, 2):
+        px = f * (shifts_m[t] - shifts_m[t - 1]) / 2.0  # square motion in pixels
+        for i in range(H):
+            for j in range(W):
+                if in_square(j, i, shifts_m[t - 1]):  # the square: visible unless it leaves the image
+                    ref[t, i, j] = j + px < W - 0.5
+                else:  # the static back plane: hidden where the square is at t
+                    ref[t, i, j] = not in_square(j, i, shifts_m[t])
+    np.testing.assert_array_equal(vis, ref)
+    # t=1: 2 back-plane columns newly covered; t=2: 6 covered columns and 2 square columns leaving (8 rows)
+    assert (~ref[1]).sum() == 2 * 8 and (~ref[2]).sum() == (6 + 2) * 8
