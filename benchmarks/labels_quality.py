@@ -3,23 +3,52 @@
     python benchmarks/labels_quality.py --json out.json [--frames 30 --size 256]
 
 Keys: mask_iou (mean over frames), normal_err_deg (mean angle on pixels inside both the true and
-the estimated mask), flow_epe_dis / flow_epe_farneback (mean end-point error on the true
-foreground of frame t-1, t >= 1, from frames alone), residual_ms (ResidualFlow("opencv_dis") per
-call at this size, seeded with the true flow), plus residual_epe_* (seed = truth + (2, -2) px;
-end-point error of W + dW).
+the estimated mask), flow from frames alone (t >= 1, mean end-point error per frame, averaged):
+- flow_epe_<method>: on the true foreground of frame t-1 (every pixel, the original protocol);
+- flow_epe_<method>_covisible: on foreground pixels whose surface point is also visible at t
+  (avatar.synth.visibility.covisible, a depth test at t); _occluded on the rest of the foreground,
+  whose point is hidden at t or leaves the image, so no image-based estimate can find it;
+- flow_covisible_fraction, gt_flow_mag_fg / gt_flow_mag_covisible (mean true flow length);
+- flow_ms_<method>: median time per pair;
+- flow_epe_dis_finest0_covisible / flow_ms_dis_finest0: DIS "medium" at finest scale 0 (full
+  resolution; the preset stops at half), a candidate setting the stage does not use;
+- gt_warp_gray_err: mean |I_t(x + flow) - I_{t-1}(x)| in gray levels on covisible pixels with the
+  true flow (texture interpolation and shading change; 0 would be a perfectly brightness-constant pair).
+Residual: residual_ms (ResidualFlow("opencv_dis") per call at this size), residual_epe_<backend>
+(seed = truth + (2, -2) px; end-point error of W + dW on the foreground, and _covisible).
 """
 
 import argparse
 import json
 import time
 
+import cv2
 import numpy as np
+import torch
 
 from avatar.labels.classical_masks import classical_masks
 from avatar.labels.classical_normals import classical_normals
-from avatar.labels.flow_cv import make_estimator
+from avatar.labels.flow_cv import DisFlow, make_estimator, sample
 from avatar.labels.residual import ResidualFlow
 from avatar.synth.subject import SynthConfig, generate_subject
+from avatar.synth.visibility import covisible
+
+
+def flow_errors(estimate, images, gt_flow, fg, vis) -> dict:
+    """Per-frame mean EPE of estimate(a, b) on fg [T,H,W] (t-1's mask), vis and fg & ~vis, plus ms per pair."""
+    e_fg, e_vis, e_occ, times = [], [], [], []
+    for t in range(1, len(images)):
+        t0 = time.perf_counter()
+        f = estimate(images[t - 1], images[t])
+        times.append(time.perf_counter() - t0)
+        d = np.linalg.norm(f - gt_flow[t], axis=-1)  # [H,W]
+        occ = fg[t - 1] & ~vis[t]
+        e_fg.append(d[fg[t - 1]].mean())
+        e_vis.append(d[vis[t]].mean())
+        if occ.any():
+            e_occ.append(d[occ].mean())
+    return {"fg": float(np.mean(e_fg)), "covisible": float(np.mean(e_vis)),
+            "occluded": float(np.mean(e_occ)) if e_occ else None, "ms": float(np.median(times) * 1000)}  # fmt: skip
 
 
 def main():
@@ -48,22 +77,35 @@ def main():
     cos = np.clip((normals * gt.normals).sum(-1), -1, 1)
     out["normal_err_deg"] = float(np.degrees(np.arccos(cos[both])).mean())
 
-    for method in ("dis", "farneback"):
-        flow_est = make_estimator(method, **({"preset": "medium"} if method == "dis" else {}))
-        errs = [np.linalg.norm(flow_est(images[t - 1], images[t]) - gt.flow[t], axis=-1)[truth[t - 1]].mean() for t in range(1, len(images))]
-        out[f"flow_epe_{method}"] = float(np.mean(errs))
-    out["gt_flow_mag_fg"] = float(np.mean([np.linalg.norm(gt.flow[t], axis=-1)[truth[t - 1]].mean() for t in range(1, len(images))]))
+    vis = covisible(torch.as_tensor(gt.verts), torch.as_tensor(gt.faces), torch.as_tensor(frames.K),
+                    torch.as_tensor(frames.world_to_cam), frames.H, frames.W).numpy()  # fmt: skip
+    pairs = range(1, len(images))
+    out["flow_covisible_fraction"] = float(sum(vis[t].sum() for t in pairs) / sum(truth[t - 1].sum() for t in pairs))
+    for name, estimator in (("dis", make_estimator("dis", preset="medium")), ("farneback", make_estimator("farneback"))):
+        r = flow_errors(estimator, images, gt.flow, truth, vis)
+        out[f"flow_epe_{name}"], out[f"flow_epe_{name}_covisible"] = r["fg"], r["covisible"]
+        out[f"flow_epe_{name}_occluded"], out[f"flow_ms_{name}"] = r["occluded"], r["ms"]
+    r = flow_errors(DisFlow("medium", finest_scale=0), images, gt.flow, truth, vis)
+    out["flow_epe_dis_finest0_covisible"], out["flow_ms_dis_finest0"] = r["covisible"], r["ms"]
+    mag = np.linalg.norm(gt.flow, axis=-1)  # [T,H,W]
+    out["gt_flow_mag_fg"] = float(np.mean([mag[t][truth[t - 1]].mean() for t in pairs]))
+    out["gt_flow_mag_covisible"] = float(np.mean([mag[t][vis[t]].mean() for t in pairs]))
+    gray = np.stack([cv2.cvtColor(im, cv2.COLOR_RGB2GRAY) for im in images]).astype(np.float32)  # [T,H,W]
+    out["gt_warp_gray_err"] = float(np.mean([np.abs(sample(gray[t], gt.flow[t]) - gray[t - 1])[vis[t]].mean() for t in pairs]))
 
     for backend in ("opencv_dis", "opencv_farneback"):
         rf = ResidualFlow(backend)
-        errs, times = [], []
-        for t in range(1, len(images)):
+        errs, errs_vis, times = [], [], []
+        for t in pairs:
             w = gt.flow[t] + np.float32([2.0, -2.0])
             t1 = time.perf_counter()
             dw = rf.residual(images[t - 1], images[t], w)
             times.append(time.perf_counter() - t1)
-            errs.append(np.linalg.norm(w + dw - gt.flow[t], axis=-1)[truth[t - 1]].mean())
+            d = np.linalg.norm(w + dw - gt.flow[t], axis=-1)
+            errs.append(d[truth[t - 1]].mean())
+            errs_vis.append(d[vis[t]].mean())
         out[f"residual_epe_{backend}"] = float(np.mean(errs))
+        out[f"residual_epe_{backend}_covisible"] = float(np.mean(errs_vis))
         out[f"residual_ms_{backend}"] = float(np.median(times) * 1000)
     out["residual_ms"] = out["residual_ms_opencv_dis"]
     out["residual_seed_epe"] = float(np.hypot(2.0, 2.0))
