@@ -123,6 +123,8 @@ def test_residual_torch_in_torch_out_and_errors():
         residual(a, b, F[:32])
     with pytest.raises(ValueError, match=r"float images must be finite in \[0,1\]"):
         residual(a.astype(np.float32), b, F)
+    prov = ResidualFlow("opencv_dis").provenance()
+    assert prov["method"] == "opencv:dis" and prov["finest_scale"] == 1 and "warp" in prov["seeded"]
     with pytest.raises(ValueError, match="backend"):
         ResidualFlow("raft")
     with pytest.raises(ValueError, match="needs model"):

@@ -93,7 +93,10 @@ class ResidualFlow:
         return compose(r, w) - w
 
     def provenance(self) -> dict:
-        return {**self.estimator.provenance(), "use": "residual", "backend": self.backend, "init": "warp"}
+        prov = {**self.estimator.provenance(), "use": "residual", "backend": self.backend}
+        if self.backend != "onnx":  # WaftFlow's provenance says how it is seeded
+            prov["seeded"] = "warp back by W, then remaining flow"
+        return prov
 
 
 def residual(prev, nxt, w, backend: str = "opencv_dis", model=None, **params):
