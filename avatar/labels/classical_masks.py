@@ -1,8 +1,10 @@
-"""Classical person masks for a static camera: median background, robust colour difference,
-morphology, largest components, GrabCut refinement.
+"""Classical person masks for a static camera: background model, robust colour difference,
+morphology, largest components, GrabCut refinement. (The provenance keeps the historical method
+name "opencv:median_background+grabcut".)
 
-1. Background: the per-pixel median of up to `max_background_frames` evenly spaced frames, in
-   CIE Lab, with a robust per-pixel noise scale sigma = 1.4826 * MAD (floored at `noise_floor`).
+1. Background (background_model): per pixel, over up to `max_background_frames` evenly spaced
+   frames in CIE Lab, the densest colour cluster among temporally stable samples, with the
+   cluster's spread as the noise scale sigma (floored at `noise_floor`).
 2. Score: z = sqrt((w_L dL / s_L)^2 + (da / s_a)^2 + (db / s_b)^2); luminance is down-weighted
    (w_L < 1) so shadows count less than chroma changes.
 3. z > threshold, opening then closing, components of at least `keep_fraction` x the largest,
@@ -15,9 +17,9 @@ Limitations:
 - The camera must be static. `static_camera_check` flags a moving camera (most pixels far from
   the median in most frames, or a global shift between consecutive frames by phase correlation);
   the result is then logged as a warning and recorded in the provenance, and the masks are unusable.
-- A person who stays on the same pixels in more than about half of the sampled frames (standing
-  still, turning on the spot) is absorbed into the median there and those parts go missing; pass
-  a clean `background` plate (uint8 [H,W,3]) in that case, or use a segmentation model.
+- A person who stands still on the same pixels (stable there) in more sampled frames than the
+  background shows through is taken for the background and those parts go missing; pass a clean
+  `background` plate (uint8 [H,W,3]) in that case, or use a segmentation model.
 - Foreground colours equal to the background's (within the noise) are lost unless GrabCut's
   colour model recovers them.
 """
@@ -248,7 +250,7 @@ def classical_masks(
         "kind": "classical",
         "params": asdict(params),
         "background_frames": [int(i) for i in idx],
-        "background": "plate" if background is not None else "median",
+        "background": "plate" if background is not None else "densest_stable_colour",
         "static_camera": check,
         "warnings": warnings,
     }
