@@ -88,10 +88,7 @@ class TensorInfo:
 
 
 def _infos(nodes) -> list[TensorInfo]:
-    return [
-        TensorInfo(n.name, tuple(d if isinstance(d, int) else d for d in n.shape), _ORT_DTYPES.get(n.type, n.type))
-        for n in nodes
-    ]
+    return [TensorInfo(n.name, tuple(n.shape), _ORT_DTYPES.get(n.type, n.type)) for n in nodes]
 
 
 def sha256_file(path: str | os.PathLike, block: int = 1 << 20) -> str:
