@@ -227,9 +227,11 @@ class ScreenedPoisson:
         div = self._numpy_op("div", jac.dtype) @ flat.T  # [3n,B], row 3v+c
         b64 = np.empty((n, bsz, 3))
         np.add(div.reshape(n, 3, bsz).transpose(0, 2, 1), self._screen_rhs_np[:, None, :], out=b64)
-        x64 = np.empty_like(b64)
-        self.factor.solver.solve(b64.reshape(n, 3 * bsz), x64.reshape(n, 3 * bsz))
-        return torch.from_numpy(x64.reshape(n, 3 * bsz)).to(jac.dtype)
+        # Outputs live in torch-allocated memory: freeing large numpy-owned buffers behind torch
+        # tensors made the following torch ops ~5x slower here (80k faces, fresh pages every step).
+        x64 = torch.empty((n, 3 * bsz), dtype=torch.float64)
+        self.factor.solver.solve(b64.reshape(n, 3 * bsz), x64.numpy())
+        return x64.to(jac.dtype)
 
     def _adjoint(self, grad: torch.Tensor, bsz: int, differentiable: bool) -> torch.Tensor:
         """dLoss/dJ [B,F,3,3] = D^T (L + lam S)^-1 grad for grad [n,3B] (the folded solve's gradient)."""
@@ -249,7 +251,9 @@ class ScreenedPoisson:
         y = y64.reshape(n, bsz, 3).transpose(0, 2, 1).reshape(3 * n, bsz)  # row 3v+c
         np_dtype = torch.empty(0, dtype=grad.dtype).numpy().dtype
         gj = self._numpy_op("div_t", grad.dtype) @ y.astype(np_dtype, copy=False)  # [9F,B]
-        return torch.from_numpy(np.ascontiguousarray(gj.T)).reshape(bsz, nf, 3, 3)
+        out = torch.empty((bsz, nf, 3, 3), dtype=grad.dtype)  # torch-owned, as in _solve_nograd
+        out.numpy().reshape(bsz, 9 * nf)[...] = gj.T
+        return out
 
     def __call__(self, jac: torch.Tensor) -> torch.Tensor:
         """Phi [B,n,3] for J [B,F,3,3] (or [F,3,3] -> [n,3])."""
