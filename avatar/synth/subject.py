@@ -68,7 +68,7 @@ class SynthConfig:
     ambient: float = 0.35
     """Ambient share of the Lambertian shading."""
     texture_scale_m: float = 0.04
-    """Cell size of the body texture (metres)."""
+    """Period of the body texture's checker (metres); one cell is half of it (appearance.BodyTexture)."""
     train_fraction: float = 0.8
     """Share of frames in the train split (first frames); the rest are test."""
     supersample: int = 2
