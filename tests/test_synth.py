@@ -434,6 +434,10 @@ def test_config_errors():
         SynthConfig(subdivide=3)
     with pytest.raises(SubjectError, match="unknown keys"):
         SynthConfig(motion_params={"elbows": 3})
+    for name, bad in (("frame_margin", "x"), ("ambient", None), ("train_fraction", "0.8"), ("texture_scale_m", [1]),
+                      ("camera_distance_m", float("nan")), ("pose_noise_deg", True)):  # fmt: skip
+        with pytest.raises(SubjectError, match=f"{name} must be"):  # not a TypeError from a comparison
+            SynthConfig(**{name: bad})
     cfg = SynthConfig.from_options({"seed": 3, "light_dir": [0, 1, 0], "height": 32})
     assert cfg.light_dir == (0, 1, 0) and cfg.height == 32
     assert dataclasses.asdict(cfg)["seed"] == 3

@@ -83,6 +83,9 @@ class SynthConfig:
         self.validate()
 
     def validate(self) -> None:
+        def number(v) -> bool:
+            return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and bool(np.isfinite(v))
+
         errors = []
         for name in ("seed", "n_frames", "height", "width", "batch_frames", "subdivide", "supersample"):
             v = getattr(self, name)
@@ -101,20 +104,20 @@ class SynthConfig:
                 errors.append(f"supersample must be 1 to 4, got {self.supersample}")
         for name in ("garment_torso_mm", "garment_legs_mm", "wrinkle_amplitude_mm", "pose_noise_deg", "trans_noise_m"):
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or not np.isfinite(v) or v < 0:
+            if not number(v) or v < 0:
                 errors.append(f"{name} must be a finite number >= 0, got {v!r}")
-        if not isinstance(self.camera_distance_m, (int, float)) or not self.camera_distance_m > 0.5:
+        if not (number(self.camera_distance_m) and self.camera_distance_m > 0.5):
             errors.append(f"camera_distance_m must be > 0.5 m, got {self.camera_distance_m!r}")
-        if self.fov_deg is not None and not (isinstance(self.fov_deg, (int, float)) and 1.0 < self.fov_deg < 170.0):
+        if self.fov_deg is not None and not (number(self.fov_deg) and 1.0 < self.fov_deg < 170.0):
             errors.append(f"fov_deg must be None or in (1, 170) degrees, got {self.fov_deg!r}")
-        if not 0.0 <= self.frame_margin < 0.9:
-            errors.append(f"frame_margin must be in [0, 0.9), got {self.frame_margin!r}")
-        if not 0.0 <= self.ambient <= 1.0:
-            errors.append(f"ambient must be in [0, 1], got {self.ambient!r}")
-        if not self.texture_scale_m > 0:
-            errors.append(f"texture_scale_m must be > 0, got {self.texture_scale_m!r}")
-        if not 0.0 < self.train_fraction <= 1.0:
-            errors.append(f"train_fraction must be in (0, 1], got {self.train_fraction!r}")
+        if not (number(self.frame_margin) and 0.0 <= self.frame_margin < 0.9):
+            errors.append(f"frame_margin must be a number in [0, 0.9), got {self.frame_margin!r}")
+        if not (number(self.ambient) and 0.0 <= self.ambient <= 1.0):
+            errors.append(f"ambient must be a number in [0, 1], got {self.ambient!r}")
+        if not (number(self.texture_scale_m) and self.texture_scale_m > 0):
+            errors.append(f"texture_scale_m must be a number > 0, got {self.texture_scale_m!r}")
+        if not (number(self.train_fraction) and 0.0 < self.train_fraction <= 1.0):
+            errors.append(f"train_fraction must be a number in (0, 1], got {self.train_fraction!r}")
         ld = np.asarray(self.light_dir, dtype=float)
         if ld.shape != (3,) or not np.isfinite(ld).all() or np.linalg.norm(ld) < 1e-6:
             errors.append(f"light_dir must be a non-zero 3-vector, got {self.light_dir!r}")
