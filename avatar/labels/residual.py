@@ -7,8 +7,8 @@ Backends:
   finds the remaining flow r from zero, and W + dW = r + W∘(id + r) (flow_cv.compose). Seeding the
   estimator with W instead loses W's detail: OpenCV's DIS resamples an initial flow to its coarsest
   level, so on the synthetic subject DIS "fast" seeded with the exact flow returns it with 3.4 px
-  EPE. The defaults (DIS "fast" at finest scale 1 ~5 ms; Farneback with 1 level, a 7 px window,
-  1 iteration ~7 ms) keep a 256x256 call under 10 ms on 2 CPU cores: the estimate only has to find
+  EPE. The defaults (DIS "fast" at finest scale 1 ~3.5 ms; Farneback with 1 level, a 7 px window,
+  1 iteration ~6 ms) keep a 256x256 call under 10 ms on 2 CPU cores: the estimate only has to find
   a small correction (a few px; raise `levels` for larger seed errors).
 - "onnx": a WaftFlow (or a path to a WAFT-like ONNX model); seeded through its initial-flow input,
   or by warping next back by W and estimating the remaining flow (see avatar.labels.waft).
