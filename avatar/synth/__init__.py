@@ -6,6 +6,7 @@ Importing this package registers the dataset reader "synthetic" (avatar.io.reade
 - garment.py: garment layer on the body and pose-dependent wrinkles (the semi-rigid ground truth).
 - appearance.py: procedural body texture, Lambertian shading, textured background.
 - subject.py: SynthConfig, generate_subject(cfg) -> Frames with gt, reader "synthetic".
+- visibility.py: covisible(), the pixels of a ground-truth flow seen in both frames.
 """
 
 from avatar.synth.subject import SynthConfig, generate_subject, read_synthetic
