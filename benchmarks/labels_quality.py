@@ -10,8 +10,9 @@ the estimated mask), flow from frames alone (t >= 1, mean end-point error per fr
   whose point is hidden at t or leaves the image, so no image-based estimate can find it;
 - flow_covisible_fraction, gt_flow_mag_fg / gt_flow_mag_covisible (mean true flow length);
 - flow_ms_<method>: median time per pair;
-- flow_epe_dis_finest0_covisible / flow_ms_dis_finest0: DIS "medium" at finest scale 0 (full
-  resolution; the preset stops at half), a candidate setting the stage does not use;
+- the "dis" estimator is the one infer_flow uses by default (FLOW_OPTIONS: "medium" refined to full
+  resolution); flow_epe_dis_preset_covisible / flow_ms_dis_preset: the plain "medium" preset, which
+  stops at half resolution;
 - gt_warp_gray_err: mean |I_t(x + flow) - I_{t-1}(x)| in gray levels on covisible pixels with the
   true flow (texture interpolation and shading change; 0 would be a perfectly brightness-constant pair).
 Residual: residual_ms (ResidualFlow("opencv_dis") per call at this size), residual_epe_<backend>
@@ -28,6 +29,7 @@ import torch
 
 from avatar.labels.classical_masks import classical_masks
 from avatar.labels.classical_normals import classical_normals
+from avatar.labels.stage import FLOW_OPTIONS
 from avatar.labels.flow_cv import DisFlow, make_estimator, sample
 from avatar.labels.residual import ResidualFlow
 from avatar.synth.subject import SynthConfig, generate_subject
@@ -81,12 +83,13 @@ def main():
                     torch.as_tensor(frames.world_to_cam), frames.H, frames.W).numpy()  # fmt: skip
     pairs = range(1, len(images))
     out["flow_covisible_fraction"] = float(sum(vis[t].sum() for t in pairs) / sum(truth[t - 1].sum() for t in pairs))
-    for name, estimator in (("dis", make_estimator("dis", preset="medium")), ("farneback", make_estimator("farneback"))):
+    dis = make_estimator("dis", preset=FLOW_OPTIONS["dis_preset"], **FLOW_OPTIONS["dis"])
+    for name, estimator in (("dis", dis), ("farneback", make_estimator("farneback"))):
         r = flow_errors(estimator, images, gt.flow, truth, vis)
         out[f"flow_epe_{name}"], out[f"flow_epe_{name}_covisible"] = r["fg"], r["covisible"]
         out[f"flow_epe_{name}_occluded"], out[f"flow_ms_{name}"] = r["occluded"], r["ms"]
-    r = flow_errors(DisFlow("medium", finest_scale=0), images, gt.flow, truth, vis)
-    out["flow_epe_dis_finest0_covisible"], out["flow_ms_dis_finest0"] = r["covisible"], r["ms"]
+    r = flow_errors(DisFlow("medium"), images, gt.flow, truth, vis)
+    out["flow_epe_dis_preset_covisible"], out["flow_ms_dis_preset"] = r["covisible"], r["ms"]
     mag = np.linalg.norm(gt.flow, axis=-1)  # [T,H,W]
     out["gt_flow_mag_fg"] = float(np.mean([mag[t][truth[t - 1]].mean() for t in pairs]))
     out["gt_flow_mag_covisible"] = float(np.mean([mag[t][vis[t]].mean() for t in pairs]))

@@ -85,6 +85,9 @@ flow:
   method: dis
   # DIS preset: "ultrafast", "fast" or "medium".
   dis_preset: medium
+  # DIS overrides; finest_scale 0 = refine up to full resolution.
+  dis:
+    finest_scale: 0
   # Frames per ONNX call.
   batch_size: 1
 

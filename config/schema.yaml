@@ -177,10 +177,10 @@ properties:
         maximum: 1
         default: 0.35
       texture_scale_m:
-        description: Cell size of the body texture in metres.
+        description: Period of the body's checker texture in metres (one cell is half of it).
         type: number
         exclusiveMinimum: 0
-        default: 0.04
+        default: 0.08
       train_fraction:
         description: Share of frames in the train split (the first frames); the rest are test.
         type: number
@@ -289,6 +289,10 @@ properties:
         type: string
         enum: [ultrafast, fast, medium]
         default: medium
+      dis:
+        description: Overrides of DIS parameters (avatar.labels.flow_cv.DisFlow, e.g. finest_scale, patch_size, var_refine_iterations); finest_scale 0 runs the finest level at full resolution (about 3x the time of the preset, clearly more accurate on fine texture).
+        type: object
+        default: {finest_scale: 0}
       farneback:
         description: Overrides of the Farneback parameters (avatar.labels.flow_cv.FarnebackParams).
         type: object

@@ -149,15 +149,14 @@ def test_residual_cost_per_call_256():
                     reason="avatar.synth.subject (generate_subject) is not written yet")  # fmt: skip
 @pytest.mark.parametrize("backend", ["opencv_dis", "opencv_farneback"])
 def test_residual_on_synthetic_subject(synth_frames, backend):
-    """On the rendered subject the estimators are biased (thin limbs, 2 px texture, background
-    flow leaking in), so dW(W = gt) is not 0; but the residual answers a seed error: dW moves by
-    minus the seed's offset, i.e. W + dW does not depend on the seed, and W + dW is much closer to
-    the truth than the seed (2.83 px off). A DIS seeded through its initial-flow argument fails the
-    last check (EPE 3-10 px: OpenCV resamples the seed to its coarsest level)."""
+    """With W = the true flow, dW is near zero on the body (median under half a pixel); with W off by
+    (2, -2) px, dW recovers minus the shift, and W + dW is much closer to the truth than the seed
+    (2.83 px off). A DIS seeded through its initial-flow argument fails these checks (EPE 3-10 px:
+    OpenCV resamples the seed to its coarsest level), hence the warp-then-estimate residual."""
     gt = synth_frames.gt
     assert np.abs(gt.flow[0]).max() == 0
     rf = ResidualFlow(backend)
-    moved, corrected = [], []
+    moved, corrected, at_truth = [], [], []
     for t in range(2, len(gt.flow)):
         fg = cv2.erode((gt.masks[t - 1] > 127).astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
         a, b = synth_frames.images[t - 1], synth_frames.images[t]
@@ -165,8 +164,10 @@ def test_residual_on_synthetic_subject(synth_frames, backend):
         d0 = rf.residual(a, b, gt.flow[t])
         d1 = rf.residual(a, b, w)
         moved.append(np.median((d1 - d0)[fg], 0))
+        at_truth.append(np.median(np.linalg.norm(d0[fg], axis=-1)))
         corrected.append(np.linalg.norm(w + d1 - gt.flow[t], axis=-1)[fg].mean())
-    np.testing.assert_allclose(np.median(moved, 0), [-2.0, 2.0], atol=0.8)
+    assert max(at_truth) < 0.5, at_truth
+    np.testing.assert_allclose(np.median(moved, 0), [-2.0, 2.0], atol=0.5)
     assert np.mean(corrected) < 0.6 * np.hypot(2.0, 2.0), corrected
 
 

@@ -42,7 +42,7 @@ def _square(x: torch.Tensor) -> torch.Tensor:
 class BodyTexture:
     """Seeded procedural body texture: `albedo(canonical_xyz [...,3], region [...,3]) -> [...,3]` in [0,1]."""
 
-    def __init__(self, seed: int, scale_m: float = 0.04):
+    def __init__(self, seed: int, scale_m: float = 0.08):
         rng = np.random.default_rng([int(seed), 0x746578])  # "tex"
         self.colors = _palette(rng)
         self.scale = float(scale_m)

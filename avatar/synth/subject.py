@@ -67,7 +67,7 @@ class SynthConfig:
     """World direction from the body toward the (directional) light."""
     ambient: float = 0.35
     """Ambient share of the Lambertian shading."""
-    texture_scale_m: float = 0.04
+    texture_scale_m: float = 0.08
     """Period of the body texture's checker (metres); one cell is half of it (appearance.BodyTexture)."""
     train_fraction: float = 0.8
     """Share of frames in the train split (first frames); the rest are test."""
