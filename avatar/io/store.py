@@ -7,12 +7,17 @@ attrs are JSON. Image-like arrays [T,H,W,...] are chunked one frame per chunk.
 
 import math
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
 import zarr
 
 from avatar.io.atomic import atomic_path
+
+# Snakemake marks directory() outputs with a .snakemake_timestamp file; zarr warns about any
+# non-zarr member while listing a group. That one is expected.
+warnings.filterwarnings("ignore", message=r"Object at \.snakemake_timestamp is not recognized")
 
 # Chunks of non-image arrays are split along axis 0 to stay near this size.
 _TARGET_CHUNK_BYTES = 4 << 20
