@@ -1,6 +1,7 @@
 """Readable logs for pipeline stages: one file per rule, timestamps, progress bars included."""
 
 import contextlib
+import gc
 import logging
 import sys
 import time
@@ -42,6 +43,9 @@ def stage_logging(log_path: str | Path, stage: str, threads: int | None = None):
         else:
             log.info("done in %.1f s", time.perf_counter() - start)
         finally:
+            # Free reference cycles now: cholespy factors left to interpreter exit make nanobind
+            # print alarming (harmless) "leaked instance" reports on the console.
+            gc.collect()
             sys.stderr = old_stderr
             logging.captureWarnings(False)
             root.removeHandler(handler)
