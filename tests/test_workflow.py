@@ -39,6 +39,12 @@ def test_dry_run_lists_every_stage(workdir):
         assert rule in out, f"{rule} missing from the dry run"
 
 
+@pytest.mark.parametrize("preset", ["cpu", "tiny", "paper"])
+def test_presets_validate(workdir, preset):
+    res = snakemake(workdir, "all", "-n", "--configfile", f"config/{preset}.yaml")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+
+
 def test_rule_all_includes_flow_and_fine_mesh(workdir):
     res = snakemake(workdir, "all", "-n", "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stderr
