@@ -3,6 +3,8 @@
 
 rule fit_canonical:
     threads: 2
+    resources:
+        gpu=1,
     input:
         frames=rules.ingest_subject.output.frames,
         labels=rules.infer_labels.output.labels,

@@ -3,6 +3,8 @@
 
 rule evaluate_geometry:
     threads: 2
+    resources:
+        gpu=1,
     input:
         unpack(variant_model),
         frames=rules.ingest_subject.output.frames,
