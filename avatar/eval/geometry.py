@@ -47,6 +47,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 import pandas as pd
+from tqdm import tqdm
 import torch
 
 from avatar.eval.align import SurfaceQuery, apply_transform, as_faces, as_points, icp_to_mesh, sample_surface
@@ -232,12 +233,13 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
 
 
 def evaluate_sequence(pred_verts, pred_faces, gt_verts, gt_faces, frame_ids: Sequence[int] | None = None,
-                      **options) -> pd.DataFrame:
+                      progress: str | None = None, **options) -> pd.DataFrame:
     """One row per frame: frame, chamfer_mm, chamfer_sq_cm2, f1_1cm, f1_2cm, normal_error.
 
     pred_verts [T,N,3] and gt_verts [T,M,3] (torch or numpy), shared pred_faces [F,3] and
     gt_faces [G,3]; frame_ids [T] labels the rows (default 0..T-1). `options` go to
     `geometry_metrics` (n_samples, seed, align, ne_res, icp_options, icp_samples, device, render).
+    `progress`: a tqdm description to show a progress bar over frames (None: no bar).
     """
     n_t = len(pred_verts)
     if len(gt_verts) != n_t:
@@ -246,7 +248,7 @@ def evaluate_sequence(pred_verts, pred_faces, gt_verts, gt_faces, frame_ids: Seq
     if len(ids) != n_t:
         raise ValueError(f"evaluate_sequence: {len(ids)} frame_ids for {n_t} frames")
     rows = []
-    for t in range(n_t):  # one mesh pair per frame; everything inside is vectorised
+    for t in tqdm(range(n_t), desc=progress, unit="frame", disable=progress is None):  # one mesh pair per frame
         m = geometry_metrics(pred_verts[t], pred_faces, gt_verts[t], gt_faces, **options)
         rows.append({"frame": ids[t], **{k: m[k] for k in METRIC_COLUMNS}})
     return pd.DataFrame(rows, columns=["frame", *METRIC_COLUMNS])

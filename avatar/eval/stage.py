@@ -5,7 +5,6 @@ import logging
 import numpy as np
 import pandas as pd
 import torch
-from tqdm import tqdm
 
 from avatar.body.lbs import lbs
 from avatar.body.rig import read_rig
@@ -80,12 +79,12 @@ def evaluate_geometry(
     else:
         rotations, translation = variant_poses(frames, poses_path)
         parts = []
-        for split, ids in tqdm(evaluation_frames(frames.split, options["frame_stride"]).items(), desc="splits"):
+        for split, ids in evaluation_frames(frames.split, options["frame_stride"]).items():
             posed = pose_mesh(verts, rig.weights, rig, rotations[ids], translation[ids])
             df = evaluate_sequence(
                 posed, faces, frames.gt.verts[ids], frames.gt.faces, ids,
                 n_samples=options["n_samples"], seed=options["seed"],
-                align=options["icp"], ne_res=options["ne_resolution"],
+                align=options["icp"], ne_res=options["ne_resolution"], progress=f"{variant}/{split}",
             )
             df.insert(0, "split", split)
             df["rot_err_deg"] = rotation_errors_deg(rotations[ids], frames.gt.rotations[ids])
