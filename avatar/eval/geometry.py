@@ -47,8 +47,8 @@ from typing import Callable, Sequence
 
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
 import torch
+from tqdm import tqdm
 
 from avatar.eval.align import SurfaceQuery, apply_transform, as_faces, as_points, icp_to_mesh, sample_surface
 
