@@ -9,7 +9,7 @@ import logging
 from pathlib import Path
 
 import avatar
-
+import avatar.synth  # noqa: F401  (registers reader "synthetic")
 from avatar.io.frames import SubjectError, write_frames
 from avatar.io.readers import read_subject
 
@@ -24,8 +24,6 @@ def ingest_subject(source: dict, out_path: str | Path) -> None:
             as resolved from the config by the workflow.
         out_path: the frames.zarr to write (atomically).
     """
-    import avatar.synth  # noqa: F401  (registers reader "synthetic")
-
     folder = Path(source["folder"])
     reader = source.get("reader", "video")
     if reader == "synthetic":
