@@ -30,15 +30,18 @@ def subject_source(wildcards):
     """Where a subject's frames come from: reader name, folder, options and fallback flag."""
     dcfg = config["datasets"][wildcards.dataset]
     scfg = dcfg["subjects"].get(wildcards.subject) or {}
-    return {
+    source = {
         "reader": dcfg.get("reader", "video"),
         "folder": str(Path(dcfg["root"]) / wildcards.subject),
         "reader_options": dict(dcfg.get("reader_options", {})),
         "synthetic_fallback": scfg.get(
             "synthetic_fallback", dcfg.get("synthetic_fallback", False)
         ),
-        "synthetic": dict(config.get("synthetic", {})),
     }
+    # Only subjects that are generated depend on the synthetic settings (params trigger reruns).
+    if source["reader"] == "synthetic" or not Path(source["folder"]).exists():
+        source["synthetic"] = dict(config.get("synthetic", {}))
+    return source
 
 
 def subject_folder(wildcards):
