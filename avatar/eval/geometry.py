@@ -196,8 +196,9 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
     pred_verts [N,3], pred_faces [F,3], gt_verts [M,3], gt_faces [G,3] (metres; numpy or torch).
     align: rigid ICP of the prediction onto the GT surface first, fitted on the first
     `icp_samples` of the predicted samples (they are i.i.d., so that is a random subset);
-    `icp_options` go to `avatar.eval.align.icp_to_mesh` (default tol 1e-5 m: steps under
-    10 micrometres stop it). ne_res: normal-map resolution; 0 or None skips NE (NaN).
+    `icp_options` go to `avatar.eval.align.icp_to_mesh` (defaults: tol 1e-5 m, so steps under
+    10 micrometres stop it, and at most 20 iterations: beyond that point-to-plane ICP only slides
+    along the surface, changing Chamfer by ~0.01% at twice the cost). ne_res: normal-map resolution; 0 or None skips NE (NaN).
     Returns dict(chamfer_mm, chamfer_sq_cm2, f1_1cm, f1_2cm, normal_error) (+ "transform" [4,4]
     when return_transform).
     """
@@ -210,7 +211,7 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
     gt_pts, _ = sample_surface(gv, gf, n_samples, seed + 1)
     T = np.eye(4)
     if align:
-        opts = {"tol": 1e-5, **(icp_options or {})}
+        opts = {"tol": 1e-5, "max_iters": 20, **(icp_options or {})}
         T, _ = icp_to_mesh(pred_pts[:icp_samples], None, None, query=gt_query, **opts)
         pv = apply_transform(T, pv)
         pred_pts = apply_transform(T, pred_pts)  # samples of the moved mesh = moved samples
