@@ -409,6 +409,26 @@ def test_antialias_equals_slow_reference():
     np.testing.assert_allclose(got.numpy(), ref, atol=1e-12)
 
 
+@pytest.mark.parametrize("z_last", [0.0, -0.5])  # a vertex in the camera plane (inf) or behind it (mirrored)
+def test_antialias_ignores_faces_crossing_the_camera_plane(z_last):
+    H = W = 32
+    m = trimesh.creation.icosphere(2)
+    v = torch.tensor(m.vertices, dtype=torch.float64) + torch.tensor([0.0, 0.0, 3.0], dtype=torch.float64)
+    faces = torch.tensor(m.faces)
+    K = camera.intrinsics(30.0, 30.0, W / 2, H / 2, dtype=torch.float64)[None]
+    tri = torch.tensor([[0.1, 0.1, 2.0], [-0.5, 0.3, -1.0], [0.3, -0.4, z_last]], dtype=torch.float64)
+    v_all = torch.cat([v, tri])[None].requires_grad_(True)
+    f_all = torch.cat([faces, torch.arange(len(v), len(v) + 3)[None]])
+    fr = rasterize(v_all.detach(), f_all, K, H, W)
+    out = antialias((fr.face_id >= 0).double()[..., None], fr, v_all, f_all, K)
+    fr0 = rasterize(v[None], faces, K, H, W)
+    ref = antialias((fr0.face_id >= 0).double()[..., None], fr0, v[None], faces, K)
+    assert torch.equal(fr.face_id, fr0.face_id)  # the crossing face is culled by the rasteriser
+    torch.testing.assert_close(out, ref, rtol=0, atol=1e-12)  # and has no silhouette in antialias
+    out.sum().backward()
+    assert torch.isfinite(v_all.grad).all() and v_all.grad[:, len(v):].abs().sum() == 0
+
+
 # ---------------------------------------------------------------- mesh-level rendering
 
 

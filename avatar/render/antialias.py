@@ -11,8 +11,9 @@ pixel on the far side of the midpoint is blended:
 which is the box-filtered coverage of a straight edge along that segment. Gradients reach the
 edge's vertices through t. An edge counts only for pairs along its dominant direction (steep
 edges for horizontal pairs, shallow ones for vertical pairs): counting both doubles the area
-gradient (notes: 1.83x too large). Silhouette edges: boundary edges, and edges whose neighbour
-triangle folds over (its opposite vertex projects to the same side of the edge as ours).
+gradient (notes: 1.83x too large). Silhouette edges: boundary edges, edges next to a culled face,
+and edges whose neighbour triangle folds over (its opposite vertex projects to the same side of the
+edge as ours). Faces the rasteriser culls (a vertex closer than `near`) have none.
 
 2D coordinates here are in camera.raster_coords (OpenCV pixel coordinates + 0.5), where pixel
 (i, j) has its centre at (j + 0.5, i + 0.5), like in raster.py.
@@ -196,7 +197,10 @@ def antialias(
             return d[..., 0] * (p[..., 1] - P0[..., 1]) - d[..., 1] * (p[..., 0] - P0[..., 0])
 
         nb_culled = zc[:, opp.clamp(min=0)] < near  # [B,F,3]
-        sil = (opp < 0) | nb_culled | (side(Po) * side(Pn) >= 0)  # [B,F,3]
+        # Faces the rasteriser culls (a vertex closer than `near`) have no silhouette of their own:
+        # their projections are mirrored or infinite.
+        drawn = (zc[:, faces].min(-1).values >= near) & torch.isfinite(P0).all(-1).all(-1)  # [B,F]
+        sil = ((opp < 0) | nb_culled | (side(Po) * side(Pn) >= 0)) & drawn[..., None]  # [B,F,3]
         steep = d[..., 1].abs() >= d[..., 0].abs()  # closer to vertical
         sil_flat = sil.reshape(B * F, 3)
         dominant = {1: steep.reshape(B * F, 3), 0: ~steep.reshape(B * F, 3)}
@@ -211,7 +215,10 @@ def antialias(
         sil_near = torch.nn.functional.max_pool2d(sil_px.view(B, 1, H, W).float(), 3, 1, 1).view(-1) > 0
         offs = torch.tensor(_NEIGHBOURS, device=dev)  # [9,2]
 
-    uvg = raster_coords(verts_cam, K).reshape(B * N, 2)  # grad-carrying pixel positions
+    # Grad-carrying pixel positions. Vertices closer than `near` belong to no drawn face and are
+    # never read; moving them to z = 1 keeps inf/NaN out of the backward pass (0 * inf).
+    in_front = (verts_cam[..., 2:] >= near).detach()  # [B,N,1]
+    uvg = raster_coords(torch.where(in_front, verts_cam, torch.ones_like(verts_cam)), K).reshape(B * N, 2)
     targets, deltas = [], []
     for axis in (1, 0):  # 1: horizontal pairs (q = right neighbour), 0: vertical pairs (q = below)
         u_ax, o_ax = (0, 1) if axis == 1 else (1, 0)  # coordinate along / across the pair
