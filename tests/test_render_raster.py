@@ -429,6 +429,21 @@ def test_antialias_ignores_faces_crossing_the_camera_plane(z_last):
     assert torch.isfinite(v_all.grad).all() and v_all.grad[:, len(v):].abs().sum() == 0
 
 
+def test_antialias_caches_topology_of_int32_faces():
+    from avatar.render import antialias as aa_mod
+
+    H = W = 16
+    m = trimesh.creation.icosphere(1)
+    vc = torch.tensor(m.vertices, dtype=torch.float64)[None] + torch.tensor([0.0, 0.0, 3.0], dtype=torch.float64)
+    faces = torch.tensor(m.faces, dtype=torch.int32)
+    K = camera.intrinsics(20.0, 20.0, W / 2, H / 2, dtype=torch.float64)[None]
+    fr = rasterize(vc, faces, K, H, W)
+    img = (fr.face_id >= 0).double()[..., None]
+    out = antialias(img, fr, vc, faces, K)
+    assert aa_mod._TOPO_CACHE[0][0] is faces  # keyed on the caller's tensor, not a per-call int64 copy
+    torch.testing.assert_close(out, antialias(img, fr, vc, faces.long(), K), rtol=0, atol=0)
+
+
 # ---------------------------------------------------------------- mesh-level rendering
 
 

@@ -178,13 +178,13 @@ def antialias(
     N = verts_cam.shape[1]
     F = faces.shape[0]
     dev = image.device
+    opp = edge_opposites(faces)  # [F,3]; before .long(), so the cache also hits for int32 faces
     faces = faces.long()
     img = image.reshape(B * H * W, C)
     HW = H * W
 
     # Per (view, face, edge) silhouette and orientation flags, without gradient.
     with torch.no_grad():
-        opp = edge_opposites(faces)  # [F,3]
         uv = raster_coords(verts_cam.detach(), K)  # [B,N,2]
         zc = verts_cam.detach()[..., 2]  # [B,N]
         P0 = uv[:, faces]  # [B,F,3,2] edge starts
