@@ -116,6 +116,8 @@ def test_subdivide_errors():
     fan = np.array([[0, 1, 2], [0, 1, 3], [0, 1, 4]])  # one edge shared by three faces
     with pytest.raises(ValueError, match="edge-manifold"):
         subdivide(np.random.rand(5, 3), fan, 1, "loop")
+    with pytest.raises(ValueError, match="loop_rule must be"):
+        subdivision_matrix(f, len(v), "loop", loop_rule="Warren")
 
 
 def test_mesh_quality_matches_reference_on_messy_mesh():

@@ -25,6 +25,8 @@ def unique_edges(faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def loop_beta(valence: np.ndarray, rule: str = "warren") -> np.ndarray:
     """Even-vertex neighbour weight: Loop's original rule, or Warren's 3/(8n) (3/16 for n = 3)."""
+    if rule not in ("warren", "loop"):
+        raise ValueError(f"subdivide: loop_rule must be 'warren' or 'loop', got {rule!r}")
     n = np.asarray(valence, dtype=np.float64)
     with np.errstate(divide="ignore", invalid="ignore"):
         if rule == "warren":
@@ -120,7 +122,8 @@ def mesh_quality(verts, faces, area_eps: float = 1e-12) -> dict:
 
     degenerate_faces: repeated indices or area <= area_eps * bbox_diagonal^2; boundary_edges (1 face);
     nonmanifold_edges (> 2 faces); edge_manifold; watertight (edge-manifold, no boundary); oriented
-    (no directed edge used twice); components (face-connected pieces); unreferenced_verts.
+    (no directed edge used twice); components (connected pieces of the edge graph, so faces that share
+    only a vertex are one piece); unreferenced_verts.
     """
     v, f = check_mesh(verts, faces, "mesh_quality")
     edges, edge_of = unique_edges(f)
