@@ -162,3 +162,5 @@ def test_decimate_hits_target():
         remesh(v, f, 10 * len(f), "decimate")
     with pytest.raises(ValueError, match="method must be"):
         remesh(v, f, 500, "voxel")
+    with pytest.raises(ValueError, match="max_tries must be >= 1"):
+        remesh(v, f, 500, max_tries=0)

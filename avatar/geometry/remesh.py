@@ -11,7 +11,7 @@ then a clear error).
 import numpy as np
 import pymeshlab
 
-from avatar.geometry.operators import check_mesh
+from avatar.geometry.operators import check_mesh, face_areas
 from avatar.geometry.subdivide import mesh_quality
 
 
@@ -59,6 +59,8 @@ def remesh(
         raise ValueError(f"remesh: method must be 'isotropic' or 'decimate', got {method!r}")
     if target_faces < 4:
         raise ValueError(f"remesh: target_faces must be >= 4, got {target_faces}")
+    if max_tries < 1:
+        raise ValueError(f"remesh: max_tries must be >= 1, got {max_tries}")
     before = mesh_quality(v, f)
     closed = before["watertight"]
 
@@ -71,7 +73,7 @@ def remesh(
         _decimate(ms, target_faces)
         _clean(ms)
     else:
-        area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1).sum()
+        area = face_areas(v, f).sum()
         length = np.sqrt(4.0 * area / (np.sqrt(3.0) * target_faces))
         for _ in range(max_tries):
             ms = _meshset(v, f)
