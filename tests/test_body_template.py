@@ -214,3 +214,14 @@ def test_export_template(tmp_path, tpl):
     prov = read_rig_attrs(rigp)["provenance"]
     assert prov["source"] == "anny" and prov["anny_version"] == template.anny_version()
     assert prov["phenotype"] == template.resolve_phenotype(None)
+
+
+def test_template_and_pose_shape_errors(tpl):
+    with pytest.raises(ValueError, match=r"indices must lie in \[0, 3\)"):
+        template.Template(tpl.verts[:3], np.array([[0, 1, 3]]), tpl.rig)
+    with pytest.raises(ValueError, match="non-empty int"):
+        template.Template(tpl.verts, np.zeros((0, 3), np.int64), tpl.rig)
+    with pytest.raises(ValueError, match=r"expected \[B,104,3\] and \[B,3\]"):
+        template.anny_posed_vertices(None, torch.zeros(104 * 3), torch.zeros(3))
+    with pytest.raises(ValueError, match=r"expected \[B,104,3\] and \[B,3\]"):
+        template.anny_posed_vertices(None, torch.zeros(2, 104, 3), torch.zeros(1, 3))

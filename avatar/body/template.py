@@ -82,8 +82,11 @@ class Template:
         N = self.verts.shape[0]
         if self.verts.ndim != 2 or self.verts.shape[1] != 3:
             raise ValueError(f"template verts: expected [N,3], got {list(self.verts.shape)}")
-        if self.faces.ndim != 2 or self.faces.shape[1] != 3 or self.faces.min() < 0 or self.faces.max() >= N:
-            raise ValueError(f"template faces: expected int [F,3] indexing {N} verts")
+        f = self.faces
+        if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] == 0 or f.dtype.kind not in "iu":
+            raise ValueError(f"template faces: expected a non-empty int [F,3], got {f.dtype} {list(f.shape)}")
+        if f.min() < 0 or f.max() >= N:
+            raise ValueError(f"template faces: indices must lie in [0, {N}), got min {f.min()}, max {f.max()}")
         if self.rig.weights.shape[0] != N:
             raise ValueError(f"template rig weights have {self.rig.weights.shape[0]} rows for {N} verts")
 
@@ -259,11 +262,11 @@ def anny_posed_vertices(phenotype: dict | None, rotations: torch.Tensor, transla
     pose: D_0 = U_0 X_0 A_0^T, d_0 = U_0 (h_0 + C^T t) puts the translation in too. Skinning is Anny's dense
     LBS, so the result equals our LBS up to round-off (measured < 1e-12 m in float64).
     """
-    B, J = rotations.shape[0], rotations.shape[1]
     phen = resolve_phenotype(phenotype)
     rest = _anny_rest(phen)
     model = rest["model"]
-    if J != model.bone_count or rotations.shape != (B, J, 3) or translation.shape != (B, 3):
+    J = model.bone_count
+    if rotations.dim() != 3 or tuple(rotations.shape[1:]) != (J, 3) or tuple(translation.shape) != (rotations.shape[0], 3):
         raise ValueError(
             f"rotations/translation: expected [B,{model.bone_count},3] and [B,3], "
             f"got {tuple(rotations.shape)} and {tuple(translation.shape)}"
