@@ -400,6 +400,21 @@ def test_wrinkles_vectorised_match_slow_reference(template, clothed):
     assert np.abs(ref).max() > 1e-3  # the sample sees wrinkles
 
 
+def test_wrinkles_independent_of_default_dtype(template, clothed):
+    _, _, canonical = clothed
+    rot = torch.as_tensor(np.random.default_rng(3).normal(size=(1, len(template.rig.joint_names), 3)) * 0.4,
+                          dtype=torch.float32)
+    ref = garment.build_wrinkles(canonical, template.rig, amplitude_mm=10.0, seed=0).displacement(rot)
+    old = torch.get_default_dtype()
+    torch.set_default_dtype(torch.float64)
+    try:
+        got = garment.build_wrinkles(canonical, template.rig, amplitude_mm=10.0, seed=0).displacement(rot)
+    finally:
+        torch.set_default_dtype(old)
+    assert got.dtype == torch.float32
+    torch.testing.assert_close(got, ref, rtol=0, atol=0)
+
+
 def test_pose_clothed_is_lbs_plus_normal_wrinkles(template, clothed):
     _, faces, canonical = clothed
     rig = template.rig

@@ -156,6 +156,7 @@ def build_wrinkles(canonical_verts: torch.Tensor, rig, amplitude_mm: float, seed
     if amplitude_mm < 0:
         raise ValueError(f"wrinkles: amplitude_mm must be >= 0, got {amplitude_mm}")
     dev = canonical_verts.device
+    f32 = dict(dtype=torch.float32, device=dev)  # the field is float32 whatever torch's default dtype
     V = canonical_verts.detach().to(torch.float32)  # [N,3]
     J = len(rig.joint_names)
     rest = torch.as_tensor(np.asarray(rig.rest_joints), dtype=torch.float32, device=dev)  # [J,3]
@@ -164,21 +165,21 @@ def build_wrinkles(canonical_verts: torch.Tensor, rig, amplitude_mm: float, seed
     sites = _sites(rig)
     S = len(sites)
     rng = np.random.default_rng([int(seed), 0x77726B])  # "wrk": wrinkle stream of this seed
-    phase = torch.as_tensor(rng.uniform(0.0, 2.0 * np.pi, size=(S, 2)), dtype=torch.float32, device=dev)  # [S,2]
-    select = torch.zeros(S, J, device=dev)
-    near = torch.zeros(J, S, device=dev)
+    phase = torch.as_tensor(rng.uniform(0.0, 2.0 * np.pi, size=(S, 2)), **f32)  # [S,2]
+    select = torch.zeros(S, J, **f32)
+    near = torch.zeros(J, S, **f32)
     for s, site in enumerate(sites):  # ~9 sites: index bookkeeping only
         select[s, site["joints"]] = 1.0
         near[site["region"], s] = 1.0
     kinds = [SITE_KINDS[site["kind"]] for site in sites]
-    wavelength = torch.tensor([k["wavelength"] for k in kinds], device=dev)  # [S]
-    sigma = torch.tensor([k["sigma"] for k in kinds], device=dev)  # [S]
-    full = torch.tensor([np.deg2rad(k["full_deg"]) for k in kinds], dtype=torch.float32, device=dev)  # [S]
+    wavelength = torch.tensor([k["wavelength"] for k in kinds], **f32)  # [S]
+    sigma = torch.tensor([k["sigma"] for k in kinds], **f32)  # [S]
+    full = torch.tensor([np.deg2rad(k["full_deg"]) for k in kinds], **f32)  # [S]
     c = rest[[site["centre"] for site in sites]]  # [S,3]
     e = rest[[site["end"] for site in sites]] - c
     e = e / e.norm(dim=-1, keepdim=True)  # [S,3]
-    ref = torch.tensor([0.0, 0.0, 1.0], device=dev).expand(S, 3)
-    ref = torch.where((e[:, 2:3].abs() > 0.9), torch.tensor([1.0, 0.0, 0.0], device=dev), ref)
+    ref = torch.tensor([0.0, 0.0, 1.0], **f32).expand(S, 3)
+    ref = torch.where((e[:, 2:3].abs() > 0.9), torch.tensor([1.0, 0.0, 0.0], **f32), ref)
     p1 = torch.linalg.cross(e, ref)
     p1 = p1 / p1.norm(dim=-1, keepdim=True)
     p2 = torch.linalg.cross(e, p1)  # [S,3]
