@@ -75,6 +75,8 @@ def ray_cast_reference(
         tri, ray, loc = caster.intersects_id(
             np.broadcast_to(origin, d.shape), d, multiple_hits=False, return_locations=True
         )
+        if len(tri) == 0:  # trimesh returns locations of shape (0,) on a chunk of misses
+            continue
         face_id[s + ray] = tri
         depth[s + ray] = (loc @ R.T + t)[:, 2]
     t2 = time.perf_counter()

@@ -51,6 +51,28 @@ def test_render_benchmark_no_ref(tmp_path):
         assert "ref_ms" not in c
 
 
+def test_ray_cast_reference_misses_and_hits():
+    """Chunks without any hit (the sphere is behind the camera) give -1, a view of it gives hits."""
+    import importlib.util
+
+    import numpy as np
+    import trimesh
+
+    spec = importlib.util.spec_from_file_location("bench_render", ROOT / "benchmarks" / "render.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    m = trimesh.creation.icosphere(subdivisions=2)
+    K = np.array([[20.0, 0, 16], [0, 20.0, 16], [0, 0, 1]])
+    w2c = np.eye(4)
+    w2c[2, 3] = -3.0  # sphere at z = -3: behind the camera
+    miss = bench.ray_cast_reference(m.vertices, m.faces, K, w2c, 32, 32, chunk=100)
+    assert (miss["face_id"] == -1).all() and (miss["depth"] == 0).all()
+    w2c[2, 3] = 3.0  # in front: the centre pixel sees the near pole at depth 2
+    hit = bench.ray_cast_reference(m.vertices, m.faces, K, w2c, 32, 32, chunk=100)
+    assert hit["face_id"][16, 16] >= 0 and abs(hit["depth"][16, 16] - 2.0) < 0.02
+    assert (hit["face_id"][0] == -1).all()  # top row: outside the sphere's image (radius ~7 px)
+
+
 def test_poisson_benchmark_quick(tmp_path):
     if "--quick" not in run_script("poisson.py", "--help").stdout:
         pytest.skip("benchmarks/poisson.py has no --quick mode")
