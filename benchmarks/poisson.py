@@ -102,7 +102,10 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=20)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
+    ap.add_argument("--quick", action="store_true", help="small meshes only (levels 3 and 4), 3 repeats")
     args = ap.parse_args(argv)
+    if args.quick:
+        args.levels, args.repeats = [3, 4], 3
     device = torch.device(args.device)
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -116,7 +116,7 @@ def time_case(
     v, f = v.to(device), f.to(device)
     d = 3.0
     fx = 0.5 * res * math.sqrt(d * d - 1) / 2  # radius ~ res / 4: fills half the width
-    K = camera.intrinsics(fx, fx, res / 2, res / 2, device=device)[None].expand(views, -1, -1)
+    K = camera.intrinsics(fx, fx, (res - 1) / 2, (res - 1) / 2, device=device)[None].expand(views, -1, -1)  # OpenCV centre
     eyes = torch.tensor([[math.sin(a) * d, 0.3, -math.cos(a) * d] for a in torch.linspace(0, 1, views).tolist()])
     w2c = camera.look_at(eyes, (0.0, 0.0, 0.0), (0.0, 1.0, 0.0)).to(device)
     verts = v[None].expand(views, -1, -1).contiguous()
