@@ -117,3 +117,32 @@ def test_tiny_end_to_end(workdir):
     # Nothing left to do: a rerun is a no-op.
     res = snakemake(workdir, TARGET, "all", "-n", "--configfile", "config/tiny.yaml")
     assert "Nothing to be done" in res.stdout + res.stderr
+
+
+@pytest.mark.slow
+def test_tiny_end_to_end_on_real_format_data(workdir):
+    """A subject folder in the documented input format (images/, cameras.npz, poses.npz), no ground
+    truth: the video reader, the classical labels and the fit run; geometry metrics stay empty."""
+    import cv2
+    import numpy as np
+
+    from avatar.synth.subject import SynthConfig, generate_subject
+
+    frames = generate_subject(SynthConfig(n_frames=10, height=96, width=96))
+    folder = workdir / "data/synwild/00000_random"
+    (folder / "images").mkdir(parents=True)
+    for t, image in enumerate(frames.images):
+        cv2.imwrite(str(folder / "images" / f"{t:04d}.png"), image[..., ::-1])
+    np.savez(folder / "cameras.npz", K=frames.K, world_to_cam=frames.world_to_cam)
+    np.savez(folder / "poses.npz", rotations=frames.rotations, translation=frames.translation)
+
+    res = snakemake(workdir, TARGET, "--cores", "2", "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    metrics = pd.read_csv(workdir / TARGET)
+    assert metrics["data_source"].str.startswith("video:").all()
+    assert metrics["chamfer_mm"].isna().all() and (metrics["n_frames"] == 0).all()
+    base = workdir / "results/synwild/00000_random"
+    assert (base / "canonical/coarse.ply").exists()
+    report = (base / "canonical/fit_report.json").read_text()
+    assert "chamfer_fitted_mm" not in report  # nothing to measure against without ground truth
+    assert "SYNTHETIC" not in (base / "logs/ingest_subject.log").read_text()
