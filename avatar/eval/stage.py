@@ -27,11 +27,12 @@ def evaluation_frames(split: dict, stride: int) -> dict[str, list[int]]:
     return {name: list(ids)[::stride] for name, ids in split.items() if len(ids)}
 
 
-def pose_mesh(verts, weights, rig, rotations, translation, batch: int = 8):
-    """LBS-pose canonical `verts` [N,3] for every frame: -> [T,N,3] float32 numpy."""
+def pose_mesh(verts, rig, rotations, translation, batch: int = 8):
+    """LBS-pose canonical `verts` [N,3] with `rig` for every frame: rotations [T,J,3],
+    translation [T,3] -> [T,N,3] float32 numpy."""
     device = get_device()
     v = torch.as_tensor(verts, dtype=torch.float32, device=device)
-    w = torch.as_tensor(weights, dtype=torch.float32, device=device)
+    w = torch.as_tensor(rig.weights, dtype=torch.float32, device=device)
     joints = torch.as_tensor(rig.rest_joints, dtype=torch.float32, device=device)
     parents = torch.as_tensor(rig.parents, device=device)
     out = []
@@ -80,7 +81,7 @@ def evaluate_geometry(
         rotations, translation = variant_poses(frames, poses_path)
         parts = []
         for split, ids in evaluation_frames(frames.split, options["frame_stride"]).items():
-            posed = pose_mesh(verts, rig.weights, rig, rotations[ids], translation[ids])
+            posed = pose_mesh(verts, rig, rotations[ids], translation[ids])
             df = evaluate_sequence(
                 posed, faces, frames.gt.verts[ids], frames.gt.faces, ids,
                 n_samples=options["n_samples"], seed=options["seed"],

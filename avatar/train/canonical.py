@@ -271,15 +271,16 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         ids = torch.as_tensor(ids, device=device)
         x = model.verts()
         joints = rest_joints0 + regressor @ (x - x0)
-        rot = corrected_rotations(rot0[ids], model.d_rot[ids], pose_mask, axes)
+        if cfg.w_smooth > 0:  # the temporal prior needs every frame's pose; the batch takes its rows
+            rot_all = corrected_rotations(rot0, model.d_rot, pose_mask, axes)
+            smooth = temporal_second_difference(axis_angle_to_matrix(rot_all), trans0 + model.d_trans)
+            rot = rot_all[ids]
+        else:
+            rot = corrected_rotations(rot0[ids], model.d_rot[ids], pose_mask, axes)
+            smooth = x.sum() * 0.0
         posed = lbs(x, weights_t, rot, trans0[ids] + model.d_trans[ids], joints, parents)
         out = render_mesh(posed, faces_t, K[ids], w2c[ids], H, Wd)
         valid = (masks[ids] > 0.5) & (out["face_id"] >= 0)
-        if cfg.w_smooth > 0:
-            rot_all = corrected_rotations(rot0, model.d_rot, pose_mask, axes)
-            smooth = temporal_second_difference(axis_angle_to_matrix(rot_all), trans0 + model.d_trans)
-        else:
-            smooth = x.sum() * 0.0
         terms = {
             "mask": cfg.w_mask * mask_loss(out["mask"], masks[ids]),
             "normal": cfg.w_normal * normal_weight * normal_loss(out["normals"], normals[ids], valid),
