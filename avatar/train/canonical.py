@@ -33,7 +33,7 @@ from avatar.io.ply import read_ply, write_ply
 from avatar.io.store import read_group, write_group
 from avatar.io.video import scale_intrinsics
 from avatar.render.mesh import render_mesh
-from avatar.train.checkpoint import load_checkpoint, save_checkpoint
+from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
 from avatar.train.losses import laplacian_loss, mask_loss, normal_loss
 
@@ -255,9 +255,11 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     opt_verts = AdamUniform([model.u], lr=cfg.lr_verts)
     opt_pose = torch.optim.Adam([model.d_rot, model.d_trans], lr=cfg.lr_pose)
 
-    fingerprint = json.dumps({"cfg": dataclasses.asdict(cfg), "frames": frames.T, "verts": len(V0)}, sort_keys=True)
+    ckpt = Checkpoint(outputs["checkpoint"], fingerprint(
+        {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path},
+        dataclasses.asdict(cfg)), stage="fit_canonical")
     start, curves = 0, []
-    state = load_checkpoint(outputs["checkpoint"], fingerprint)
+    state = ckpt.load()
     if state is not None:
         model.load_state_dict(state["model"])
         opt_verts.load_state_dict(state["opt_verts"])
@@ -304,8 +306,8 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
             bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
         if (it + 1) % cfg.checkpoint_every == 0 and it + 1 < cfg.iterations:
-            save_checkpoint(outputs["checkpoint"], {
-                "fingerprint": fingerprint, "iteration": it + 1, "curves": curves, "model": model.state_dict(),
+            ckpt.save({
+                "iteration": it + 1, "curves": curves, "model": model.state_dict(),
                 "opt_verts": opt_verts.state_dict(), "opt_pose": opt_pose.state_dict(),
             })
 
@@ -330,7 +332,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     write_curves(curves, outputs["curves_csv"], outputs["curves_png"], "fit_canonical")
     with atomic_path(outputs["report"]) as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2))
-    Path(outputs["checkpoint"]).unlink(missing_ok=True)  # done: nothing left to resume
+    ckpt.clear()  # done: nothing left to resume
     return report
 
 
