@@ -113,3 +113,23 @@ def matrix_to_rotation_6d(R: torch.Tensor) -> torch.Tensor:
     """R [...,3,3] -> its first two columns concatenated, [...,6] (inverse of rotation_6d_to_matrix on SO(3))."""
     _check_last(R, (3, 3), "matrix_to_rotation_6d(R)")
     return torch.cat([R[..., :, 0], R[..., :, 1]], dim=-1)
+
+
+def matrix_to_quaternion(R: torch.Tensor) -> torch.Tensor:
+    """R [...,3,3] (rotation matrices) -> unit quaternions (w, x, y, z) [...,4] with w >= 0."""
+    _check_last(R, (3, 3), "matrix_to_quaternion(R)")
+    return _matrix_to_quaternion(R)
+
+
+def quaternion_to_matrix(q: torch.Tensor) -> torch.Tensor:
+    """Quaternions (w, x, y, z) [...,4], any non-zero norm (normalised here) -> R [...,3,3]."""
+    _check_last(q, (4,), "quaternion_to_matrix(q)")
+    w, x, y, z = (q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)).unbind(-1)
+    return torch.stack(
+        [
+            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+        ],
+        dim=-1,
+    ).reshape(q.shape[:-1] + (3, 3))  # fmt: skip
