@@ -48,7 +48,8 @@ def reference_render(means, quats, scales, opacities, colors, K, world_to_cam, H
             J = torch.stack([torch.stack([fx / z, sk / z, -(fx * xc + sk * yc) / z**2]),
                              torch.stack([0 * z, fy / z, -fy * yc / z**2])])  # fmt: skip
             c2 = J @ R @ cov[g] @ R.T @ J.T + 0.3 * torch.eye(2, dtype=mu.dtype)
-            proj.append((z, uv, torch.linalg.inv(c2)))
+            f = torch.cat([feats[0][g], z[None], torch.ones(1, dtype=mu.dtype)] + [a[g] for a in feats[1:]])
+            proj.append((z, uv, torch.linalg.inv(c2), f))
         order = sorted((g for g in range(G) if proj[g] is not None), key=lambda g: float(proj[g][0].detach()))
         C = 3 + 1 + 1 + (0 if attrs is None else attrs.shape[-1])
         img = [[None] * W for _ in range(H)]
@@ -58,15 +59,14 @@ def reference_render(means, quats, scales, opacities, colors, K, world_to_cam, H
                 T = torch.ones((), dtype=mu.dtype)
                 acc = torch.zeros(C, dtype=mu.dtype)
                 for g in order:
-                    z, uv, conic = proj[g]
+                    z, uv, conic, f = proj[g]
                     d = uv - p
                     m = d @ conic @ d
                     alpha = torch.clamp(o[g] * torch.exp(-0.5 * m), max=0.99)
-                    if alpha < 1 / 255 or m > 9:
+                    if m > 9 or alpha < 1 / 255:
                         continue
                     if T * (1 - alpha) < 1e-4:
                         break
-                    f = torch.cat([feats[0][g], z[None], torch.ones(1, dtype=mu.dtype)] + [a[g] for a in feats[1:]])
                     acc = acc + alpha * T * f
                     T = T * (1 - alpha)
                 img[i][j] = acc
