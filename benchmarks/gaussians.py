@@ -156,7 +156,7 @@ def main() -> None:
         result["reference"] = {
             "gaussians": ref_g, "res": ref_res, "ref_fwd_bwd_ms": round(ref_ms, 1), "ours_fwd_bwd_ms": round(ours_ms, 2),
             "ref_ratio": round(ref_ms / ours_ms, 1),
-            "color_max_abs_diff": float((ref["color"] - ours["color"]).abs().max()),
+            "color_max_abs_diff": float((ref["color"] - ours["color"]).detach().abs().max()),
             "covered_pixels": int((ref["alpha"] > 0.5).sum()),
         }  # fmt: skip
         print(f"reference {ref_g} Gaussians at {ref_res}^2: {ref_ms:.0f} ms vs ours {ours_ms:.1f} ms "

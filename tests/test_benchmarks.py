@@ -80,3 +80,18 @@ def test_poisson_benchmark_quick(tmp_path):
     run_script("poisson.py", "--quick", "--json", str(out))
     cases = json.loads(out.read_text())["cases"]
     assert cases and all(positive(c["fwd_ms"]) and positive(c["fwd_bwd_ms"]) for c in cases)
+
+
+def test_gaussians_benchmark_quick(tmp_path):
+    out = tmp_path / "gaussians.json"
+    run_script("gaussians.py", "--quick", "--repeats", "1", "--json", str(out), timeout=120)
+    result = json.loads(out.read_text())
+    assert {"cases", "device", "torch", "reference"} <= result.keys()
+    for c in result["cases"]:
+        for key in ("fwd_ms", "fwd_bwd_ms", "peak_rss_mb"):
+            assert positive(c[key]), f"{key} = {c[key]!r}"
+        assert c["covered_pixels"] > 0.05 * c["res"] ** 2  # the capsule is in view
+    ref = result["reference"]
+    assert positive(ref["ref_fwd_bwd_ms"]) and positive(ref["ours_fwd_bwd_ms"])
+    assert ref["ref_ratio"] == pytest.approx(ref["ref_fwd_bwd_ms"] / ref["ours_fwd_bwd_ms"], rel=0.02, abs=0.1)
+    assert ref["covered_pixels"] > 0 and ref["color_max_abs_diff"] < 1e-4  # same image as the reference

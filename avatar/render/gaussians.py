@@ -177,10 +177,11 @@ class _Tiles:
         e = coef @ self.basis.T  # [Tc,Kc,P] log(o exp(power))
         # Support: alpha >= 1/255 and power >= -4.5 (3 sigma), i.e. e >= max(-ln 255, log(o) - 4.5).
         thr = torch.maximum(torch.log(o), torch.full_like(o, math.log(ALPHA_MIN) - _POWER_MIN)) + _POWER_MIN
-        alpha = torch.where(e >= thr[..., None], torch.exp(e).clamp_max(ALPHA_MAX), 0.0)
-        log1m = torch.log1p(-alpha)
+        alpha = e.masked_fill_(e < thr[..., None], -math.inf).exp_().clamp_max_(ALPHA_MAX)  # in place: big tensors
+        log1m = alpha.neg().log1p_()
         incl = log1m.cumsum(1)
-        T = torch.where(incl >= math.log(T_MIN), torch.exp(incl - log1m), 0.0)
+        stopped = incl < math.log(T_MIN)
+        T = incl.sub_(log1m).exp_().masked_fill_(stopped, 0.0)
         return ids, alpha, T
 
 
@@ -225,11 +226,13 @@ class _Composite(torch.autograd.Function):
             w = alpha * T
             g_feat.index_add_(0, flat, torch.bmm(w, gF).reshape(-1, C))
             fg = torch.bmm(f, gF.transpose(1, 2))  # [Tc,Kc,P] f_i . d loss / d pixel
-            q = w * fg
-            later = q.sum(1, keepdim=True) - q.cumsum(1)  # sum over the pixel's later pairs
+            q = w.mul_(fg)
+            later = q.cumsum(1).neg_().add_(q.sum(1, keepdim=True))  # sum over the pixel's later pairs
             # d loss / d alpha_i = T_i f_i.g - later / (1 - alpha_i); times d alpha / d power = alpha (unclamped).
             # Skipped pairs have alpha = 0 and stopped ones T = 0 = later, so they contribute nothing.
-            g_power = (T * fg - later / (1 - alpha)) * alpha * (alpha < ALPHA_MAX)
+            # In place on the big [Tc,Kc,P] tensors (allocations cost as much as the arithmetic on CPU).
+            g_power = fg.mul_(T).sub_(later.div_(torch.rsub(alpha, 1))).mul_(alpha)
+            g_power.masked_fill_(alpha >= ALPHA_MAX, 0.0)
             M = g_power @ tiles.basis  # [Tc,Kc,6] sums over the pixels of g_power * (1, x, y, x^2, x y, y^2)
             M0, Mx, My, Mxx, Mxy, Myy = M.unbind(-1)
             mx, my, a, b, c = g["mx"], g["my"], g["a"], g["b"], g["c"]
