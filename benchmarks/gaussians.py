@@ -11,6 +11,8 @@ colour and alpha w.r.t. means, quaternions, scales, opacities and colours.
 Reference, in the same run: the per-pixel Python loop of tests/test_render_gaussians.py (autograd
 backward) on a small scene (--ref-gaussians Gaussians on the same capsule at --ref-res^2); ours renders the
 same small scene, giving `ref_ratio` = ref ms / ours ms and the largest colour difference.
+Load: the 1-minute load average before and after the cases is recorded (the machine may be shared), and
+fwd_bwd_cpu_ms, this process's CPU time, beside the wall-clock times.
 Peak memory: tracemalloc's peak of Python-visible allocations does not see torch's CPU allocator, so the
 process's peak resident set (ru_maxrss) is recorded after each case, with the rise over the previous peak.
 """
@@ -19,6 +21,7 @@ import argparse
 import importlib.util
 import json
 import math
+import os
 import platform
 import resource
 import statistics
@@ -72,9 +75,10 @@ def _loss(out: dict) -> torch.Tensor:
     return out["color"].square().mean() + out["alpha"].mean()
 
 
-def time_ours(scene: dict, res: int, repeats: int, device) -> tuple[float, float, dict]:
-    """Median fwd ms and fwd+bwd ms over repeats (after one warm-up), and the last output."""
-    fwd, both, out = [], [], None
+def time_ours(scene: dict, res: int, repeats: int, device) -> tuple[float, float, float, dict]:
+    """Median fwd ms, fwd+bwd ms and fwd+bwd CPU ms of this process over repeats (after one warm-up), and the
+    last output. On a loaded machine the CPU time is the closer estimate of the unloaded wall time."""
+    fwd, both, cpu, out = [], [], [], None
 
     def sync():
         if device.type == "cuda":
@@ -83,16 +87,17 @@ def time_ours(scene: dict, res: int, repeats: int, device) -> tuple[float, float
     for _ in range(repeats + 1):
         x = _leaves(scene)
         sync()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = rasterize_gaussians(**x, H=res, W=res)
         sync()
         t1 = time.perf_counter()
         _loss(out).backward()
         sync()
-        t2 = time.perf_counter()
+        t2, c2 = time.perf_counter(), time.process_time()
         fwd.append((t1 - t0) * 1e3)
         both.append((t2 - t0) * 1e3)
-    return statistics.median(fwd[1:]), statistics.median(both[1:]), out
+        cpu.append((c2 - c0) * 1e3)
+    return statistics.median(fwd[1:]), statistics.median(both[1:]), statistics.median(cpu[1:]), out
 
 
 def load_reference():
@@ -126,28 +131,30 @@ def main() -> None:
     device = get_device(args.device)
     counts, res = ((2000,), 64) if args.quick else ((5000, 30000, 100000), args.res)
     ref_g, ref_res = (30, 8) if args.quick else (args.ref_gaussians, args.ref_res)
-    cases, rss = [], peak_rss_mb()
+    cases, rss, load = [], peak_rss_mb(), os.getloadavg()[0]
     for G in counts:
         scene = capsule_scene(G, res, device=device)
-        fwd, both, out = time_ours(scene, res, args.repeats, device)
+        fwd, both, cpu, out = time_ours(scene, res, args.repeats, device)
         now = peak_rss_mb()
         case = {
             "gaussians": G, "res": res, "fwd_ms": round(fwd, 1), "fwd_bwd_ms": round(both, 1),
+            "fwd_bwd_cpu_ms": round(cpu, 1),
             "covered_pixels": int((out["alpha"] > 0.5).sum()), "peak_rss_mb": round(now, 1),
             "peak_rss_rise_mb": round(now - rss, 1),
         }  # fmt: skip
         if device.type == "cuda":
             case["cuda_peak_mb"] = round(torch.cuda.max_memory_allocated(device) / 2**20, 1)
         rss = now
-        print(f"G {G:6d}  res {res}  fwd {fwd:8.1f} ms  fwd+bwd {both:8.1f} ms  peak RSS {now:7.1f} MB", flush=True)
+        print(f"G {G:6d}  res {res}  fwd {fwd:8.1f} ms  fwd+bwd {both:8.1f} ms (CPU {cpu:8.1f} ms)  "
+              f"peak RSS {now:7.1f} MB", flush=True)  # fmt: skip
         cases.append(case)
-    result = {"cases": cases, "torch": torch.__version__,
+    result = {"cases": cases, "torch": torch.__version__, "load_average_1min": [round(load, 1), round(os.getloadavg()[0], 1)],
               "device": torch.cuda.get_device_name(device) if device.type == "cuda"
               else f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"}  # fmt: skip
     if not args.no_ref:
         reference_render = load_reference()
         scene = {k: v.cpu() for k, v in capsule_scene(ref_g, ref_res).items()}
-        _, ours_ms, ours = time_ours(scene, ref_res, args.repeats, torch.device("cpu"))
+        _, ours_ms, _, ours = time_ours(scene, ref_res, args.repeats, torch.device("cpu"))
         x = _leaves(scene)
         t0 = time.perf_counter()
         ref = reference_render(**x, H=ref_res, W=ref_res)

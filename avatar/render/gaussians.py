@@ -145,6 +145,7 @@ class _Tiles:
             for i in range(0, idx.shape[0], per):
                 j = idx[i : i + per]
                 self.chunks.append((tiles[j], starts[j], counts[j], Kc))
+        self.max_chunk = max((c[0].shape[0] * c[3] * ts * ts for c in self.chunks), default=0)
         # Monomials of the tile-local pixel centres [ts*ts, 6]: 1, x, y, x^2, x y, y^2 (row-major pixels).
         r = torch.arange(ts, device=dev, dtype=splats["mx"].dtype)
         py, px = r.repeat_interleave(ts), r.repeat(ts)
@@ -165,24 +166,41 @@ class _Tiles:
         g["my"] = g["my"] - (ty * self.ts).to(g["my"].dtype)[:, None]
         return ids, g
 
-    def dense(self, chunk):
+    def dense(self, chunk, ws: "_Workspace"):
         """Splat ids [Tc,Kc], alpha [Tc,Kc,P] (0 where skipped) and transmittance before each pair [Tc,Kc,P]
         (0 once the pixel has stopped) of a chunk: its tiles' P = ts^2 pixels against their Kc splats."""
         ids, g = self.gather(chunk)
         mx, my, a, b, c, o = g["mx"], g["my"], g["a"], g["b"], g["c"], g["o"]
+        shape = (*ids.shape, self.basis.shape[0])
         # log(o) + power as a quadratic in the pixel centre: one matrix product with the monomials.
         coef = torch.stack(
             [-0.5 * a * mx * mx - b * mx * my - 0.5 * c * my * my + torch.log(o), a * mx + b * my, b * mx + c * my,
              -0.5 * a, -b, -0.5 * c], -1)  # [Tc,Kc,6] fmt: skip
-        e = coef @ self.basis.T  # [Tc,Kc,P] log(o exp(power))
+        e = torch.matmul(coef, self.basis.T, out=ws("e", shape))  # [Tc,Kc,P] log(o exp(power))
         # Support: alpha >= 1/255 and power >= -4.5 (3 sigma), i.e. e >= max(-ln 255, log(o) - 4.5).
-        thr = torch.maximum(torch.log(o), torch.full_like(o, math.log(ALPHA_MIN) - _POWER_MIN)) + _POWER_MIN
-        alpha = e.masked_fill_(e < thr[..., None], -math.inf).exp_().clamp_max_(ALPHA_MAX)  # in place: big tensors
-        log1m = alpha.neg().log1p_()
-        incl = log1m.cumsum(1)
-        stopped = incl < math.log(T_MIN)
-        T = incl.sub_(log1m).exp_().masked_fill_(stopped, 0.0)
+        # Masks are 0/1 floats from heaviside: boolean masking is several times slower on CPU.
+        thr = (torch.maximum(torch.log(o), torch.full_like(o, math.log(ALPHA_MIN) - _POWER_MIN)) + _POWER_MIN)[..., None]
+        keep = torch.heaviside(e.sub_(thr), ws.one, out=ws("m", shape))
+        alpha = e.add_(thr).exp().clamp_max_(ALPHA_MAX).mul_(keep)
+        log1m = torch.neg(alpha, out=ws("l", shape)).log1p_()
+        incl = torch.cumsum(log1m, 1, out=ws("c", shape))
+        live = torch.heaviside(torch.sub(incl, math.log(T_MIN), out=e), ws.one, out=keep)  # T_i (1 - alpha_i) >= 1e-4
+        T = torch.sub(incl, log1m).exp_().mul_(live)
         return ids, alpha, T
+
+
+class _Workspace:
+    """Flat buffers reused by every chunk for the big [Tc,Kc,P] temporaries: on CPU a fresh large tensor
+    costs page faults worth several arithmetic passes over it."""
+
+    def __init__(self, n: int, like: torch.Tensor):
+        self.n, self.like, self.bufs = n, like, {}
+        self.one, self.zero = like.new_ones(()), like.new_zeros(())
+
+    def __call__(self, name: str, shape: tuple) -> torch.Tensor:
+        if name not in self.bufs:
+            self.bufs[name] = self.like.new_empty(self.n)
+        return self.bufs[name][: math.prod(shape)].view(shape)
 
 
 class _Composite(torch.autograd.Function):
@@ -199,10 +217,12 @@ class _Composite(torch.autograd.Function):
         featp = torch.cat([feats, feats.new_zeros(1, feats.shape[1])])  # [S+1,C]
         out = feats.new_zeros(tiles.n_tiles, ts * ts, feats.shape[1])
         saved, n_saved = [], 0
+        ws = _Workspace(tiles.max_chunk, feats)
         for chunk in tiles.chunks:
-            ids, alpha, T = tiles.dense(chunk)
+            ids, alpha, T = tiles.dense(chunk, ws)
             f = featp.index_select(0, ids.reshape(-1)).reshape(*ids.shape, -1)  # [Tc,Kc,C]
-            out[chunk[0]] = torch.bmm((alpha * T).transpose(1, 2), f)
+            w = torch.mul(alpha, T, out=ws("e", alpha.shape))
+            out[chunk[0]] = torch.bmm(w.transpose(1, 2), f)
             n_saved += alpha.numel()
             saved.append((ids, alpha, T) if n_saved <= max_saved else None)
         ctx.tiles, ctx.saved = tiles, saved
@@ -217,22 +237,23 @@ class _Composite(torch.autograd.Function):
         featp = torch.cat([feats, feats.new_zeros(1, C)])
         g_geo = feats.new_zeros(S + 1, 6)  # d (mx, my, a, b, c, o)
         g_feat = feats.new_zeros(S + 1, C)
+        ws = _Workspace(tiles.max_chunk, feats)
         for chunk, dense in zip(tiles.chunks, ctx.saved):
-            ids, alpha, T = dense if dense is not None else tiles.dense(chunk)
+            ids, alpha, T = dense if dense is not None else tiles.dense(chunk, ws)
             _, g = tiles.gather(chunk)
             flat = ids.reshape(-1)
             gF = g_out.index_select(0, chunk[0])  # [Tc,P,C]
             f = featp.index_select(0, flat).reshape(*ids.shape, C)  # [Tc,Kc,C]
-            w = alpha * T
+            w = torch.mul(alpha, T, out=ws("w", alpha.shape))
             g_feat.index_add_(0, flat, torch.bmm(w, gF).reshape(-1, C))
-            fg = torch.bmm(f, gF.transpose(1, 2))  # [Tc,Kc,P] f_i . d loss / d pixel
+            fg = torch.bmm(f, gF.transpose(1, 2), out=ws("fg", alpha.shape))  # [Tc,Kc,P] f_i . d loss / d pixel
             q = w.mul_(fg)
-            later = q.cumsum(1).neg_().add_(q.sum(1, keepdim=True))  # sum over the pixel's later pairs
+            total = q.sum(1, keepdim=True)
+            later = torch.cumsum(q, 1, out=ws("c", alpha.shape)).neg_().add_(total)  # over the pixel's later pairs
             # d loss / d alpha_i = T_i f_i.g - later / (1 - alpha_i); times d alpha / d power = alpha (unclamped).
             # Skipped pairs have alpha = 0 and stopped ones T = 0 = later, so they contribute nothing.
-            # In place on the big [Tc,Kc,P] tensors (allocations cost as much as the arithmetic on CPU).
-            g_power = fg.mul_(T).sub_(later.div_(torch.rsub(alpha, 1))).mul_(alpha)
-            g_power.masked_fill_(alpha >= ALPHA_MAX, 0.0)
+            g_power = fg.mul_(T).sub_(later.div_(torch.neg(alpha, out=w).add_(1))).mul_(alpha)
+            g_power.mul_(torch.heaviside(torch.neg(alpha, out=w).add_(ALPHA_MAX), ws.zero, out=later))  # clamped: 0
             M = g_power @ tiles.basis  # [Tc,Kc,6] sums over the pixels of g_power * (1, x, y, x^2, x y, y^2)
             M0, Mx, My, Mxx, Mxy, Myy = M.unbind(-1)
             mx, my, a, b, c = g["mx"], g["my"], g["a"], g["b"], g["c"]
@@ -302,7 +323,7 @@ def rasterize_gaussians(
     feats = [_per_view("colors", colors, B, G, (3,)), proj.depth[..., None], torch.ones_like(proj.depth)[..., None]]
     if attrs is not None:
         feats.append(_per_view("attrs", attrs, B, G, (attrs.shape[-1],)))
-    feats = torch.cat(feats, -1).reshape(B * G, -1)  # [B*G,C]
+    feats = torch.cat(feats, -1)  # [B,G,C]
     box, ok = _pixel_boxes(proj, opac.detach(), H, W)
     view = torch.arange(B, device=means.device).repeat_interleave(G)
     # Splats that reach a pixel, view-major and in depth order within a view.
@@ -310,10 +331,10 @@ def rasterize_gaussians(
     order = order[torch.argsort(view[order], stable=True)]
     order = order[ok.reshape(-1)[order]]
     box = torch.cat([box.reshape(-1, 4)[order], view[order, None]], 1)  # [S,5] (x0, x1, y0, y1, view)
+    pick = lambda x: x.reshape(B * G, -1).index_select(0, order)  # noqa: E731  (backward: index_add)
     img = _Composite.apply(
-        proj.means2d.reshape(-1, 2)[order], proj.conics.reshape(-1, 3)[order], opac.reshape(-1)[order],
-        feats[order], box, B, H, W, tile, max_elems, max_saved,
-    )  # [n_tiles, tile^2, C] fmt: skip
+        pick(proj.means2d), pick(proj.conics), pick(opac)[:, 0], pick(feats), box, B, H, W, tile, max_elems, max_saved,
+    )  # [n_tiles, tile^2, C]
     nty, ntx = -(-H // tile), -(-W // tile)
     img = img.reshape(B, nty, ntx, tile, tile, -1).permute(0, 1, 3, 2, 4, 5).reshape(B, nty * tile, ntx * tile, -1)
     return _outputs(img[:, :H, :W], attrs is not None, background, proj.means2d)
