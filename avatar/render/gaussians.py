@@ -47,12 +47,6 @@ class Projected:
     valid: torch.Tensor  # [B,G] bool: in front of the near plane, positive-definite
 
 
-def covariance_3d(quats: torch.Tensor, scales: torch.Tensor) -> torch.Tensor:
-    """quats (w, x, y, z) [...,4], scales (standard deviations) [...,3] -> R S S R^T [...,3,3]."""
-    M = quaternion_to_matrix(quats) * scales[..., None, :]  # [...,3,3] R S
-    return M @ M.transpose(-1, -2)
-
-
 def _per_view(name: str, x: torch.Tensor, B: int, G: int, trailing: tuple[int, ...]) -> torch.Tensor:
     """x [G,...] or [B,G,...] -> [B,G,...] (a view of x)."""
     if x.dim() == 1 + len(trailing) and x.shape[0] == G:
@@ -78,7 +72,7 @@ def project_gaussians(
         raise ValueError(f"project_gaussians: K must be [B,3,3] and world_to_cam [B,4,4], got {tuple(K.shape)}, {tuple(world_to_cam.shape)}")
     B, G = K.shape[0], means.shape[-2]
     means = _per_view("means", means, B, G, (3,))
-    cov = covariance_3d(_per_view("quats", quats, B, G, (4,)), _per_view("scales", scales, B, G, (3,)))  # [B,G,3,3]
+    L = quaternion_to_matrix(_per_view("quats", quats, B, G, (4,))) * _per_view("scales", scales, B, G, (3,))[..., None, :]
     dt = means.dtype
     Rw, tw = world_to_cam[:, :3, :3].to(dt), world_to_cam[:, :3, 3].to(dt)
     pc = means @ Rw.transpose(1, 2) + tw[:, None]  # [B,G,3]
@@ -93,13 +87,12 @@ def project_gaussians(
     # The Jacobian is taken at x/z, y/z clamped to 1.3x the field of view (far off-screen splats stay bounded).
     xc = torch.minimum(torch.maximum(xn, -(cx / fx + 0.15 * W / fx)), (W - cx) / fx + 0.15 * W / fx)
     yc = torch.minimum(torch.maximum(yn, -(cy / fy + 0.15 * H / fy)), (H - cy) / fy + 0.15 * H / fy)
-    zero = torch.zeros_like(zs)
-    J = torch.stack(
-        [fx / zs, s / zs, -(fx * xc + s * yc) / zs, zero, fy / zs, -fy * yc / zs], -1
-    ).reshape(B, G, 2, 3)  # [B,G,2,3]
-    M = J @ Rw[:, None]  # [B,G,2,3]
-    c2 = M @ cov @ M.transpose(-1, -2)  # [B,G,2,2]
-    xx, xy, yy = c2[..., 0, 0] + EPS_2D, c2[..., 0, 1], c2[..., 1, 1] + EPS_2D
+    # Sigma_2D = A A^T with A = J W R S (W the camera rotation, R S the Gaussian's rotation times scales):
+    # V = W R S for all Gaussians of a view is one matrix product; J has a zero, so A is written out.
+    V = torch.einsum("bik,bgkj->bgij", Rw, L)  # [B,G,3,3]
+    A0 = (fx / zs)[..., None] * V[..., 0, :] + (s / zs)[..., None] * V[..., 1, :] - ((fx * xc + s * yc) / zs)[..., None] * V[..., 2, :]
+    A1 = (fy / zs)[..., None] * V[..., 1, :] - (fy * yc / zs)[..., None] * V[..., 2, :]  # [B,G,3]
+    xx, xy, yy = (A0 * A0).sum(-1) + EPS_2D, (A0 * A1).sum(-1), (A1 * A1).sum(-1) + EPS_2D
     det = xx * yy - xy * xy
     valid = valid & (det > 0)
     det = torch.where(valid, det, torch.ones_like(det))
