@@ -11,12 +11,16 @@ Follows the reference 3DGS rasteriser (Kerbl et al. 2023) with our OpenCV camera
 - Every output is a sum of w_i f_i over per-Gaussian features f: colour, camera z (depth), 1 (alpha) and any
   attribute [G,C] or [B,G,C] (e.g. a 2D displacement, giving the flow map).
 
-The torch backend packs every (Gaussian, pixel) pair of a band of image rows, sorts them by (pixel, depth)
-and composites with segmented cumulative sums; bands hold at most `max_pairs` candidate pairs, so memory is
-bounded at any image size and Gaussian count. The backward is hand-written (`_Composite`): it keeps, per
-band, only the pairs that contribute (pixel, Gaussian, alpha, transmittance), or recomputes them when more
-than `max_saved_pairs` would be kept, and gets the suffix sums of the reference's back-to-front pass from
-one more cumulative sum.
+The torch backend bins each splat's support box into 4x4-pixel tiles, sorts the (tile, splat) pairs
+tile-major in depth order and processes tiles whose lists have similar lengths together, as dense
+[tiles, splats, pixels] blocks of at most `max_elems` pairs (or one tile's list, when longer): log(o) + power
+is a quadratic in the tile-local pixel centre (one matrix product with its monomials), the transmittance one
+cumsum along the splats and the blend one batched matrix product. Memory is that bound plus the (tile, splat)
+list, at any image size. The backward is hand-written (`_Composite`): with q_j = w_j f_j.g,
+d loss / d alpha_i = T_i f_i.g - (sum_{j>i} q_j) / (1 - alpha_i), the suffix sum by one more cumsum (the
+reference's back-to-front pass), and pixel sums of the power's gradient times the monomials give each
+(tile, splat)'s gradient of mean and conic. Blocks are kept for the backward up to `max_saved` pairs in all
+and recomputed there beyond.
 
 Also here: face-anchored Gaussians from a mesh (face centres, tangent frames as quaternions, face-size scales).
 """
@@ -104,17 +108,18 @@ class _Tiles:
     """(tile, splat) lists of the depth-sorted splats, in chunks of tiles with similar list lengths.
 
     Tiles are ts x ts pixel blocks of the views padded to multiples of ts, numbered (view, tile row, tile
-    column). A chunk is a dense [Tc, ts*ts, Kc] block: its tiles' pixels against their first Kc splats
+    column). A chunk is a dense [Tc, Kc, ts*ts] block: its tiles' first Kc splats against their pixels
     (shorter lists padded with the dummy splat S, which has zero opacity)."""
 
     def __init__(self, splats: dict, box: torch.Tensor, B: int, H: int, W: int, ts: int, max_elems: int):
-        # splats: "mx", "my", "a", "b", "c", "o" [S+1] detached (row S is the dummy); box [S,4] (x0, x1, y0, y1)
+        # splats: "mx", "my", "a", "b", "c", "o" [S+1] detached (row S is the dummy);
+        # box [S,5] (x0, x1, y0, y1, view) pixel ranges of the splats, in depth order within each view
         self.splats, self.ts = splats, ts
         dev = box.device
         S = box.shape[0]
         self.nty, self.ntx = -(-H // ts), -(-W // ts)
         self.n_tiles = B * self.nty * self.ntx
-        t = box // ts  # [S,4] tile ranges, per view
+        t = box[:, :4] // ts  # [S,4] tile ranges
         nx, ny = t[:, 1] - t[:, 0] + 1, t[:, 3] - t[:, 2] + 1
         n = nx * ny
         sid = torch.repeat_interleave(torch.arange(S, device=dev), n)  # [M] in depth order
@@ -302,8 +307,8 @@ def rasterize_gaussians(
     camera z, sum w z / alpha), "attrs" [B,H,W,C] (sum w a, when attrs is given) and "means2d" [B,G,2].
 
     Work is done in chunks of `tile` x `tile` pixel tiles of at most `max_elems` (pixel, splat) pairs (about
-    60 bytes each); at most `max_saved` pairs (20 bytes each) are kept for the backward, later chunks are
-    recomputed there. backend: "torch", "gsplat" (CUDA, needs the gsplat package) or "auto" (gsplat when the
+    30 bytes of temporaries each); at most `max_saved` pairs (8 bytes each) are kept for the backward, later
+    chunks are recomputed there. backend: "torch", "gsplat" (CUDA, needs the gsplat package) or "auto" (gsplat when the
     tensors are on CUDA and gsplat imports, else torch).
     """
     if backend not in ("auto", "torch", "gsplat"):
