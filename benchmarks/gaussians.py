@@ -1,4 +1,4 @@
-"""Gaussian rasteriser timing: fwd+bwd ms per view at 256^2 for 5k, 30k and 100k Gaussians, with peak memory.
+"""Gaussian rasteriser timing: fwd+bwd ms per view at 256^2 for 5k, 30k and 100k Gaussians (and 100k at 512^2), with peak memory.
 
     python benchmarks/gaussians.py --json results.json [--quick] [--repeats 3] [--res 256] [--no-ref]
 
@@ -129,10 +129,11 @@ def main() -> None:
     from avatar.device import get_device
 
     device = get_device(args.device)
-    counts, res = ((2000,), 64) if args.quick else ((5000, 30000, 100000), args.res)
+    # The last full case shows the memory bound at 512^2.
+    grid = [(2000, 64)] if args.quick else [(5000, args.res), (30000, args.res), (100000, args.res), (100000, 512)]
     ref_g, ref_res = (30, 8) if args.quick else (args.ref_gaussians, args.ref_res)
     cases, rss, load = [], peak_rss_mb(), os.getloadavg()[0]
-    for G in counts:
+    for G, res in grid:
         scene = capsule_scene(G, res, device=device)
         fwd, both, cpu, out = time_ours(scene, res, args.repeats, device)
         now = peak_rss_mb()
