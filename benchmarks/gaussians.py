@@ -1,4 +1,4 @@
-"""Gaussian rasteriser timing: fwd+bwd ms per view at 256^2 for 5k, 30k and 100k Gaussians (and 100k at 512^2), with peak memory.
+"""Gaussian rasteriser timing: fwd+bwd ms at 256^2 for 5k, 30k and 100k Gaussians (100k at 512^2), peak memory.
 
     python benchmarks/gaussians.py --json results.json [--quick] [--repeats 3] [--res 256] [--no-ref]
 
@@ -30,6 +30,7 @@ from pathlib import Path
 
 import torch
 
+from avatar.body.rotations import matrix_to_quaternion
 from avatar.render import camera
 from avatar.render.gaussians import rasterize_gaussians
 
@@ -51,8 +52,6 @@ def capsule_scene(G: int, res: int, seed: int = 0, device=None) -> dict:
     means = centre + r * normal + torch.tensor([0.0, 0.85, 0.0])
     t = torch.nn.functional.normalize(torch.linalg.cross(normal, torch.randn(G, 3, generator=g), dim=-1), dim=-1)
     frame = torch.stack([t, torch.linalg.cross(normal, t, dim=-1), normal], -1)
-    from avatar.body.rotations import matrix_to_quaternion
-
     sd = 0.5 * math.sqrt((area_side + area_caps) / G)
     scales = torch.tensor([sd, sd, 0.1 * sd]).expand(G, 3) * (0.75 + 0.5 * torch.rand(G, 3, generator=g))
     d = 3.0
@@ -149,7 +148,8 @@ def main() -> None:
         print(f"G {G:6d}  res {res}  fwd {fwd:8.1f} ms  fwd+bwd {both:8.1f} ms (CPU {cpu:8.1f} ms)  "
               f"peak RSS {now:7.1f} MB", flush=True)  # fmt: skip
         cases.append(case)
-    result = {"cases": cases, "torch": torch.__version__, "load_average_1min": [round(load, 1), round(os.getloadavg()[0], 1)],
+    result = {"cases": cases, "torch": torch.__version__,
+              "load_average_1min": [round(load, 1), round(os.getloadavg()[0], 1)],
               "device": torch.cuda.get_device_name(device) if device.type == "cuda"
               else f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"}  # fmt: skip
     if not args.no_ref:

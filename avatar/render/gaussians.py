@@ -73,10 +73,14 @@ def project_gaussians(
 ) -> Projected:
     """EWA projection of 3D Gaussians into B OpenCV cameras (differentiable)."""
     if K.dim() != 3 or K.shape[1:] != (3, 3) or world_to_cam.shape != (K.shape[0], 4, 4):
-        raise ValueError(f"project_gaussians: K must be [B,3,3] and world_to_cam [B,4,4], got {tuple(K.shape)}, {tuple(world_to_cam.shape)}")
+        raise ValueError(
+            f"project_gaussians: K must be [B,3,3] and world_to_cam [B,4,4], "
+            f"got {tuple(K.shape)}, {tuple(world_to_cam.shape)}"
+        )
     B, G = K.shape[0], means.shape[-2]
     means = _per_view("means", means, B, G, (3,))
-    L = quaternion_to_matrix(_per_view("quats", quats, B, G, (4,))) * _per_view("scales", scales, B, G, (3,))[..., None, :]
+    R = quaternion_to_matrix(_per_view("quats", quats, B, G, (4,)))  # [B,G,3,3]
+    L = R * _per_view("scales", scales, B, G, (3,))[..., None, :]  # R S
     dt = means.dtype
     Rw, tw = world_to_cam[:, :3, :3].to(dt), world_to_cam[:, :3, 3].to(dt)
     pc = means @ Rw.transpose(1, 2) + tw[:, None]  # [B,G,3]
@@ -94,8 +98,9 @@ def project_gaussians(
     # Sigma_2D = A A^T with A = J W R S (W the camera rotation, R S the Gaussian's rotation times scales):
     # V = W R S for all Gaussians of a view is one matrix product; J has a zero, so A is written out.
     V = torch.einsum("bik,bgkj->bgij", Rw, L)  # [B,G,3,3]
-    A0 = (fx / zs)[..., None] * V[..., 0, :] + (s / zs)[..., None] * V[..., 1, :] - ((fx * xc + s * yc) / zs)[..., None] * V[..., 2, :]
-    A1 = (fy / zs)[..., None] * V[..., 1, :] - (fy * yc / zs)[..., None] * V[..., 2, :]  # [B,G,3]
+    col = lambda x: (x / zs)[..., None]  # noqa: E731  [B,G,1]
+    A0 = col(fx) * V[..., 0, :] + col(s) * V[..., 1, :] - col(fx * xc + s * yc) * V[..., 2, :]  # [B,G,3]
+    A1 = col(fy) * V[..., 1, :] - col(fy * yc) * V[..., 2, :]
     xx, xy, yy = (A0 * A0).sum(-1) + EPS_2D, (A0 * A1).sum(-1), (A1 * A1).sum(-1) + EPS_2D
     det = xx * yy - xy * xy
     valid = valid & (det > 0)
@@ -369,7 +374,8 @@ def _rasterize_gsplat(means, quats, scales, opacities, colors, K, world_to_cam, 
     import gsplat
 
     B, G = K.shape[0], means.shape[-2]
-    means, quats, scales = (_per_view(n, x, B, G, (d,)) for n, x, d in (("means", means, 3), ("quats", quats, 4), ("scales", scales, 3)))
+    means = _per_view("means", means, B, G, (3,))
+    quats, scales = _per_view("quats", quats, B, G, (4,)), _per_view("scales", scales, B, G, (3,))
     opac = _per_view("opacities", opacities, B, G, ())
     feats = [_per_view("colors", colors, B, G, (3,))]
     if attrs is not None:
