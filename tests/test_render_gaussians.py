@@ -265,6 +265,12 @@ def test_views_are_independent_and_background():
         torch.testing.assert_close(both["alpha"][v], alone["alpha"][0])
         bg = (1 - alone["alpha"][0])[..., None] * torch.tensor([0.2, 0.4, 0.6], dtype=torch.float64)
         torch.testing.assert_close(both["color"][v], alone["color"][0] + bg)
+    # Per-view Gaussians [B,G,...] (e.g. posed per frame): view v renders its own set.
+    shift = torch.tensor([[0.0, 0.0, 0.0], [0.1, -0.05, 0.2]], dtype=torch.float64)[:, None, :]
+    per_view = {**scene, "means": scene["means"] + shift, "opacities": scene["opacities"].expand(2, -1)}
+    out = rasterize_gaussians(**per_view, H=H, W=W)
+    one = {**scene, "means": scene["means"] + shift[1], "K": scene["K"][1:], "world_to_cam": scene["world_to_cam"][1:]}
+    torch.testing.assert_close(out["color"][1], rasterize_gaussians(**one, H=H, W=W)["color"][0])
 
 
 def test_behind_the_camera_and_empty():
