@@ -295,3 +295,44 @@ def test_large_steps_toy_fit_converges_smoothly():
     assert end < 0.1 * start
     # the smooth (low-frequency) part of the error is gone: the radius is fitted
     assert abs(x.norm(dim=1).mean().item() - 1.3) < 0.01
+
+
+def test_plain_poisson_recovers_any_deformation_up_to_pinned_translation():
+    """lam = 0: no screening; each component is recovered exactly, its area-weighted mean at the rest mean."""
+    v1, f1 = icosphere(2)
+    v = np.concatenate([v1, 0.5 * v1 + np.array([3.0, 0, 0])])
+    f = np.concatenate([f1, f1 + len(v1)])
+    vd = np.concatenate([deform(v1) + np.array([0.3, -0.2, 0.1]), 2.0 * v1[:, [1, 2, 0]] + 7.0])
+    solver = ScreenedPoisson(v, f, lam=0.0)
+    jac = solver.jacobians_of(torch.from_numpy(vd)[None])
+    phi = solver(jac)[0].numpy()
+    mass = igl.massmatrix(v, f, igl.MASSMATRIX_TYPE_VORONOI).diagonal()
+    for part in (slice(0, len(v1)), slice(len(v1), len(v))):
+        w = mass[part] / mass[part].sum()
+        expected = vd[part] - w @ vd[part] + w @ v[part]
+        np.testing.assert_allclose(phi[part], expected, atol=1e-8)
+    # screened instead, the component's 2x stretch (a long wavelength) is largely held at the rest shape
+    held = ScreenedPoisson(v, f, lam=5.0)(jac)[0].numpy()
+    assert np.abs(held - phi)[len(v1):].max() > 0.3
+    j = (torch.eye(3, dtype=torch.float64) + 0.2 * torch.randn(1, len(f1), 3, 3, dtype=torch.float64)).requires_grad_(True)
+    plain = ScreenedPoisson(v1, f1, lam=0.0)
+    weights = torch.randn(1, len(v1), 3, dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda x: (plain(x) * weights).sum(-1), (j,))
+
+
+def test_normalized_screening_is_independent_of_resolution_and_unit():
+    """screen="normalized": the same smooth deformation keeps the same fraction on a 4x finer mesh and in cm."""
+    fractions = []
+    for level, unit in ((3, 1.0), (5, 1.0), (3, 100.0)):
+        v, f = icosphere(level)
+        v = 0.3 * unit * v
+        bump = 0.02 * unit * np.sin(2 * np.pi * v[:, 1] / (0.2 * unit))[:, None] * v / np.linalg.norm(v, axis=1, keepdims=True)
+        solver = ScreenedPoisson(v, f, lam=5.0)
+        jac = solver.jacobians_of(torch.from_numpy(v + bump)[None])
+        phi = solver(jac)[0].numpy()
+        mass = igl.massmatrix(v, f, igl.MASSMATRIX_TYPE_VORONOI).diagonal()
+        fractions.append(float((mass[:, None] * (phi - v) * bump).sum() / (mass[:, None] * bump * bump).sum()))
+    assert 0.3 < fractions[0] < 0.99  # screening is active at this wavelength
+    assert abs(fractions[1] - fractions[0]) < 0.03 and abs(fractions[2] - fractions[0]) < 0.03, fractions
+    ident = [ScreenedPoisson(0.3 * icosphere(k)[0], icosphere(k)[1], lam=5.0, screen="identity") for k in (2, 4)]
+    assert ident[1].screen_weights.sum() > 10 * ident[0].screen_weights.sum()  # S = I: grows with the vertex count
