@@ -95,3 +95,16 @@ def test_gaussians_benchmark_quick(tmp_path):
     assert positive(ref["ref_fwd_bwd_ms"]) and positive(ref["ours_fwd_bwd_ms"])
     assert ref["ref_ratio"] == pytest.approx(ref["ref_fwd_bwd_ms"] / ref["ours_fwd_bwd_ms"], rel=0.02, abs=0.1)
     assert ref["covered_pixels"] > 0 and ref["color_max_abs_diff"] < 1e-4  # same image as the reference
+
+
+def test_poisson_recovery_quick(tmp_path):
+    """Default screening: a 10 cm wavelength (rings along the body axis) recovers >= 90% on both meshes."""
+    out = tmp_path / "poisson_recovery.json"
+    run_script("poisson_recovery.py", "--quick", "--json", str(out), timeout=300)
+    levels = json.loads(out.read_text())["levels"]
+    assert set(levels) == {"coarse", "fine"} and levels["coarse"]["lam"] == 5.0 and levels["fine"]["lam"] == 1.0
+    for e in levels.values():
+        assert e["normalized"]["y"]["10"] >= 0.9
+        assert e["normalized"]["y"]["100"] < 0.8  # long wavelengths are still held in part
+        assert all(abs(e["plain"][a][w] - 1) < 1e-6 for a in "xyz" for w in e["plain"][a])
+        assert e["identity"]["y"]["10"] < 0.5  # S = I at the paper's lambda freezes them

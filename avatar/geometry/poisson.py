@@ -4,13 +4,14 @@
     =>  (L + lam S) Phi = G^T A J + lam S V,      L = G^T A G = -cotmatrix
 
 Screening normalisation (`screen`):
-- "normalized" (default): S = M / l^2, M the Voronoi vertex mass and l^2 = A / SCREEN_CELLS with A
-  the mesh's total area (l = sqrt(A)/10, about 13 cm on an adult body). Both terms are then areas
-  times dimensionless quantities, so lam is a pure number that means the same at any face count
-  and in any length unit. For a deformation of wavelength w the solve keeps about
-  k^2 / (k^2 + lam / l^2) of it (k = 2 pi / w): with lam = 5 on a body, ~93% at 10 cm, ~60% at
-  30 cm and ~10% at 1 m, so short (wrinkle) scales follow J while the long, rigid-looking scales
-  that monocular images constrain poorly stay at the rest shape (benchmarks/poisson_recovery.py).
+- "normalized" (default): S = (2 pi)^2 M / A, M the Voronoi vertex mass and A the mesh's total
+  area. Both terms are then areas times dimensionless quantities, so lam is a pure number that
+  means the same at any face count and in any length unit: a deformation of wavelength w (a plane
+  wave on a flat patch) keeps 1 / (1 + lam w^2 / A) of itself, i.e. half at w = sqrt(A / lam).
+  On a body (A ~ 1.7 m^2) with lam = 5 (coarse): ~97% at 10 cm, ~79% at 30 cm, ~25% at 1 m;
+  lam = 1 (fine): ~99%, ~95%, ~63%. Short (wrinkle) scales follow J, while the body-scale shapes
+  that monocular images constrain poorly stay near the rest shape. Measured on meshes, with the
+  discretisation, in benchmarks/poisson_recovery.py.
 - "identity": S = I (the paper taken literally). On a uniform mesh I ~ M / (mean vertex area), so
   the held wavelength scales with the edge length: finer meshes are screened more strongly and
   lam = 5 freezes body-scale deformation on our meshes.
@@ -40,8 +41,8 @@ from avatar.geometry import operators
 # cholespy's CUDA solver handles at most this many right-hand sides per call.
 CUDA_MAX_RHS = 128
 
-# screen="normalized": S = M * SCREEN_CELLS / total area (see the module docstring).
-SCREEN_CELLS = 100.0
+# screen="normalized": S = SCREEN_SCALE * M / total area (see the module docstring).
+SCREEN_SCALE = (2 * np.pi) ** 2
 SCREENS = ("normalized", "identity", "mass")
 
 
@@ -182,7 +183,7 @@ class ScreenedPoisson:
                     f"ScreenedPoisson: {(mass <= 0).sum()} vertices have zero mass (unreferenced?); "
                     "remove them or use screen='identity'"
                 )
-            scale = SCREEN_CELLS / self.areas.sum() if screen == "normalized" else 1.0
+            scale = SCREEN_SCALE / self.areas.sum() if screen == "normalized" else 1.0
             weights = self.lam * scale * mass
         self.screen_weights = weights  # [n] the diagonal of lam S (or the pins)
         self.system = (self.laplacian + sp.diags(weights)).tocsr()
