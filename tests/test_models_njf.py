@@ -63,6 +63,13 @@ def test_triplane_matches_slow_bilinear():
                 + fr * ((1 - fc) * pl[:, r0 + 1, c0] + fc * pl[:, r0 + 1, c0 + 1])
             )
         np.testing.assert_allclose(out[i].detach().numpy(), np.concatenate(ref), atol=1e-6)
+    # the prebuilt sparse sampling gives the same features and the same plane gradients
+    fixed = tp.features(tp.interpolation(x))
+    torch.testing.assert_close(fixed, out, atol=1e-6, rtol=0)
+    w = torch.randn(4, 6)
+    (g1,) = torch.autograd.grad((out * w).sum(), tp.planes)
+    (g2,) = torch.autograd.grad((fixed * w).sum(), tp.planes)
+    torch.testing.assert_close(g1, g2, atol=1e-6, rtol=0)
 
 
 def test_face_frames_orthonormal_and_rotate_with_the_mesh():
@@ -192,7 +199,7 @@ def test_fine_level_adds_frozen_coarse_features(body, tmp_path):
     coarse = make_model(body)
     fine = make_model(body, level="fine", resolution=16, coarse_encoder=coarse.encoder)
     x = fine.centroids
-    torch.testing.assert_close(fine.latent(), fine.encoder(x) + coarse.encoder(x))
+    torch.testing.assert_close(fine.latent(), fine.encoder(x) + coarse.encoder(x), atol=1e-6, rtol=0)
     assert not any(p.requires_grad for p in fine.coarse_encoder.parameters())
     perturb_last_layers(fine)
     fine.deform(random_pose(1, 5)[0]).square().sum().backward()

@@ -106,23 +106,35 @@ class NJFModel(nn.Module):
             self.config["coarse"] = dict(resolution=coarse_encoder.resolution, channels=coarse_encoder.channels)
             coarse_encoder = coarse_encoder.to(device).requires_grad_(False)
         self.coarse_encoder = coarse_encoder
+        self._build_interpolation()
+        # Loading a state dict may change the encoders' boxes: rebuild the sampling then.
+        self.register_load_state_dict_post_hook(lambda module, _keys: module._build_interpolation())
         self.pose_code = PoseCode(rig, joints).to(device)
         self.field = JacobianField(self.encoder.dim, self.pose_code.dim, hidden).to(device)
         self.color = ColorField(self.encoder.dim, color_hidden).to(device)
 
-    def _encode(self, x: torch.Tensor) -> torch.Tensor:  # [M,3] -> [M,D]
-        z = self.encoder(x)
+    def _build_interpolation(self) -> None:
+        """Bilinear tri-plane sampling at the fixed centroids and vertices, built once (TriPlane.interpolation)."""
+        self._interp = {
+            (name, which): enc.interpolation(x)
+            for name, enc in (("encoder", self.encoder), ("coarse", self.coarse_encoder))
+            if enc is not None
+            for which, x in (("faces", self.centroids), ("verts", self.verts))
+        }
+
+    def _encode(self, which: str) -> torch.Tensor:  # "faces" -> [F,D], "verts" -> [N,D]
+        z = self.encoder.features(self._interp["encoder", which])
         if self.coarse_encoder is not None:
-            z = z + self.coarse_encoder(x)
+            z = z + self.coarse_encoder.features(self._interp["coarse", which])
         return z
 
     def latent(self) -> torch.Tensor:
         """Per-face latent z [F,D] at the face centroids (eq. 4-5)."""
-        return self._encode(self.centroids)
+        return self._encode("faces")
 
     def vertex_latent(self) -> torch.Tensor:
         """Per-vertex latent [N,D]: the same encoder(s) sampled at the vertices."""
-        return self._encode(self.verts)
+        return self._encode("verts")
 
     def jacobians(self, rotations: torch.Tensor) -> torch.Tensor:
         """rotations [B,J,3] -> J [B,F,3,3] (I for every face before training)."""
