@@ -201,6 +201,7 @@ def test_fine_level_adds_frozen_coarse_features(body, tmp_path):
     x = fine.centroids
     torch.testing.assert_close(fine.latent(), fine.encoder(x) + coarse.encoder(x), atol=1e-6, rtol=0)
     assert not any(p.requires_grad for p in fine.coarse_encoder.parameters())
+    assert coarse.encoder.planes.requires_grad  # the caller's coarse model is not touched
     perturb_last_layers(fine)
     fine.deform(random_pose(1, 5)[0]).square().sum().backward()
     assert fine.encoder.planes.grad.abs().max() > 0 and fine.coarse_encoder.planes.grad is None

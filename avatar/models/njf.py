@@ -5,18 +5,20 @@ Per frame t with pose theta_t (rotations [B,J,3], translation [B,3]):
     J   = psi(z, code(theta))                          per face, in the face frames  [B,F,3,3]
     Phi = screened Poisson solve of J                   canonical space               [B,N,3]
     V_t = LBS(Phi, theta_t) + translation               world space                   [B,N,3]
-    c_b, c = psi_b(z_v), psi_b(z_v) + psi_r(z_v, n_t)  per vertex, z_v = E(v) (+ E_c(v))
+    c_b = sigmoid(psi_b(z_v)), c = c_b + psi_r(z_v, n_t)  per vertex, z_v = E(v) (+ E_c(v)), n_t posed world normals
 
 Vertex latents sample the tri-plane(s) at the vertices themselves (not an average of the adjacent
 face latents): the same field as the face latents, without the blur of averaging, and one
-grid_sample per level. The fine level's coarse encoder E_c is frozen (requires_grad False) and is
-stored in the fine model's state dict, so a fine .pt file is self-contained.
+sparse sampling per level. The fine level's coarse encoder E_c is a frozen copy (requires_grad False;
+optimise `[p for p in model.parameters() if p.requires_grad]`) and is stored in the fine model's
+state dict, so a fine .pt file is self-contained.
 
 The Poisson factor (cholespy) lives outside the state dict: it is rebuilt from the mesh on
 construction, on `device`. Build the model on the device you train on (`.to()` moves the tensors,
 not the factor; a mismatch raises in the solve).
 """
 
+import copy
 import hashlib
 import os
 
@@ -104,7 +106,7 @@ class NJFModel(nn.Module):
             if coarse_encoder.channels != channels:
                 raise ValueError(f"NJFModel: coarse encoder has {coarse_encoder.channels} channels, the fine {channels}")
             self.config["coarse"] = dict(resolution=coarse_encoder.resolution, channels=coarse_encoder.channels)
-            coarse_encoder = coarse_encoder.to(device).requires_grad_(False)
+            coarse_encoder = copy.deepcopy(coarse_encoder).to(device).requires_grad_(False)  # a frozen copy
         self.coarse_encoder = coarse_encoder
         self._build_interpolation()
         # Loading a state dict may change the encoders' boxes: rebuild the sampling then.
