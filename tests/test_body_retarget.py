@@ -11,7 +11,7 @@ from avatar.body.smpl import SMPL_JOINTS, SMPL_PELVIS, SMPL_REST_JOINTS, pelvis_
 from avatar.body.template import build_anny_template
 
 # Limbs, neck and the three spine segments map to rigid template bones: they agree to round-off.
-EXACT_DEG = 1e-6
+EXACT_DEG = 1e-4  # arccos near 0 resolves ~1e-6 degrees in float64
 # The spine chord (spine1 -> neck) bends over segments whose lengths differ between SMPL and Anny
 # (measured: 6.6 deg mean, 11.6 max over 500 poses; about 5 deg already at rest).
 SPINE_CHORD_DEG = 15.0
