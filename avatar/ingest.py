@@ -10,19 +10,21 @@ from pathlib import Path
 
 import avatar
 import avatar.synth  # noqa: F401  (registers reader "synthetic")
+from avatar.datasets import RETARGETING_READERS
 from avatar.io.frames import SubjectError, write_frames
 from avatar.io.readers import read_subject
 
 log = logging.getLogger(__name__)
 
 
-def ingest_subject(source: dict, out_path: str | Path) -> None:
+def ingest_subject(source: dict, out_path: str | Path, rig_path: str | Path | None = None) -> None:
     """Write frames.zarr for one subject.
 
     Args:
         source: {"reader", "folder", "reader_options", "synthetic_fallback", "synthetic"}
             as resolved from the config by the workflow.
         out_path: the frames.zarr to write (atomically).
+        rig_path: the subject's template/rig.zarr, which readers of SMPL-family poses retarget to.
     """
     folder = Path(source["folder"])
     reader = source.get("reader", "video")
@@ -30,7 +32,12 @@ def ingest_subject(source: dict, out_path: str | Path) -> None:
         frames = read_subject("synthetic", None, source.get("synthetic", {}))
         frames.provenance["data_source"] = "synthetic"
     elif folder.exists():
-        frames = read_subject(reader, folder, source.get("reader_options", {}))
+        options = dict(source.get("reader_options", {}))
+        if reader in RETARGETING_READERS:
+            if not rig_path:
+                raise SubjectError(f"reader {reader!r} retargets SMPL poses and needs the template rig (rig_path)")
+            options["template_rig"] = str(rig_path)
+        frames = read_subject(reader, folder, options)
         frames.provenance["data_source"] = f"{reader}:{folder}"
     elif source.get("synthetic_fallback", False):
         log.warning(

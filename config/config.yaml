@@ -10,6 +10,8 @@ datasets:
     root: data/synwild
     # Reader that turns a subject folder into frames.zarr (avatar/io/readers.py registry).
     # "video": video.mp4|avi or images/ plus cameras.npz and poses.npz.
+    # SMPL-family poses, retargeted to the template: "smpl_video" (a video + GVHMR's hmr4d_results.pt
+    # or an SMPL npz), "vid2avatar", "instant_avatar", "dna_rendering" (docs/data-format.md).
     reader: video
     # Options passed to the reader: keep every frame (stride 1), no frame limit (0),
     # no resize (0 = native; otherwise the target long side in pixels, or [H, W]).
@@ -25,6 +27,10 @@ datasets:
       00000_random:
         # The demo subject: falls back to the synthetic subject when data/synwild/00000_random is absent.
         synthetic_fallback: true
+        # A subject entry may also override, for this subject only: reader_options (the dataset's),
+        # synthetic (any key of the synthetic block below, e.g. {seed: 1, phenotype: {height: 0.9}})
+        # and template (e.g. {phenotype: {age: 0.2}}); several generated subjects then share one dataset
+        # and `snakemake --cores N all` builds them in parallel.
 
 # The synthetic subject (avatar/synth), used by the fallback and by reader "synthetic".
 synthetic:

@@ -24,7 +24,9 @@ properties:
           description: >
             Reader that turns a subject folder into frames.zarr, by name in the avatar.io.readers
             registry ("video" = video file or image folder plus cameras.npz and poses.npz;
-            "synthetic" = always generate the synthetic subject).
+            "synthetic" = always generate the synthetic subject; SMPL-family poses retargeted to the
+            template: "smpl_video" (a video + GVHMR or SMPL npz), "vid2avatar", "instant_avatar",
+            "dna_rendering"; docs/data-format.md).
           type: string
           default: video
         reader_options:
@@ -76,6 +78,31 @@ properties:
               synthetic_fallback:
                 description: Per-subject override of the dataset's synthetic_fallback.
                 type: boolean
+              reader_options:
+                description: Per-subject overrides of the dataset's reader_options (the reader rejects unknown keys).
+                type: object
+              synthetic:
+                description: >
+                  Per-subject overrides of the synthetic settings (any key of the top-level synthetic block:
+                  seed, phenotype label by label, motion, motion_params, garment, ...), so one dataset can hold
+                  several generated subjects. Checked by avatar.synth.SynthConfig (unknown keys rejected).
+                type: object
+              template:
+                description: Per-subject overrides of the template settings (phenotype label by label).
+                type: object
+                additionalProperties: false
+                properties:
+                  model:
+                    description: Body model; "anny" is built in.
+                    type: string
+                    enum: [anny]
+                  phenotype:
+                    description: Anny phenotype labels of this subject's template (value in [0, 1]).
+                    type: object
+                    additionalProperties:
+                      type: number
+                      minimum: 0
+                      maximum: 1
 
   synthetic:
     description: The synthetic subject generator (avatar/synth), used by the fallback and by reader "synthetic".

@@ -2,7 +2,7 @@
 
 Layout (schema_version 1, see docs/data-format.md):
   images uint8 [T,H,W,3], K float32 [T,3,3], world_to_cam float32 [T,4,4],
-  rotations float32 [T,J,3], translation float32 [T,3];
+  rotations float32 [T,J,3], translation float32 [T,3]; optional masks uint8 [T,H,W] (shipped with a dataset);
   gt/ verts [T,N,3], faces int64 [F,3], canonical_verts [N,3], masks uint8 [T,H,W],
       normals [T,H,W,3], flow [T,H,W,2], rotations [T,J,3], translation [T,3];
   attrs: schema_version, kind="frames", T, H, W, J, has_gt, split, provenance.
@@ -59,6 +59,7 @@ class Frames:
     split: dict = field(default_factory=dict)  # {"train": list[int], "test": list[int]}
     provenance: dict = field(default_factory=dict)
     gt: GroundTruth | None = None
+    masks: np.ndarray | None = None  # uint8 [T,H,W] 0..255 masks shipped with the dataset (inputs, not ground truth)
 
     @property
     def T(self) -> int:
@@ -306,6 +307,11 @@ def validate_frames(frames: Frames, where: str = "frames", cast: bool = True) ->
             errors += check_finite(where, n, v[n])
     if shape_ok["rotations"] and v["rotations"].shape[1] < 1:
         errors.append(f"{where}: rotations has no joints")
+    masks = frames.masks
+    if masks is not None:
+        masks = _check_dtype(where, "masks", masks, "u8", errors, cast)
+        if masks is not None and _check_shape(where, "masks", masks, (None, H, W), errors):
+            _check_frame_count(where, "masks", masks, T, "images", errors)
     errors += check_split(where, frames.split, T)
     if not isinstance(frames.provenance, dict):
         errors.append(f"{where}: provenance must be a dict, got {type(frames.provenance).__name__}")
@@ -322,7 +328,7 @@ def validate_frames(frames: Frames, where: str = "frames", cast: bool = True) ->
     if errors:
         raise SubjectError("\n".join(errors))
     split = _split_as_lists(frames.split)
-    return Frames(**v, split=split, provenance=dict(frames.provenance), gt=gt)
+    return Frames(**v, split=split, provenance=dict(frames.provenance), gt=gt, masks=masks)
 
 
 # --- write / read ---------------------------------------------------------------------------
@@ -334,6 +340,9 @@ def write_frames(path: str | os.PathLike, frames: Frames) -> Path:
     f = validate_frames(frames, where=path.name, cast=True)
     arrays: dict = {n: getattr(f, n) for n in FRAME_ARRAYS}
     chunks = {"images": (1, f.H, f.W, 3)}
+    if f.masks is not None:
+        arrays["masks"] = f.masks
+        chunks["masks"] = (1, f.H, f.W)
     if f.gt is not None:
         arrays["gt"] = {n: getattr(f.gt, n) for n in GT_ARRAYS}
         chunks.update({"gt/masks": (1, f.H, f.W), "gt/normals": (1, f.H, f.W, 3), "gt/flow": (1, f.H, f.W, 2)})
@@ -345,6 +354,7 @@ def write_frames(path: str | os.PathLike, frames: Frames) -> Path:
         "W": f.W,
         "J": f.J,
         "has_gt": f.gt is not None,
+        "has_masks": f.masks is not None,
         "split": f.split,
         "provenance": f.provenance,
     }
@@ -385,7 +395,8 @@ def read_frames(path: str | os.PathLike, gt: bool = True) -> Frames:
         if missing:
             raise SubjectError(f"{path.name}: gt arrays {missing} are missing")
         truth = GroundTruth(**{n: sub.read(n) for n in GT_ARRAYS})
-    frames = Frames(**arrays, split=attrs.get("split"), provenance=attrs.get("provenance"), gt=truth)
+    masks = g.read("masks") if "masks" in g.array_names() else None
+    frames = Frames(**arrays, split=attrs.get("split"), provenance=attrs.get("provenance"), gt=truth, masks=masks)
     return validate_frames(frames, where=path.name, cast=False)
 
 
@@ -419,6 +430,7 @@ class FramesReader:
         self.J = small.J
         self.split, self.provenance = small.split, small.provenance
         self.has_gt = "gt" in self._group.group_names()
+        self.has_masks = "masks" in self._group.array_names()
         self.attrs = attrs
 
     def __len__(self) -> int:
@@ -429,6 +441,16 @@ class FramesReader:
         if not -self.T <= t < self.T:
             raise IndexError(f"{self.path.name}: frame {t} out of range [0,{self.T})")
         return np.asarray(self.images[t])
+
+    def dataset_masks(self) -> np.ndarray:
+        """The dataset's own masks, uint8 [T,H,W] (frames written with Frames.masks)."""
+        if not self.has_masks:
+            raise SubjectError(f"{self.path.name}: holds no dataset masks (its reader shipped none)")
+        masks = np.asarray(self._group["masks"])
+        if masks.dtype != np.uint8 or masks.shape != (self.T, self.H, self.W):
+            raise SubjectError(f"{self.path.name}: masks has shape {list(masks.shape)} dtype {masks.dtype}, "
+                               f"expected uint8 [{self.T},{self.H},{self.W}]")
+        return masks
 
     def gt_array(self, name: str):
         """Lazy zarr array of gt/<name> (e.g. "masks"), without validation."""

@@ -26,22 +26,59 @@ wildcard_constraints:
     variant=_alternation(VARIANTS),
 
 
-def subject_source(wildcards):
-    """Where a subject's frames come from: reader name, folder, options and fallback flag."""
+# Readers of SMPL-family poses retarget them to the template: their ingest needs the rig
+# (avatar.datasets.RETARGETING_READERS; tests/test_datasets.py checks the two agree).
+RETARGETING_READERS = ("smpl_video", "vid2avatar", "instant_avatar", "dna_rendering")
+
+
+def _merged(base, override):
+    """base updated by override, one level deep for dict values (a phenotype overrides label by label)."""
+    out = dict(base or {})
+    for key, value in (override or {}).items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = {**out[key], **value}
+        else:
+            out[key] = value
+    return out
+
+
+def _subject_config(wildcards):
     dcfg = config["datasets"][wildcards.dataset]
-    scfg = dcfg["subjects"].get(wildcards.subject) or {}
+    return dcfg, dcfg["subjects"].get(wildcards.subject) or {}
+
+
+def subject_source(wildcards):
+    """Where a subject's frames come from: reader name, folder, options and fallback flag.
+
+    A subject entry overrides the dataset's reader_options and the global synthetic settings.
+    """
+    dcfg, scfg = _subject_config(wildcards)
     source = {
         "reader": dcfg.get("reader", "video"),
         "folder": str(Path(dcfg["root"]) / wildcards.subject),
-        "reader_options": dict(dcfg.get("reader_options", {})),
+        "reader_options": _merged(dcfg.get("reader_options", {}), scfg.get("reader_options")),
         "synthetic_fallback": scfg.get(
             "synthetic_fallback", dcfg.get("synthetic_fallback", False)
         ),
     }
     # Only subjects that are generated depend on the synthetic settings (params trigger reruns).
     if source["reader"] == "synthetic" or not Path(source["folder"]).exists():
-        source["synthetic"] = dict(config.get("synthetic", {}))
+        source["synthetic"] = _merged(config.get("synthetic", {}), scfg.get("synthetic"))
     return source
+
+
+def subject_template(wildcards):
+    """The template settings of a subject: the global ones with the subject's overrides."""
+    _, scfg = _subject_config(wildcards)
+    return _merged(config["template"], scfg.get("template"))
+
+
+def subject_rig(wildcards):
+    """The template rig, for subjects whose reader retargets SMPL poses to it (else nothing)."""
+    source = subject_source(wildcards)
+    if source["reader"] in RETARGETING_READERS and Path(source["folder"]).exists():
+        return [f"results/{wildcards.dataset}/{wildcards.subject}/template/rig.zarr"]
+    return []
 
 
 def subject_folder(wildcards):

@@ -4,11 +4,13 @@
 rule ingest_subject:
     threads: 2
     input:
-        subject_folder,
+        folder=subject_folder,
+        rig=subject_rig,
     output:
         frames=directory("results/{dataset}/{subject}/frames.zarr"),
     params:
         source=subject_source,
+        rig=lambda wildcards: (subject_rig(wildcards) or [None])[0],
     log:
         "results/{dataset}/{subject}/logs/ingest_subject.log",
     benchmark:

@@ -9,4 +9,4 @@ if TYPE_CHECKING:
     from snakemake.script import snakemake
 
 with stage_logging(snakemake.log[0], "ingest_subject", snakemake.threads):
-    ingest_subject(snakemake.params.source, snakemake.output.frames)
+    ingest_subject(snakemake.params.source, snakemake.output.frames, snakemake.params.rig)

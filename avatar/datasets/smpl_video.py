@@ -1,0 +1,168 @@
+"""Reader "smpl_video": a video or image folder plus a pose estimator's SMPL-family output.
+
+Subject folder (docs/data-format.md, "smpl_video"):
+    video.mp4 | video.avi | images/      the frames (as for the "video" reader)
+    hmr4d_results.pt                     GVHMR: smpl_params_incam {global_orient [T,3], body_pose [T,63],
+                                         betas [T,10], transl [T,3]} (SMPL-X, OpenCV camera frame) and
+                                         K_fullimg [T,3,3]; the camera is the identity (incam)
+    or smpl.npz / smpl.pkl               global_orient [T,3], body_pose [T,63|69], transl [T,3], optional
+                                         betas; or AMASS-style poses [T,72|156], trans [T,3]
+    cameras.npz, split.json              optional, as for the "video" reader (npz/pkl poses only)
+Poses are retargeted to the template (avatar.body.retarget); the pose frame is converted to our y-up world
+and the cameras follow.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from avatar.body.retarget import AXES, camera_to_world_axes
+from avatar.datasets import common
+from avatar.io.frames import Frames, SubjectError, default_split
+from avatar.io.readers import VIDEO_OPTIONS, _CAMERA_KEYS, _load_npz, _per_frame, _pick_source, _remap_split, register_reader
+from avatar.io.video import extract_frames, scale_intrinsics
+
+POSE_FILES = ("hmr4d_results.pt", "smpl.npz", "smpl.pkl")
+OPTIONS = {
+    **VIDEO_OPTIONS,
+    "pose_file": None,  # one of POSE_FILES; None picks the one present
+    "model": None,  # "smpl", "smplh" or "smplx"; None: smplx for GVHMR, else from body_pose's size
+    "pose_axes": None,  # a key of AXES; None: opencv (GVHMR, or no cameras.npz), z_up (AMASS poses/trans), y_up
+}
+NO_POSES = (
+    "no pose file: expected one of hmr4d_results.pt (GVHMR's demo output), smpl.npz or smpl.pkl "
+    "(global_orient [T,3], body_pose [T,63|69], transl [T,3], optional betas; or AMASS-style poses "
+    "[T,72|156] and trans [T,3]); docs/data-format.md ('Making a pose file') shows how to make one"
+)
+
+
+def sampling(opt: dict) -> tuple[int | None, int | tuple | None]:
+    """The config spells "all frames" and "native size" as 0: (max_frames, resize) for extract_frames."""
+    max_frames = None if opt["max_frames"] == 0 else opt["max_frames"]
+    resize = None if opt["resize"] == 0 else opt["resize"]
+    return max_frames, tuple(resize) if isinstance(resize, list) else resize
+
+
+def _pose_path(folder: Path, choice) -> Path:
+    if choice is not None:
+        if choice not in POSE_FILES:
+            raise SubjectError(f"{folder}: option pose_file must be one of {list(POSE_FILES)}, got {choice!r}")
+        if not (folder / choice).is_file():
+            raise SubjectError(f"{folder / choice}: does not exist; {NO_POSES}")
+        return folder / choice
+    present = [folder / n for n in POSE_FILES if (folder / n).is_file()]
+    if not present:
+        raise SubjectError(f"{folder}: {NO_POSES}")
+    if len(present) > 1:
+        raise SubjectError(f"{folder}: holds several pose files {[p.name for p in present]}; set option 'pose_file'")
+    return present[0]
+
+
+def _gvhmr(path: Path, opt: dict) -> tuple[common.SmplParams, np.ndarray]:
+    data = common.load_torch(path)
+    if not isinstance(data, dict) or "smpl_params_incam" not in data:
+        raise SubjectError(f"{path.name}: missing key 'smpl_params_incam' (GVHMR's camera-frame SMPL-X parameters)")
+    incam = data["smpl_params_incam"]
+    where = f"{path.name}: smpl_params_incam"
+    arrays = {k: common.need(incam, k, where) for k in ("global_orient", "body_pose", "transl")}
+    betas = common.need(incam, "betas", where) if "betas" in incam else None
+    K = common.need(data, "K_fullimg", path.name)
+    if K.ndim != 3 or K.shape[1:] != (3, 3):
+        raise SubjectError(f"{path.name}: K_fullimg has shape {list(K.shape)}, expected [T,3,3]")
+    params = common.smpl_params(where, arrays["global_orient"], arrays["body_pose"], arrays["transl"], betas,
+                                opt["model"] or "smplx", opt["pose_axes"] or "opencv")
+    common.frame_count(path.name, {"smpl_params_incam": params.pose, "K_fullimg": K})
+    return params, K
+
+
+def _npz(path: Path, opt: dict, has_cameras: bool) -> common.SmplParams:
+    data = common.load_pickle(path) if path.suffix == ".pkl" else common.load_npz(path)
+    if not isinstance(data, dict):
+        raise SubjectError(f"{path.name}: expected a dict of arrays, got {type(data).__name__}")
+    betas = common.need(data, "betas", path.name) if "betas" in data else None
+    if "poses" in data:  # AMASS / AIST++: global_orient + body joints (+ hands), z-up world
+        poses = common.need(data, "poses", path.name)
+        if poses.ndim != 2 or poses.shape[1] not in (72, 156, 165):
+            raise SubjectError(f"{path.name}: poses has shape {list(poses.shape)}, expected [T,72] (SMPL), [T,156] "
+                               "(SMPL-H) or [T,165] (SMPL-X)")
+        model = opt["model"] or {72: "smpl", 156: "smplh", 165: "smplx"}[poses.shape[1]]
+        body = poses[:, 3:72] if model == "smpl" else poses[:, 3:66]
+        return common.smpl_params(path.name, poses[:, :3], body, common.need(data, "trans", path.name), betas,
+                                  model, opt["pose_axes"] or "z_up")
+    arrays = {k: common.need(data, k, path.name) for k in ("global_orient", "body_pose", "transl")}
+    n_body = arrays["body_pose"].reshape(arrays["body_pose"].shape[0], -1).shape[1]
+    model = opt["model"] or ("smpl" if n_body == 69 else "smplx")
+    axes = opt["pose_axes"] or ("y_up" if has_cameras else "opencv")
+    return common.smpl_params(path.name, arrays["global_orient"], arrays["body_pose"], arrays["transl"], betas,
+                              model, axes)
+
+
+@register_reader("smpl_video")
+def read_smpl_video(folder: Path, options: dict) -> Frames:
+    """Frames + SMPL-family poses from a pose estimator, retargeted to the template (module docstring)."""
+    if folder is None or not Path(folder).is_dir():
+        raise SubjectError(f"{folder}: subject folder does not exist")
+    folder = Path(folder)
+    opt = common.options(OPTIONS, options, "smpl_video")
+    if opt["pose_axes"] is not None and opt["pose_axes"] not in AXES:
+        raise SubjectError(f"reader 'smpl_video': option pose_axes must be one of {sorted(AXES)}")
+    pose_path = _pose_path(folder, opt["pose_file"])  # before decoding: a missing pose file fails fast
+    src = _pick_source(folder, opt["source"])
+    max_frames, resize = sampling(opt)
+    ex = extract_frames(src, stride=opt["stride"], max_frames=max_frames, resize=resize)
+    T0, idx = ex.n_source, ex.indices
+    (H0, W0), (H, W) = ex.source_hw, ex.images.shape[1:3]
+
+    cam_path = folder / "cameras.npz"
+    if pose_path.suffix == ".pt":
+        params, K0 = _gvhmr(pose_path, opt)
+        M0 = np.broadcast_to(np.eye(4), (T0, 4, 4))
+        if cam_path.is_file():
+            raise SubjectError(f"{cam_path}: GVHMR's hmr4d_results.pt carries the camera (K_fullimg, incam); remove cameras.npz")
+        cameras = "hmr4d_results.pt: K_fullimg, identity extrinsics (incam)"
+    else:
+        params = _npz(pose_path, opt, cam_path.is_file())
+        cams = _load_npz(cam_path, _CAMERA_KEYS, set()) if cam_path.is_file() else {}
+        f0 = float(max(H0, W0))
+        K_default = np.array([[f0, 0, (W0 - 1) / 2], [0, f0, (H0 - 1) / 2], [0, 0, 1]])
+        K0 = _per_frame("cameras.npz", "K", cams.get("K", K_default).astype(np.float64), (3, 3), T0, src.name)
+        M0 = _per_frame("cameras.npz", "world_to_cam", cams.get("world_to_cam", np.eye(4)).astype(np.float64),
+                        (4, 4), T0, src.name)
+        cameras = "cameras.npz" if cams else "default: f=max(H,W), centred principal point, identity extrinsics"
+    common.frame_count(pose_path.name, {"poses": params.pose}, T0, f"(the {T0} frames of {src.name})")
+
+    rot, trans, pose_prov = common.to_template(params, opt)
+    split_path = folder / "split.json"
+    if split_path.is_file():
+        try:
+            split = _remap_split("split.json", json.loads(split_path.read_text()), idx, T0)
+        except json.JSONDecodeError as err:
+            raise SubjectError(f"{split_path}: invalid JSON ({err})") from err
+    else:
+        split = default_split(len(idx), opt["train_fraction"])
+    provenance = {
+        "source": "smpl_video",
+        "path": str(folder),
+        "input": src.name,
+        "pose_file": pose_path.name,
+        "stride": int(opt["stride"]),
+        "max_frames": max_frames,
+        "resize": list(resize) if isinstance(resize, tuple) else resize,
+        "source_frames": int(T0),
+        "source_hw": [int(H0), int(W0)],
+        "frame_indices": idx.tolist(),
+        "fps": ex.fps,
+        "cameras": cameras,
+        "split": "split.json" if split_path.is_file() else f"default: first {opt['train_fraction']:.0%} train",
+        **pose_prov,
+    }
+    return Frames(
+        images=ex.images,
+        K=scale_intrinsics(np.asarray(K0)[idx], (H0, W0), (H, W)).astype(np.float32),
+        world_to_cam=camera_to_world_axes(np.asarray(M0)[idx], params.axes).astype(np.float32),
+        rotations=rot[idx],
+        translation=trans[idx],
+        split=split,
+        provenance=provenance,
+    )

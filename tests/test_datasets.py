@@ -1,0 +1,325 @@
+"""SMPL-family readers (avatar.datasets): each writes a small subject in its format and reads it back.
+
+The subject is the tiny synthetic one; its true template motion is written in SMPL layout
+(retarget.template_to_smpl), so reading it back must give the same images, cameras within 1e-5, and the
+retargeted poses (the motion's SMPL-reachable part, smpl_to_template(template_to_smpl(motion))).
+"""
+
+import pickle
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+import avatar.datasets
+from avatar.body import retarget
+from avatar.body.lbs import posed_joints
+from avatar.body.smpl import SMPL_PELVIS
+from avatar.body.template import build_anny_template
+from avatar.datasets.common import decompose_projection, load_pickle
+from avatar.io.frames import SubjectError, read_frames, write_frames
+from avatar.io.readers import read_subject
+from avatar.synth.subject import SynthConfig, generate_subject
+
+CAM_TOL = 1e-5
+POSE_TOL = 1e-4  # float32 storage of rotations (radians) and translations (metres)
+
+
+@pytest.fixture(scope="module")
+def subject():
+    return generate_subject(SynthConfig(n_frames=6, height=48, width=48, subdivide=0))
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return build_anny_template().rig
+
+
+@pytest.fixture(scope="module")
+def rt(rig):
+    return retarget.build_retargeter(rig)
+
+
+def smpl_world(subject, rt, hands: bool = True):
+    """The subject's true motion as SMPL parameters in its (y-up) world: pose24 [T,24,3], transl [T,3]."""
+    rot = torch.as_tensor(subject.gt.rotations, dtype=torch.float64)
+    pose = retarget.template_to_smpl(rt, rot)
+    if not hands:  # SMPL-H/X body poses have no SMPL hand joints
+        pose[:, 22:] = 0
+    transl = retarget.smpl_translation(rt, pose[:, 0], torch.as_tensor(subject.gt.translation, dtype=torch.float64))
+    return pose.numpy(), transl.numpy()
+
+
+def expected_motion(rt, pose, transl):
+    """What a reader must return for SMPL world parameters: template rotations and translation."""
+    pose = torch.as_tensor(pose)
+    rot = retarget.smpl_to_template(rt, pose)
+    return rot.numpy(), retarget.template_translation(rt, pose[:, 0], torch.as_tensor(transl)).numpy()
+
+
+def in_frame(pose, transl, S):
+    """SMPL world parameters -> the same body's parameters in frame P with x_P = S x_world."""
+    pose = torch.as_tensor(pose).clone()
+    S_t = torch.as_tensor(S, dtype=torch.float64)
+    pose[:, 0] = retarget.matrix_to_axis_angle(S_t @ retarget.axis_angle_to_matrix(pose[:, 0]))
+    J0 = torch.as_tensor(SMPL_PELVIS)
+    return pose.numpy(), ((torch.as_tensor(transl) + J0) @ S_t.T - J0).numpy()
+
+
+def camera_joints(rig, rotations, translation, world_to_cam):
+    """Posed template joints in each frame's camera frame [T,J,3]."""
+    x = posed_joints(torch.as_tensor(rotations, dtype=torch.float64), torch.as_tensor(translation, dtype=torch.float64),
+                     torch.as_tensor(rig.rest_joints, dtype=torch.float64), rig.parents).numpy()
+    E = np.asarray(world_to_cam, np.float64)
+    return np.einsum("tij,tnj->tni", E[:, :3, :3], x) + E[:, None, :3, 3]
+
+
+def write_images(folder, images):
+    folder.mkdir(parents=True)
+    for t, img in enumerate(images):
+        cv2.imwrite(str(folder / f"{t:04d}.png"), img[..., ::-1])
+
+
+def check_same_body(rig, frames, rot, trans, E):
+    """Same images and the same bodies in the camera frames (the world may differ by a rigid change)."""
+    got = camera_joints(rig, frames.rotations, frames.translation, frames.world_to_cam)
+    want = camera_joints(rig, rot, trans, E)
+    err = np.abs(got - want).max()
+    assert err < POSE_TOL, err
+    return float(err)
+
+
+def test_every_reader_is_registered():
+    from avatar.io.readers import READERS
+
+    assert avatar.datasets.RETARGETING_READERS <= set(READERS)
+    text = open("workflow/rules/common.smk").read()
+    for name in avatar.datasets.RETARGETING_READERS:
+        assert f'"{name}"' in text  # the workflow's list of readers that need the rig
+
+
+def test_smpl_video_gvhmr_round_trip(tmp_path, subject, rig, rt):
+    pose, transl = smpl_world(subject, rt, hands=False)
+    E = subject.world_to_cam.astype(np.float64)
+    # GVHMR's incam parameters: the body in the (OpenCV) camera frame, identity extrinsics.
+    R_E = E[0, :3, :3]
+    pose_c = pose.copy()
+    pose_c[:, 0] = retarget.matrix_to_axis_angle(torch.as_tensor(R_E) @ retarget.axis_angle_to_matrix(torch.as_tensor(pose[:, 0]))).numpy()
+    transl_c = (transl + SMPL_PELVIS) @ R_E.T + E[0, :3, 3] - SMPL_PELVIS
+    folder = tmp_path / "gv"
+    write_images(folder / "images", subject.images)
+    T = len(pose)
+    incam = {"global_orient": torch.as_tensor(pose_c[:, 0]), "body_pose": torch.as_tensor(pose_c[:, 1:22].reshape(T, 63)),
+             "betas": torch.zeros(T, 10), "transl": torch.as_tensor(transl_c)}
+    torch.save({"smpl_params_incam": incam, "smpl_params_global": incam, "K_fullimg": torch.as_tensor(subject.K),
+                "net_outputs": {"x": torch.zeros(1)}}, folder / "hmr4d_results.pt")
+    frames = read_subject("smpl_video", folder, {"template_rig": rig})
+    assert np.array_equal(frames.images, subject.images)
+    assert np.abs(frames.K - subject.K).max() < CAM_TOL
+    assert np.abs(frames.world_to_cam - np.diag([1.0, -1.0, -1.0, 1.0])).max() < CAM_TOL  # y-up world for incam
+    rot, trans = expected_motion(rt, pose, transl)
+    err = check_same_body(rig, frames, rot, trans, subject.world_to_cam)
+    # Below the root, local rotations do not depend on the frame.
+    assert np.abs(frames.rotations[:, 1:] - rot[:, 1:]).max() < POSE_TOL
+    print(f"smpl_video (GVHMR): images equal, K {np.abs(frames.K - subject.K).max():.1e}, camera-frame joints {err:.1e} m")
+    assert frames.provenance["pose_model"] == "smplx" and "estimate" in frames.provenance["pelvis_source"]
+
+
+def test_smpl_video_npz_and_amass_round_trip(tmp_path, subject, rig, rt):
+    pose, transl = smpl_world(subject, rt)
+    rot, trans = expected_motion(rt, pose, transl)
+    T = len(pose)
+    # SMPL npz in the world of cameras.npz (y up).
+    a = tmp_path / "npz"
+    write_images(a / "images", subject.images)
+    np.savez(a / "smpl.npz", global_orient=pose[:, 0], body_pose=pose[:, 1:].reshape(T, 69), transl=transl,
+             betas=np.zeros(10))
+    np.savez(a / "cameras.npz", K=subject.K, world_to_cam=subject.world_to_cam)
+    frames = read_subject("smpl_video", a, {"template_rig": rig})
+    assert np.abs(frames.world_to_cam - subject.world_to_cam).max() < CAM_TOL
+    assert np.abs(frames.rotations - rot).max() < POSE_TOL and np.abs(frames.translation - trans).max() < POSE_TOL
+    # AMASS-style poses/trans in a z-up world; cameras.npz in that world too.
+    S = retarget.AXES["z_up"]
+    pose_z, transl_z = in_frame(pose, transl, S)
+    b = tmp_path / "amass"
+    write_images(b / "images", subject.images)
+    np.savez(b / "smpl.npz", poses=pose_z.reshape(T, 72), trans=transl_z, gender=np.array("neutral"))
+    S4 = np.eye(4)
+    S4[:3, :3] = S
+    np.savez(b / "cameras.npz", K=subject.K, world_to_cam=subject.world_to_cam @ S4.T)
+    frames = read_subject("smpl_video", b, {"template_rig": rig, "max_frames": 4})
+    assert frames.T == 4 and frames.provenance["pose_axes"] == "z_up"
+    assert np.abs(frames.world_to_cam - subject.world_to_cam[:4]).max() < CAM_TOL
+    assert np.abs(frames.rotations - rot[:4]).max() < POSE_TOL and np.abs(frames.translation - trans[:4]).max() < POSE_TOL
+
+
+def test_smpl_video_errors(tmp_path, subject, rig, rt):
+    pose, transl = smpl_world(subject, rt)
+    T = len(pose)
+    folder = tmp_path / "bad"
+    write_images(folder / "images", subject.images)
+    with pytest.raises(SubjectError, match="no pose file.*hmr4d_results.pt.*Making a pose file"):
+        read_subject("smpl_video", folder, {"template_rig": rig})
+    np.savez(folder / "smpl.npz", global_orient=pose[:, 0], body_pose=pose[:, 1:].reshape(T, 69))
+    with pytest.raises(SubjectError, match="smpl.npz: missing key 'transl'"):
+        read_subject("smpl_video", folder, {"template_rig": rig})
+    body = pose[:, 1:].reshape(T, 69).copy()
+    body[2, 5] = np.nan
+    np.savez(folder / "smpl.npz", global_orient=pose[:, 0], body_pose=body, transl=transl)
+    with pytest.raises(SubjectError, match=r"smpl.npz: body_pose has 1 NaN values at frames \[2\]"):
+        read_subject("smpl_video", folder, {"template_rig": rig})
+    np.savez(folder / "smpl.npz", global_orient=pose[:-1, 0], body_pose=pose[:-1, 1:].reshape(T - 1, 69), transl=transl[:-1])
+    with pytest.raises(SubjectError, match=f"smpl.npz: frame counts disagree.*{T} frames of images"):
+        read_subject("smpl_video", folder, {"template_rig": rig})
+    np.savez(folder / "smpl.npz", global_orient=pose[:, 0], body_pose=pose[:, 1:].reshape(T, 69), transl=transl[:-1])
+    with pytest.raises(SubjectError, match="smpl.npz: frame counts disagree"):
+        read_subject("smpl_video", folder, {"template_rig": rig})
+    (folder / "smpl.npz").unlink()
+    torch.save({"smpl_params_incam": {"global_orient": torch.zeros(T, 3)}}, folder / "hmr4d_results.pt")
+    with pytest.raises(SubjectError, match="hmr4d_results.pt: smpl_params_incam: missing key 'body_pose'"):
+        read_subject("smpl_video", folder, {"template_rig": rig})
+    with pytest.raises(SubjectError, match="needs option 'template_rig'"):
+        read_subject("smpl_video", folder, {})
+
+
+class Evil:
+    def __reduce__(self):
+        return (print, ("unpickled!",))
+
+
+def test_pickles_are_never_unpickled(tmp_path):
+    good = {"transl": np.zeros((2, 3)), "names": ["a"]}
+    (tmp_path / "ok.pkl").write_bytes(pickle.dumps(good))
+    assert np.array_equal(load_pickle(tmp_path / "ok.pkl")["transl"], good["transl"])
+    (tmp_path / "evil.pkl").write_bytes(pickle.dumps({"x": Evil()}))
+    with pytest.raises(SubjectError, match="refusing to load builtins.print"):
+        load_pickle(tmp_path / "evil.pkl")
+    torch.save({"x": Evil()}, tmp_path / "evil.pt")
+    from avatar.datasets.common import load_torch
+
+    with pytest.raises(SubjectError, match="weights_only=True"):
+        load_torch(tmp_path / "evil.pt")
+
+
+def test_decompose_projection_known_answer():
+    K = np.array([[500.0, 0.5, 30.0], [0, 480.0, 20.0], [0, 0, 1]])
+    R = retarget.axis_angle_to_matrix(torch.tensor([0.3, -1.2, 2.0], dtype=torch.float64)).numpy()
+    E = np.eye(4)
+    E[:3, :3], E[:3, 3] = R, [0.1, -0.2, 3.0]
+    for scale in (1.0, -2.5):  # P is defined up to scale, sign included
+        K2, E2 = decompose_projection(scale * (K @ E[:3]), "P")
+        assert np.abs(K2 - K).max() < 1e-9 and np.abs(E2 - E).max() < 1e-12
+
+
+def test_vid2avatar_round_trip(tmp_path, subject, rig, rt):
+    pose, transl = smpl_world(subject, rt)
+    folder = tmp_path / "v2a"
+    write_images(folder / "image", subject.images)
+    (folder / "mask").mkdir()
+    for t, m in enumerate(subject.gt.masks):
+        cv2.imwrite(str(folder / "mask" / f"{t:04d}.png"), m)
+    T = len(pose)
+    np.save(folder / "poses.npy", pose.reshape(T, 72))
+    np.save(folder / "mean_shape.npy", np.zeros(10))
+    np.save(folder / "normalize_trans.npy", transl)
+    cams = {}
+    for t in range(T):
+        cams[f"world_mat_{t}"] = np.vstack([subject.K[t] @ subject.world_to_cam[t, :3], [0, 0, 0, 1]])
+        cams[f"scale_mat_{t}"] = np.diag([1.5, 1.5, 1.5, 1.0])
+    np.savez(folder / "cameras_normalize.npz", **cams)
+    frames = read_subject("vid2avatar", folder, {"template_rig": rig})
+    assert np.array_equal(frames.images, subject.images) and np.array_equal(frames.masks, subject.gt.masks)
+    k_err, e_err = np.abs(frames.K - subject.K).max(), np.abs(frames.world_to_cam - subject.world_to_cam).max()
+    assert k_err < CAM_TOL and e_err < CAM_TOL
+    rot, trans = expected_motion(rt, pose, transl)
+    assert np.abs(frames.rotations - rot).max() < POSE_TOL and np.abs(frames.translation - trans).max() < POSE_TOL
+    print(f"vid2avatar: images and masks equal, K {k_err:.1e}, world_to_cam {e_err:.1e}")
+    np.save(folder / "normalize_trans.npy", transl[:-1])
+    with pytest.raises(SubjectError, match="frame counts disagree"):
+        read_subject("vid2avatar", folder, {"template_rig": rig})
+    np.save(folder / "normalize_trans.npy", transl)
+    del cams["world_mat_3"]
+    np.savez(folder / "cameras_normalize.npz", **cams)
+    with pytest.raises(SubjectError, match="cameras_normalize.npz: missing key 'world_mat_3'"):
+        read_subject("vid2avatar", folder, {"template_rig": rig})
+
+
+def test_instant_avatar_round_trip(tmp_path, subject, rig, rt):
+    pose, transl = smpl_world(subject, rt)
+    S = retarget.AXES["opencv"]
+    pose_p, transl_p = in_frame(pose, transl, S)
+    folder = tmp_path / "ia"
+    write_images(folder / "images", subject.images)
+    (folder / "masks").mkdir()
+    for t, m in enumerate(subject.gt.masks):
+        np.save(folder / "masks" / f"{t:04d}.npy", (m >= 128).astype(np.float32))
+    S4 = np.eye(4)
+    S4[:3, :3] = S
+    H, W = subject.images.shape[1:3]
+    np.savez(folder / "cameras.npz", intrinsic=subject.K[0], extrinsic=subject.world_to_cam[0] @ S4.T, height=H, width=W)
+    (folder / "poses").mkdir()
+    for split, sl in (("train", slice(0, 4)), ("test", slice(4, None))):
+        n = len(pose_p[sl])
+        np.savez(folder / "poses" / f"anim_nerf_{split}.npz", betas=np.zeros((1, 10)), global_orient=pose_p[sl, 0],
+                 body_pose=pose_p[sl, 1:].reshape(n, 69), transl=transl_p[sl])
+    frames = read_subject("instant_avatar", folder, {"template_rig": rig})
+    assert frames.split == {"train": [0, 1, 2, 3], "test": [4, 5]}
+    assert np.array_equal(frames.images, subject.images) and np.array_equal(frames.masks, subject.gt.masks)
+    k_err, e_err = np.abs(frames.K - subject.K).max(), np.abs(frames.world_to_cam - subject.world_to_cam).max()
+    assert k_err < CAM_TOL and e_err < CAM_TOL
+    rot, trans = expected_motion(rt, pose, transl)
+    assert np.abs(frames.rotations - rot).max() < POSE_TOL and np.abs(frames.translation - trans).max() < POSE_TOL
+    print(f"instant_avatar: images and masks equal, K {k_err:.1e}, world_to_cam {e_err:.1e}")
+    (folder / "poses" / "anim_nerf_test.npz").unlink()
+    with pytest.raises(SubjectError, match="holds 6 images but the pose files have"):
+        read_subject("instant_avatar", folder, {"template_rig": rig})
+
+
+def test_dna_rendering_round_trip(tmp_path, subject, rig, rt):
+    h5py = pytest.importorskip("h5py")
+    pose, transl = smpl_world(subject, rt, hands=False)
+    T = len(pose)
+    folder = tmp_path / "dna"
+    folder.mkdir()
+    K1 = subject.K[0].copy()
+    K1[0, 0] *= 1.1
+    Ks = {"0": subject.K[0], "1": K1}
+    with h5py.File(folder / "0007_01.smc", "w") as f:
+        for c in Ks:
+            for t, img in enumerate(subject.images):
+                ok, buf = cv2.imencode(".png", img[..., ::-1])
+                f.create_dataset(f"Camera_5mp/{c}/color/{t}", data=buf.reshape(-1))
+    with h5py.File(folder / "0007_01_annots.smc", "w") as f:
+        for c, K in Ks.items():
+            f[f"Camera_Parameter/{int(c):02d}/K"] = K
+            f[f"Camera_Parameter/{int(c):02d}/D"] = np.zeros(5)
+            f[f"Camera_Parameter/{int(c):02d}/RT"] = np.linalg.inv(subject.world_to_cam[0].astype(np.float64))
+        fullpose = np.zeros((T, 55, 3))
+        fullpose[:, :22] = pose[:, :22]
+        f["SMPLx/fullpose"] = fullpose
+        f["SMPLx/transl"] = transl
+        f["SMPLx/betas"] = np.zeros((1, 10))
+    frames = read_subject("dna_rendering", folder, {"template_rig": rig, "seed": 3})
+    drawn = frames.provenance["frame_cameras"]
+    assert drawn == [str(c) for c in np.random.default_rng(3).choice(2, size=T)] and len(set(drawn)) == 2
+    assert np.array_equal(frames.images, subject.images)
+    K_want = np.stack([Ks[c] for c in drawn])
+    k_err, e_err = np.abs(frames.K - K_want).max(), np.abs(frames.world_to_cam - subject.world_to_cam).max()
+    assert k_err < CAM_TOL and e_err < CAM_TOL
+    rot, trans = expected_motion(rt, pose, transl)
+    assert np.abs(frames.rotations - rot).max() < POSE_TOL and np.abs(frames.translation - trans).max() < POSE_TOL
+    print(f"dna_rendering: cameras drawn {drawn}, K {k_err:.1e}, world_to_cam {e_err:.1e}")
+    again = read_subject("dna_rendering", folder, {"template_rig": rig, "seed": 3})
+    assert again.provenance["frame_cameras"] == drawn  # the draw is seeded
+
+
+def test_dataset_masks_survive_frames_zarr(tmp_path, subject):
+    from dataclasses import replace
+
+    f = replace(subject, gt=None, masks=subject.gt.masks)
+    write_frames(tmp_path / "frames.zarr", f)
+    back = read_frames(tmp_path / "frames.zarr", gt=False)
+    assert np.array_equal(back.masks, subject.gt.masks)
+    with pytest.raises(SubjectError, match="masks has 5 frames but images has 6"):
+        write_frames(tmp_path / "bad.zarr", replace(f, masks=subject.gt.masks[:5]))
