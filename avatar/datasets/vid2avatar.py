@@ -66,7 +66,7 @@ def read_vid2avatar(folder: Path, options: dict) -> Frames:
     scale = float(common.need(cams, "scale_mat_0", cam_path.name)[0, 0]) if "scale_mat_0" in cams else None
 
     params = common.smpl_params("poses.npy", poses[:, :3], poses[:, 3:], transl, betas, "smpl", "y_up")
-    rot, trans, pose_prov = common.to_template(params, opt, "vid2avatar")
+    rot, trans, pose_prov = common.to_template(params, opt)
     masks = None
     if (folder / "mask").is_dir():
         masks = common.read_masks([common.mask_files(folder / "mask", N)[t] for t in idx], (H, W))
