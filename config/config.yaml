@@ -82,6 +82,9 @@ labels:
   batch_size: 1
   # Overrides of the classical mask parameters (avatar/labels/classical_masks.py MaskParams), e.g. threshold: 4.0.
   masks: {}
+  # Use the masks shipped with the dataset (vid2avatar mask/, instant_avatar masks/) instead of inferring
+  # them; recorded in labels.zarr provenance. An error when the subject's reader shipped none.
+  dataset_masks: false
   # Overrides of the silhouette-inflation normal prior (avatar/labels/classical_normals.py).
   normals: {}
 

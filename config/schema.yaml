@@ -287,6 +287,10 @@ properties:
         minItems: 2
         maxItems: 2
         default: null
+      dataset_masks:
+        description: Use the masks shipped with the dataset (frames.zarr `masks`, e.g. vid2avatar mask/ or instant_avatar masks/) instead of inferring them; recorded in provenance; an error when the reader shipped none.
+        type: boolean
+        default: false
       masks:
         description: Overrides of the classical mask parameters (avatar.labels.classical_masks.MaskParams field -> value).
         type: object

@@ -36,6 +36,7 @@ LABEL_OPTIONS = {
     "sapiens_input_hw": None,  # [H, W] for models with dynamic size; default 1024x768
     "masks": {},  # MaskParams overrides for the classical masks
     "normals": {},  # InflationParams overrides for the silhouette prior
+    "dataset_masks": False,  # use the masks shipped with the dataset (frames.zarr `masks`) instead of inferring them
     "progress": True,
 }
 FLOW_OPTIONS = {
@@ -83,8 +84,12 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
     hw = opt["sapiens_input_hw"]
     bar = {"unit": "frame", "disable": not opt["progress"]}
 
-    seg_path = model_path(models, "sapiens_seg", "opencv:median_background+grabcut masks")
-    if seg_path is not None:
+    seg_path = None if opt["dataset_masks"] else model_path(models, "sapiens_seg", "opencv:median_background+grabcut masks")
+    if opt["dataset_masks"]:
+        masks = reader.dataset_masks()
+        mask_prov = {"method": "dataset", "source": reader.provenance.get("masks"), "reader": reader.provenance.get("source")}
+        log.info("masks: the dataset's own (%s), as labels.dataset_masks asks", mask_prov["source"])
+    elif seg_path is not None:
         seg = SapiensSegmentation(seg_path, input_hw=hw, batch_size=opt["batch_size"])
         masks = np.zeros((T, H, W), np.uint8)
         with tqdm(total=T, desc="sapiens masks", **bar) as pbar:
