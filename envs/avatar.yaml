@@ -27,4 +27,5 @@ dependencies:
       - matplotlib>=3.7
       - jsonschema>=4.0
       - pyyaml>=6.0
+      - h5py>=3.8
       - -e ..

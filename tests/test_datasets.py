@@ -277,7 +277,7 @@ def test_instant_avatar_round_trip(tmp_path, subject, rig, rt):
 
 
 def test_dna_rendering_round_trip(tmp_path, subject, rig, rt):
-    h5py = pytest.importorskip("h5py")
+    import h5py
     pose, transl = smpl_world(subject, rt, hands=False)
     T = len(pose)
     folder = tmp_path / "dna"
@@ -323,3 +323,19 @@ def test_dataset_masks_survive_frames_zarr(tmp_path, subject):
     assert np.array_equal(back.masks, subject.gt.masks)
     with pytest.raises(SubjectError, match="masks has 5 frames but images has 6"):
         write_frames(tmp_path / "bad.zarr", replace(f, masks=subject.gt.masks[:5]))
+
+
+def test_dataset_masks_replace_label_masks(tmp_path, subject):
+    from dataclasses import replace
+
+    from avatar.io.store import read_group
+    from avatar.labels.stage import infer_labels
+
+    write_frames(tmp_path / "frames.zarr", replace(subject, gt=None, masks=subject.gt.masks))
+    infer_labels(tmp_path / "frames.zarr", tmp_path / "labels.zarr", options={"dataset_masks": True, "progress": False})
+    arrays, attrs = read_group(tmp_path / "labels.zarr")
+    assert np.array_equal(arrays["masks"], subject.gt.masks)
+    assert attrs["provenance"]["masks"]["method"] == "dataset"
+    write_frames(tmp_path / "plain.zarr", replace(subject, gt=None))
+    with pytest.raises(SubjectError, match="holds no dataset masks"):
+        infer_labels(tmp_path / "plain.zarr", tmp_path / "l2.zarr", options={"dataset_masks": True, "progress": False})

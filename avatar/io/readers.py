@@ -6,6 +6,8 @@ needs no workflow change. Higher layers register their own (avatar.synth registe
 this module must not import them.
 
 Built in: "video" (alias "folder"), a subject folder with a video or images plus cameras/poses npz.
+The SMPL-family readers ("smpl_video", "vid2avatar", "instant_avatar", "dna_rendering") register from
+avatar.datasets, which sits above avatar.body (they retarget SMPL poses to the template).
 """
 
 import json
