@@ -67,7 +67,8 @@ def test_two_generated_subjects_ingest_in_parallel(workdir):  # noqa: F811
 
     a, b = (read_frames(workdir / f"results/gen/{s}/frames.zarr") for s in "ab")
     assert a.provenance["seed"] == 1 and b.provenance["seed"] == 2
-    assert a.provenance["phenotype"]["height"] == 0.6 and b.provenance["phenotype"]["height"] == 0.9
+    pa, pb = a.provenance["config"]["phenotype"], b.provenance["config"]["phenotype"]
+    assert pa["height"] == 0.6 and pb["height"] == 0.9 and pb["gender"] == pa["gender"] == 0.3  # merged label by label
     assert not np.array_equal(a.images, b.images)
     assert read_rig_attrs(workdir / "results/gen/b/template/rig.zarr")["provenance"]["phenotype"]["height"] == 0.8
 
