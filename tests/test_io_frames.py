@@ -222,7 +222,7 @@ def test_failed_write_leaves_no_artifact(tmp_path, monkeypatch):
 
 def test_frames_fields_match_contract():
     assert [f.name for f in dataclasses.fields(Frames)] == [
-        "images", "K", "world_to_cam", "rotations", "translation", "split", "provenance", "gt"]
+        "images", "K", "world_to_cam", "rotations", "translation", "split", "provenance", "gt", "masks"]
     assert [f.name for f in dataclasses.fields(GroundTruth)] == [
         "verts", "faces", "canonical_verts", "masks", "normals", "flow", "rotations", "translation"]
     assert issubclass(SubjectError, ValueError)

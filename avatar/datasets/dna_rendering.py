@@ -17,9 +17,8 @@ import numpy as np
 
 from avatar.body.retarget import AXES, camera_to_world_axes
 from avatar.datasets import common
-from avatar.datasets.smpl_video import sampling
 from avatar.io.frames import Frames, SubjectError, default_split
-from avatar.io.readers import register_reader
+from avatar.io.readers import register_reader, sampling
 from avatar.io.video import resize_shape, scale_intrinsics
 
 OPTIONS = {

@@ -12,16 +12,16 @@ Poses are retargeted to the template (avatar.body.retarget); the pose frame is c
 and the cameras follow.
 """
 
-import json
 from pathlib import Path
 
 import numpy as np
 
 from avatar.body.retarget import AXES, camera_to_world_axes
 from avatar.datasets import common
-from avatar.io.frames import Frames, SubjectError, default_split
-from avatar.io.readers import VIDEO_OPTIONS, _CAMERA_KEYS, _load_npz, _per_frame, _pick_source, _remap_split, register_reader
-from avatar.io.video import extract_frames, scale_intrinsics
+from avatar.io.frames import Frames, SubjectError
+from avatar.io.readers import (VIDEO_OPTIONS, folder_cameras, folder_split, frames_provenance, register_reader,
+                               source_frames)
+from avatar.io.video import scale_intrinsics
 
 POSE_FILES = ("hmr4d_results.pt", "smpl.npz", "smpl.pkl")
 OPTIONS = {
@@ -35,13 +35,6 @@ NO_POSES = (
     "(global_orient [T,3], body_pose [T,63|69], transl [T,3], optional betas; or AMASS-style poses "
     "[T,72|156] and trans [T,3]); docs/data-format.md ('Making a pose file') shows how to make one"
 )
-
-
-def sampling(opt: dict) -> tuple[int | None, int | tuple | None]:
-    """The config spells "all frames" and "native size" as 0: (max_frames, resize) for extract_frames."""
-    max_frames = None if opt["max_frames"] == 0 else opt["max_frames"]
-    resize = None if opt["resize"] == 0 else opt["resize"]
-    return max_frames, tuple(resize) if isinstance(resize, list) else resize
 
 
 def _pose_path(folder: Path, choice) -> Path:
@@ -108,58 +101,31 @@ def read_smpl_video(folder: Path, options: dict) -> Frames:
     if opt["pose_axes"] is not None and opt["pose_axes"] not in AXES:
         raise SubjectError(f"reader 'smpl_video': option pose_axes must be one of {sorted(AXES)}")
     pose_path = _pose_path(folder, opt["pose_file"])  # before decoding: a missing pose file fails fast
-    src = _pick_source(folder, opt["source"])
-    max_frames, resize = sampling(opt)
-    ex = extract_frames(src, stride=opt["stride"], max_frames=max_frames, resize=resize)
+    src, ex = source_frames(folder, opt)
     T0, idx = ex.n_source, ex.indices
-    (H0, W0), (H, W) = ex.source_hw, ex.images.shape[1:3]
-
-    cam_path = folder / "cameras.npz"
     if pose_path.suffix == ".pt":
+        if (folder / "cameras.npz").is_file():
+            raise SubjectError(f"{folder / 'cameras.npz'}: GVHMR's hmr4d_results.pt carries the camera (K_fullimg, "
+                               "incam); remove cameras.npz")
         params, K0 = _gvhmr(pose_path, opt)
         M0 = np.broadcast_to(np.eye(4), (T0, 4, 4))
-        if cam_path.is_file():
-            raise SubjectError(f"{cam_path}: GVHMR's hmr4d_results.pt carries the camera (K_fullimg, incam); remove cameras.npz")
         cameras = "hmr4d_results.pt: K_fullimg, identity extrinsics (incam)"
     else:
-        params = _npz(pose_path, opt, cam_path.is_file())
-        cams = _load_npz(cam_path, _CAMERA_KEYS, set()) if cam_path.is_file() else {}
-        f0 = float(max(H0, W0))
-        K_default = np.array([[f0, 0, (W0 - 1) / 2], [0, f0, (H0 - 1) / 2], [0, 0, 1]])
-        K0 = _per_frame("cameras.npz", "K", cams.get("K", K_default).astype(np.float64), (3, 3), T0, src.name)
-        M0 = _per_frame("cameras.npz", "world_to_cam", cams.get("world_to_cam", np.eye(4)).astype(np.float64),
-                        (4, 4), T0, src.name)
-        cameras = "cameras.npz" if cams else "default: f=max(H,W), centred principal point, identity extrinsics"
+        params = _npz(pose_path, opt, (folder / "cameras.npz").is_file())
+        K0, M0, cameras = folder_cameras(folder, ex, src)
     common.frame_count(pose_path.name, {"poses": params.pose}, T0, f"(the {T0} frames of {src.name})")
-
     rot, trans, pose_prov = common.to_template(params, opt)
-    split_path = folder / "split.json"
-    if split_path.is_file():
-        try:
-            split = _remap_split("split.json", json.loads(split_path.read_text()), idx, T0)
-        except json.JSONDecodeError as err:
-            raise SubjectError(f"{split_path}: invalid JSON ({err})") from err
-    else:
-        split = default_split(len(idx), opt["train_fraction"])
+    split, split_source = folder_split(folder, ex, opt["train_fraction"])
     provenance = {
-        "source": "smpl_video",
-        "path": str(folder),
-        "input": src.name,
+        **frames_provenance("smpl_video", folder, src, ex, opt),
         "pose_file": pose_path.name,
-        "stride": int(opt["stride"]),
-        "max_frames": max_frames,
-        "resize": list(resize) if isinstance(resize, tuple) else resize,
-        "source_frames": int(T0),
-        "source_hw": [int(H0), int(W0)],
-        "frame_indices": idx.tolist(),
-        "fps": ex.fps,
         "cameras": cameras,
-        "split": "split.json" if split_path.is_file() else f"default: first {opt['train_fraction']:.0%} train",
+        "split": split_source,
         **pose_prov,
     }
     return Frames(
         images=ex.images,
-        K=scale_intrinsics(np.asarray(K0)[idx], (H0, W0), (H, W)).astype(np.float32),
+        K=scale_intrinsics(np.asarray(K0)[idx], ex.source_hw, ex.images.shape[1:3]).astype(np.float32),
         world_to_cam=camera_to_world_axes(np.asarray(M0)[idx], params.axes).astype(np.float32),
         rotations=rot[idx],
         translation=trans[idx],

@@ -15,9 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from avatar.datasets import common
-from avatar.datasets.smpl_video import sampling
 from avatar.io.frames import Frames, SubjectError, default_split
-from avatar.io.readers import register_reader
+from avatar.io.readers import register_reader, sampling
 from avatar.io.video import extract_frames, scale_intrinsics
 
 OPTIONS = {"stride": 1, "max_frames": None, "resize": None, "train_fraction": 0.8}

@@ -137,6 +137,64 @@ def _remap_split(where: str, split: dict, indices: np.ndarray, n_source: int) ->
     return out
 
 
+def sampling(opt: dict) -> tuple[int | None, int | tuple | None]:
+    """(max_frames, resize) for extract_frames: the config spells "all frames" and "native size" as 0."""
+    max_frames = None if opt["max_frames"] == 0 else opt["max_frames"]
+    resize = None if opt["resize"] == 0 else opt["resize"]
+    return max_frames, tuple(resize) if isinstance(resize, list) else resize
+
+
+def source_frames(folder: Path, opt: dict):
+    """The frames of a subject folder's video or images/ (option source), sampled by stride, max_frames,
+    resize -> (source path, ExtractedFrames)."""
+    src = _pick_source(folder, opt["source"])
+    max_frames, resize = sampling(opt)
+    return src, extract_frames(src, stride=opt["stride"], max_frames=max_frames, resize=resize)
+
+
+def folder_cameras(folder: Path, ex, src: Path) -> tuple[np.ndarray, np.ndarray, str]:
+    """cameras.npz of a subject folder, or the default camera, at the source resolution:
+    (K [T0,3,3], world_to_cam [T0,4,4], description) for the T0 source frames."""
+    T0, (H0, W0) = ex.n_source, ex.source_hw
+    cam_path = folder / "cameras.npz"
+    cams = _load_npz(cam_path, _CAMERA_KEYS, set()) if cam_path.is_file() else {}
+    f0 = float(max(H0, W0))
+    K_default = np.array([[f0, 0, (W0 - 1) / 2], [0, f0, (H0 - 1) / 2], [0, 0, 1]])
+    K0 = _per_frame("cameras.npz", "K", cams.get("K", K_default).astype(np.float64), (3, 3), T0, src.name)
+    M_given = cams.get("world_to_cam", np.eye(4)).astype(np.float64)
+    M0 = _per_frame("cameras.npz", "world_to_cam", M_given, (4, 4), T0, src.name)
+    return K0, M0, "cameras.npz" if cams else "default: f=max(H,W), centred principal point, identity extrinsics"
+
+
+def folder_split(folder: Path, ex, train_fraction: float) -> tuple[dict, str]:
+    """split.json of a subject folder (source indices, remapped to the kept frames) or the default split."""
+    split_path = folder / "split.json"
+    if not split_path.is_file():
+        return default_split(len(ex.indices), train_fraction), f"default: first {train_fraction:.0%} train"
+    try:
+        raw_split = json.loads(split_path.read_text())
+    except json.JSONDecodeError as err:
+        raise SubjectError(f"{split_path}: invalid JSON ({err})") from err
+    return _remap_split("split.json", raw_split, ex.indices, ex.n_source), "split.json"
+
+
+def frames_provenance(reader: str, folder: Path, src: Path, ex, opt: dict) -> dict:
+    """Provenance of frames read from a subject folder's video or images/."""
+    max_frames, resize = sampling(opt)
+    return {
+        "source": reader,
+        "path": str(folder),
+        "input": src.name,
+        "stride": int(opt["stride"]),
+        "max_frames": max_frames,
+        "resize": list(resize) if isinstance(resize, tuple) else resize,
+        "source_frames": int(ex.n_source),
+        "source_hw": [int(h) for h in ex.source_hw],
+        "frame_indices": ex.indices.tolist(),
+        "fps": ex.fps,
+    }
+
+
 @register_reader("video", "folder")
 def read_video_folder(folder: Path, options: dict) -> Frames:
     """Subject folder: video.mp4 | video.avi | images/, poses.npz, optional cameras.npz, split.json.
@@ -150,15 +208,8 @@ def read_video_folder(folder: Path, options: dict) -> Frames:
     if unknown:
         raise SubjectError(f"reader 'video': unknown options {unknown}; allowed: {sorted(VIDEO_OPTIONS)}")
     opt = {**VIDEO_OPTIONS, **options}
-    src = _pick_source(folder, opt["source"])
-    # The config spells "all frames" and "native size" as 0 (config/schema.yaml).
-    max_frames = None if opt["max_frames"] == 0 else opt["max_frames"]
-    resize = None if opt["resize"] == 0 else opt["resize"]
-    resize = tuple(resize) if isinstance(resize, list) else resize
-    ex = extract_frames(src, stride=opt["stride"], max_frames=max_frames, resize=resize)
+    src, ex = source_frames(folder, opt)
     T0, idx = ex.n_source, ex.indices
-    H0, W0 = ex.source_hw
-    H, W = ex.images.shape[1:3]
 
     pose_path = folder / "poses.npz"
     if not pose_path.is_file():
@@ -179,39 +230,9 @@ def read_video_folder(folder: Path, options: dict) -> Frames:
         if errors:
             raise SubjectError("\n".join(errors))
 
-    cam_path = folder / "cameras.npz"
-    cams = _load_npz(cam_path, _CAMERA_KEYS, set()) if cam_path.is_file() else {}
-    f0 = float(max(H0, W0))
-    K_default = np.array([[f0, 0, (W0 - 1) / 2], [0, f0, (H0 - 1) / 2], [0, 0, 1]])
-    K0 = _per_frame("cameras.npz", "K", cams.get("K", K_default).astype(np.float64), (3, 3), T0, src.name)
-    M_given = cams.get("world_to_cam", np.eye(4)).astype(np.float64)
-    M0 = _per_frame("cameras.npz", "world_to_cam", M_given, (4, 4), T0, src.name)
-    K = scale_intrinsics(K0[idx], (H0, W0), (H, W))  # [T,3,3]
-
-    split_path = folder / "split.json"
-    if split_path.is_file():
-        try:
-            raw_split = json.loads(split_path.read_text())
-        except json.JSONDecodeError as err:
-            raise SubjectError(f"{split_path}: invalid JSON ({err})") from err
-        split = _remap_split("split.json", raw_split, idx, T0)
-    else:
-        split = default_split(len(idx), opt["train_fraction"])
-
-    provenance = {
-        "source": "video",
-        "path": str(folder),
-        "input": src.name,
-        "stride": int(opt["stride"]),
-        "max_frames": max_frames,
-        "resize": list(resize) if isinstance(resize, tuple) else resize,
-        "source_frames": int(T0),
-        "source_hw": [int(H0), int(W0)],
-        "frame_indices": idx.tolist(),
-        "fps": ex.fps,
-        "cameras": "cameras.npz" if cams else "default: f=max(H,W), centred principal point, identity extrinsics",
-        "split": "split.json" if split_path.is_file() else f"default: first {opt['train_fraction']:.0%} train",
-    }
+    K0, M0, cameras = folder_cameras(folder, ex, src)
+    split, split_source = folder_split(folder, ex, opt["train_fraction"])
+    provenance = {**frames_provenance("video", folder, src, ex, opt), "cameras": cameras, "split": split_source}
     if "joint_names" in poses:
         if poses["joint_names"].shape != (rot.shape[1],):
             raise SubjectError(
@@ -221,7 +242,7 @@ def read_video_folder(folder: Path, options: dict) -> Frames:
         provenance["joint_names"] = [str(n) for n in poses["joint_names"].tolist()]
     return Frames(
         images=ex.images,
-        K=K.astype(np.float32),
+        K=scale_intrinsics(K0[idx], ex.source_hw, ex.images.shape[1:3]).astype(np.float32),
         world_to_cam=np.ascontiguousarray(M0[idx], dtype=np.float32),
         rotations=rot[idx].astype(np.float32),
         translation=trans[idx].astype(np.float32),
