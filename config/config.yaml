@@ -15,7 +15,9 @@ datasets:
     reader: video
     # Options passed to the reader: keep every frame (stride 1), no frame limit (0),
     # no resize (0 = native; otherwise the target long side in pixels, or [H, W]).
-    # Also accepted: train_fraction (default split without split.json) and source (see the schema).
+    # Also accepted: train_fraction (default split without split.json) and source (see the schema);
+    # the SMPL-family readers add pose_file, model, pose_axes, smpl_model (your own SMPL-X .npz for the
+    # exact pelvis), pelvis, split_frames (instant_avatar), seed, cameras, camera_group (dna_rendering).
     reader_options:
       stride: 1
       max_frames: 0

@@ -30,7 +30,7 @@ properties:
           type: string
           default: video
         reader_options:
-          description: Options passed to the reader (those listed are the "video" reader's).
+          description: Options passed to the reader (the "video" reader's, then those of the SMPL-family readers, each naming its reader; docs/data-format.md).
           type: object
           default: {}
           properties:
@@ -61,6 +61,40 @@ properties:
               description: Which input to read when the folder holds several (video.mp4, video.avi or images); unset or null picks the only one present.
               type: [string, "null"]
               enum: [video.mp4, video.avi, images, null]
+            pose_file:
+              description: "smpl_video: the pose file to read when the folder holds several (hmr4d_results.pt, smpl.npz or smpl.pkl)."
+              type: [string, "null"]
+              enum: [hmr4d_results.pt, smpl.npz, smpl.pkl, null]
+            model:
+              description: "smpl_video: the SMPL family of the poses (smpl, smplh, smplx); unset: smplx for GVHMR, else from body_pose's size."
+              type: [string, "null"]
+              enum: [smpl, smplh, smplx, null]
+            pose_axes:
+              description: "SMPL-family readers: the frame the poses are given in (opencv = a camera frame with y down, y_up, z_up as AMASS); unset takes the reader's default (docs/data-format.md)."
+              type: [string, "null"]
+              enum: [opencv, y_up, z_up, null]
+            smpl_model:
+              description: "SMPL-family readers: your own SMPL/SMPL-X model file (.npz with v_template, shapedirs, J_regressor; read without pickle) for the exact pelvis J0(beta); unset uses the mean-body constant (docs/data-format.md states the error)."
+              type: [string, "null"]
+            pelvis:
+              description: "SMPL-family readers: the pelvis J0 in metres [x, y, z], overriding the mean-body constant."
+              type: [array, "null"]
+              items: {type: number}
+              minItems: 3
+              maxItems: 3
+            split_frames:
+              description: "instant_avatar: image index ranges [start, stop, step] of each pose file's split ({train: [...], val: [...], test: [...]}); unset lays the splits end to end over the images."
+              type: [object, "null"]
+            seed:
+              description: "dna_rendering: seed of the per-frame camera draw."
+              type: integer
+            cameras:
+              description: "dna_rendering: camera ids the per-frame camera is drawn from; unset = every camera of camera_group."
+              type: [array, "null"]
+              items: {type: [string, integer]}
+            camera_group:
+              description: "dna_rendering: the .smc camera group (Camera_5mp or Camera_12mp)."
+              type: string
         synthetic_fallback:
           description: >
             Dataset-wide default: when a subject's folder is missing, generate the synthetic

@@ -81,7 +81,7 @@ def test_gvhmr_subject_runs_through_fit_canonical(workdir):  # noqa: F811
     from avatar.body.template import build_anny_template
     from avatar.synth.subject import SynthConfig, generate_subject
 
-    subject = generate_subject(SynthConfig(n_frames=8, height=64, width=64, subdivide=0))
+    subject = generate_subject(SynthConfig(n_frames=10, height=96, width=96, subdivide=0))  # the tiny preset size
     rt = retarget.build_retargeter(build_anny_template().rig)
     pose = retarget.template_to_smpl(rt, torch.as_tensor(subject.rotations, dtype=torch.float64))
     transl = retarget.smpl_translation(rt, pose[:, 0], torch.as_tensor(subject.translation, dtype=torch.float64))
