@@ -54,28 +54,9 @@ def test_dry_run_three_formats_and_two_generated_subjects(workdir):  # noqa: F81
 
 
 @pytest.mark.slow
-def test_two_generated_subjects_ingest_in_parallel(workdir):  # noqa: F811
-    (workdir / "config" / "gen.yaml").write_text(THREE_FORMATS.split("  gen:")[0].split("datasets:")[0]
-                                                 + "datasets:\n  gen:" + THREE_FORMATS.split("  gen:")[1])
-    (workdir / "config" / "small.yaml").write_text("synthetic: {n_frames: 4, height: 32, width: 32, subdivide: 0}\n")
-    targets = ["results/gen/a/frames.zarr", "results/gen/b/frames.zarr", "results/gen/b/template/rig.zarr"]
-    res = snakemake(workdir, *targets, "--cores", "2", "--configfile", "config/tiny.yaml", "config/gen.yaml",
-                    "config/small.yaml")
-    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    from avatar.body.rig import read_rig_attrs
-    from avatar.io.frames import read_frames
-
-    a, b = (read_frames(workdir / f"results/gen/{s}/frames.zarr") for s in "ab")
-    assert a.provenance["seed"] == 1 and b.provenance["seed"] == 2
-    pa, pb = a.provenance["config"]["phenotype"], b.provenance["config"]["phenotype"]
-    assert pa["height"] == 0.6 and pb["height"] == 0.9 and pb["gender"] == pa["gender"] == 0.3  # merged label by label
-    assert not np.array_equal(a.images, b.images)
-    assert read_rig_attrs(workdir / "results/gen/b/template/rig.zarr")["provenance"]["phenotype"]["height"] == 0.8
-
-
-@pytest.mark.slow
-def test_gvhmr_subject_runs_through_fit_canonical(workdir):  # noqa: F811
-    """A GVHMR-style subject (images + hmr4d_results.pt written here) ingests, labels and fits on the tiny preset."""
+def test_gvhmr_subject_fits_and_generated_subjects_run_in_parallel(workdir):  # noqa: F811
+    """One real run: a GVHMR-style subject (images + hmr4d_results.pt written here) ingests, labels and fits
+    on the tiny preset, while two generated subjects of one dataset (other seeds and builds) are ingested."""
     from avatar.body import retarget
     from avatar.body.smpl import SMPL_PELVIS
     from avatar.body.template import build_anny_template
@@ -98,10 +79,14 @@ def test_gvhmr_subject_runs_through_fit_canonical(workdir):  # noqa: F811
              "betas": torch.zeros(T, 10), "transl": transl_c.float()}
     torch.save({"smpl_params_incam": incam, "smpl_params_global": incam,
                 "K_fullimg": torch.as_tensor(subject.K)}, folder / "hmr4d_results.pt")
-    (workdir / "config" / "gv.yaml").write_text(THREE_FORMATS.split("  v2a:")[0])
-    (workdir / "config" / "fast.yaml").write_text("canonical: {iterations: 6, target_faces: 800}\n")
-    res = snakemake(workdir, "results/gv/clip1/canonical/coarse.ply", "--cores", "2", "--configfile",
-                    "config/tiny.yaml", "config/gv.yaml", "config/fast.yaml")
+    (workdir / "config" / "three.yaml").write_text(THREE_FORMATS)
+    (workdir / "config" / "fast.yaml").write_text(
+        "canonical: {iterations: 6, target_faces: 800}\nsynthetic: {n_frames: 4, height: 32, width: 32, subdivide: 0}\n"
+    )
+    targets = ["results/gv/clip1/canonical/coarse.ply", "results/gen/a/frames.zarr", "results/gen/b/frames.zarr",
+               "results/gen/b/template/rig.zarr"]
+    res = snakemake(workdir, *targets, "--cores", "2", "--configfile", "config/tiny.yaml", "config/three.yaml",
+                    "config/fast.yaml")
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     base = workdir / "results/gv/clip1"
     report = json.loads((base / "canonical/fit_report.json").read_text())
@@ -111,3 +96,12 @@ def test_gvhmr_subject_runs_through_fit_canonical(workdir):  # noqa: F811
     frames = read_frames(base / "frames.zarr")
     assert frames.provenance["source"] == "smpl_video" and frames.provenance["pose_model"] == "smplx"
     assert np.abs(frames.world_to_cam - np.diag([1.0, -1.0, -1.0, 1.0])).max() < 1e-6
+
+    from avatar.body.rig import read_rig_attrs
+
+    a, b = (read_frames(workdir / f"results/gen/{s}/frames.zarr") for s in "ab")
+    assert a.provenance["seed"] == 1 and b.provenance["seed"] == 2
+    pa, pb = a.provenance["config"]["phenotype"], b.provenance["config"]["phenotype"]
+    assert pa["height"] == 0.6 and pb["height"] == 0.9 and pb["gender"] == pa["gender"] == 0.3  # merged label by label
+    assert not np.array_equal(a.images, b.images)
+    assert read_rig_attrs(workdir / "results/gen/b/template/rig.zarr")["provenance"]["phenotype"]["height"] == 0.8
