@@ -26,8 +26,14 @@ SMPL_OPTIONS = {
 }
 
 
-def options(defaults: dict, given: dict, reader: str) -> dict:
-    """defaults + SMPL_OPTIONS overridden by `given`; unknown keys are an error naming the reader."""
+def start(folder, given: dict, defaults: dict, reader: str) -> tuple[Path, dict]:
+    """Check the subject folder and the options of an SMPL-family reader -> (folder, options).
+
+    Options are defaults + SMPL_OPTIONS overridden by `given`; unknown keys, a missing template_rig and an
+    unknown pose_axes are errors naming the reader.
+    """
+    if folder is None or not Path(folder).is_dir():
+        raise SubjectError(f"{folder}: subject folder does not exist")
     known = {**SMPL_OPTIONS, **defaults}
     unknown = sorted(set(given) - set(known))
     if unknown:
@@ -38,7 +44,9 @@ def options(defaults: dict, given: dict, reader: str) -> dict:
             f"reader {reader!r} retargets SMPL poses to the template and needs option 'template_rig' "
             "(ingest_subject passes the subject's template/rig.zarr)"
         )
-    return opt
+    if opt.get("pose_axes") is not None and opt["pose_axes"] not in retarget.AXES:
+        raise SubjectError(f"reader {reader!r}: option pose_axes must be one of {sorted(retarget.AXES)}")
+    return Path(folder), opt
 
 
 # --- safe loading ------------------------------------------------------------------------------

@@ -15,7 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from avatar.body.retarget import AXES, camera_to_world_axes
+from avatar.body.retarget import camera_to_world_axes
 from avatar.datasets import common
 from avatar.io.frames import Frames, SubjectError, default_split
 from avatar.io.readers import register_reader, sampling
@@ -50,12 +50,7 @@ def read_dna_rendering(folder: Path, options: dict) -> Frames:
     """Frames from seeded per-frame cameras, their calibration, and the SMPL-X fit (retargeted)."""
     import h5py
 
-    if folder is None or not Path(folder).is_dir():
-        raise SubjectError(f"{folder}: subject folder does not exist")
-    folder = Path(folder)
-    opt = common.options(OPTIONS, options, "dna_rendering")
-    if opt["pose_axes"] not in AXES:
-        raise SubjectError(f"reader 'dna_rendering': option pose_axes must be one of {sorted(AXES)}")
+    folder, opt = common.start(folder, options, OPTIONS, "dna_rendering")
     main_path, annot_path = _files(folder)
     with h5py.File(main_path, "r") as main, h5py.File(annot_path, "r") as ann:
         group = _get(main, opt["camera_group"], main_path.name)

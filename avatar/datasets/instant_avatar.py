@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from avatar.body.retarget import AXES, camera_to_world_axes
+from avatar.body.retarget import camera_to_world_axes
 from avatar.datasets import common
 from avatar.io.frames import Frames, SubjectError
 from avatar.io.readers import register_reader, sampling
@@ -69,12 +69,7 @@ def _image_indices(opt: dict, counts: dict[str, int], n_images: int) -> dict[str
 @register_reader("instant_avatar")
 def read_instant_avatar(folder: Path, options: dict) -> Frames:
     """Frames, the static camera, SMPL poses (retargeted) and masks of an InstantAvatar subject."""
-    if folder is None or not Path(folder).is_dir():
-        raise SubjectError(f"{folder}: subject folder does not exist")
-    folder = Path(folder)
-    opt = common.options(OPTIONS, options, "instant_avatar")
-    if opt["pose_axes"] not in AXES:
-        raise SubjectError(f"reader 'instant_avatar': option pose_axes must be one of {sorted(AXES)}")
+    folder, opt = common.start(folder, options, OPTIONS, "instant_avatar")
     files = {s: _split_file(folder, s) for s in SPLITS}
     files = {s: p for s, p in files.items() if p is not None}
     if "train" not in files:

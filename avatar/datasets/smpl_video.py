@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from avatar.body.retarget import AXES, camera_to_world_axes
+from avatar.body.retarget import camera_to_world_axes
 from avatar.datasets import common
 from avatar.io.frames import Frames, SubjectError
 from avatar.io.readers import (VIDEO_OPTIONS, folder_cameras, folder_split, frames_provenance, register_reader,
@@ -28,7 +28,7 @@ OPTIONS = {
     **VIDEO_OPTIONS,
     "pose_file": None,  # one of POSE_FILES; None picks the one present
     "model": None,  # "smpl", "smplh" or "smplx"; None: smplx for GVHMR, else from body_pose's size
-    "pose_axes": None,  # a key of AXES; None: opencv (GVHMR, or no cameras.npz), z_up (AMASS poses/trans), y_up
+    "pose_axes": None,  # a key of retarget.AXES; None: opencv (GVHMR, or no cameras.npz), z_up (AMASS poses/trans), y_up
 }
 NO_POSES = (
     "no pose file: expected one of hmr4d_results.pt (GVHMR's demo output), smpl.npz or smpl.pkl "
@@ -94,12 +94,7 @@ def _npz(path: Path, opt: dict, has_cameras: bool) -> common.SmplParams:
 @register_reader("smpl_video")
 def read_smpl_video(folder: Path, options: dict) -> Frames:
     """Frames + SMPL-family poses from a pose estimator, retargeted to the template (module docstring)."""
-    if folder is None or not Path(folder).is_dir():
-        raise SubjectError(f"{folder}: subject folder does not exist")
-    folder = Path(folder)
-    opt = common.options(OPTIONS, options, "smpl_video")
-    if opt["pose_axes"] is not None and opt["pose_axes"] not in AXES:
-        raise SubjectError(f"reader 'smpl_video': option pose_axes must be one of {sorted(AXES)}")
+    folder, opt = common.start(folder, options, OPTIONS, "smpl_video")
     pose_path = _pose_path(folder, opt["pose_file"])  # before decoding: a missing pose file fails fast
     src, ex = source_frames(folder, opt)
     T0, idx = ex.n_source, ex.indices

@@ -39,10 +39,7 @@ def _array(folder: Path, name: str, shape_tail: tuple) -> np.ndarray:
 @register_reader("vid2avatar")
 def read_vid2avatar(folder: Path, options: dict) -> Frames:
     """Frames, cameras, SMPL poses (retargeted) and dataset masks of a Vid2Avatar subject folder."""
-    if folder is None or not Path(folder).is_dir():
-        raise SubjectError(f"{folder}: subject folder does not exist")
-    folder = Path(folder)
-    opt = common.options(OPTIONS, options, "vid2avatar")
+    folder, opt = common.start(folder, options, OPTIONS, "vid2avatar")
     poses = _array(folder, "poses.npy", (72,))
     transl = _array(folder, "normalize_trans.npy", (3,))
     betas = _array(folder, "mean_shape.npy", (10,))
