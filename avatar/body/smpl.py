@@ -6,7 +6,7 @@ from SMPL is its kinematic tree and the rest directions of its bones, given here
 SMPL_OFFSETS: parent-relative rest joint offsets of the mean SMPL body (beta = 0), metres, in SMPL's model
     axes (y up, facing +z, the subject's left at +x: the same axes as our canonical frame), as published
     with EDGE (Tseng et al., CVPR 2023, `vis.py` `smpl_offsets`). SMPL_REST_JOINTS [24,3] are their sums
-    along the tree. SMPL-H and SMPL-X share the first 22 joints and (up to a few mm) their rest directions.
+    along the tree. SMPL-H and SMPL-X share the first 22 joints; their rest directions are close to these (not measured here).
 
 Pelvis (the point SMPL's `global_orient` rotates about and `transl` moves): J0(beta). Constants used:
     SMPL:   J0 = (-0.0018, -0.2233, 0.0282) m (the skeleton above). The SMPL neutral model measured in
