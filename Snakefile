@@ -1,7 +1,12 @@
 # JacobianAvatar: one monocular video -> an animatable avatar.
 # Targets: results/{dataset}/{subject}/metrics.csv, or `all` for every configured subject.
+# Own targets (not in `all`): export (export/avatar.glb), animate (animation/{motion}.mp4),
+# report (report.html), summary (results/summary.csv); `snakemake --report report.html` after a run.
 
 configfile: "config/config.yaml"
+
+
+report: "workflow/report/workflow.rst"
 
 
 include: "workflow/rules/common.smk"
@@ -10,6 +15,8 @@ include: "workflow/rules/template.smk"
 include: "workflow/rules/labels.smk"
 include: "workflow/rules/canonical.smk"
 include: "workflow/rules/evaluate.smk"
+include: "workflow/rules/export.smk"
+include: "workflow/rules/report.smk"
 
 
 rule all:

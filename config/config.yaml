@@ -156,3 +156,57 @@ evaluation:
   icp: true
   # Seed for the surface sampling.
   seed: 0
+
+# The avatar that `export`, `animate` and `report` use (their own targets: `all` does not build them).
+avatar:
+  # Which variant: "canonical_lbs" = the fine canonical mesh (canonical/fine.ply, rig_fine.zarr, poses.zarr)
+  # posed by LBS. The pose-dependent variants (njf_fine) join this list when they land.
+  variant: canonical_lbs
+  # Train frames (evenly spread) whose pixels are baked into the vertex colours (0 = no colours).
+  color_frames: 16
+
+# export: results/{dataset}/{subject}/export/ (avatar.glb, mesh_canonical.ply, mesh_frame_{t}.ply).
+export:
+  # Motion of the GLB's animation track and of the PLY sequence: a name in animation.motions ("" = none).
+  motion: turn_and_bend
+  # Write every k-th frame of that motion as mesh_frame_{t}.ply (0 = no PLY sequence).
+  ply_stride: 10
+
+# animate: results/{dataset}/{subject}/animation/{motion}.mp4 and {motion}_normals.mp4.
+animation:
+  # Motions by name. source "builtin" = a procedural motion of avatar/synth/motion.py (no file:
+  # `motion` names it, default the entry's name; n_frames, seed and options set it); "aist" (npz with
+  # poses (N,72), trans), "amass" (npz with poses (N,156), trans, mocap_framerate) and "gvhmr"
+  # (hmr4d_results.pt) read `path` and need the SMPL retargeting (avatar/body/retarget.py).
+  motions:
+    turn_and_bend:
+      source: builtin
+      n_frames: 60
+  # Video frame rate; file motions are resampled to it.
+  fps: 30
+  # Video size in pixels.
+  height: 256
+  width: 256
+  # "fixed" (in front of the body) or "orbit" (around it, orbit_turns turns over the video).
+  camera: fixed
+  orbit_turns: 1.0
+  # Vertical field of view and camera elevation, degrees.
+  fov_deg: 30.0
+  elevation_deg: 5.0
+  # Background colour (RGB in [0, 1]).
+  background: [1.0, 1.0, 1.0]
+  # Antialiased silhouettes (slower).
+  antialias: true
+  # Frames rendered per batch.
+  batch_frames: 4
+  # A frame is out of the training range when a joint bends this many degrees beyond any train pose (logged).
+  range_margin_deg: 15.0
+
+# report: results/{dataset}/{subject}/report.html; summary: results/summary.csv and summary.html.
+report:
+  # Test frames shown side by side (input, ours, normals, error), evenly spread over the test split.
+  test_frames: 3
+  # Views in the turntable strip of the canonical avatar.
+  turntable_views: 8
+  # Size in pixels of the turntable views.
+  image_size: 192

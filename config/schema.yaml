@@ -448,3 +448,161 @@ properties:
         description: Seed for the surface sampling.
         type: integer
         default: 0
+
+  avatar:
+    description: The avatar that export, animate and report use (their own targets, not part of all).
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      variant:
+        description: >
+          Which variant: canonical_lbs = the fine canonical mesh (canonical/fine.ply, rig_fine.zarr,
+          poses.zarr) posed by LBS. Pose-dependent variants (njf_fine) join the list when they land.
+        type: string
+        enum: [canonical_lbs]
+        default: canonical_lbs
+      color_frames:
+        description: Train frames (evenly spread) baked into the vertex colours (0 = no colours).
+        type: integer
+        minimum: 0
+        default: 16
+
+  export:
+    description: The export stage (results/{dataset}/{subject}/export/).
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      motion:
+        description: Motion of the GLB animation track and the PLY sequence, a name in animation.motions ("" = none).
+        type: string
+        default: turn_and_bend
+      ply_stride:
+        description: Write every k-th frame of the motion as mesh_frame_{t}.ply (0 = no PLY sequence).
+        type: integer
+        minimum: 0
+        default: 10
+
+  animation:
+    description: The animate stage (results/{dataset}/{subject}/animation/{motion}.mp4 and _normals.mp4).
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      motions:
+        description: Motions by name (the {motion} wildcard).
+        type: object
+        default: {turn_and_bend: {source: builtin, n_frames: 60}}
+        additionalProperties:
+          type: object
+          additionalProperties: false
+          properties:
+            source:
+              description: builtin (procedural, no file), aist, amass or gvhmr (files, retargeted from SMPL).
+              type: string
+              enum: [builtin, aist, amass, gvhmr]
+              default: builtin
+            motion:
+              description: For builtin, the procedural motion (avatar/synth/motion.py MOTIONS); default the entry's name.
+              type: string
+            path:
+              description: For files, the motion file.
+              type: string
+            n_frames:
+              description: For builtin, the number of frames.
+              type: integer
+              minimum: 2
+            seed:
+              description: For builtin, the seed of the motion's jitter (default 0).
+              type: integer
+            options:
+              description: For builtin, overrides of the motion's parameters (e.g. elbow_deg).
+              type: object
+            fps:
+              description: For files, the source frame rate (default AIST++ 60, AMASS its mocap_framerate, GVHMR 30).
+              type: number
+              exclusiveMinimum: 0
+            max_frames:
+              description: Keep at most this many frames after resampling (0 = all).
+              type: integer
+              minimum: 0
+      fps:
+        description: Video frame rate; file motions are resampled to it.
+        type: number
+        exclusiveMinimum: 0
+        default: 30
+      height:
+        description: Video height in pixels.
+        type: integer
+        minimum: 16
+        default: 256
+      width:
+        description: Video width in pixels.
+        type: integer
+        minimum: 16
+        default: 256
+      camera:
+        description: fixed (in front of the body) or orbit (around it).
+        type: string
+        enum: [fixed, orbit]
+        default: fixed
+      orbit_turns:
+        description: Turns of the orbiting camera over the video.
+        type: number
+        default: 1.0
+      fov_deg:
+        description: Field of view across the smaller image side, degrees.
+        type: number
+        exclusiveMinimum: 0
+        exclusiveMaximum: 180
+        default: 30.0
+      elevation_deg:
+        description: Camera elevation above the motion's centre, degrees.
+        type: number
+        minimum: -89
+        maximum: 89
+        default: 5.0
+      background:
+        description: Background colour, RGB in [0, 1].
+        type: array
+        items: {type: number, minimum: 0, maximum: 1}
+        minItems: 3
+        maxItems: 3
+        default: [1.0, 1.0, 1.0]
+      antialias:
+        description: Antialiased silhouettes (slower).
+        type: boolean
+        default: true
+      batch_frames:
+        description: Frames rendered per batch.
+        type: integer
+        minimum: 1
+        default: 4
+      range_margin_deg:
+        description: A frame is out of the training range when a joint bends this many degrees beyond every train pose.
+        type: number
+        minimum: 0
+        default: 15.0
+
+  report:
+    description: The per-subject report (report.html) and the batch summary.
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      test_frames:
+        description: Test frames shown side by side (input, ours, normals, error).
+        type: integer
+        minimum: 0
+        default: 3
+      turntable_views:
+        description: Views in the turntable strip of the canonical avatar.
+        type: integer
+        minimum: 1
+        default: 8
+      image_size:
+        description: Size in pixels of each turntable view.
+        type: integer
+        minimum: 16
+        default: 192

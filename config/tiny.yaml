@@ -15,3 +15,15 @@ canonical:
   checkpoint_every: 10
 subdivision:
   levels: 1
+export:
+  ply_stride: 4
+animation:
+  motions:
+    turn_and_bend:
+      n_frames: 8
+  height: 64
+  width: 64
+report:
+  test_frames: 2
+  turntable_views: 4
+  image_size: 64

@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from avatar.io.atomic import atomic_path
 from avatar.io.frames import SubjectError
 
 log = logging.getLogger(__name__)
@@ -162,3 +163,35 @@ def extract_frames(source, stride: int = 1, max_frames: int | None = None, resiz
     if not source.exists():
         raise SubjectError(f"{source}: video or image folder does not exist")
     raise SubjectError(f"{source}: not an image folder or a video ({'/'.join(VIDEO_SUFFIXES)})")
+
+
+class VideoWriter:
+    """Write RGB uint8 [H,W,3] frames to an MP4 (OpenCV's bundled FFmpeg, codec mp4v), atomically.
+
+    Use as a context manager; the file appears at `path` only when the block succeeds.
+    """
+
+    def __init__(self, path, fps: float, height: int, width: int):
+        self.path, self.fps, self.size = Path(path), float(fps), (int(width), int(height))
+        self.count = 0
+
+    def __enter__(self):
+        self._atomic = atomic_path(self.path)
+        tmp = self._atomic.__enter__()
+        self._writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self.size)
+        if not self._writer.isOpened():
+            self._atomic.__exit__(None, None, None)
+            raise OSError(f"{self.path}: OpenCV cannot open an mp4v video writer")
+        return self
+
+    def write(self, rgb: np.ndarray) -> None:
+        """One frame, uint8 [H,W,3] RGB of the writer's size."""
+        if rgb.dtype != np.uint8 or rgb.shape != (self.size[1], self.size[0], 3):
+            raise ValueError(f"{self.path}: frame {self.count} is {rgb.dtype} {list(rgb.shape)}, "
+                             f"expected uint8 [{self.size[1]},{self.size[0]},3]")
+        self._writer.write(np.ascontiguousarray(rgb[..., ::-1]))
+        self.count += 1
+
+    def __exit__(self, exc_type, exc, tb):
+        self._writer.release()
+        return self._atomic.__exit__(exc_type, exc, tb)

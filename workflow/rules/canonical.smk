@@ -16,7 +16,11 @@ rule fit_canonical:
         poses=directory("results/{dataset}/{subject}/canonical/poses.zarr"),
         report="results/{dataset}/{subject}/canonical/fit_report.json",
         curves_csv="results/{dataset}/{subject}/canonical/fit_curves.csv",
-        curves_png="results/{dataset}/{subject}/canonical/fit_curves.png",
+        curves_png=report(
+            "results/{dataset}/{subject}/canonical/fit_curves.png",
+            caption="../report/fit_curves.rst",
+            category="Training",
+        ),
     params:
         options=config["canonical"],
         checkpoint="results/{dataset}/{subject}/canonical/fit_checkpoint.pt",

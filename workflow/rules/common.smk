@@ -144,3 +144,53 @@ def label_model_files(wildcards):
 def flow_model_files(wildcards):
     """The WAFT model file when it exists."""
     return _existing([label_models(wildcards).get("waft")])
+
+
+# The avatar that export, animate and report use (config avatar.variant): its kind (avatar.export.avatar)
+# and files. njf_fine joins when it lands (kind "njf", its model file beside the mesh).
+AVATAR_MODELS = {
+    "canonical_lbs": {
+        "kind": "lbs",
+        "mesh": "results/{dataset}/{subject}/canonical/fine.ply",
+        "rig": "results/{dataset}/{subject}/canonical/rig_fine.zarr",
+        "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
+    },
+}
+MOTIONS = list(config["animation"]["motions"])
+
+
+wildcard_constraints:
+    motion=_alternation(MOTIONS) if MOTIONS else "(?!)",
+
+
+def avatar_files(wildcards):
+    """Named input files (mesh, rig, poses) of the configured avatar."""
+    spec = AVATAR_MODELS[config["avatar"]["variant"]]
+    return {
+        key: path.format(dataset=wildcards.dataset, subject=wildcards.subject)
+        for key, path in spec.items()
+        if key != "kind"
+    }
+
+
+def avatar_rig_and_poses(wildcards):
+    """The configured avatar's files other than its mesh (animate takes the coloured export mesh)."""
+    return {k: v for k, v in avatar_files(wildcards).items() if k != "mesh"}
+
+
+def avatar_kind(wildcards):
+    """Kind of the configured avatar (the loader in avatar.export.avatar)."""
+    return AVATAR_MODELS[config["avatar"]["variant"]]["kind"]
+
+
+def subject_animations(wildcards):
+    """Every configured motion's video of one subject."""
+    return [
+        f"results/{wildcards.dataset}/{wildcards.subject}/animation/{m}.mp4"
+        for m in MOTIONS
+    ]
+
+
+def all_metrics():
+    """metrics.csv of every configured subject (the batch summary's input)."""
+    return [f"results/{d}/{s}/metrics.csv" for d, s in SUBJECTS]

@@ -28,7 +28,11 @@ rule collect_metrics:
         frames=rules.ingest_subject.output.frames,
         geometry=variant_geometry_csvs,
     output:
-        csv="results/{dataset}/{subject}/metrics.csv",
+        csv=report(
+            "results/{dataset}/{subject}/metrics.csv",
+            caption="../report/metrics.rst",
+            category="Metrics",
+        ),
     params:
         variants=VARIANTS,
     log:

@@ -1,0 +1,215 @@
+"""Motions that drive an avatar: built-in procedural ones, and SMPL-family files retargeted to the template.
+
+A motion is named in config (`animation.motions`) with a `source`:
+
+- "builtin": a procedural motion of avatar.synth.motion (no file needed), `n_frames` long at `fps`;
+- "aist": an AIST++ npz with `poses` (N,72) and `trans` (N,3) (60 fps unless `fps` says otherwise);
+- "amass": an AMASS npz with `poses` (N,156) (SMPL-H: root, 21 body joints, 2 x 15 hand joints),
+  `trans` (N,3) and `mocap_framerate`; the hand joints are dropped;
+- "gvhmr": GVHMR's `hmr4d_results.pt` (`smpl_params_global`: `global_orient` (N,3), `body_pose` (N,63),
+  `transl` (N,3)), loaded with torch.load(weights_only=True); 30 fps unless `fps` says otherwise.
+
+Files give SMPL-layout axis-angle (24 joints: root, 23 body joints, SMPL's order; SMPL-H and SMPL-X fill
+the two hand joints 22, 23 with zeros) and a translation. `retarget_smpl` takes them to the template's joints:
+it is the one seam to the retargeting of issue 11 (avatar.body.retarget). Every clip is resampled to the
+animation's frame rate by nearest source frame and cut to `max_frames`.
+"""
+
+import logging
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from avatar.synth import motion as procedural
+
+log = logging.getLogger(__name__)
+
+SMPL_JOINTS = 24
+SOURCES = ("builtin", "aist", "amass", "gvhmr")
+
+
+class MotionError(ValueError):
+    """A motion file or motion config is unusable; the message names the file and the key."""
+
+
+@dataclass
+class SmplMotion:
+    """SMPL-layout poses from a motion file."""
+
+    poses: np.ndarray  # float64 [T,24,3] axis-angle: global orientation, then SMPL's 23 body joints
+    transl: np.ndarray  # float64 [T,3] model translation (metres)
+    fps: float
+    source: str  # "aist:<file>", ...
+
+
+@dataclass
+class Clip:
+    """A motion on the template's rig, ready to drive the avatar."""
+
+    rotations: np.ndarray  # float32 [T,J,3] axis-angle local rotations, canonical axes, relative to rest
+    translation: np.ndarray  # float32 [T,3] root translation in world (metres)
+    fps: float
+    source: str
+
+
+def _array(data, key: str, where: str, ndim: int | None = None) -> np.ndarray:
+    if key not in data:
+        raise MotionError(f"{where}: missing key {key!r} (has {sorted(data)})")
+    arr = np.asarray(data[key])
+    if arr.dtype.kind not in "fiu":
+        raise MotionError(f"{where}: {key!r} has dtype {arr.dtype}, expected numbers")
+    if ndim is not None and arr.ndim != ndim:
+        raise MotionError(f"{where}: {key!r} has shape {list(arr.shape)}, expected {ndim} dimensions")
+    bad = ~np.isfinite(arr.reshape(len(arr), -1)).all(1) if arr.ndim else ~np.isfinite(arr)
+    if np.any(bad):
+        frames = np.flatnonzero(bad)[:10].tolist() if arr.ndim else []
+        raise MotionError(f"{where}: {key!r} has NaN or Inf (frames {frames})")
+    return arr.astype(np.float64)
+
+
+def _smpl(poses: np.ndarray, transl: np.ndarray, fps: float, where: str, pose_key: str, trans_key: str) -> SmplMotion:
+    if len(poses) != len(transl):
+        raise MotionError(f"{where}: {pose_key!r} has {len(poses)} frames but {trans_key!r} has {len(transl)}")
+    if transl.shape[1:] != (3,):
+        raise MotionError(f"{where}: {trans_key!r} has shape {list(transl.shape)}, expected [N,3]")
+    if len(poses) == 0:
+        raise MotionError(f"{where}: {pose_key!r} has no frames")
+    joints = poses.reshape(len(poses), -1, 3)
+    if joints.shape[1] < SMPL_JOINTS:  # SMPL-H / SMPL-X body: no hand joints 22, 23
+        joints = np.concatenate([joints, np.zeros((len(joints), SMPL_JOINTS - joints.shape[1], 3))], 1)
+    return SmplMotion(poses=joints[:, :SMPL_JOINTS], transl=transl, fps=float(fps), source=where)
+
+
+def _load_npz(path: Path) -> dict:
+    if not path.is_file():
+        raise MotionError(f"{path}: motion file does not exist")
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (ValueError, OSError) as err:
+        raise MotionError(f"{path}: cannot read as npz without pickle ({err})") from err
+
+
+def read_aist(path: str | os.PathLike, fps: float | None = None) -> SmplMotion:
+    """AIST++ npz: `poses` (N,72) SMPL axis-angle and `trans` (N,3); AIST++ is 60 fps."""
+    path = Path(path)
+    data = _load_npz(path)
+    poses = _array(data, "poses", str(path), ndim=2)
+    if poses.shape[1] != 72:
+        raise MotionError(f"{path}: 'poses' has shape {list(poses.shape)}, expected [N,72] (AIST++ / SMPL)")
+    trans = _array(data, "trans", str(path), ndim=2)
+    return _smpl(poses, trans, fps or 60.0, f"aist:{path.name}", "poses", "trans")
+
+
+def read_amass(path: str | os.PathLike, fps: float | None = None) -> SmplMotion:
+    """AMASS npz: `poses` (N,156) SMPL-H, `trans` (N,3), `mocap_framerate`; the 30 hand values are dropped."""
+    path = Path(path)
+    data = _load_npz(path)
+    poses = _array(data, "poses", str(path), ndim=2)
+    if poses.shape[1] != 156:
+        raise MotionError(f"{path}: 'poses' has shape {list(poses.shape)}, expected [N,156] (AMASS SMPL-H)")
+    trans = _array(data, "trans", str(path), ndim=2)
+    rate = fps or float(_array(data, "mocap_framerate", str(path)).reshape(-1)[0])
+    if not rate > 0:
+        raise MotionError(f"{path}: 'mocap_framerate' is {rate}, expected a positive frame rate")
+    return _smpl(poses[:, :66], trans, rate, f"amass:{path.name}", "poses", "trans")
+
+
+def read_gvhmr(path: str | os.PathLike, fps: float | None = None) -> SmplMotion:
+    """GVHMR hmr4d_results.pt: `smpl_params_global` (gravity-aligned y-up world) global_orient, body_pose, transl."""
+    import torch
+
+    path = Path(path)
+    if not path.is_file():
+        raise MotionError(f"{path}: motion file does not exist")
+    try:
+        data = torch.load(path, weights_only=True, map_location="cpu")
+    except Exception as err:  # torch raises several kinds on foreign or pickled files
+        raise MotionError(f"{path}: cannot read with torch.load(weights_only=True) ({err})") from err
+    if not isinstance(data, dict) or "smpl_params_global" not in data:
+        raise MotionError(f"{path}: missing key 'smpl_params_global' (a GVHMR hmr4d_results.pt has it)")
+    params = {k: v.numpy() if hasattr(v, "numpy") else v for k, v in data["smpl_params_global"].items()}
+    where = f"{path}: smpl_params_global"
+    orient = _array(params, "global_orient", where, ndim=2)
+    body = _array(params, "body_pose", where, ndim=2)
+    if orient.shape[1] != 3 or body.shape[1] != 63 or len(orient) != len(body):
+        raise MotionError(f"{where}: global_orient {list(orient.shape)} / body_pose {list(body.shape)}, "
+                          "expected [N,3] / [N,63]")
+    transl = _array(params, "transl", where, ndim=2)
+    return _smpl(np.concatenate([orient, body], 1), transl, fps or 30.0, f"gvhmr:{path.name}",
+                 "body_pose", "transl")
+
+
+READERS = {"aist": read_aist, "amass": read_amass, "gvhmr": read_gvhmr}
+
+
+def retarget_smpl(smpl: SmplMotion, rig) -> tuple[np.ndarray, np.ndarray]:
+    """SMPL-layout poses -> the template's (rotations [T,J,3], translation [T,3]).
+
+    The retargeting itself (joint correspondence, rest-pose difference, pelvis offset) belongs to
+    avatar.body.retarget (issue 11); this is the one place the animation calls it.
+    """
+    try:
+        from avatar.body import retarget
+    except ImportError as err:
+        raise MotionError(
+            f"{smpl.source}: SMPL motions need avatar.body.retarget (the SMPL-to-template retargeting of "
+            "issue 11), which this installation lacks; use a builtin motion"
+        ) from err
+    return retarget.smpl_to_template(smpl.poses, smpl.transl, rig)
+
+
+def resample(rotations: np.ndarray, translation: np.ndarray, src_fps: float, fps: float, max_frames: int = 0):
+    """Nearest-source-frame resampling of a pose sequence from src_fps to fps, cut to max_frames (0 = all)."""
+    T = len(rotations)
+    n = max(1, int(np.floor((T - 1) * fps / src_fps)) + 1)
+    if max_frames:
+        n = min(n, max_frames)
+    idx = np.minimum(np.round(np.arange(n) * src_fps / fps).astype(np.int64), T - 1)
+    return rotations[idx], translation[idx]
+
+
+def load_motion(name: str, spec: dict, rig, fps: float, seed: int = 0) -> Clip:
+    """The motion `name` configured by `spec` (see the module docstring), on `rig`, at `fps`."""
+    spec = dict(spec or {})
+    source = spec.get("source", "builtin")
+    if source not in SOURCES:
+        raise MotionError(f"animation.motions.{name}: source {source!r} is not one of {list(SOURCES)}")
+    max_frames = int(spec.get("max_frames", 0))
+    if source == "builtin":
+        kind = spec.get("motion", name)
+        n = int(spec.get("n_frames", 60))
+        if max_frames:
+            n = min(n, max_frames)
+        try:
+            mot = procedural.make_motion(kind, rig, n, int(spec.get("seed", seed)), spec.get("options"))
+        except ValueError as err:
+            raise MotionError(f"animation.motions.{name}: {err}") from err
+        return Clip(mot.rotations, mot.translation, float(fps), f"builtin:{kind}")
+    if not spec.get("path"):
+        raise MotionError(f"animation.motions.{name}: source {source!r} needs a 'path'")
+    smpl = READERS[source](spec["path"], spec.get("fps"))
+    rotations, translation = retarget_smpl(smpl, rig)
+    rotations, translation = resample(np.asarray(rotations), np.asarray(translation), smpl.fps, fps, max_frames)
+    log.info("%s: %d frames at %.4g fps -> %d frames at %.4g fps", smpl.source, len(smpl.poses), smpl.fps,
+             len(rotations), fps)
+    return Clip(rotations.astype(np.float32), translation.astype(np.float32), float(fps), smpl.source)
+
+
+def joint_angles(rotations: np.ndarray) -> np.ndarray:
+    """Rotation angle of every joint from its rest orientation, degrees: [T,J,3] -> [T,J] in [0, 180]."""
+    angle = np.degrees(np.linalg.norm(np.asarray(rotations, np.float64), axis=-1))
+    return 180.0 - np.abs(180.0 - np.mod(angle, 360.0))
+
+
+def out_of_range_frames(rotations: np.ndarray, train_rotations: np.ndarray, joint_names, margin_deg: float = 15.0,
+                        skip=(0,)) -> dict[int, list[str]]:
+    """Frames whose joints bend further than in training: frame -> names of the joints beyond
+    max training angle + margin_deg. rotations [T,J,3], train_rotations [T',J,3]; joints in `skip`
+    (the root: its global orientation is free) are not compared."""
+    limit = joint_angles(train_rotations).max(0) + margin_deg  # [J]
+    beyond = joint_angles(rotations) > limit[None]  # [T,J]
+    beyond[:, list(skip)] = False
+    return {int(t): [joint_names[j] for j in np.flatnonzero(beyond[t])] for t in np.flatnonzero(beyond.any(1))}

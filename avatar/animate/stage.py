@@ -1,0 +1,121 @@
+"""Stage animate: drive an avatar with a motion and write an RGB video and a normal-map video.
+
+RGB is the avatar's vertex colours (baked from the train frames for the LBS avatars; the Gaussians of
+issue 10 replace it when they land), normals are the posed mesh's camera-frame normals as colours
+((x, -y, -z) / 2 + 1/2: facing the camera is blue). Poses further from rest than any train pose (per
+joint, plus a margin) still render; the log names those frames and joints.
+"""
+
+import json
+import logging
+import time
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from avatar.animate.camera import motion_cameras
+from avatar.animate.motions import Clip, out_of_range_frames
+from avatar.animate.render import render_views
+from avatar.device import get_device
+from avatar.eval.stage import variant_poses
+from avatar.export.avatar import Avatar, load_avatar
+from avatar.export.stage import clip_for
+from avatar.io.atomic import atomic_path
+from avatar.io.frames import open_frames
+from avatar.io.video import VideoWriter
+
+log = logging.getLogger(__name__)
+
+
+def frame_ranges(frames) -> str:
+    """Compact frame list: [1, 2, 3, 7] -> "1-3, 7"."""
+    frames = sorted(int(f) for f in frames)
+    parts, start = [], None
+    for a, b in zip(frames, frames[1:] + [None]):
+        start = a if start is None else start
+        if b != a + 1:
+            parts.append(f"{start}" if start == a else f"{start}-{a}")
+            start = None
+    return ", ".join(parts)
+
+
+def motion_bounds(avatar: Avatar, clip: Clip, batch: int) -> tuple[np.ndarray, np.ndarray]:
+    """Corners [3], [3] of the box holding every posed vertex of the clip."""
+    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+    for s in range(0, len(clip.rotations), batch):
+        v = avatar.posed(clip.rotations[s : s + batch], clip.translation[s : s + batch])
+        lo, hi = np.minimum(lo, v.reshape(-1, 3).min(0)), np.maximum(hi, v.reshape(-1, 3).max(0))
+    return lo, hi
+
+
+def animate(
+    avatar: Avatar,
+    clip: Clip,
+    out_rgb,
+    out_normals,
+    out_json,
+    options: dict,
+    train_rotations: np.ndarray | None = None,  # [T',J,3] poses the avatar was trained on
+) -> dict:
+    """Render `clip` on `avatar` into the two MP4s and a JSON summary; returns the summary.
+
+    options: height, width, camera ("fixed"/"orbit"), fov_deg, elevation_deg, orbit_turns, background
+    ([3] in [0,1]), antialias, batch_frames, range_margin_deg.
+    """
+    H, W = int(options["height"]), int(options["width"])
+    T, batch = len(clip.rotations), int(options["batch_frames"])
+    if clip.rotations.shape[1] != avatar.rig.num_joints:
+        raise ValueError(f"motion {clip.source}: {clip.rotations.shape[1]} joints but the avatar's rig has "
+                         f"{avatar.rig.num_joints}")
+    outside = {}
+    if train_rotations is not None:
+        outside = out_of_range_frames(clip.rotations, train_rotations, avatar.rig.joint_names,
+                                      options["range_margin_deg"])
+        if outside:
+            joints = sorted({j for names in outside.values() for j in names})
+            log.warning("%s: %d of %d frames bend joints beyond the training range (+%g deg): frames %s; joints %s",
+                        clip.source, len(outside), T, options["range_margin_deg"], frame_ranges(outside),
+                        ", ".join(joints))
+    device = get_device()
+    lo, hi = motion_bounds(avatar, clip, batch)
+    K, w2c = motion_cameras(lo, hi, T, H, W, options["camera"], options["fov_deg"], options["elevation_deg"],
+                            0.0, options["orbit_turns"])
+    faces = torch.as_tensor(avatar.faces, dtype=torch.int64, device=device)
+    colors = avatar.colors if avatar.colors is not None else np.full((len(avatar.verts), 3), 0.7, np.float32)
+    colors = torch.as_tensor(colors, dtype=torch.float32, device=device)
+    start = time.perf_counter()
+    with VideoWriter(out_rgb, clip.fps, H, W) as rgb_video, VideoWriter(out_normals, clip.fps, H, W) as n_video:
+        for s in tqdm(range(0, T, batch), desc=f"animate {clip.source}", unit="batch"):
+            v = avatar.posed(clip.rotations[s : s + batch], clip.translation[s : s + batch])
+            v = torch.as_tensor(v, dtype=torch.float32, device=device)
+            B = len(v)
+            rgb, nrm, _ = render_views(v, faces, colors, K[s : s + B].to(device), w2c[s : s + B].to(device), H, W,
+                                       options["background"], bool(options["antialias"]))
+            for frames, video in ((rgb, rgb_video), (nrm, n_video)):
+                for f in frames:
+                    video.write(f)
+    seconds = time.perf_counter() - start
+    summary = {
+        "motion": clip.source, "frames": T, "fps": clip.fps, "height": H, "width": W,
+        "camera": options["camera"], "seconds": round(seconds, 3), "seconds_per_frame": round(seconds / T, 4),
+        "device": str(device), "avatar": avatar.kind, "n_verts": int(len(avatar.verts)),
+        "out_of_range_frames": {str(t): names for t, names in outside.items()},
+    }
+    log.info("%s: %d frames, %.3f s per frame on %s", clip.source, T, seconds / T, device)
+    with atomic_path(out_json) as tmp:
+        tmp.write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def run_animate(kind: str, files: dict, frames_path, motion: str, out_rgb, out_normals, out_json,
+                animation: dict) -> dict:
+    """The animate stage: the avatar of `kind` (files: mesh with colours, rig, poses) driven by motion
+    `motion` of animation.motions; the train poses set the range that out-of-range frames are flagged against."""
+    files = dict(files)
+    poses = files.pop("poses", None)
+    avatar = load_avatar(kind, **files)
+    frames = open_frames(frames_path)
+    rotations, _ = variant_poses(frames, poses)
+    clip = clip_for(motion, animation, avatar.rig)
+    return animate(avatar, clip, out_rgb, out_normals, out_json, animation, rotations[frames.split["train"]])

@@ -1,0 +1,252 @@
+"""The per-subject report, results/{dataset}/{subject}/report.html: one self-contained page (images embedded).
+
+Sections: data-source warning for synthetic stand-ins; metrics (variants x splits, straight from
+metrics.csv) and the ablation rows when ablation variants are present; the loss curves of every training
+stage found (*/*curves.csv); label provenance (ONNX model or OpenCV fallback, the fallback's warning shown);
+side-by-side test renders of the report's avatar (input, ours, normals, error); a turntable strip of the
+canonical avatar; exports and animations with their numbers; per-stage time and memory (benchmarks/*.tsv).
+Every section is skipped, with a note, when its inputs do not exist yet.
+"""
+
+import json
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+import torch
+
+from avatar.animate.camera import motion_cameras
+from avatar.animate.render import render_views
+from avatar.device import get_device
+from avatar.eval.stage import variant_poses
+from avatar.export.avatar import Avatar, load_avatar
+from avatar.io.atomic import atomic_path
+from avatar.io.frames import open_frames
+from avatar.io.store import open_group
+from avatar.report.html import esc, figure, page, table, warning
+
+log = logging.getLogger(__name__)
+
+HIDDEN_COLUMNS = ("dataset", "subject", "data_source")
+FALLBACK_WARNING = (
+    "Pseudo-labels come from the OpenCV fallback, not from ONNX models (models.* unset or missing): masks "
+    "from a background model, normals a silhouette-inflation prior. Expect worse geometry than the paper's."
+)
+
+
+def metrics_view(metrics: pd.DataFrame) -> pd.DataFrame:
+    """metrics.csv as shown: one row per variant and split, without the per-subject columns and the
+    metric columns that are empty everywhere."""
+    keep = [c for c in metrics.columns if c not in HIDDEN_COLUMNS and metrics[c].notna().any()]
+    return metrics[keep]
+
+
+def ablation_view(metrics: pd.DataFrame) -> pd.DataFrame | None:
+    """Test rows of the ablation variants (names with "_no_") and the variant they ablate, or None."""
+    ablations = [v for v in metrics["variant"].unique() if "_no_" in v]
+    if not ablations:
+        return None
+    bases = {v.split("_no_")[0] + "_fine" for v in ablations} | {v.split("_no_")[0] for v in ablations}
+    rows = metrics[metrics["variant"].isin(set(ablations) | bases) & (metrics["split"] == "test")]
+    return metrics_view(rows)
+
+
+def plot_curves(csv_path: Path) -> np.ndarray:
+    """A loss-curve plot of one stage's curves CSV (iteration + one column per term) as RGB uint8."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    df = pd.read_csv(csv_path)
+    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
+    for term in [c for c in df.columns if c != "iteration"]:
+        ax.plot(df["iteration"], df[term].clip(lower=1e-12), label=term)
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.set_title(f"{csv_path.parent.name}/{csv_path.name}", fontsize=9)
+    ax.legend(fontsize=7, ncol=2)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return rgb
+
+
+def provenance_section(subject_dir: Path) -> str:
+    """Which models (or fallbacks) made the masks, normals and flow."""
+    parts = []
+    fallback = False
+    for store, keys in (("labels.zarr", ("masks", "normals")), ("flow.zarr", ("flow",))):
+        path = subject_dir / store
+        if not path.exists():
+            parts.append(f'<p class="note">{esc(store)} not found.</p>')
+            continue
+        prov = open_group(path).attrs.get("provenance", {})
+        rows = []
+        for key in keys:
+            text = json.dumps(prov.get(key, {}), sort_keys=True)
+            is_fallback = "opencv:" in text
+            fallback |= is_fallback and key != "flow"
+            rows.append({"label": key, "source": "OpenCV fallback" if is_fallback else "ONNX model",
+                         "provenance": text[:300]})
+        parts.append(table(pd.DataFrame(rows)))
+    head = warning(FALLBACK_WARNING) if fallback else ""
+    return head + "".join(parts)
+
+
+def benchmark_view(subject_dir: Path) -> pd.DataFrame | None:
+    """Per-stage wall time, CPU time and peak memory from benchmarks/*.tsv (one row per rule run)."""
+    rows = []
+    for tsv in sorted((subject_dir / "benchmarks").glob("*.tsv")):
+        df = pd.read_csv(tsv, sep="\t")
+        if df.empty:
+            continue
+        rec = df.iloc[-1]
+        rows.append({
+            "stage": tsv.stem,
+            "wall_s": float(rec.get("s", np.nan)),
+            "cpu_s": float(pd.to_numeric(rec.get("cpu_time", np.nan), errors="coerce")),
+            "max_rss_mb": float(pd.to_numeric(rec.get("max_rss", np.nan), errors="coerce")),
+        })
+    if not rows:
+        return None
+    view = pd.DataFrame(rows)
+    total = {"stage": "total", "wall_s": view["wall_s"].sum(), "cpu_s": view["cpu_s"].sum(),
+             "max_rss_mb": view["max_rss_mb"].max()}
+    return pd.concat([view, pd.DataFrame([total])], ignore_index=True)
+
+
+def error_map(a: np.ndarray, b: np.ndarray, vmax: float = 0.25) -> tuple[np.ndarray, float]:
+    """Per-pixel mean absolute RGB difference as a colour map (0 .. vmax of full scale), and its mean."""
+    err = np.abs(a.astype(np.float32) - b.astype(np.float32)).mean(-1) / 255.0  # [H,W]
+    scaled = np.clip(err / vmax * 255.0, 0, 255).astype(np.uint8)
+    return cv2.applyColorMap(scaled, cv2.COLORMAP_INFERNO)[..., ::-1], float(err.mean())
+
+
+def _colors(avatar: Avatar, device) -> torch.Tensor:
+    colors = avatar.colors if avatar.colors is not None else np.full((len(avatar.verts), 3), 0.7, np.float32)
+    return torch.as_tensor(colors, dtype=torch.float32, device=device)
+
+
+def test_renders(avatar: Avatar, frames_path, poses_path, n: int) -> str:
+    """Rows of (input, ours, normals, |ours - input|) for n test frames spread over the test split."""
+    frames = open_frames(frames_path)
+    test = list(frames.split.get("test", []))
+    if not test or n <= 0:
+        return '<p class="note">No test frames.</p>'
+    ids = [test[i] for i in np.unique(np.linspace(0, len(test) - 1, min(n, len(test))).round().astype(int))]
+    rotations, translation = variant_poses(frames, poses_path)
+    device = get_device()
+    faces = torch.as_tensor(avatar.faces, dtype=torch.int64, device=device)
+    posed = torch.as_tensor(avatar.posed(rotations[ids], translation[ids]), dtype=torch.float32, device=device)
+    K = torch.as_tensor(frames.K[ids], dtype=torch.float32, device=device)
+    w2c = torch.as_tensor(frames.world_to_cam[ids], dtype=torch.float32, device=device)
+    rgb, nrm, _ = render_views(posed, faces, _colors(avatar, device), K, w2c, frames.H, frames.W, (0.0, 0.0, 0.0))
+    rows = []
+    for k, t in enumerate(ids):
+        image = frames.image(t)
+        err, mean = error_map(rgb[k], image)
+        rows.append("<div>" + figure(image, f"input, frame {t}") + figure(rgb[k], "ours")
+                    + figure(nrm[k], "normals") + figure(err, f"|ours - input|, mean {mean:.3f}") + "</div>")
+    return "".join(rows)
+
+
+def turntable(avatar: Avatar, views: int, size: int) -> str:
+    """The canonical avatar at rest from `views` azimuths around it: an RGB strip and a normals strip."""
+    device = get_device()
+    lo, hi = avatar.verts.min(0), avatar.verts.max(0)
+    K, w2c = motion_cameras(lo, hi, views, size, size, "orbit", fov_deg=30.0, elevation_deg=5.0)
+    verts = torch.as_tensor(avatar.verts, dtype=torch.float32, device=device).expand(views, -1, -1)
+    faces = torch.as_tensor(avatar.faces, dtype=torch.int64, device=device)
+    rgb, nrm, _ = render_views(verts, faces, _colors(avatar, device), K.to(device), w2c.to(device), size, size)
+    return ('<div class="strip">' + figure(np.concatenate(list(rgb), 1), f"{views} views, RGB")
+            + "</div><div class=\"strip\">" + figure(np.concatenate(list(nrm), 1), "normals") + "</div>")
+
+
+def _json(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def outputs_section(subject_dir: Path) -> str:
+    """Exported files and animation videos with their numbers (links relative to report.html)."""
+    parts = []
+    export = _json(subject_dir / "export" / "export.json")
+    if export:
+        files = ["export/avatar.glb", "export/mesh_canonical.ply"] + [f"export/{n}" for n in export["ply_sequence"]]
+        links = ", ".join(f'<a href="{esc(f)}">{esc(Path(f).name)}</a>' for f in files)
+        err = export.get("glb_vs_full_lbs") or {}
+        parts.append(f"<p>Export ({esc(export['avatar'])}, {export['n_verts']} vertices, {export['n_joints']} joints): "
+                     f"{links}.</p>")
+        if err:
+            parts.append(f"<p>GLB skinning (top-4 weights) vs our full-weight LBS on {esc(export['motion'])}: "
+                         f"max {err['max_mm']} mm, mean {err['mean_mm']} mm.</p>")
+        parts.append(f'<p class="note">{esc(export["note"])}.</p>')
+    rows = []
+    for summary in sorted((subject_dir / "animation").glob("*.json")):
+        s = _json(summary)
+        rows.append({"motion": summary.stem, "source": s["motion"], "frames": s["frames"],
+                     "s_per_frame": s["seconds_per_frame"], "device": s["device"],
+                     "out_of_range_frames": len(s["out_of_range_frames"]),
+                     "video": f"animation/{summary.stem}.mp4", "normals": f"animation/{summary.stem}_normals.mp4"})
+    if rows:
+        parts.append(table(pd.DataFrame(rows)))
+    return "".join(parts) or '<p class="note">No exports or animations yet (rules export_avatar, animate).</p>'
+
+
+def write_report(subject_dir, out_html, dataset: str, subject: str, options: dict, avatar: Avatar | None = None,
+                 frames_path=None, poses_path=None) -> Path:
+    """Write report.html for one subject (see the module docstring). `avatar` (with `frames_path` and the
+    variant's `poses_path`) gives the test renders and the turntable; without it those sections are skipped."""
+    subject_dir = Path(subject_dir)
+    body = [f"<h1>{esc(dataset)} / {esc(subject)}</h1>"]
+    metrics_path = subject_dir / "metrics.csv"
+    metrics = pd.read_csv(metrics_path) if metrics_path.is_file() else None
+    if metrics is not None and len(metrics):
+        source = str(metrics["data_source"].iloc[0])
+        body.append(f'<p class="note">data_source: {esc(source)}</p>')
+        if source.startswith("synthetic"):
+            body.append(warning(f"data_source = {source}: these results are on the SYNTHETIC stand-in subject, "
+                                "not on real data."))
+    body.append("<h2>Metrics</h2>")
+    if metrics is None:
+        body.append('<p class="note">metrics.csv not found.</p>')
+    else:
+        body.append(table(metrics_view(metrics), "metrics"))
+        ablation = ablation_view(metrics)
+        if ablation is not None:
+            body += ["<h2>Ablation (test split)</h2>", table(ablation, "ablation")]
+    body.append("<h2>Loss curves</h2>")
+    curves = sorted(subject_dir.glob("*/*curves.csv"))
+    body += [figure(plot_curves(c), c.parent.name) for c in curves] or ['<p class="note">No training curves.</p>']
+    fit = _json(subject_dir / "canonical" / "fit_report.json")
+    if fit:
+        scalars = {k: v for k, v in fit.items() if isinstance(v, (int, float, str, bool))}
+        if scalars:
+            body.append(table(pd.DataFrame([{"key": k, "value": str(v)} for k, v in scalars.items()]), "fit"))
+    body += ["<h2>Label provenance</h2>", provenance_section(subject_dir)]
+    if avatar is not None:
+        body += [f"<h2>Test renders ({esc(avatar.kind)} avatar)</h2>",
+                 test_renders(avatar, frames_path, poses_path, options["test_frames"]),
+                 "<h2>Turntable</h2>", turntable(avatar, options["turntable_views"], options["image_size"])]
+    body += ["<h2>Exports and animations</h2>", outputs_section(subject_dir)]
+    bench = benchmark_view(subject_dir)
+    body.append("<h2>Time and memory per stage</h2>")
+    body.append(table(bench, "bench") if bench is not None else '<p class="note">No benchmarks.</p>')
+    out_html = Path(out_html)
+    with atomic_path(out_html) as tmp:
+        tmp.write_text(page(f"{dataset}/{subject}", "\n".join(body)), encoding="utf-8")
+    log.info("report: %s (%d curve plots, %s)", out_html, len(curves), "with renders" if avatar else "no renders")
+    return out_html
+
+
+def run_report(subject_dir, out_html, dataset: str, subject: str, options: dict, kind: str | None = None,
+               files: dict | None = None, frames_path=None) -> Path:
+    """The report stage: load the configured avatar (kind, files: mesh, rig, poses) and write report.html."""
+    files = dict(files or {})
+    poses = files.pop("poses", None)
+    avatar = load_avatar(kind, **files) if kind else None
+    return write_report(subject_dir, out_html, dataset, subject, options, avatar, frames_path, poses)

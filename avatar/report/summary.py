@@ -1,0 +1,69 @@
+"""The batch summary over every configured subject: results/summary.csv and results/summary.html.
+
+summary.csv has one row per (dataset, variant, split) and statistic ("mean" and "std" over subjects,
+subject = "*", n_subjects = how many), then one row per subject (statistic "value"), with every metric
+column of metrics.csv. The standard deviation is the sample one (ddof 1): empty for a single subject.
+"""
+
+import logging
+from pathlib import Path
+
+import pandas as pd
+
+from avatar.eval.collect import METRIC_COLUMNS
+from avatar.io.atomic import atomic_path
+from avatar.report.html import esc, page, table, warning
+
+log = logging.getLogger(__name__)
+
+KEYS = ["dataset", "variant", "split"]
+VALUES = [c for c in METRIC_COLUMNS if c not in ("dataset", "subject", "variant", "split", "data_source")]
+SUMMARY_COLUMNS = ["dataset", "subject", "variant", "split", "statistic", "n_subjects", *VALUES, "data_source"]
+
+
+def summarize(metrics_csvs) -> pd.DataFrame:
+    """Every subject's metrics.csv -> the summary table (see the module docstring)."""
+    paths = [Path(p) for p in metrics_csvs]
+    if not paths:
+        raise ValueError("summary: no metrics.csv given (no subjects configured?)")
+    frames = []
+    for p in paths:
+        df = pd.read_csv(p)
+        missing = [c for c in ("dataset", "subject", "variant", "split") if c not in df]
+        if missing:
+            raise ValueError(f"{p}: metrics.csv lacks columns {missing}")
+        frames.append(df.reindex(columns=METRIC_COLUMNS))
+    rows = pd.concat(frames, ignore_index=True)
+    rows[VALUES] = rows[VALUES].apply(pd.to_numeric, errors="coerce")
+    grouped = rows.groupby(KEYS, sort=False)
+    parts = []
+    for stat in ("mean", "std"):
+        agg = getattr(grouped[VALUES], stat)().reset_index()
+        agg["statistic"], agg["subject"] = stat, "*"
+        agg["n_subjects"] = grouped["subject"].nunique().values
+        agg["data_source"] = grouped["data_source"].agg(lambda s: ",".join(sorted(set(map(str, s))))).values
+        parts.append(agg)
+    aggregate = pd.concat(parts, ignore_index=True).sort_values(KEYS + ["statistic"], kind="stable")
+    subjects = rows.assign(statistic="value", n_subjects=1)
+    return pd.concat([aggregate, subjects], ignore_index=True)[SUMMARY_COLUMNS]
+
+
+def write_summary(metrics_csvs, out_csv, out_html) -> pd.DataFrame:
+    """Write summary.csv and summary.html; returns the table."""
+    summary = summarize(metrics_csvs)
+    with atomic_path(out_csv) as tmp:
+        summary.to_csv(tmp, index=False, float_format="%.6g")
+    shown = [c for c in SUMMARY_COLUMNS if c == "n_subjects" or c not in VALUES or summary[c].notna().any()]
+    agg, per = summary[summary["statistic"] != "value"], summary[summary["statistic"] == "value"]
+    sources = sorted(set(per["data_source"].astype(str)))
+    body = [f"<h1>Summary: {per['subject'].nunique()} subjects</h1>"]
+    if any(s.startswith("synthetic") for s in sources):
+        body.append(warning(f"Some subjects are SYNTHETIC stand-ins (data_source: {', '.join(sources)})."))
+    body += ["<h2>Mean and standard deviation over subjects</h2>", table(agg[shown], "aggregate"),
+             "<h2>Per subject</h2>", table(per[shown], "subjects"),
+             f'<p class="note">From {len(list(metrics_csvs))} metrics.csv files; std is the sample standard '
+             f"deviation (empty for one subject). Per-subject reports: {esc('results/{dataset}/{subject}/report.html')}.</p>"]
+    with atomic_path(out_html) as tmp:
+        tmp.write_text(page("summary", "\n".join(body)), encoding="utf-8")
+    log.info("summary of %d subjects:\n%s", per["subject"].nunique(), agg[shown].to_string(index=False))
+    return summary

@@ -1,0 +1,64 @@
+# The avatar as files other tools open: skinned GLB, canonical PLY, PLY sequence of a motion.
+
+
+rule export:
+    threads: 2
+    input:
+        unpack(avatar_files),
+        frames=rules.ingest_subject.output.frames,
+    output:
+        glb=report(
+            "results/{dataset}/{subject}/export/avatar.glb",
+            caption="../report/export.rst",
+            category="Avatar",
+        ),
+        mesh="results/{dataset}/{subject}/export/mesh_canonical.ply",
+        summary="results/{dataset}/{subject}/export/export.json",
+    params:
+        kind=avatar_kind,
+        avatar=config["avatar"],
+        export=config["export"],
+        animation=config["animation"],
+    log:
+        "results/{dataset}/{subject}/logs/export.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/export.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/export_avatar.py"
+
+
+rule animate:
+    threads: 2
+    resources:
+        gpu=1,
+    input:
+        unpack(avatar_rig_and_poses),
+        mesh=rules.export.output.mesh,
+        frames=rules.ingest_subject.output.frames,
+    output:
+        rgb=report(
+            "results/{dataset}/{subject}/animation/{motion}.mp4",
+            caption="../report/animation.rst",
+            category="Animation",
+            subcategory="{motion}",
+        ),
+        normals=report(
+            "results/{dataset}/{subject}/animation/{motion}_normals.mp4",
+            caption="../report/animation_normals.rst",
+            category="Animation",
+            subcategory="{motion}",
+        ),
+        summary="results/{dataset}/{subject}/animation/{motion}.json",
+    params:
+        kind=avatar_kind,
+        animation=config["animation"],
+    log:
+        "results/{dataset}/{subject}/logs/animate_{motion}.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/animate_{motion}.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/animate.py"

@@ -1,0 +1,49 @@
+# Reports: one HTML page per subject, and the batch summary over every configured subject.
+
+
+rule report:
+    threads: 2
+    input:
+        unpack(avatar_rig_and_poses),
+        mesh=rules.export.output.mesh,
+        export=rules.export.output.summary,
+        frames=rules.ingest_subject.output.frames,
+        labels=rules.infer_labels.output.labels,
+        flow=rules.infer_flow.output.flow,
+        metrics=rules.collect_metrics.output.csv,
+        curves=rules.fit_canonical.output.curves_csv,
+        animations=subject_animations,
+    output:
+        html=report(
+            "results/{dataset}/{subject}/report.html",
+            caption="../report/report.rst",
+            category="Reports",
+        ),
+    params:
+        kind=avatar_kind,
+        options=config["report"],
+    log:
+        "results/{dataset}/{subject}/logs/report.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/report.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/write_report.py"
+
+
+rule summary:
+    threads: 1
+    input:
+        metrics=all_metrics(),
+    output:
+        csv="results/summary.csv",
+        html=report("results/summary.html", caption="../report/summary.rst", category="Reports"),
+    log:
+        "results/logs/summary.log",
+    benchmark:
+        "results/benchmarks/summary.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/write_summary.py"
