@@ -1,7 +1,7 @@
 """Vertex colours of a canonical mesh baked from the train frames (the RGB of the LBS avatars).
 
 Each train frame poses the mesh, projects every vertex and keeps those the z-buffer sees (vertex depth within
-`depth_tol` of the rendered depth at its pixel) and that face the camera; their colour is the bilinearly
+`depth_tol` of the rendered depth at its pixel, or background there: a silhouette vertex) and that face the camera; their colour is the bilinearly
 sampled pixel, weighted by the cosine between the normal and the viewing ray. Vertices no frame sees take
 the mean of their neighbours' colours (diffused along the mesh edges). Only train frames are read.
 """
@@ -34,7 +34,8 @@ def visible_vertices(verts_cam: torch.Tensor, faces: torch.Tensor, K: torch.Tens
     inside = (j >= 0) & (j < W) & (i >= 0) & (i < H) & (verts_cam[..., 2] > 0)
     b = torch.arange(len(verts_cam), device=verts_cam.device)[:, None].expand_as(j)
     depth = frags.depth[b, i.clamp(0, H - 1), j.clamp(0, W - 1)]  # [B,N]
-    visible = inside & (depth > 0) & (verts_cam[..., 2] <= depth + depth_tol)
+    # Background at the vertex's pixel: the vertex lies on a silhouette, with nothing in front of it.
+    visible = inside & ((depth == 0) | (verts_cam[..., 2] <= depth + depth_tol))
     return visible, uv
 
 
