@@ -4,6 +4,7 @@ Real runs go through a subprocess with one temporary working directory per test.
 """
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -50,6 +51,33 @@ def test_rule_all_includes_flow_and_fine_mesh(workdir):
     assert res.returncode == 0, res.stderr
     out = res.stdout + res.stderr
     assert "infer_flow" in out and "subdivide_canonical" in out
+
+
+def _rules(out: str) -> set[str]:
+    return set(re.findall(r"^(?:local)?rule (\w+):", out, re.M))
+
+
+def test_export_animation_report_are_own_targets(workdir):
+    """`all` (the main command) does not pay for them; each target pulls in what it needs."""
+    res = snakemake(workdir, "all", "-n", "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stderr
+    assert not _rules(res.stdout) & {"export", "animate", "report", "summary"}
+    base = "results/synwild/00000_random"
+    res = snakemake(workdir, f"{base}/report.html", "summary", "-n", "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert {"export", "animate", "report", "summary", "collect_metrics"} <= _rules(res.stdout)
+    assert f"{base}/animation/turn_and_bend.mp4" in res.stdout
+
+
+def test_summary_covers_every_subject(workdir):
+    (workdir / "config" / "two.yaml").write_text(
+        "datasets:\n  synwild:\n    root: data/synwild\n    synthetic_fallback: true\n"
+        "    subjects:\n      00000_random: {}\n      00001_other: {}\n"
+    )
+    res = snakemake(workdir, "summary", "-n", "--configfile", "config/tiny.yaml", "config/two.yaml")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    for s in ("00000_random", "00001_other"):
+        assert f"results/synwild/{s}/metrics.csv" in res.stdout
 
 
 def test_dag_is_dot(workdir):
