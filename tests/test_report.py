@@ -96,7 +96,7 @@ def subject_dir(tmp_path):
     metrics_frame("s1", ("template_lbs", "canonical_lbs", "njf_fine", "njf_no_sdf")).to_csv(d / "metrics.csv", index=False)
     pd.DataFrame({"iteration": [0, 10, 20], "mask": [1.0, 0.5, 0.2], "normal": [0.3, 0.2, 0.1]}).to_csv(
         d / "canonical/fit_curves.csv", index=False)
-    write_group(d / "labels.zarr", {"masks": np.zeros((1, 2, 2), np.uint8)},
+    write_group(d / "labels.zarr", {"masks": np.full((4, 24, 20), 255, np.uint8)},
                 {"provenance": {"masks": {"method": "opencv:median_background+grabcut"},
                                 "normals": {"method": "opencv:silhouette_inflation"}}})
     write_group(d / "flow.zarr", {"flow": np.zeros((1, 2, 2, 2), np.float32)},
@@ -159,6 +159,8 @@ def test_report_parses_and_matches_metrics(subject_dir, avatar_and_frames):
     # Benchmarks: one row per tsv plus the total.
     _, *bench = page.tables["bench"]
     assert [r[0] for r in bench] == ["fit_canonical", "ingest_subject", "total"] and bench[-1][1] == "32.5"
+    # The error map covers the label mask (all of the frame here): its mean is over every pixel.
+    assert "on the body, mean" in text
 
 
 def test_report_without_avatar_or_inputs(tmp_path):

@@ -21,6 +21,7 @@ figure { display: inline-block; margin: 0.3em; text-align: center; vertical-alig
 figcaption { font-size: 0.8em; color: #444; }
 img { max-width: 100%; image-rendering: auto; }
 .strip img { border: 1px solid #ddd; }
+img.frame { height: 220px; width: auto; image-rendering: pixelated; }
 """
 
 
@@ -41,14 +42,18 @@ def fmt(value) -> str:
     return str(value)
 
 
-def table(df: pd.DataFrame, cls: str = "") -> str:
-    """An HTML table of `df` (header = columns); text columns left-aligned."""
+def link(href: str, text: str) -> str:
+    return f'<a href="{esc(href)}">{esc(text)}</a>'
+
+
+def table(df: pd.DataFrame, cls: str = "", raw: tuple = ()) -> str:
+    """An HTML table of `df` (header = columns); text columns left-aligned; `raw` columns hold HTML."""
     text_cols = {c for c in df.columns if not pd.api.types.is_numeric_dtype(df[c])}
     head = "".join(f'<th class="text">{esc(c)}</th>' if c in text_cols else f"<th>{esc(c)}</th>" for c in df.columns)
     rows = []
     for rec in df.itertuples(index=False):
         cells = "".join(
-            f'<td class="text">{esc(fmt(v))}</td>' if c in text_cols else f"<td>{esc(fmt(v))}</td>"
+            f'<td class="text">{v if c in raw else esc(fmt(v))}</td>' if c in text_cols else f"<td>{esc(fmt(v))}</td>"
             for c, v in zip(df.columns, rec)
         )
         rows.append(f"<tr>{cells}</tr>")
@@ -63,9 +68,10 @@ def png_uri(rgb: np.ndarray) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.tobytes()).decode("ascii")
 
 
-def figure(rgb: np.ndarray, caption: str = "", alt: str = "") -> str:
+def figure(rgb: np.ndarray, caption: str = "", alt: str = "", cls: str = "") -> str:
     cap = f"<figcaption>{esc(caption)}</figcaption>" if caption else ""
-    return f'<figure><img src="{png_uri(rgb)}" alt="{esc(alt or caption)}">{cap}</figure>'
+    c = f' class="{cls}"' if cls else ""
+    return f'<figure><img{c} src="{png_uri(rgb)}" alt="{esc(alt or caption)}">{cap}</figure>'
 
 
 def warning(text: str) -> str:

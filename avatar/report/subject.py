@@ -25,7 +25,7 @@ from avatar.export.avatar import Avatar, load_avatar
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import open_frames
 from avatar.io.store import open_group
-from avatar.report.html import esc, figure, page, table, warning
+from avatar.report.html import esc, figure, fmt, link, page, table, warning
 
 log = logging.getLogger(__name__)
 
@@ -63,7 +63,8 @@ def plot_curves(csv_path: Path) -> np.ndarray:
     df = pd.read_csv(csv_path)
     fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
     for term in [c for c in df.columns if c != "iteration"]:
-        ax.plot(df["iteration"], df[term].clip(lower=1e-12), label=term)
+        values = df[term].where(df[term] > 0)  # a log axis shows positive values; zeros (terms not yet on) are gaps
+        ax.plot(df["iteration"], values, label=term)
     ax.set_yscale("log")
     ax.set_xlabel("iteration")
     ax.set_title(f"{csv_path.parent.name}/{csv_path.name}", fontsize=9)
@@ -111,20 +112,23 @@ def benchmark_view(subject_dir: Path) -> pd.DataFrame | None:
             "wall_s": float(rec.get("s", np.nan)),
             "cpu_s": float(pd.to_numeric(rec.get("cpu_time", np.nan), errors="coerce")),
             "max_rss_mb": float(pd.to_numeric(rec.get("max_rss", np.nan), errors="coerce")),
+            "cpu_load_pct": float(pd.to_numeric(rec.get("mean_load", np.nan), errors="coerce")),
         })
     if not rows:
         return None
     view = pd.DataFrame(rows)
     total = {"stage": "total", "wall_s": view["wall_s"].sum(), "cpu_s": view["cpu_s"].sum(),
-             "max_rss_mb": view["max_rss_mb"].max()}
+             "max_rss_mb": view["max_rss_mb"].max(), "cpu_load_pct": np.nan}
     return pd.concat([view, pd.DataFrame([total])], ignore_index=True)
 
 
-def error_map(a: np.ndarray, b: np.ndarray, vmax: float = 0.25) -> tuple[np.ndarray, float]:
-    """Per-pixel mean absolute RGB difference as a colour map (0 .. vmax of full scale), and its mean."""
+def error_map(a: np.ndarray, b: np.ndarray, region: np.ndarray, vmax: float = 0.25) -> tuple[np.ndarray, float]:
+    """Per-pixel mean absolute RGB difference of a, b [H,W,3] inside `region` [H,W] bool as a colour map
+    (0 .. vmax of full scale; black outside), and its mean over the region."""
     err = np.abs(a.astype(np.float32) - b.astype(np.float32)).mean(-1) / 255.0  # [H,W]
     scaled = np.clip(err / vmax * 255.0, 0, 255).astype(np.uint8)
-    return cv2.applyColorMap(scaled, cv2.COLORMAP_INFERNO)[..., ::-1], float(err.mean())
+    img = cv2.applyColorMap(scaled, cv2.COLORMAP_INFERNO)[..., ::-1] * region[..., None]
+    return img.astype(np.uint8), float(err[region].mean()) if region.any() else float("nan")
 
 
 def _colors(avatar: Avatar, device) -> torch.Tensor:
@@ -132,8 +136,9 @@ def _colors(avatar: Avatar, device) -> torch.Tensor:
     return torch.as_tensor(colors, dtype=torch.float32, device=device)
 
 
-def test_renders(avatar: Avatar, frames_path, poses_path, n: int) -> str:
-    """Rows of (input, ours, normals, |ours - input|) for n test frames spread over the test split."""
+def test_renders(avatar: Avatar, frames_path, poses_path, n: int, labels_path=None) -> str:
+    """Rows of (input, ours over the input's background, normals, |ours - input|) for n test frames spread
+    over the test split. The error covers our silhouette and the label mask (when labels_path exists)."""
     frames = open_frames(frames_path)
     test = list(frames.split.get("test", []))
     if not test or n <= 0:
@@ -145,13 +150,19 @@ def test_renders(avatar: Avatar, frames_path, poses_path, n: int) -> str:
     posed = torch.as_tensor(avatar.posed(rotations[ids], translation[ids]), dtype=torch.float32, device=device)
     K = torch.as_tensor(frames.K[ids], dtype=torch.float32, device=device)
     w2c = torch.as_tensor(frames.world_to_cam[ids], dtype=torch.float32, device=device)
-    rgb, nrm, _ = render_views(posed, faces, _colors(avatar, device), K, w2c, frames.H, frames.W, (0.0, 0.0, 0.0))
+    rgb, nrm, cover = render_views(posed, faces, _colors(avatar, device), K, w2c, frames.H, frames.W, (0.0, 0.0, 0.0))
+    masks = open_group(labels_path)["masks"] if labels_path and Path(labels_path).exists() else None
     rows = []
     for k, t in enumerate(ids):
         image = frames.image(t)
-        err, mean = error_map(rgb[k], image)
-        rows.append("<div>" + figure(image, f"input, frame {t}") + figure(rgb[k], "ours")
-                    + figure(nrm[k], "normals") + figure(err, f"|ours - input|, mean {mean:.3f}") + "</div>")
+        ours = (rgb[k] + (1.0 - cover[k][..., None]) * image).clip(0, 255).astype(np.uint8)  # rgb is premultiplied
+        region = cover[k] > 0.5
+        if masks is not None:
+            region |= np.asarray(masks[t]) >= 128
+        err, mean = error_map(ours, image, region)
+        rows.append("<div>" + figure(image, f"input, frame {t}", cls="frame") + figure(ours, "ours", cls="frame")
+                    + figure(nrm[k], "normals", cls="frame")
+                    + figure(err, f"|ours - input| on the body, mean {mean:.3f}", cls="frame") + "</div>")
     return "".join(rows)
 
 
@@ -177,7 +188,7 @@ def outputs_section(subject_dir: Path) -> str:
     export = _json(subject_dir / "export" / "export.json")
     if export:
         files = ["export/avatar.glb", "export/mesh_canonical.ply"] + [f"export/{n}" for n in export["ply_sequence"]]
-        links = ", ".join(f'<a href="{esc(f)}">{esc(Path(f).name)}</a>' for f in files)
+        links = ", ".join(link(f, Path(f).name) for f in files)
         err = export.get("glb_vs_full_lbs") or {}
         parts.append(f"<p>Export ({esc(export['avatar'])}, {export['n_verts']} vertices, {export['n_joints']} joints): "
                      f"{links}.</p>")
@@ -188,12 +199,13 @@ def outputs_section(subject_dir: Path) -> str:
     rows = []
     for summary in sorted((subject_dir / "animation").glob("*.json")):
         s = _json(summary)
+        videos = (link(f"animation/{summary.stem}.mp4", "RGB") + " · "
+                  + link(f"animation/{summary.stem}_normals.mp4", "normals"))
         rows.append({"motion": summary.stem, "source": s["motion"], "frames": s["frames"],
                      "s_per_frame": s["seconds_per_frame"], "device": s["device"],
-                     "out_of_range_frames": len(s["out_of_range_frames"]),
-                     "video": f"animation/{summary.stem}.mp4", "normals": f"animation/{summary.stem}_normals.mp4"})
+                     "out_of_range_frames": len(s["out_of_range_frames"]), "videos": videos})
     if rows:
-        parts.append(table(pd.DataFrame(rows)))
+        parts.append(table(pd.DataFrame(rows), "animations", raw=("videos",)))
     return "".join(parts) or '<p class="note">No exports or animations yet (rules export_avatar, animate).</p>'
 
 
@@ -226,11 +238,11 @@ def write_report(subject_dir, out_html, dataset: str, subject: str, options: dic
     if fit:
         scalars = {k: v for k, v in fit.items() if isinstance(v, (int, float, str, bool))}
         if scalars:
-            body.append(table(pd.DataFrame([{"key": k, "value": str(v)} for k, v in scalars.items()]), "fit"))
+            body.append(table(pd.DataFrame([{"key": k, "value": fmt(v)} for k, v in scalars.items()]), "fit"))
     body += ["<h2>Label provenance</h2>", provenance_section(subject_dir)]
     if avatar is not None:
         body += [f"<h2>Test renders ({esc(avatar.kind)} avatar)</h2>",
-                 test_renders(avatar, frames_path, poses_path, options["test_frames"]),
+                 test_renders(avatar, frames_path, poses_path, options["test_frames"], subject_dir / "labels.zarr"),
                  "<h2>Turntable</h2>", turntable(avatar, options["turntable_views"], options["image_size"])]
     body += ["<h2>Exports and animations</h2>", outputs_section(subject_dir)]
     bench = benchmark_view(subject_dir)
