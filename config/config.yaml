@@ -177,7 +177,9 @@ animation:
   # Motions by name. source "builtin" = a procedural motion of avatar/synth/motion.py (no file:
   # `motion` names it, default the entry's name; n_frames, seed and options set it); "aist" (npz with
   # poses (N,72), trans), "amass" (npz with poses (N,156), trans, mocap_framerate) and "gvhmr"
-  # (hmr4d_results.pt) read `path` and need the SMPL retargeting (avatar/body/retarget.py).
+  # (hmr4d_results.pt, smpl_params_global) read `path` and are retargeted from SMPL (avatar/body/retarget.py);
+  # optional: fps (source rate), axes (y_up, z_up, opencv), max_frames. E.g.
+  #   dance: {source: aist, path: data/motions/aist_demo.npz}
   motions:
     turn_and_bend:
       source: builtin

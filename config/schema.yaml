@@ -519,6 +519,10 @@ properties:
             options:
               description: For builtin, overrides of the motion's parameters (e.g. elbow_deg).
               type: object
+            axes:
+              description: For files, the axes of the file's world (default AIST++ and GVHMR y_up, AMASS z_up; opencv = a camera frame).
+              type: string
+              enum: [y_up, z_up, opencv]
             fps:
               description: For files, the source frame rate (default AIST++ 60, AMASS its mocap_framerate, GVHMR 30).
               type: number

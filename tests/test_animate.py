@@ -11,7 +11,6 @@ import torch
 
 from avatar.animate.motions import (
     MotionError, joint_angles, load_motion, out_of_range_frames, read_aist, read_amass, read_gvhmr, resample,
-    retarget_smpl,
 )
 from avatar.animate.stage import animate, frame_ranges
 from avatar.body.rig import Rig
@@ -104,15 +103,41 @@ def test_smpl_file_errors_name_the_file_and_key(tmp_path):
         read_gvhmr(tmp_path / "missing.pt")
 
 
-def test_retarget_seam_is_explicit(stick, tmp_path):
-    try:
-        import avatar.body.retarget  # noqa: F401
-    except ImportError:
-        np.savez(tmp_path / "aist.npz", poses=np.zeros((3, 72)), trans=np.zeros((3, 3)))
-        with pytest.raises(MotionError, match="avatar.body.retarget"):
-            retarget_smpl(read_aist(tmp_path / "aist.npz"), stick.rig)
-    else:
-        pytest.skip("avatar.body.retarget exists")
+@pytest.fixture(scope="module")
+def anny_rig():
+    from avatar.body.template import build_anny_template
+
+    return build_anny_template().rig
+
+
+def test_smpl_files_retarget_alike_in_any_axes(anny_rig, tmp_path):
+    """The same SMPL motion as an AIST++ file (y-up, 60 fps) and as an AMASS file (z-up, 120 fps)
+    gives the same clip on the template; both equal the retargeting called directly."""
+    from avatar.body import retarget
+    from avatar.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+    from avatar.body.smpl import SMPL_PELVIS
+
+    rng = np.random.default_rng(3)
+    T = 8
+    pose = rng.normal(scale=0.3, size=(T, 24, 3))
+    pose[:, 22:] = 0  # SMPL-H has no SMPL hand joints
+    transl = rng.normal(scale=0.2, size=(T, 3))
+    np.savez(tmp_path / "aist.npz", poses=pose.reshape(T, 72), trans=transl)
+    S = retarget.AXES["z_up"]
+    go_z = matrix_to_axis_angle(torch.as_tensor(S) @ axis_angle_to_matrix(torch.as_tensor(pose[:, 0]))).numpy()
+    amass = np.zeros((2 * T, 156))
+    amass[::2, :3], amass[::2, 3:66] = go_z, pose[:, 1:22].reshape(T, 63)
+    amass[1::2] = amass[::2]  # every frame twice: 120 fps resampled to 60 keeps the even ones
+    trans_z = np.repeat((transl + SMPL_PELVIS) @ S.T - SMPL_PELVIS, 2, axis=0)
+    np.savez(tmp_path / "amass.npz", poses=amass, trans=trans_z, mocap_framerate=np.array(120.0))
+    a = load_motion("a", {"source": "aist", "path": str(tmp_path / "aist.npz")}, anny_rig, fps=60)
+    b = load_motion("b", {"source": "amass", "path": str(tmp_path / "amass.npz")}, anny_rig, fps=60)
+    assert a.rotations.shape == (T, anny_rig.num_joints, 3) and len(b.rotations) == T
+    np.testing.assert_allclose(b.rotations, a.rotations, atol=1e-5)
+    np.testing.assert_allclose(b.translation, a.translation, atol=1e-5)
+    rt = retarget.build_retargeter(anny_rig)
+    direct = retarget.smpl_to_template(rt, torch.as_tensor(pose)).numpy()
+    np.testing.assert_allclose(a.rotations, direct, atol=1e-5)
 
 
 def test_resample_nearest_frames():

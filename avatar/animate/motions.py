@@ -9,10 +9,12 @@ A motion is named in config (`animation.motions`) with a `source`:
 - "gvhmr": GVHMR's `hmr4d_results.pt` (`smpl_params_global`: `global_orient` (N,3), `body_pose` (N,63),
   `transl` (N,3)), loaded with torch.load(weights_only=True); 30 fps unless `fps` says otherwise.
 
-Files give SMPL-layout axis-angle (24 joints: root, 23 body joints, SMPL's order; SMPL-H and SMPL-X fill
-the two hand joints 22, 23 with zeros) and a translation. `retarget_smpl` takes them to the template's joints:
-it is the one seam to the retargeting of issue 11 (avatar.body.retarget). Every clip is resampled to the
-animation's frame rate by nearest source frame and cut to `max_frames`.
+Files give SMPL-layout axis-angle (avatar.body.smpl.pose24: 24 joints, SMPL's order; SMPL-H and SMPL-X
+leave the hand joints 22, 23 at rest), a translation in metres and the axes of their world (AIST++ and
+GVHMR's global frame y-up, AMASS z-up; `axes` in the spec overrides). `retarget_smpl` takes them to the
+template's joints with avatar.body.retarget (rest-pose offsets, hip-anchored translation, the SMPL mean
+pelvis). Every clip is resampled to the animation's frame rate by nearest source frame and cut to
+`max_frames`.
 """
 
 import logging
@@ -22,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
+from avatar.body import retarget
+from avatar.body.smpl import SmplError, pose24
 from avatar.synth import motion as procedural
 
 log = logging.getLogger(__name__)
 
-SMPL_JOINTS = 24
 SOURCES = ("builtin", "aist", "amass", "gvhmr")
 
 
@@ -42,6 +45,7 @@ class SmplMotion:
     transl: np.ndarray  # float64 [T,3] model translation (metres)
     fps: float
     source: str  # "aist:<file>", ...
+    axes: str = "y_up"  # the file's world axes, a key of avatar.body.retarget.AXES
 
 
 @dataclass
@@ -69,17 +73,21 @@ def _array(data, key: str, where: str, ndim: int | None = None) -> np.ndarray:
     return arr.astype(np.float64)
 
 
-def _smpl(poses: np.ndarray, transl: np.ndarray, fps: float, where: str, pose_key: str, trans_key: str) -> SmplMotion:
-    if len(poses) != len(transl):
-        raise MotionError(f"{where}: {pose_key!r} has {len(poses)} frames but {trans_key!r} has {len(transl)}")
+def _smpl(orient: np.ndarray, body: np.ndarray, transl: np.ndarray, fps: float, where: str, pose_key: str,
+          trans_key: str, axes: str) -> SmplMotion:
+    if len(orient) != len(transl):
+        raise MotionError(f"{where}: {pose_key!r} has {len(orient)} frames but {trans_key!r} has {len(transl)}")
     if transl.shape[1:] != (3,):
         raise MotionError(f"{where}: {trans_key!r} has shape {list(transl.shape)}, expected [N,3]")
-    if len(poses) == 0:
+    if len(orient) == 0:
         raise MotionError(f"{where}: {pose_key!r} has no frames")
-    joints = poses.reshape(len(poses), -1, 3)
-    if joints.shape[1] < SMPL_JOINTS:  # SMPL-H / SMPL-X body: no hand joints 22, 23
-        joints = np.concatenate([joints, np.zeros((len(joints), SMPL_JOINTS - joints.shape[1], 3))], 1)
-    return SmplMotion(poses=joints[:, :SMPL_JOINTS], transl=transl, fps=float(fps), source=where)
+    if axes not in retarget.AXES:
+        raise MotionError(f"{where}: axes {axes!r} is not one of {sorted(retarget.AXES)}")
+    try:
+        poses = pose24(orient, body, where)
+    except SmplError as err:
+        raise MotionError(str(err)) from err
+    return SmplMotion(poses=poses, transl=transl, fps=float(fps), source=where, axes=axes)
 
 
 def _load_npz(path: Path) -> dict:
@@ -92,19 +100,21 @@ def _load_npz(path: Path) -> dict:
         raise MotionError(f"{path}: cannot read as npz without pickle ({err})") from err
 
 
-def read_aist(path: str | os.PathLike, fps: float | None = None) -> SmplMotion:
-    """AIST++ npz: `poses` (N,72) SMPL axis-angle and `trans` (N,3); AIST++ is 60 fps."""
+def read_aist(path: str | os.PathLike, fps: float | None = None, axes: str | None = None) -> SmplMotion:
+    """AIST++ npz: `poses` (N,72) SMPL axis-angle and `trans` (N,3) in a y-up world; AIST++ is 60 fps."""
     path = Path(path)
     data = _load_npz(path)
     poses = _array(data, "poses", str(path), ndim=2)
     if poses.shape[1] != 72:
         raise MotionError(f"{path}: 'poses' has shape {list(poses.shape)}, expected [N,72] (AIST++ / SMPL)")
     trans = _array(data, "trans", str(path), ndim=2)
-    return _smpl(poses, trans, fps or 60.0, f"aist:{path.name}", "poses", "trans")
+    return _smpl(poses[:, :3], poses[:, 3:], trans, fps or 60.0, f"aist:{path.name}", "poses", "trans",
+                 axes or "y_up")
 
 
-def read_amass(path: str | os.PathLike, fps: float | None = None) -> SmplMotion:
-    """AMASS npz: `poses` (N,156) SMPL-H, `trans` (N,3), `mocap_framerate`; the 30 hand values are dropped."""
+def read_amass(path: str | os.PathLike, fps: float | None = None, axes: str | None = None) -> SmplMotion:
+    """AMASS npz: `poses` (N,156) SMPL-H, `trans` (N,3) in AMASS's z-up world, `mocap_framerate`; the 30
+    hand values are dropped."""
     path = Path(path)
     data = _load_npz(path)
     poses = _array(data, "poses", str(path), ndim=2)
@@ -114,10 +124,10 @@ def read_amass(path: str | os.PathLike, fps: float | None = None) -> SmplMotion:
     rate = fps or float(_array(data, "mocap_framerate", str(path)).reshape(-1)[0])
     if not rate > 0:
         raise MotionError(f"{path}: 'mocap_framerate' is {rate}, expected a positive frame rate")
-    return _smpl(poses[:, :66], trans, rate, f"amass:{path.name}", "poses", "trans")
+    return _smpl(poses[:, :3], poses[:, 3:66], trans, rate, f"amass:{path.name}", "poses", "trans", axes or "z_up")
 
 
-def read_gvhmr(path: str | os.PathLike, fps: float | None = None) -> SmplMotion:
+def read_gvhmr(path: str | os.PathLike, fps: float | None = None, axes: str | None = None) -> SmplMotion:
     """GVHMR hmr4d_results.pt: `smpl_params_global` (gravity-aligned y-up world) global_orient, body_pose, transl."""
     import torch
 
@@ -138,27 +148,24 @@ def read_gvhmr(path: str | os.PathLike, fps: float | None = None) -> SmplMotion:
         raise MotionError(f"{where}: global_orient {list(orient.shape)} / body_pose {list(body.shape)}, "
                           "expected [N,3] / [N,63]")
     transl = _array(params, "transl", where, ndim=2)
-    return _smpl(np.concatenate([orient, body], 1), transl, fps or 30.0, f"gvhmr:{path.name}",
-                 "body_pose", "transl")
+    return _smpl(orient, body, transl, fps or 30.0, f"gvhmr:{path.name}", "body_pose", "transl", axes or "y_up")
 
 
 READERS = {"aist": read_aist, "amass": read_amass, "gvhmr": read_gvhmr}
 
 
 def retarget_smpl(smpl: SmplMotion, rig) -> tuple[np.ndarray, np.ndarray]:
-    """SMPL-layout poses -> the template's (rotations [T,J,3], translation [T,3]).
-
-    The retargeting itself (joint correspondence, rest-pose difference, pelvis offset) belongs to
-    avatar.body.retarget (issue 11); this is the one place the animation calls it.
-    """
+    """SMPL-layout poses in the file's axes -> the template's (rotations [T,J,3], translation [T,3]) in our
+    y-up world, by avatar.body.retarget (with the SMPL mean-body pelvis: a body of another shape is off by
+    a constant offset, see avatar.body.smpl)."""
     try:
-        from avatar.body import retarget
-    except ImportError as err:
-        raise MotionError(
-            f"{smpl.source}: SMPL motions need avatar.body.retarget (the SMPL-to-template retargeting of "
-            "issue 11), which this installation lacks; use a builtin motion"
-        ) from err
-    return retarget.smpl_to_template(smpl.poses, smpl.transl, rig)
+        rt = retarget.build_retargeter(rig)
+    except ValueError as err:
+        raise MotionError(f"{smpl.source}: {err}") from err
+    pose_w, transl_w = retarget.to_world(smpl.poses, smpl.transl, smpl.axes)
+    rotations = retarget.smpl_to_template(rt, pose_w)
+    translation = retarget.template_translation(rt, pose_w[:, 0], transl_w)
+    return rotations.numpy(), translation.numpy()
 
 
 def resample(rotations: np.ndarray, translation: np.ndarray, src_fps: float, fps: float, max_frames: int = 0):
@@ -190,7 +197,7 @@ def load_motion(name: str, spec: dict, rig, fps: float, seed: int = 0) -> Clip:
         return Clip(mot.rotations, mot.translation, float(fps), f"builtin:{kind}")
     if not spec.get("path"):
         raise MotionError(f"animation.motions.{name}: source {source!r} needs a 'path'")
-    smpl = READERS[source](spec["path"], spec.get("fps"))
+    smpl = READERS[source](spec["path"], spec.get("fps"), spec.get("axes"))
     rotations, translation = retarget_smpl(smpl, rig)
     rotations, translation = resample(np.asarray(rotations), np.asarray(translation), smpl.fps, fps, max_frames)
     log.info("%s: %d frames at %.4g fps -> %d frames at %.4g fps", smpl.source, len(smpl.poses), smpl.fps,
