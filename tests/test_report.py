@@ -190,3 +190,5 @@ def test_summary_mean_std_and_subject_rows(tmp_path):
     assert "SYNTHETIC" in (tmp_path / "summary.html").read_text()
     with pytest.raises(ValueError, match="no metrics.csv"):
         summarize([])
+    with pytest.raises(ValueError, match="s1 is also in"):
+        summarize([paths[0], paths[0]])

@@ -26,12 +26,16 @@ def summarize(metrics_csvs) -> pd.DataFrame:
     paths = [Path(p) for p in metrics_csvs]
     if not paths:
         raise ValueError("summary: no metrics.csv given (no subjects configured?)")
-    frames = []
+    frames, owner = [], {}
     for p in paths:
         df = pd.read_csv(p)
         missing = [c for c in ("dataset", "subject", "variant", "split") if c not in df]
         if missing:
             raise ValueError(f"{p}: metrics.csv lacks columns {missing}")
+        for key in set(zip(df["dataset"].astype(str), df["subject"].astype(str))):
+            if key in owner:
+                raise ValueError(f"{p}: subject {'/'.join(key)} is also in {owner[key]} (a copied metrics.csv?)")
+            owner[key] = p
         frames.append(df.reindex(columns=METRIC_COLUMNS))
     rows = pd.concat(frames, ignore_index=True)
     rows[VALUES] = rows[VALUES].apply(pd.to_numeric, errors="coerce")
