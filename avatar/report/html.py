@@ -21,6 +21,7 @@ figure { display: inline-block; margin: 0.3em; text-align: center; vertical-alig
 figcaption { font-size: 0.8em; color: #444; }
 img { max-width: 100%; image-rendering: auto; }
 .strip img { border: 1px solid #ddd; }
+.scroll { overflow-x: auto; }
 img.frame { height: 220px; width: auto; image-rendering: pixelated; }
 """
 
@@ -57,7 +58,8 @@ def table(df: pd.DataFrame, cls: str = "", raw: tuple = ()) -> str:
             for c, v in zip(df.columns, rec)
         )
         rows.append(f"<tr>{cells}</tr>")
-    return f'<table class="{cls}"><thead><tr>{head}</tr></thead><tbody>{"".join(rows)}</tbody></table>'
+    return (f'<div class="scroll"><table class="{cls}"><thead><tr>{head}</tr></thead>'
+            f'<tbody>{"".join(rows)}</tbody></table></div>')
 
 
 def png_uri(rgb: np.ndarray) -> str:

@@ -63,8 +63,10 @@ def write_summary(metrics_csvs, out_csv, out_html) -> pd.DataFrame:
     body = [f"<h1>Summary: {per['subject'].nunique()} subjects</h1>"]
     if any(s.startswith("synthetic") for s in sources):
         body.append(warning(f"Some subjects are SYNTHETIC stand-ins (data_source: {', '.join(sources)})."))
-    body += ["<h2>Mean and standard deviation over subjects</h2>", table(agg[shown], "aggregate"),
-             "<h2>Per subject</h2>", table(per[shown], "subjects"),
+    agg_cols = [c for c in shown if c != "subject"]
+    per_cols = [c for c in shown if c not in ("statistic", "n_subjects")]
+    body += ["<h2>Mean and standard deviation over subjects</h2>", table(agg[agg_cols], "aggregate"),
+             "<h2>Per subject</h2>", table(per[per_cols], "subjects"),
              f'<p class="note">From {len(list(metrics_csvs))} metrics.csv files; std is the sample standard '
              f"deviation (empty for one subject). Per-subject reports: {esc('results/{dataset}/{subject}/report.html')}.</p>"]
     with atomic_path(out_html) as tmp:
