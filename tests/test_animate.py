@@ -91,7 +91,7 @@ def test_smpl_file_errors_name_the_file_and_key(tmp_path):
     bad = np.zeros((4, 72))
     bad[2, 5] = np.nan
     np.savez(tmp_path / "nan.npz", poses=bad, trans=np.zeros((4, 3)))
-    with pytest.raises(MotionError, match=r"nan.npz: 'poses' has NaN or Inf \(frames \[2\]\)"):
+    with pytest.raises(MotionError, match=r"nan.npz: poses has 1 NaN values at frames \[2\]"):
         read_aist(tmp_path / "nan.npz")
     np.savez(tmp_path / "nokey.npz", poses=np.zeros((4, 156)))
     with pytest.raises(MotionError, match="missing key 'trans'"):

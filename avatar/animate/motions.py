@@ -26,6 +26,8 @@ import numpy as np
 
 from avatar.body import retarget
 from avatar.body.smpl import SmplError, pose24
+from avatar.datasets.common import load_npz, load_torch, need
+from avatar.io.frames import SubjectError
 from avatar.synth import motion as procedural
 
 log = logging.getLogger(__name__)
@@ -58,19 +60,25 @@ class Clip:
     source: str
 
 
-def _array(data, key: str, where: str, ndim: int | None = None) -> np.ndarray:
-    if key not in data:
-        raise MotionError(f"{where}: missing key {key!r} (has {sorted(data)})")
-    arr = np.asarray(data[key])
-    if arr.dtype.kind not in "fiu":
-        raise MotionError(f"{where}: {key!r} has dtype {arr.dtype}, expected numbers")
-    if ndim is not None and arr.ndim != ndim:
-        raise MotionError(f"{where}: {key!r} has shape {list(arr.shape)}, expected {ndim} dimensions")
-    bad = ~np.isfinite(arr.reshape(len(arr), -1)).all(1) if arr.ndim else ~np.isfinite(arr)
-    if np.any(bad):
-        frames = np.flatnonzero(bad)[:10].tolist() if arr.ndim else []
-        raise MotionError(f"{where}: {key!r} has NaN or Inf (frames {frames})")
-    return arr.astype(np.float64)
+def _array(data: dict, key: str, where: str, width: int | None = None) -> np.ndarray:
+    """data[key] as a finite float64 [N, width] array (width None: any shape); errors name the file and key."""
+    try:
+        arr = need(data, key, where)
+    except SubjectError as err:
+        raise MotionError(str(err)) from err
+    if width is not None and (arr.ndim != 2 or arr.shape[1] != width):
+        raise MotionError(f"{where}: {key!r} has shape {list(arr.shape)}, expected [N,{width}]")
+    return arr
+
+
+def _read(path, loader) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise MotionError(f"{path}: motion file does not exist")
+    try:
+        return loader(path)
+    except SubjectError as err:
+        raise MotionError(str(err)) from err
 
 
 def _smpl(orient: np.ndarray, body: np.ndarray, transl: np.ndarray, fps: float, where: str, pose_key: str,
@@ -90,24 +98,12 @@ def _smpl(orient: np.ndarray, body: np.ndarray, transl: np.ndarray, fps: float, 
     return SmplMotion(poses=poses, transl=transl, fps=float(fps), source=where, axes=axes)
 
 
-def _load_npz(path: Path) -> dict:
-    if not path.is_file():
-        raise MotionError(f"{path}: motion file does not exist")
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            return {k: data[k] for k in data.files}
-    except (ValueError, OSError) as err:
-        raise MotionError(f"{path}: cannot read as npz without pickle ({err})") from err
-
-
 def read_aist(path: str | os.PathLike, fps: float | None = None, axes: str | None = None) -> SmplMotion:
     """AIST++ npz: `poses` (N,72) SMPL axis-angle and `trans` (N,3) in a y-up world; AIST++ is 60 fps."""
     path = Path(path)
-    data = _load_npz(path)
-    poses = _array(data, "poses", str(path), ndim=2)
-    if poses.shape[1] != 72:
-        raise MotionError(f"{path}: 'poses' has shape {list(poses.shape)}, expected [N,72] (AIST++ / SMPL)")
-    trans = _array(data, "trans", str(path), ndim=2)
+    data = _read(path, load_npz)
+    poses = _array(data, "poses", str(path), 72)
+    trans = _array(data, "trans", str(path), 3)
     return _smpl(poses[:, :3], poses[:, 3:], trans, fps or 60.0, f"aist:{path.name}", "poses", "trans",
                  axes or "y_up")
 
@@ -116,11 +112,9 @@ def read_amass(path: str | os.PathLike, fps: float | None = None, axes: str | No
     """AMASS npz: `poses` (N,156) SMPL-H, `trans` (N,3) in AMASS's z-up world, `mocap_framerate`; the 30
     hand values are dropped."""
     path = Path(path)
-    data = _load_npz(path)
-    poses = _array(data, "poses", str(path), ndim=2)
-    if poses.shape[1] != 156:
-        raise MotionError(f"{path}: 'poses' has shape {list(poses.shape)}, expected [N,156] (AMASS SMPL-H)")
-    trans = _array(data, "trans", str(path), ndim=2)
+    data = _read(path, load_npz)
+    poses = _array(data, "poses", str(path), 156)
+    trans = _array(data, "trans", str(path), 3)
     rate = fps or float(_array(data, "mocap_framerate", str(path)).reshape(-1)[0])
     if not rate > 0:
         raise MotionError(f"{path}: 'mocap_framerate' is {rate}, expected a positive frame rate")
@@ -129,25 +123,14 @@ def read_amass(path: str | os.PathLike, fps: float | None = None, axes: str | No
 
 def read_gvhmr(path: str | os.PathLike, fps: float | None = None, axes: str | None = None) -> SmplMotion:
     """GVHMR hmr4d_results.pt: `smpl_params_global` (gravity-aligned y-up world) global_orient, body_pose, transl."""
-    import torch
-
     path = Path(path)
-    if not path.is_file():
-        raise MotionError(f"{path}: motion file does not exist")
-    try:
-        data = torch.load(path, weights_only=True, map_location="cpu")
-    except Exception as err:  # torch raises several kinds on foreign or pickled files
-        raise MotionError(f"{path}: cannot read with torch.load(weights_only=True) ({err})") from err
-    if not isinstance(data, dict) or "smpl_params_global" not in data:
+    data = _read(path, load_torch)
+    if not isinstance(data, dict) or not isinstance(data.get("smpl_params_global"), dict):
         raise MotionError(f"{path}: missing key 'smpl_params_global' (a GVHMR hmr4d_results.pt has it)")
-    params = {k: v.numpy() if hasattr(v, "numpy") else v for k, v in data["smpl_params_global"].items()}
-    where = f"{path}: smpl_params_global"
-    orient = _array(params, "global_orient", where, ndim=2)
-    body = _array(params, "body_pose", where, ndim=2)
-    if orient.shape[1] != 3 or body.shape[1] != 63 or len(orient) != len(body):
-        raise MotionError(f"{where}: global_orient {list(orient.shape)} / body_pose {list(body.shape)}, "
-                          "expected [N,3] / [N,63]")
-    transl = _array(params, "transl", where, ndim=2)
+    params, where = data["smpl_params_global"], f"{path}: smpl_params_global"
+    orient = _array(params, "global_orient", where, 3)
+    body = _array(params, "body_pose", where, 63)
+    transl = _array(params, "transl", where, 3)
     return _smpl(orient, body, transl, fps or 30.0, f"gvhmr:{path.name}", "body_pose", "transl", axes or "y_up")
 
 
