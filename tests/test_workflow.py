@@ -145,6 +145,19 @@ def test_tiny_end_to_end(workdir):
     # Nothing left to do: a rerun is a no-op.
     res = snakemake(workdir, TARGET, "all", "-n", "--configfile", "config/tiny.yaml")
     assert "Nothing to be done" in res.stdout + res.stderr
+    # Using the avatar: export, animation, report and summary are their own targets, run after it.
+    res = snakemake(workdir, "results/synwild/00000_random/report.html", "summary", "--cores", "2",
+                    "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    for name in ["export/avatar.glb", "export/mesh_canonical.ply", "export/mesh_frame_0004.ply",
+                 "animation/turn_and_bend.mp4", "animation/turn_and_bend_normals.mp4", "report.html"]:
+        assert (base / name).stat().st_size > 0, name
+    import cv2
+
+    assert int(cv2.VideoCapture(str(base / "animation/turn_and_bend.mp4")).get(cv2.CAP_PROP_FRAME_COUNT)) == 8
+    assert "SYNTHETIC" in (base / "report.html").read_text()
+    summary = pd.read_csv(workdir / "results/summary.csv")
+    assert set(summary["statistic"]) == {"mean", "std", "value"}
 
 
 @pytest.mark.slow
