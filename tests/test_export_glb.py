@@ -159,3 +159,19 @@ def test_validator_catches_broken_files():
         from avatar.export.glb import decode_glb
 
         decode_glb(b"PK" + encode_glb(doc, blob)[2:])
+
+
+def test_many_joints_use_unsigned_short_indices():
+    J, N = 300, 40
+    rng = np.random.default_rng(4)
+    parents = np.arange(-1, J - 1)
+    rest = np.cumsum(rng.normal(scale=0.01, size=(J, 3)), 0).astype(np.float32)
+    w = np.zeros((N, J), np.float32)
+    w[np.arange(N), rng.integers(250, J, N)] = 1.0
+    rig = Rig([f"j{j}" for j in range(J)], parents, rest, w)
+    verts = rng.normal(size=(N, 3)).astype(np.float32)
+    doc, blob = build_gltf(verts, rng.integers(0, N, (10, 3)), rig)
+    validate_glb(doc, blob)
+    acc = doc["accessors"][doc["meshes"][0]["primitives"][0]["attributes"]["JOINTS_0"]]
+    assert acc["componentType"] == 5123  # UNSIGNED_SHORT
+    assert accessor_array(doc, blob, doc["meshes"][0]["primitives"][0]["attributes"]["JOINTS_0"])[:, 0].min() >= 250
