@@ -89,5 +89,39 @@ def test_export_folder(tmp_path):
     write_rig(tmp_path / "rig.zarr", rig)
     again = load_avatar("lbs", mesh=tmp_path / "mesh_canonical.ply", rig=tmp_path / "rig.zarr")
     np.testing.assert_allclose(again.colors, colors, atol=1 / 255)
+    # An uncoloured mesh takes the export's colours (what animate and report do).
+    from avatar.io.ply import write_ply
+
+    write_ply(tmp_path / "plain.ply", verts, faces)
+    plain = load_avatar("lbs", tmp_path / "mesh_canonical.ply", mesh=tmp_path / "plain.ply", rig=tmp_path / "rig.zarr")
+    np.testing.assert_allclose(plain.colors, colors, atol=1 / 255)
     np.testing.assert_allclose(again.posed(clip.rotations[:2], clip.translation[:2]),
                                avatar.posed(clip.rotations[:2], clip.translation[:2]), atol=1e-6)
+
+
+def test_njf_avatar_poses_with_the_model(tmp_path):
+    """kind "njf": posed() is the model's own posing (deformation + LBS), colours are its base colours."""
+    from avatar.body.rig import write_rig
+    from avatar.io.ply import write_ply
+    from avatar.models.njf import NJFModel, save_njf
+
+    verts, faces = grid(5, 0.0)
+    verts[:, 1] += 0.5
+    w = np.stack([1 - (verts[:, 1] - 0.0), verts[:, 1] - 0.0], 1).clip(0, 1).astype(np.float32)
+    w /= w.sum(1, keepdims=True)
+    rig = Rig(["root", "hip"], np.array([-1, 0]), np.array([[0, 1, 0], [0, 0.5, 0]], np.float32), w)
+    torch.manual_seed(0)
+    model = NJFModel(verts, faces, rig, resolution=4, channels=2, hidden=8, color_hidden=4, joints=("hip",))
+    with torch.no_grad():  # a non-identity field, so the deformation shows
+        for p in model.field.parameters():
+            p.add_(0.1 * torch.randn_like(p))
+    save_njf(tmp_path / "model.pt", model)
+    write_ply(tmp_path / "mesh.ply", verts, faces)
+    write_rig(tmp_path / "rig.zarr", rig)
+    avatar = load_avatar("njf", model=tmp_path / "model.pt", mesh=tmp_path / "mesh.ply", rig=tmp_path / "rig.zarr")
+    rot = torch.as_tensor(np.random.default_rng(0).normal(scale=0.3, size=(5, 2, 3)), dtype=torch.float32)
+    trans = torch.zeros(5, 3)
+    expected = model.posed(rot, trans)[0].detach().numpy()
+    np.testing.assert_allclose(avatar.posed(rot.numpy(), trans.numpy()), expected, atol=1e-5)
+    assert np.abs(expected - pose_mesh(verts, rig, rot.numpy(), trans.numpy())).max() > 1e-4  # not plain LBS
+    assert avatar.colors.shape == (25, 3) and ((avatar.colors > 0) & (avatar.colors < 1)).all()

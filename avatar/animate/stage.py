@@ -109,12 +109,13 @@ def animate(
 
 
 def run_animate(kind: str, files: dict, frames_path, motion: str, out_rgb, out_normals, out_json,
-                animation: dict) -> dict:
-    """The animate stage: the avatar of `kind` (files: mesh with colours, rig, poses) driven by motion
-    `motion` of animation.motions; the train poses set the range that out-of-range frames are flagged against."""
+                animation: dict, colors_path=None) -> dict:
+    """The animate stage: the avatar of `kind` (files: mesh, rig, poses, ...; colours from `colors_path`,
+    the export's mesh_canonical.ply, when it has none) driven by motion `motion` of animation.motions; the
+    train poses set the range that out-of-range frames are flagged against."""
     files = dict(files)
     poses = files.pop("poses", None)
-    avatar = load_avatar(kind, **files)
+    avatar = load_avatar(kind, colors_path, **files)
     frames = open_frames(frames_path)
     rotations, _ = variant_poses(frames, poses)
     clip = clip_for(motion, animation, avatar.rig)

@@ -1,9 +1,10 @@
 """The avatar a user drives: a canonical mesh, its rig, and a posed-mesh function.
 
 Exports and animation only need `Avatar.posed(rotations, translation)`; each kind of avatar supplies it.
-"lbs" (template_lbs, canonical_lbs) poses the canonical mesh by linear blend skinning. A variant with a
-pose-dependent deformation (njf_fine, issue 9) adds its kind to AVATAR_KINDS with a loader that returns
-the same Avatar, its `posed` applying the deformation before skinning.
+"lbs" (template_lbs, canonical_lbs) poses the canonical mesh by linear blend skinning. "njf" (njf_fine,
+avatar.models.njf) applies the pose-dependent deformation (the screened Poisson solve of the Jacobian
+field) before skinning; its bind mesh is the deformed mesh at the rest pose and its colours the colour
+field's base colour c_b.
 """
 
 from collections.abc import Callable
@@ -12,7 +13,10 @@ from functools import partial
 
 import numpy as np
 
+import torch
+
 from avatar.body.rig import Rig, read_rig
+from avatar.device import get_device
 from avatar.eval.stage import pose_mesh
 from avatar.io.ply import read_ply, read_ply_data
 
@@ -44,11 +48,44 @@ def load_lbs_avatar(mesh, rig) -> Avatar:
     return Avatar(verts, faces, r, partial(pose_mesh, verts, r), ply_colors(mesh), "lbs")
 
 
-AVATAR_KINDS = {"lbs": load_lbs_avatar}
+def _njf_posed(model, rotations, translation, batch: int = 4) -> np.ndarray:
+    """NJF posing in batches without gradients: rotations [T,J,3], translation [T,3] -> [T,N,3] numpy."""
+    device = model.verts.device
+    out = []
+    with torch.no_grad():
+        for s in range(0, len(rotations), batch):
+            rot = torch.as_tensor(np.asarray(rotations[s : s + batch]), dtype=torch.float32, device=device)
+            tr = torch.as_tensor(np.asarray(translation[s : s + batch]), dtype=torch.float32, device=device)
+            out.append(model.posed(rot, tr)[0].cpu().numpy())
+    return np.concatenate(out, 0)
 
 
-def load_avatar(kind: str, **paths) -> Avatar:
-    """The avatar of kind `kind` from its files (for "lbs": mesh=..., rig=...)."""
+def load_njf_avatar(model, mesh, rig) -> Avatar:
+    """A trained NJF model (model.pt) on the canonical mesh (PLY) and rig it was trained on."""
+    from avatar.models.njf import load_njf
+
+    verts, faces = read_ply(mesh)
+    r = read_rig(rig)
+    net = load_njf(model, verts, faces, r, device=get_device()).eval()
+    J = r.num_joints
+    bind = _njf_posed(net, np.zeros((1, J, 3), np.float32), np.zeros((1, 3), np.float32))[0]  # [N,3]
+    with torch.no_grad():
+        base = net.colors(torch.as_tensor(bind, device=net.verts.device)[None])[0].cpu().numpy()  # c_b [N,3]
+    return Avatar(bind.astype(np.float32), faces, r, partial(_njf_posed, net), base.astype(np.float32), "njf")
+
+
+AVATAR_KINDS = {"lbs": load_lbs_avatar, "njf": load_njf_avatar}
+
+
+def load_avatar(kind: str, colors_path=None, **paths) -> Avatar:
+    """The avatar of kind `kind` from its files ("lbs": mesh=, rig=; "njf": model=, mesh=, rig=). An avatar
+    without colours of its own takes those of `colors_path` (the export's mesh_canonical.ply) when given."""
     if kind not in AVATAR_KINDS:
         raise ValueError(f"avatar kind {kind!r} is not one of {sorted(AVATAR_KINDS)}")
-    return AVATAR_KINDS[kind](**paths)
+    avatar = AVATAR_KINDS[kind](**paths)
+    if avatar.colors is None and colors_path is not None:
+        colors = ply_colors(colors_path)
+        if colors is not None and len(colors) != len(avatar.verts):
+            raise ValueError(f"{colors_path}: {len(colors)} coloured vertices but the avatar has {len(avatar.verts)}")
+        avatar.colors = colors
+    return avatar

@@ -256,9 +256,10 @@ def write_report(subject_dir, out_html, dataset: str, subject: str, options: dic
 
 
 def run_report(subject_dir, out_html, dataset: str, subject: str, options: dict, kind: str | None = None,
-               files: dict | None = None, frames_path=None) -> Path:
-    """The report stage: load the configured avatar (kind, files: mesh, rig, poses) and write report.html."""
+               files: dict | None = None, frames_path=None, colors_path=None) -> Path:
+    """The report stage: load the configured avatar (kind, files: mesh, rig, poses, ...; colours from
+    `colors_path` when it has none) and write report.html."""
     files = dict(files or {})
     poses = files.pop("poses", None)
-    avatar = load_avatar(kind, **files) if kind else None
+    avatar = load_avatar(kind, colors_path, **files) if kind else None
     return write_report(subject_dir, out_html, dataset, subject, options, avatar, frames_path, poses)

@@ -147,7 +147,8 @@ def flow_model_files(wildcards):
 
 
 # The avatar that export, animate and report use (config avatar.variant): its kind (avatar.export.avatar)
-# and files. njf_fine joins when it lands (kind "njf", its model file beside the mesh).
+# and files. njf_fine joins when its training rule lands: kind "njf", files mesh (the fine canonical
+# mesh it was trained on), rig, poses and model (its model.pt).
 AVATAR_MODELS = {
     "canonical_lbs": {
         "kind": "lbs",
@@ -171,11 +172,6 @@ def avatar_files(wildcards):
         for key, path in spec.items()
         if key != "kind"
     }
-
-
-def avatar_rig_and_poses(wildcards):
-    """The configured avatar's files other than its mesh (animate takes the coloured export mesh)."""
-    return {k: v for k, v in avatar_files(wildcards).items() if k != "mesh"}
 
 
 def avatar_kind(wildcards):

@@ -34,8 +34,8 @@ rule animate:
     resources:
         gpu=1,
     input:
-        unpack(avatar_rig_and_poses),
-        mesh=rules.export.output.mesh,
+        unpack(avatar_files),
+        colors=rules.export.output.mesh,
         frames=rules.ingest_subject.output.frames,
     output:
         rgb=report(

@@ -4,8 +4,8 @@
 rule report:
     threads: 2
     input:
-        unpack(avatar_rig_and_poses),
-        mesh=rules.export.output.mesh,
+        unpack(avatar_files),
+        colors=rules.export.output.mesh,
         export=rules.export.output.summary,
         frames=rules.ingest_subject.output.frames,
         labels=rules.infer_labels.output.labels,
