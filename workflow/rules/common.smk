@@ -14,6 +14,7 @@ SUBJECTS = [
     for subject in dcfg["subjects"]
 ]
 VARIANTS = list(config["evaluation"]["variants"])
+MOTIONS = list(config["animation"]["motions"])
 
 
 def _alternation(names):
@@ -24,6 +25,7 @@ wildcard_constraints:
     dataset=_alternation(d for d, _ in SUBJECTS),
     subject=_alternation(s for _, s in SUBJECTS),
     variant=_alternation(VARIANTS),
+    motion=_alternation(MOTIONS) if MOTIONS else "(?!)",
 
 
 # Readers of SMPL-family poses retarget them to the template: their ingest needs the rig
@@ -147,7 +149,7 @@ def flow_model_files(wildcards):
 
 
 # The avatar that export, animate and report use (config avatar.variant): its kind (avatar.export.avatar)
-# and files. njf_fine joins when its training rule lands: kind "njf", files mesh (the fine canonical
+# and files. njf_fine joins once its training stage lands: kind "njf", files mesh (the fine canonical
 # mesh it was trained on), rig, poses and model (its model.pt).
 AVATAR_MODELS = {
     "canonical_lbs": {
@@ -157,11 +159,6 @@ AVATAR_MODELS = {
         "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
     },
 }
-MOTIONS = list(config["animation"]["motions"])
-
-
-wildcard_constraints:
-    motion=_alternation(MOTIONS) if MOTIONS else "(?!)",
 
 
 def avatar_files(wildcards):
