@@ -22,7 +22,7 @@ figcaption { font-size: 0.8em; color: #444; }
 img { max-width: 100%; image-rendering: auto; }
 .strip img { border: 1px solid #ddd; }
 .scroll { overflow-x: auto; }
-img.frame { height: 220px; width: auto; image-rendering: pixelated; }
+img.frame { height: 220px; width: auto; max-width: none; image-rendering: pixelated; }
 """
 
 

@@ -174,8 +174,9 @@ def turntable(avatar: Avatar, views: int, size: int) -> str:
     verts = torch.as_tensor(avatar.verts, dtype=torch.float32, device=device).expand(views, -1, -1)
     faces = torch.as_tensor(avatar.faces, dtype=torch.int64, device=device)
     rgb, nrm, _ = render_views(verts, faces, _colors(avatar, device), K.to(device), w2c.to(device), size, size)
-    return ('<div class="strip">' + figure(np.concatenate(list(rgb), 1), f"{views} views, RGB")
-            + "</div><div class=\"strip\">" + figure(np.concatenate(list(nrm), 1), "normals") + "</div>")
+    return ('<div class="strip scroll">' + figure(np.concatenate(list(rgb), 1), f"{views} views, RGB", cls="frame")
+            + '</div><div class="strip scroll">' + figure(np.concatenate(list(nrm), 1), "normals", cls="frame")
+            + "</div>")
 
 
 def _json(path: Path) -> dict | None:
