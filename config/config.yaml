@@ -52,6 +52,9 @@ synthetic:
   # Noise added to the true poses handed to the pipeline (the true ones go to gt/).
   pose_noise_deg: 3.0
   trans_noise_m: 0.01
+  # Correlation length of that noise in frames: 1 = independent per frame; k > 1 = a smooth random
+  # walk over about k frames (as a real pose estimator drifts), same RMS.
+  pose_noise_frames: 1
 
 # Body template exported by build_template.
 template:
@@ -129,12 +132,39 @@ subdivision:
   # "midpoint" (vertices stay on the coarse surface) or "loop".
   method: midpoint
 
-# Evaluation (evaluate_geometry, collect_metrics).
+# Test-time pose refinement (refine_test_poses): each variant, frozen, gets its test frames' poses
+# refined against those frames' own labels (masks, normals), starting from the input poses.
+refinement:
+  # Adam steps per chunk of frames, and frames refined together (vectorised) in one chunk.
+  iterations: 50
+  batch_frames: 10
+  # Adam learning rate of the pose corrections (radians, metres).
+  lr_pose: 0.003
+  # Loss weights: silhouette, normals (times the labels' recommended weight), pose priors.
+  w_mask: 1.0
+  w_normal: 0.5
+  w_pose: 1.0
+  w_trans: 10.0
+  # Temporal prior over consecutive refined frames (0 = every frame on its own).
+  w_smooth: 0.0
+  # Joints whose rotations are refined: root, major or all.
+  pose_joints: all
+  # Render and compare at this fraction of the frame resolution.
+  resolution_scale: 0.5
+
+# Evaluation (evaluate_fit, evaluate_geometry, collect_metrics, collect_ablation).
 evaluation:
   # Variants measured and listed in metrics.csv, one row per variant and split.
   variants:
     - template_lbs
     - canonical_lbs
+  # Variants of results/{dataset}/{subject}/ablation.csv (its own target, off the main command's path).
+  ablation_variants:
+    - njf_fine
+    - njf_no_sdf
+    - njf_no_residual
+    - njf_no_screening
+    - njf_no_c2f
   # Evaluate every k-th frame of each split (1 = all frames).
   frame_stride: 1
   # Area-weighted surface samples per mesh for Chamfer and F1.

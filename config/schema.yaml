@@ -139,6 +139,11 @@ properties:
         type: number
         minimum: 0
         default: 0.01
+      pose_noise_frames:
+        description: Correlation length of the pose noise in frames; 1 = independent per frame, k > 1 = a smooth random walk over about k frames (Hann-filtered white noise, same RMS), as real pose estimators drift.
+        type: integer
+        minimum: 1
+        default: 1
       subdivide:
         description: Midpoint subdivisions of the Anny body before dressing, so the mesh resolves the wrinkles (1 = 53k vertices).
         type: integer
@@ -346,8 +351,25 @@ properties:
       levels: {description: Subdivision levels (the paper uses 2)., type: integer, minimum: 0, default: 2}
       method: {description: '"midpoint" keeps vertices on the coarse surface; "loop" smooths.', type: string, enum: [midpoint, loop], default: midpoint}
 
+  refinement:
+    description: refine_test_poses, test-time pose refinement of every variant (avatar.eval.refine.RefineConfig).
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      iterations: {description: Adam steps per chunk of frames., type: integer, minimum: 0, default: 50}
+      batch_frames: {description: Consecutive frames refined together in one vectorised loop., type: integer, minimum: 1, default: 10}
+      lr_pose: {description: Adam learning rate of the pose corrections (radians and metres)., type: number, minimum: 0, default: 0.003}
+      w_mask: {description: Weight of the L1 silhouette loss., type: number, minimum: 0, default: 1.0}
+      w_normal: {description: Weight of the normal loss (1 - cos) times the labels' recommended weight., type: number, minimum: 0, default: 0.5}
+      w_pose: {description: Weight of the L2 prior keeping rotation corrections small., type: number, minimum: 0, default: 1.0}
+      w_trans: {description: Weight of the L2 prior keeping translation corrections small., type: number, minimum: 0, default: 10.0}
+      w_smooth: {description: Weight of the temporal prior over the consecutive frames of a chunk (0 = off)., type: number, minimum: 0, default: 0.0}
+      pose_joints: {description: 'Joints whose rotations are refined: "root", "major" or "all".', type: string, enum: [root, major, all], default: all}
+      resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+
   evaluation:
-    description: Geometry evaluation and metrics.csv.
+    description: Geometry evaluation, metrics.csv and ablation.csv.
     type: object
     default: {}
     additionalProperties: false
@@ -357,9 +379,17 @@ properties:
         type: array
         items:
           type: string
-          enum: [template_lbs, canonical_lbs]
+          enum: [template_lbs, canonical_lbs, njf_coarse, njf_fine, njf_no_sdf, njf_no_residual, njf_no_screening, njf_no_c2f]
         minItems: 1
         default: [template_lbs, canonical_lbs]
+      ablation_variants:
+        description: Variants of results/{dataset}/{subject}/ablation.csv (one row per variant and split; not on the main command's path).
+        type: array
+        items:
+          type: string
+          enum: [template_lbs, canonical_lbs, njf_coarse, njf_fine, njf_no_sdf, njf_no_residual, njf_no_screening, njf_no_c2f]
+        minItems: 1
+        default: [njf_fine, njf_no_sdf, njf_no_residual, njf_no_screening, njf_no_c2f]
       frame_stride:
         description: Evaluate every k-th frame of each split.
         type: integer

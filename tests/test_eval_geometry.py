@@ -180,6 +180,28 @@ def test_rigidly_moved_copy_with_alignment():
     un = geo.geometry_metrics(moved, f, v, f, n_samples=5000, align=False, ne_res=0)
     assert un["chamfer_mm"] > 10 and un["f1_1cm"] < 0.9
     np.testing.assert_allclose(apply_transform(m["transform"], moved), v, atol=1e-5)
+    # the unaligned column is the Chamfer before ICP, on the same samples
+    assert m["chamfer_unaligned_mm"] == pytest.approx(un["chamfer_mm"], rel=1e-9)
+    assert un["chamfer_unaligned_mm"] == pytest.approx(un["chamfer_mm"], rel=1e-9)
+
+
+def test_icp_is_fitted_on_samples_apart_from_the_measured_ones(monkeypatch):
+    v, f = lumpy(3)
+    moved = apply_transform(rigid(5.0, [0.0, 1.0, 0.0], [0.01, 0.0, 0.0]), v)
+    seen = []
+    real = geo.icp_to_mesh
+
+    def spy(src, *args, **kwargs):
+        seen.append(np.array(src))
+        return real(src, *args, **kwargs)
+
+    monkeypatch.setattr(geo, "icp_to_mesh", spy)
+    m = geo.geometry_metrics(moved, f, v, f, n_samples=2000, seed=3, align=True, ne_res=0, icp_samples=1000)
+    measured, _ = sample_surface(moved, f, 2000, 3)
+    assert len(seen) == 1 and len(seen[0]) == 1000
+    d = np.linalg.norm(seen[0][:, None] - measured[None], axis=-1).min(1)  # [1000] to the nearest measured sample
+    assert d.min() > 1e-9  # no measured sample is an ICP sample
+    assert m["chamfer_mm"] < 0.05 < m["chamfer_unaligned_mm"]
 
 
 # ----------------------------------------------------------------------------- normal error

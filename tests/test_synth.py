@@ -188,6 +188,25 @@ def test_add_pose_noise_rms_large_sample():
     assert abs(rms - 5.0) < 0.15, rms
 
 
+def test_correlated_pose_noise_is_smooth_with_the_same_rms():
+    rot = np.tile(np.random.default_rng(3).normal(size=(1, 10, 3)).astype(np.float32) * 0.5, (400, 1, 1))  # a still pose
+    tr = np.zeros((400, 3), np.float32)
+    iid, iid_t = add_pose_noise(rot, tr, 5.0, 0.01, seed=7)
+    same, _ = add_pose_noise(rot, tr, 5.0, 0.01, seed=7, frames=1)
+    np.testing.assert_array_equal(iid, same)  # the default is today's independent noise
+    smooth, smooth_t = add_pose_noise(rot, tr, 5.0, 0.01, seed=7, frames=9)
+    ang = _geodesic_deg(rot, smooth)
+    assert abs(np.sqrt((ang**2).mean()) - 5.0) < 0.5
+    assert abs(smooth_t.std() - 0.01) < 0.0015
+    lag1 = lambda x: np.corrcoef(x[1:].ravel(), x[:-1].ravel())[0, 1]  # noqa: E731
+    assert abs(lag1(iid_t)) < 0.1 and lag1(smooth_t) > 0.8  # neighbouring frames share the noise
+    # the rotation error drifts slowly: successive frames' noise differs far less than the noise itself
+    step = _geodesic_deg(smooth[1:], smooth[:-1]).mean()
+    assert step < 0.35 * _geodesic_deg(iid[1:], iid[:-1]).mean()
+    with pytest.raises(SubjectError, match="pose_noise_frames"):
+        SynthConfig(pose_noise_frames=0)
+
+
 def test_images_textured_and_background_differs(tiny):
     fg = tiny.gt.masks > 0
     body = tiny.images[fg].astype(float)  # [M,3]

@@ -1,6 +1,7 @@
 """fit_canonical and subdivide_canonical on a tiny synthetic subject (labels taken from its ground truth)."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -8,7 +9,8 @@ import torch
 
 from avatar.body.rig import read_rig
 from avatar.body.template import export_template
-from avatar.io.frames import write_frames
+from avatar.eval.fit_quality import fit_quality
+from avatar.io.frames import read_frames, write_frames
 from avatar.io.ply import read_ply
 from avatar.io.store import read_group, write_group
 from avatar.synth.subject import SynthConfig, generate_subject
@@ -63,21 +65,56 @@ def test_joint_regressor_moves_joints_with_their_vertices():
     assert np.allclose(moved[:2], shift) and np.allclose(moved[2], 0)
 
 
-def test_fit_reduces_loss_and_improves_shape_and_poses(subject, tmp_path):
+def test_fit_reduces_loss_and_improves_shape_and_poses(subject, tmp_path, monkeypatch):
+    real_read = canonical.read_frames
+
+    def read_without_gt(path, gt=True):
+        assert gt is False, "fit_canonical must not read ground truth"
+        return real_read(path, gt=gt)
+
+    monkeypatch.setattr(canonical, "read_frames", read_without_gt)
     out, report = run_fit(subject, tmp_path, iterations=150)
     curves = np.genfromtxt(out["curves_csv"], delimiter=",", names=True)
     assert curves["mask"][-1] < 0.7 * curves["mask"][0]
-    assert report["chamfer_fitted_mm"] < report["chamfer_template_mm"]
-    assert report["rot_err_deg_after"] <= report["rot_err_deg_before"] + 1e-3
-    assert report["trans_err_cm_after"] < report["trans_err_cm_before"]
     assert json.loads(open(out["report"]).read())["faces"] == report["faces"]
+    assert "chamfer_fitted_mm" not in report  # ground truth is evaluation's business
     verts, faces = read_ply(out["mesh"])
     rig = read_rig(out["rig"])
     assert len(rig.weights) == len(verts) and abs(len(faces) - 1500) < 300
     assert np.allclose(rig.weights.sum(1), 1, atol=1e-5)
-    poses, _ = read_group(out["poses"])
+    poses, attrs = read_group(out["poses"])
+    frames = read_frames(subject / "frames.zarr")
+    train, test = frames.split["train"], frames.split["test"]
+    assert attrs["fitted_frames"] == train and report["fitted_frames"] == len(train) == 38
     assert poses["rotations"].shape[0] == 48 and np.isfinite(poses["rotations"]).all()
+    # held out: the test frames keep their input poses, the train frames moved
+    np.testing.assert_array_equal(poses["rotations"][test], frames.rotations[test])
+    np.testing.assert_array_equal(poses["translation"][test], frames.translation[test])
+    assert np.abs(poses["translation"][train] - frames.translation[train]).max() > 1e-4
     assert not (tmp_path / "ckpt.pt").exists()  # removed once the stage is done
+
+    q = fit_quality(subject / "frames.zarr", subject / "mesh.ply", out["mesh"], out["rig"], out["poses"],
+                    tmp_path / "fit_quality.json")
+    assert json.loads((tmp_path / "fit_quality.json").read_text()) == pytest.approx(q)
+    assert q["chamfer_fitted_mm"] < q["chamfer_template_mm"]
+    assert q["rot_err_deg_after"] <= q["rot_err_deg_before"] + 1e-3
+    assert q["rot_err_deg_major_after"] <= q["rot_err_deg_major_before"] + 1e-3
+    assert q["trans_err_cm_after"] < q["trans_err_cm_before"]
+
+
+def test_shape_fit_ignores_test_frames(subject, tmp_path):
+    """Spoiling the labels of test frames changes nothing: only the train split is fitted."""
+    arrays, attrs = read_group(subject / "labels.zarr")
+    test = read_frames(subject / "frames.zarr").split["test"]
+    arrays["masks"][test] = 255 - arrays["masks"][test]
+    write_group(tmp_path / "spoiled.zarr", arrays, attrs)
+    a = outputs(tmp_path / "a")
+    b = outputs(tmp_path / "b")
+    for out, labels in ((a, subject / "labels.zarr"), (b, tmp_path / "spoiled.zarr")):
+        (tmp_path / Path(out["mesh"]).parent.name).mkdir(exist_ok=True)
+        fit_canonical(subject / "frames.zarr", labels, subject / "mesh.ply", subject / "rig.zarr", out,
+                      {**FIT, "iterations": 4})
+    np.testing.assert_array_equal(read_ply(a["mesh"])[0], read_ply(b["mesh"])[0])
 
 
 def test_killed_fit_resumes_from_checkpoint(subject, tmp_path, monkeypatch):
@@ -128,7 +165,7 @@ def test_subdivide_canonical(subject, tmp_path):
 
 def test_fit_at_half_resolution(subject, tmp_path):
     out, report = run_fit(subject, tmp_path, iterations=3, resolution_scale=0.5)
-    assert report["iterations"] == 3 and np.isfinite(report["chamfer_fitted_mm"])
+    assert report["iterations"] == 3 and np.isfinite(report["final_loss"]["total"])
     assert (tmp_path / "coarse.ply").exists()
 
 

@@ -110,6 +110,19 @@ def joint_indices(rig: Rig, semantic_name: str) -> list[int]:
     return [joint_index(rig, n) for n in names]
 
 
+def major_joints(rig: Rig) -> np.ndarray:
+    """[J] bool: the joints images resolve, every SEMANTIC_JOINTS entry the rig has (root, spine, neck,
+    head, clavicles, shoulders, elbows, wrists, hips, knees, ankles); fingers, toes, face and twist
+    segments are left out. All False for a rig with none of these names."""
+    mask = np.zeros(rig.num_joints, bool)
+    for name in SEMANTIC_JOINTS:
+        try:
+            mask[joint_indices(rig, name)] = True
+        except KeyError:
+            continue
+    return mask
+
+
 # --------------------------------------------------------------------------------------------------
 # Anny model, cached per process
 

@@ -15,16 +15,20 @@ METRIC_COLUMNS = [
     "psnr", "ssim", "lpips",
     "data_source",
     "rot_err_deg", "trans_err_cm",
+    "chamfer_unaligned_mm", "rot_err_major_deg",
 ]
-MEANS = ["chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error", "rot_err_deg", "trans_err_cm"]
+MEANS = ["chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error", "rot_err_deg", "trans_err_cm",
+         "chamfer_unaligned_mm", "rot_err_major_deg"]
 
 
 def collect_metrics(frames_path, geometry_csvs, variants, dataset, subject, out_csv) -> pd.DataFrame:
     """Average each variant's per-frame rows per split into `out_csv`.
 
-    Rendering columns (psnr, ssim, lpips) stay empty until a stage measures them. The last two
-    columns are the pose errors of the poses the variant is driven by (mean geodesic angle over all
-    joints in degrees, and root translation in cm) against ground truth.
+    Rendering columns (psnr, ssim, lpips) stay empty until a stage measures them. rot_err_deg and
+    trans_err_cm are the pose errors of the poses the variant is driven by (mean geodesic angle over
+    all joints in degrees, and root translation in cm) against ground truth; chamfer_unaligned_mm is
+    chamfer_mm without ICP (pose errors show there); rot_err_major_deg is rot_err_deg over the
+    major joints (root, spine, neck, head, limbs). The table serves metrics.csv and ablation.csv.
     """
     variants, geometry_csvs = list(variants), list(geometry_csvs)
     if len(variants) != len(geometry_csvs):

@@ -1,6 +1,8 @@
 """Geometry metrics between a reconstructed mesh and the ground-truth mesh (DESIGN section 7).
 
-Per frame, after optional rigid ICP alignment of the prediction to the GT (`avatar.eval.align`):
+Per frame, after optional rigid ICP alignment of the prediction to the GT (`avatar.eval.align`),
+fitted on `icp_samples` surface samples of the prediction drawn apart from the measured ones
+(seed + 2), so the alignment is not tuned to the very points it is scored on:
 
 Surface samples
     n_samples (default 10,000) area-weighted uniform samples on each mesh, seeded
@@ -12,6 +14,8 @@ Surface samples
 Chamfer, in two declared forms (inputs in metres):
     chamfer_mm      = (mean d_pg + mean d_gp) / 2 * 1000          symmetric mean, unsquared, mm
     chamfer_sq_cm2  = (mean d_pg^2 + mean d_gp^2) / 2 * 1e4       symmetric mean, squared, cm^2
+    chamfer_unaligned_mm is chamfer_mm without the ICP alignment: with exact cameras (the synthetic
+    subject) the error of the poses shows there, which ICP partly hides.
     How they relate to other papers:
     - Vid2Avatar's SynWild script (trimesh closest_point, 10k samples, mean of the two
       directions, unsquared, in metres) is chamfer_mm / 1000; its "cm" numbers are
@@ -52,7 +56,7 @@ from tqdm import tqdm
 
 from avatar.eval.align import SurfaceQuery, apply_transform, as_faces, as_points, icp_to_mesh, sample_surface
 
-METRIC_COLUMNS = ["chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error"]
+METRIC_COLUMNS = ["chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error", "chamfer_unaligned_mm"]
 
 # view name -> camera direction from the centre, as (front weight, side weight);
 # side = up x front (the subject's left when it faces `front` with y up)
@@ -194,13 +198,13 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
     """All geometry metrics for one frame.
 
     pred_verts [N,3], pred_faces [F,3], gt_verts [M,3], gt_faces [G,3] (metres; numpy or torch).
-    align: rigid ICP of the prediction onto the GT surface first, fitted on the first
-    `icp_samples` of the predicted samples (they are i.i.d., so that is a random subset);
+    align: rigid ICP of the prediction onto the GT surface first, fitted on `icp_samples` samples
+    of the prediction drawn with seed + 2 (independent of the `n_samples` measured ones, seed);
     `icp_options` go to `avatar.eval.align.icp_to_mesh` (defaults: tol 1e-5 m, so steps under
     10 micrometres stop it, and at most 20 iterations: beyond that point-to-plane ICP only slides
     along the surface, changing Chamfer by ~0.01% at twice the cost). ne_res: normal-map resolution; 0 or None skips NE (NaN).
-    Returns dict(chamfer_mm, chamfer_sq_cm2, f1_1cm, f1_2cm, normal_error) (+ "transform" [4,4]
-    when return_transform).
+    Returns dict(chamfer_mm, chamfer_sq_cm2, f1_1cm, f1_2cm, normal_error, chamfer_unaligned_mm)
+    (+ "transform" [4,4] when return_transform).
     """
     pv = as_points(pred_verts, "pred_verts")
     pf = as_faces(pred_faces, "pred_faces", len(pv))
@@ -209,14 +213,20 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
     gt_query = SurfaceQuery(gv, gf)
     pred_pts, _ = sample_surface(pv, pf, n_samples, seed)
     gt_pts, _ = sample_surface(gv, gf, n_samples, seed + 1)
+    pred_query = SurfaceQuery(pv, pf)
+    d_pg = np.sqrt(np.maximum(gt_query.closest(pred_pts)[0], 0.0))
+    d_gp = pred_query.distance(gt_pts)
+    unaligned = distance_metrics(d_pg, d_gp)["chamfer_mm"]
     T = np.eye(4)
     if align:
         opts = {"tol": 1e-5, "max_iters": 20, **(icp_options or {})}
-        T, _ = icp_to_mesh(pred_pts[:icp_samples], None, None, query=gt_query, **opts)
+        icp_pts, _ = sample_surface(pv, pf, icp_samples, seed + 2)
+        T, _ = icp_to_mesh(icp_pts, None, None, query=gt_query, **opts)
         pv = apply_transform(T, pv)
         pred_pts = apply_transform(T, pred_pts)  # samples of the moved mesh = moved samples
-    d_pg = np.sqrt(np.maximum(gt_query.closest(pred_pts)[0], 0.0))
-    d_gp = SurfaceQuery(pv, pf).distance(gt_pts)
+        d_pg = np.sqrt(np.maximum(gt_query.closest(pred_pts)[0], 0.0))
+        # distance to the moved mesh = distance of the inversely moved points to the unmoved one
+        d_gp = pred_query.distance(apply_transform(np.linalg.inv(T), gt_pts))
     out = distance_metrics(d_pg, d_gp)
     if ne_res:
         dev = device
@@ -225,6 +235,7 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
         out["normal_error"] = normal_error(pv, pf, gv, gf, res=ne_res, device=dev, render=render)
     else:
         out["normal_error"] = float("nan")
+    out["chamfer_unaligned_mm"] = unaligned
     if return_transform:
         out["transform"] = T
     return out
@@ -235,7 +246,7 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
 
 def evaluate_sequence(pred_verts, pred_faces, gt_verts, gt_faces, frame_ids: Sequence[int] | None = None,
                       progress: str | None = None, **options) -> pd.DataFrame:
-    """One row per frame: frame, chamfer_mm, chamfer_sq_cm2, f1_1cm, f1_2cm, normal_error.
+    """One row per frame: frame and METRIC_COLUMNS.
 
     pred_verts [T,N,3] and gt_verts [T,M,3] (torch or numpy), shared pred_faces [F,3] and
     gt_faces [G,3]; frame_ids [T] labels the rows (default 0..T-1). `options` go to

@@ -1,4 +1,12 @@
-"""Stage evaluate_geometry: pose a variant's mesh on every evaluation frame and measure it against gt."""
+"""Stage evaluate_geometry: pose a variant's mesh on every evaluation frame and measure it against gt.
+
+Every variant goes through avatar.eval.variants (load_variant -> Variant.posed), driven by its own
+poses: the poses.zarr refine_test_poses wrote for it (train rows: the variant's train poses; test
+rows: refined at test time against the test frames' labels), so all variants are measured alike.
+Pose errors against gt: rot_err_deg (mean geodesic angle over all joints), rot_err_major_deg (over
+the major joints, avatar.body.template.major_joints: root, spine, neck, head, limbs; fingers and
+face would otherwise dominate) and trans_err_cm (root translation).
+"""
 
 import logging
 
@@ -6,20 +14,19 @@ import numpy as np
 import pandas as pd
 import torch
 
-from avatar.body.lbs import lbs
-from avatar.body.rig import read_rig
+from avatar.body.template import major_joints
 from avatar.device import get_device
 from avatar.eval.geometry import METRIC_COLUMNS as GEOMETRY_COLUMNS
 from avatar.eval.geometry import evaluate_sequence
 from avatar.eval.pose import rotation_errors_deg, translation_errors_cm
 from avatar.io.atomic import atomic_path
+from avatar.eval.variants import Variant, load_variant
 from avatar.io.frames import read_frames
-from avatar.io.ply import read_ply
 from avatar.io.store import read_array
 
 log = logging.getLogger(__name__)
 
-POSE_COLUMNS = ["rot_err_deg", "trans_err_cm"]
+POSE_COLUMNS = ["rot_err_deg", "trans_err_cm", "rot_err_major_deg"]
 
 
 def evaluation_frames(split: dict, stride: int) -> dict[str, list[int]]:
@@ -27,20 +34,14 @@ def evaluation_frames(split: dict, stride: int) -> dict[str, list[int]]:
     return {name: list(ids)[::stride] for name, ids in split.items() if len(ids)}
 
 
-def pose_mesh(verts, rig, rotations, translation, batch: int = 8):
-    """LBS-pose canonical `verts` [N,3] with `rig` for every frame: rotations [T,J,3],
-    translation [T,3] -> [T,N,3] float32 numpy."""
-    device = get_device()
-    v = torch.as_tensor(verts, dtype=torch.float32, device=device)
-    w = torch.as_tensor(rig.weights, dtype=torch.float32, device=device)
-    joints = torch.as_tensor(rig.rest_joints, dtype=torch.float32, device=device)
-    parents = torch.as_tensor(rig.parents, device=device)
+def pose_frames(variant: Variant, rotations, translation, batch: int = 8) -> np.ndarray:
+    """The variant posed on every frame: rotations [T,J,3], translation [T,3] -> [T,N,3] float32 numpy."""
     out = []
     with torch.no_grad():
         for start in range(0, len(rotations), batch):
-            rot = torch.as_tensor(rotations[start : start + batch], dtype=torch.float32, device=device)
-            tr = torch.as_tensor(translation[start : start + batch], dtype=torch.float32, device=device)
-            out.append(lbs(v, w, rot, tr, joints, parents).cpu().numpy())
+            rot = torch.as_tensor(rotations[start : start + batch], dtype=torch.float32, device=variant.device)
+            tr = torch.as_tensor(translation[start : start + batch], dtype=torch.float32, device=variant.device)
+            out.append(variant.posed(rot, tr).cpu().numpy())
     return np.concatenate(out, 0)
 
 
@@ -60,28 +61,31 @@ def variant_poses(frames, poses_path=None) -> tuple[np.ndarray, np.ndarray]:
     return rot, trans
 
 
-def evaluate_geometry(
-    frames_path, mesh_path, rig_path, variant: str, out_csv, options: dict, poses_path=None
-) -> pd.DataFrame:
-    """Write one row per evaluated frame (with its split) to `out_csv`."""
+def evaluate_geometry(frames_path, kind: str, variant_paths: dict, variant: str, out_csv, options: dict,
+                      poses_path=None) -> pd.DataFrame:
+    """Write one row per evaluated frame (with its split) to `out_csv`.
+
+    kind and variant_paths: as avatar.eval.variants.load_variant takes them; poses_path: the
+    variant's poses.zarr (None: the input poses).
+    """
     frames = read_frames(frames_path, gt=True)
-    verts, faces = read_ply(mesh_path)
-    rig = read_rig(rig_path)
-    if len(rig.weights) != len(verts):
-        raise ValueError(f"{rig_path}: weights cover {len(rig.weights)} vertices but {mesh_path} has {len(verts)}")
-    if frames.rotations.shape[1] != len(rig.joint_names):
+    model = load_variant(kind, variant_paths, name=variant, device=get_device())
+    if frames.rotations.shape[1] != model.rig.num_joints:
         raise ValueError(
-            f"{frames_path}: poses have {frames.rotations.shape[1]} joints but {rig_path} has {len(rig.joint_names)}"
+            f"{frames_path}: poses have {frames.rotations.shape[1]} joints but variant {variant}'s rig "
+            f"{variant_paths['rig']} has {model.rig.num_joints}"
         )
+    faces = model.faces.cpu().numpy()
     columns = ["variant", "split", "frame", *GEOMETRY_COLUMNS, *POSE_COLUMNS]
     if frames.gt is None:
         log.warning("%s has no ground truth: geometry metrics are left empty", frames_path)
         table = pd.DataFrame(columns=columns)
     else:
         rotations, translation = variant_poses(frames, poses_path)
+        major = major_joints(model.rig)
         parts = []
         for split, ids in evaluation_frames(frames.split, options["frame_stride"]).items():
-            posed = pose_mesh(verts, rig, rotations[ids], translation[ids])
+            posed = pose_frames(model, rotations[ids], translation[ids])
             df = evaluate_sequence(
                 posed, faces, frames.gt.verts[ids], frames.gt.faces, ids,
                 n_samples=options["n_samples"], seed=options["seed"],
@@ -90,6 +94,8 @@ def evaluate_geometry(
             df.insert(0, "split", split)
             df["rot_err_deg"] = rotation_errors_deg(rotations[ids], frames.gt.rotations[ids])
             df["trans_err_cm"] = translation_errors_cm(translation[ids], frames.gt.translation[ids])
+            df["rot_err_major_deg"] = (rotation_errors_deg(rotations[ids], frames.gt.rotations[ids], major)
+                                       if major.any() else np.nan)
             parts.append(df)
             log.info("%s/%s: %d frames, %s", variant, split, len(ids),
                      ", ".join(f"{c}={df[c].mean():.4g}" for c in GEOMETRY_COLUMNS + POSE_COLUMNS))

@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 import torch
+from scipy.ndimage import convolve1d
 
 import avatar
 from avatar.body import template as template_mod
@@ -57,6 +58,10 @@ class SynthConfig:
     """RMS angle (degrees) of the random rotation composed onto every joint of the handed-over poses."""
     trans_noise_m: float = 0.01
     """Standard deviation (metres) per axis of the noise added to the handed-over root translation."""
+    pose_noise_frames: int = 1
+    """Correlation length of the pose noise in frames: 1 draws it independently per frame; k > 1 makes
+    it a smooth random walk over about k frames (white noise filtered by a Hann window of k frames and
+    rescaled to the same RMS), as the drift of a real pose estimator."""
     camera_distance_m: float = 3.0
     """Distance of the static camera from the body's centre, in front of it (+z)."""
     fov_deg: float | None = None
@@ -87,7 +92,7 @@ class SynthConfig:
             return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) and bool(np.isfinite(v))
 
         errors = []
-        for name in ("seed", "n_frames", "height", "width", "batch_frames", "subdivide", "supersample"):
+        for name in ("seed", "n_frames", "height", "width", "batch_frames", "subdivide", "supersample", "pose_noise_frames"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
                 errors.append(f"{name} must be an integer, got {v!r}")
@@ -102,6 +107,8 @@ class SynthConfig:
                 errors.append(f"batch_frames must be >= 1, got {self.batch_frames}")
             if not 1 <= self.supersample <= 4:
                 errors.append(f"supersample must be 1 to 4, got {self.supersample}")
+            if self.pose_noise_frames < 1:
+                errors.append(f"pose_noise_frames must be >= 1, got {self.pose_noise_frames}")
         for name in ("garment_torso_mm", "garment_legs_mm", "wrinkle_amplitude_mm", "pose_noise_deg", "trans_noise_m"):
             v = getattr(self, name)
             if not number(v) or v < 0:
@@ -184,17 +191,30 @@ def fit_camera(verts: torch.Tensor, cfg: SynthConfig) -> Camera:
     return Camera(K=K, world_to_cam=w2c)
 
 
+def smooth_noise(white: np.ndarray, frames: int) -> np.ndarray:
+    """White noise [T,...] made temporally correlated over about `frames` frames, same per-entry variance.
+
+    Convolution along axis 0 with a Hann window of `frames` taps (edges mirrored), normalised to unit
+    energy, so i.i.d. unit-variance input stays unit-variance. frames = 1 returns the input.
+    """
+    if frames <= 1:
+        return white
+    w = np.hanning(frames + 2)[1:-1]  # [k] positive taps
+    return convolve1d(white, w / np.sqrt((w**2).sum()), axis=0, mode="reflect")
+
+
 def add_pose_noise(
-    rotations: np.ndarray, translation: np.ndarray, sigma_deg: float, sigma_m: float, seed: int
+    rotations: np.ndarray, translation: np.ndarray, sigma_deg: float, sigma_m: float, seed: int, frames: int = 1
 ) -> tuple[np.ndarray, np.ndarray]:
     """Noisy copies of rotations [T,J,3] and translation [T,3] (float32).
 
     Each joint's rotation is composed with exp(delta), delta ~ N(0, (sigma_deg / sqrt 3)^2 I) in radians,
     so the RMS angle between true and noisy is sigma_deg; translation gets N(0, sigma_m^2) per axis.
+    frames > 1 correlates both noises over about that many frames (smooth_noise), same RMS.
     """
     rng = np.random.default_rng([int(seed), 0x6E6F69])  # "noi": pose-noise stream of this seed
-    delta = rng.normal(size=rotations.shape) * np.deg2rad(sigma_deg) / np.sqrt(3.0)  # [T,J,3]
-    dt = rng.normal(size=translation.shape) * sigma_m  # [T,3]
+    delta = smooth_noise(rng.normal(size=rotations.shape), frames) * np.deg2rad(sigma_deg) / np.sqrt(3.0)  # [T,J,3]
+    dt = smooth_noise(rng.normal(size=translation.shape), frames) * sigma_m  # [T,3]
     R = axis_angle_to_matrix(torch.as_tensor(rotations, dtype=torch.float64))
     D = axis_angle_to_matrix(torch.as_tensor(delta, dtype=torch.float64))
     noisy = matrix_to_axis_angle(R @ D).numpy()
@@ -270,7 +290,8 @@ def generate_subject(cfg: SynthConfig | None = None) -> Frames:
             nxt = out["step"].cpu().numpy()  # flow t -> t+1 on frame t's grid = flow[t+1]
             flow[a + 1 : b + 1] = nxt[: min(b, T - 1) - a]
 
-    rot_noisy, trans_noisy = add_pose_noise(mot.rotations, mot.translation, cfg.pose_noise_deg, cfg.trans_noise_m, cfg.seed)
+    rot_noisy, trans_noisy = add_pose_noise(mot.rotations, mot.translation, cfg.pose_noise_deg, cfg.trans_noise_m,
+                                            cfg.seed, cfg.pose_noise_frames)
     gt = GroundTruth(
         verts=posed.cpu().numpy().astype(np.float32),
         faces=f.astype(np.int64),
@@ -294,7 +315,8 @@ def generate_subject(cfg: SynthConfig | None = None) -> Frames:
         "joint_names": list(rig.joint_names),
         "wrinkle_sites": list(wrinkles.names),
         "camera": {"focal_px": float(cam.K[0, 0]), "distance_m": float(cfg.camera_distance_m)},
-        "pose_noise": {"rotation_rms_deg": float(cfg.pose_noise_deg), "translation_sigma_m": float(cfg.trans_noise_m)},
+        "pose_noise": {"rotation_rms_deg": float(cfg.pose_noise_deg), "translation_sigma_m": float(cfg.trans_noise_m),
+                       "correlation_frames": int(cfg.pose_noise_frames)},
     }
     return Frames(
         images=images,
@@ -332,4 +354,4 @@ def read_synthetic(folder, options: dict) -> Frames:
     return generate_subject(SynthConfig.from_options(options))
 
 
-__all__ = ["SynthConfig", "Camera", "fit_camera", "add_pose_noise", "generate_subject", "read_synthetic"]
+__all__ = ["SynthConfig", "Camera", "fit_camera", "smooth_noise", "add_pose_noise", "generate_subject", "read_synthetic"]

@@ -1,5 +1,9 @@
 """Stage fit_canonical: the template remeshed, then its vertices and the per-frame poses refined jointly.
 
+Held out: only the train split is fitted (frames read without gt/). poses.zarr covers every frame:
+train rows are the fitted poses, test rows the input poses (test-time refinement, per variant, is
+avatar.eval.refine's). The fit's quality against ground truth is measured by avatar.eval.fit_quality.
+
 The paper's pre-processing (Section 3): the canonical mesh is posed by LBS and rendered with the
 differentiable mesh renderer; rendered masks and normals are compared with the pseudo-labels.
 Vertices use the Large Steps parameterisation u = (I + lambda L) x, optimised by AdamUniform;
@@ -18,24 +22,22 @@ from tqdm import tqdm
 
 from avatar.body.lbs import lbs
 from avatar.body.rig import Rig, read_rig, write_rig
-from avatar.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from avatar.body.rotations import axis_angle_to_matrix
 from avatar.body.skin_transfer import transfer_skin_weights
-from avatar.body.template import SEMANTIC_JOINTS, joint_indices
 from avatar.device import get_device
-from avatar.eval.geometry import geometry_metrics
-from avatar.eval.pose import rotation_error_deg, translation_error_cm
 from avatar.geometry.large_steps import AdamUniform, LargeSteps
 from avatar.geometry.operators import to_torch_sparse, uniform_laplacian
 from avatar.geometry.remesh import remesh
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply, write_ply
-from avatar.io.store import read_group, write_group
-from avatar.io.video import scale_intrinsics
+from avatar.io.store import write_group
 from avatar.render.mesh import render_mesh
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
 from avatar.train.losses import laplacian_loss, mask_loss, normal_loss
+from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen, temporal_second_difference
+from avatar.train.targets import load_targets
 
 log = logging.getLogger(__name__)
 
@@ -109,102 +111,6 @@ def joint_regressor(weights: np.ndarray) -> np.ndarray:
     return (weights / np.where(total > 0, total, 1.0)).T.astype(np.float32)
 
 
-def corrected_joints(rig: Rig, which: str) -> np.ndarray:
-    """[J] bool: the joints whose rotations fit_canonical corrects.
-
-    "root" corrects the global orientation only; "major" keeps to the joints images can resolve (SEMANTIC_JOINTS: root, spine, neck, head, clavicles,
-    shoulders, elbows, wrists, hips, knees, ankles); fingers, toes and face keep their input rotations.
-    """
-    mask = np.zeros(rig.num_joints, bool)
-    if which == "all":
-        mask[:] = True
-    elif which == "root":
-        mask[rig.parents < 0] = True
-    elif which == "major":
-        for name in SEMANTIC_JOINTS:
-            try:
-                mask[joint_indices(rig, name)] = True
-            except KeyError:
-                continue
-    else:
-        raise ValueError(f"canonical.pose_joints must be 'root', 'major' or 'all', got {which!r}")
-    return mask
-
-
-def bone_axes(rig: Rig) -> np.ndarray:
-    """[J,3] unit rest direction from each joint to the mean of its children (0 for leaves)."""
-    J = rig.num_joints
-    child_sum = np.zeros((J, 3))
-    count = np.zeros(J)
-    for j, p in enumerate(rig.parents):  # one pass over the J joints of the skeleton
-        if p >= 0:
-            child_sum[p] += rig.rest_joints[j]
-            count[p] += 1
-    d = np.where(count[:, None] > 0, child_sum / np.maximum(count, 1)[:, None] - rig.rest_joints, 0.0)
-    n = np.linalg.norm(d, axis=1, keepdims=True)
-    return np.where(n > 1e-6, d / np.maximum(n, 1e-12), 0.0).astype(np.float32)
-
-
-def corrected_rotations(rot0: torch.Tensor, d_rot: torch.Tensor, mask: torch.Tensor, axes: torch.Tensor) -> torch.Tensor:
-    """Input poses with their corrections: [B,J,3] axis-angle.
-
-    The root's correction is added to its axis-angle. Every other corrected joint is turned by
-    exp(delta) after its input rotation, with the twist about its own bone removed: silhouettes and
-    normals of limbs barely see twist, and unconstrained twist only drifts. mask [J,1], axes [J,3].
-    """
-    swing = d_rot - (d_rot * axes).sum(-1, keepdim=True) * axes  # [B,J,3]
-    R = axis_angle_to_matrix(rot0) @ axis_angle_to_matrix(mask * swing)
-    out = matrix_to_axis_angle(R)
-    return torch.cat([rot0[:, :1] + mask[:1] * d_rot[:, :1], out[:, 1:]], dim=1)
-
-
-def temporal_second_difference(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """Mean squared second difference over frames of rotations R [T,J,3,3] (Frobenius; no angle
-    wrap-around) and translations t [T,3] (metres). 0 for fewer than 3 frames."""
-    if R.shape[0] < 3:
-        return R.sum() * 0.0
-    dR = R[2:] - 2 * R[1:-1] + R[:-2]
-    dt = t[2:] - 2 * t[1:-1] + t[:-2]
-    return dR.pow(2).sum((-1, -2)).mean() + dt.pow(2).sum(-1).mean()
-
-
-def load_targets(labels_path, frames, scale: float, device):
-    """labels.zarr at the fitting resolution.
-
-    Returns masks [T,H,W] in [0,1], unit normals [T,H,W,3] (0 off the mask), K [T,3,3] for that
-    resolution, and the labels' recommended normal loss weight (a silhouette prior gets less).
-    """
-    labels, attrs = read_group(labels_path)
-    masks_np, normals_np = labels["masks"], labels["normals"]
-    if masks_np.shape[0] != frames.T or normals_np.shape[0] != frames.T:
-        raise ValueError(f"{labels_path}: labels have {masks_np.shape[0]} frames but the frames have {frames.T}")
-    empty = np.flatnonzero(~(masks_np > 127).any(axis=(1, 2)))
-    if len(empty):
-        raise ValueError(f"{labels_path}: masks are empty in frames {empty[:10].tolist()}; cannot fit a silhouette there")
-    H, W = int(round(frames.H * scale)), int(round(frames.W * scale))
-    masks = torch.as_tensor(masks_np, dtype=torch.float32)[:, None] / 255.0  # [T,1,H,W]
-    normals = torch.as_tensor(normals_np, dtype=torch.float32).permute(0, 3, 1, 2)  # [T,3,H,W]
-    if (H, W) != (frames.H, frames.W):
-        masks = torch.nn.functional.interpolate(masks, size=(H, W), mode="area")
-        normals = torch.nn.functional.interpolate(normals, size=(H, W), mode="area")
-    normals = torch.nn.functional.normalize(normals.permute(0, 2, 3, 1), dim=-1)
-    K = torch.as_tensor(scale_intrinsics(frames.K, (frames.H, frames.W), (H, W)), dtype=torch.float32)
-    return masks[:, 0].to(device), normals.to(device), K.to(device), float(attrs.get("normal_loss_weight", 1.0))
-
-
-def step_frozen(optimizer, params: list[torch.Tensor], frozen: np.ndarray | None) -> None:
-    """optimizer.step(), then put rows `frozen` (indices along dim 0) of each param back."""
-    if frozen is None or len(frozen) == 0:
-        optimizer.step()
-        return
-    idx = torch.as_tensor(frozen, device=params[0].device)
-    saved = [p.detach()[idx].clone() for p in params]
-    optimizer.step()
-    with torch.no_grad():
-        for p, v in zip(params, saved):
-            p[idx] = v
-
-
 class CanonicalModel(torch.nn.Module):
     """The optimised quantities: Large Steps vertices u and per-frame pose corrections."""
 
@@ -228,9 +134,11 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     """
     cfg = FitConfig.from_dict(options)
     device = get_device()
-    frames = read_frames(frames_path, gt=True)
-    masks, normals, K, normal_weight = load_targets(labels_path, frames, cfg.resolution_scale, device)
+    frames = read_frames(frames_path, gt=False)
+    train = np.asarray(frames.split["train"], dtype=np.int64)  # [n] fitted frames, in time order
+    masks, normals, K, normal_weight = load_targets(labels_path, frames, cfg.resolution_scale, device, train)
     H, Wd = masks.shape[1:]
+    n = len(train)
 
     t_verts, t_faces = read_ply(mesh_path)
     rig = read_rig(rig_path)
@@ -238,11 +146,12 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         raise ValueError(f"{frames_path}: poses have {frames.J} joints but {rig_path} has {rig.num_joints}")
     V0, F, W, matched = prepare_mesh(t_verts, t_faces, rig, cfg.target_faces)
 
-    w2c = torch.as_tensor(frames.world_to_cam, dtype=torch.float32, device=device)
-    rot0 = torch.as_tensor(frames.rotations, dtype=torch.float32, device=device)
-    trans0 = torch.as_tensor(frames.translation, dtype=torch.float32, device=device)
+    # Everything below is indexed by position in `train`, not by frame id.
+    w2c = torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32, device=device)
+    rot0 = torch.as_tensor(frames.rotations[train], dtype=torch.float32, device=device)
+    trans0 = torch.as_tensor(frames.translation[train], dtype=torch.float32, device=device)
 
-    model = CanonicalModel(V0, F, frames.T, frames.J, cfg.smooth_lambda).to(device)
+    model = CanonicalModel(V0, F, n, frames.J, cfg.smooth_lambda).to(device)
     faces_t = torch.as_tensor(F, device=device)
     weights_t = torch.as_tensor(W, device=device)
     regressor = torch.as_tensor(joint_regressor(W), device=device)
@@ -269,11 +178,11 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     bar = tqdm(range(start, cfg.iterations), desc="fit_canonical", initial=start, total=cfg.iterations)
     for it in bar:
         # Batches depend only on (seed, iteration), so a resumed run repeats an uninterrupted one.
-        ids = np.random.default_rng([cfg.seed, it]).choice(frames.T, size=min(cfg.batch_frames, frames.T), replace=False)
+        ids = np.random.default_rng([cfg.seed, it]).choice(n, size=min(cfg.batch_frames, n), replace=False)
         ids = torch.as_tensor(ids, device=device)
         x = model.verts()
         joints = rest_joints0 + regressor @ (x - x0)
-        if cfg.w_smooth > 0:  # the temporal prior needs every frame's pose; the batch takes its rows
+        if cfg.w_smooth > 0:  # the prior needs every train frame's pose (consecutive train frames); the batch takes its rows
             rot_all = corrected_rotations(rot0, model.d_rot, pose_mask, axes)
             smooth = temporal_second_difference(axis_angle_to_matrix(rot_all), trans0 + model.d_trans)
             rot = rot_all[ids]
@@ -300,7 +209,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         if it >= cfg.pose_start * cfg.iterations:
             # Without the temporal prior only the batch's frames have a gradient: Adam's momentum
             # must not push the others, so they are put back.
-            frozen = None if cfg.w_smooth > 0 else np.setdiff1d(np.arange(frames.T), ids.cpu().numpy())
+            frozen = None if cfg.w_smooth > 0 else np.setdiff1d(np.arange(n), ids.cpu().numpy())
             step_frozen(opt_pose, [model.d_rot, model.d_trans], frozen)
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
@@ -314,48 +223,30 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     with torch.no_grad():
         x = model.verts()
         joints = rest_joints0 + regressor @ (x - x0)
-        rotations = corrected_rotations(rot0, model.d_rot, pose_mask, axes).cpu().numpy()
-        translation = (trans0 + model.d_trans).cpu().numpy()
+        rotations = frames.rotations.astype(np.float32).copy()  # [T,J,3]: test rows keep the input poses
+        translation = frames.translation.astype(np.float32).copy()  # [T,3]
+        rotations[train] = corrected_rotations(rot0, model.d_rot, pose_mask, axes).cpu().numpy()
+        translation[train] = (trans0 + model.d_trans).cpu().numpy()
     verts = x.cpu().numpy()
     fitted_rig = Rig(list(rig.joint_names), rig.parents.copy(), joints.cpu().numpy(), W)
 
     report = {"faces": int(len(F)), "vertices": int(len(V0)), "iterations": cfg.iterations,
-              "skin_weights_matched": float(np.mean(matched)), "final_loss": curves[-1] if curves else None}
-    report.update(measure_fit(frames, t_verts, t_faces, verts, F, rotations, translation))
+              "fitted_frames": int(n), "skin_weights_matched": float(np.mean(matched)),
+              "final_loss": curves[-1] if curves else None}
     log.info("fit report: %s", json.dumps(report))
 
     provenance = {"stage": "fit_canonical", "config": dataclasses.asdict(cfg), "template": str(mesh_path)}
     write_ply(outputs["mesh"], verts, F)
     write_rig(outputs["rig"], fitted_rig, attrs={"provenance": provenance})
     write_group(outputs["poses"], {"rotations": rotations, "translation": translation},
-                attrs={"provenance": provenance, "layout": "rotations [T,J,3] axis-angle local; translation [T,3] metres"})
+                attrs={"provenance": provenance, "fitted_frames": train.tolist(),
+                       "layout": "rotations [T,J,3] axis-angle local; translation [T,3] metres; "
+                                 "rows fitted_frames (the train split) are fitted, the others are the input poses"})
     write_curves(curves, outputs["curves_csv"], outputs["curves_png"], "fit_canonical")
     with atomic_path(outputs["report"]) as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2))
     ckpt.clear()  # done: nothing left to resume
     return report
-
-
-def measure_fit(frames, t_verts, t_faces, verts, faces, rotations, translation) -> dict:
-    """Canonical-shape and pose errors against ground truth, when the subject has it."""
-    gt = frames.gt
-    if gt is None:
-        return {}
-    kw = dict(n_samples=10000, seed=0, align=False, ne_res=128)
-    before = geometry_metrics(t_verts, t_faces, gt.canonical_verts, gt.faces, **kw)
-    after = geometry_metrics(verts, faces, gt.canonical_verts, gt.faces, **kw)
-    root = np.zeros(frames.J, bool)
-    root[0] = True
-    return {
-        "chamfer_template_mm": before["chamfer_mm"],
-        "chamfer_fitted_mm": after["chamfer_mm"],
-        "rot_err_deg_before": rotation_error_deg(frames.rotations, gt.rotations),
-        "rot_err_deg_after": rotation_error_deg(rotations, gt.rotations),
-        "trans_err_cm_before": translation_error_cm(frames.translation, gt.translation),
-        "trans_err_cm_after": translation_error_cm(translation, gt.translation),
-        "rot_err_deg_root_before": rotation_error_deg(frames.rotations, gt.rotations, root),
-        "rot_err_deg_root_after": rotation_error_deg(rotations, gt.rotations, root),
-    }
 
 
 def subdivide_canonical(mesh_path, rig_path, out_mesh, out_rig, levels: int = 2, method: str = "midpoint") -> dict:

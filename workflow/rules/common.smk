@@ -14,7 +14,7 @@ SUBJECTS = [
     for subject in dcfg["subjects"]
 ]
 VARIANTS = list(config["evaluation"]["variants"])
-
+ABLATION_VARIANTS = list(config["evaluation"].get("ablation_variants", []))
 
 def _alternation(names):
     return "|".join(re.escape(str(n)) for n in sorted(set(names)))
@@ -23,7 +23,7 @@ def _alternation(names):
 wildcard_constraints:
     dataset=_alternation(d for d, _ in SUBJECTS),
     subject=_alternation(s for _, s in SUBJECTS),
-    variant=_alternation(VARIANTS),
+    variant=_alternation(VARIANTS + ABLATION_VARIANTS),
 
 
 def subject_source(wildcards):
@@ -50,8 +50,11 @@ def subject_folder(wildcards):
     return [str(folder)] if folder.exists() else []
 
 
-# What each variant is made of: its canonical mesh, rig and (optionally) refined poses.
-VARIANT_MODELS = {
+# What each variant is made of (avatar.eval.variants.load_variant): its kind and files. "poses" are
+# the variant's train poses (the ones fitted with the canonical shape); without them a variant is
+# driven by the input poses (template_lbs: nothing was fitted). Test frames get poses refined per
+# variant by refine_test_poses.
+LBS_VARIANTS = {
     "template_lbs": {
         "mesh": "results/{dataset}/{subject}/template/mesh.ply",
         "rig": "results/{dataset}/{subject}/template/rig.zarr",
@@ -64,12 +67,37 @@ VARIANT_MODELS = {
 }
 
 
-def variant_model(wildcards):
-    """Named inputs (mesh, rig, poses) of one variant."""
+def njf_variant_files(variant):
+    """An NJF variant's files: its model.pt (train_njf_*), the canonical mesh and rig of its stage's
+    level, and the fitted train poses it was trained with."""
+    level = config["njf"]["variants"][variant]["stage"]  # "coarse" | "fine"
     return {
-        key: path.format(dataset=wildcards.dataset, subject=wildcards.subject)
-        for key, path in VARIANT_MODELS[wildcards.variant].items()
+        "model": f"results/{{dataset}}/{{subject}}/{variant}/model.pt",
+        "mesh": f"results/{{dataset}}/{{subject}}/canonical/{level}.ply",
+        "rig": f"results/{{dataset}}/{{subject}}/canonical/rig_{level}.zarr",
+        "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
     }
+
+
+def variant_kind(variant):
+    """"lbs" for the LBS variants, "njf" for every neural Jacobian field variant."""
+    return "lbs" if variant in LBS_VARIANTS else "njf"
+
+
+def variant_files(wildcards, with_poses=True):
+    """Named inputs (mesh, rig, model, poses) of one variant."""
+    if wildcards.variant in LBS_VARIANTS:
+        files = dict(LBS_VARIANTS[wildcards.variant])
+    else:
+        files = njf_variant_files(wildcards.variant)
+    if not with_poses:
+        files.pop("poses", None)
+    return {k: p.format(dataset=wildcards.dataset, subject=wildcards.subject) for k, p in files.items()}
+
+
+def variant_model_files(wildcards):
+    """The files that make a variant's mesh (no poses): evaluate_geometry's inputs."""
+    return variant_files(wildcards, with_poses=False)
 
 
 def variant_geometry_csvs(wildcards):
@@ -80,12 +108,20 @@ def variant_geometry_csvs(wildcards):
     ]
 
 
+def ablation_geometry_csvs(wildcards):
+    """Per-variant geometry CSVs collected into ablation.csv."""
+    return [
+        f"results/{wildcards.dataset}/{wildcards.subject}/{variant}/eval/geometry.csv"
+        for variant in ABLATION_VARIANTS
+    ]
+
+
 def all_targets():
-    """Every configured subject's metrics.csv, fine canonical mesh and flow."""
+    """Every configured subject's metrics.csv, fine canonical mesh, flow and fit-quality report."""
     return [
         f"results/{d}/{s}/{name}"
         for d, s in SUBJECTS
-        for name in ("metrics.csv", "canonical/fine.ply", "flow.zarr")
+        for name in ("metrics.csv", "canonical/fine.ply", "flow.zarr", "canonical/eval/fit_quality.json")
     ]
 
 

@@ -1,4 +1,48 @@
-# Geometry evaluation of each variant against ground truth, and the per-subject metrics table.
+# Evaluation against ground truth: the canonical fit's quality, test-time pose refinement of each
+# variant, its geometry, and the per-subject tables (metrics.csv; ablation.csv on request).
+
+
+rule evaluate_fit:
+    threads: 2
+    input:
+        frames=rules.ingest_subject.output.frames,
+        template=rules.build_template.output.mesh,
+        mesh=rules.fit_canonical.output.mesh,
+        rig=rules.fit_canonical.output.rig,
+        poses=rules.fit_canonical.output.poses,
+    output:
+        report="results/{dataset}/{subject}/canonical/eval/fit_quality.json",
+    log:
+        "results/{dataset}/{subject}/logs/evaluate_fit.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/evaluate_fit.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/evaluate_fit.py"
+
+
+rule refine_test_poses:
+    threads: 2
+    resources:
+        gpu=1,
+    input:
+        unpack(variant_files),
+        frames=rules.ingest_subject.output.frames,
+        labels=rules.infer_labels.output.labels,
+    output:
+        poses=directory("results/{dataset}/{subject}/{variant}/eval/poses.zarr"),
+    params:
+        kind=lambda wildcards: variant_kind(wildcards.variant),
+        options=config["refinement"],
+    log:
+        "results/{dataset}/{subject}/logs/refine_test_poses_{variant}.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/refine_test_poses_{variant}.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/refine_test_poses.py"
 
 
 rule evaluate_geometry:
@@ -6,11 +50,13 @@ rule evaluate_geometry:
     resources:
         gpu=1,
     input:
-        unpack(variant_model),
+        unpack(variant_model_files),
         frames=rules.ingest_subject.output.frames,
+        refined=rules.refine_test_poses.output.poses,
     output:
         csv="results/{dataset}/{subject}/{variant}/eval/geometry.csv",
     params:
+        kind=lambda wildcards: variant_kind(wildcards.variant),
         evaluation=config["evaluation"],
     log:
         "results/{dataset}/{subject}/logs/evaluate_geometry_{variant}.log",
@@ -35,6 +81,25 @@ rule collect_metrics:
         "results/{dataset}/{subject}/logs/collect_metrics.log",
     benchmark:
         "results/{dataset}/{subject}/benchmarks/collect_metrics.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/collect_metrics.py"
+
+
+rule collect_ablation:
+    threads: 1
+    input:
+        frames=rules.ingest_subject.output.frames,
+        geometry=ablation_geometry_csvs,
+    output:
+        csv="results/{dataset}/{subject}/ablation.csv",
+    params:
+        variants=ABLATION_VARIANTS,
+    log:
+        "results/{dataset}/{subject}/logs/collect_ablation.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/collect_ablation.tsv"
     conda:
         "../../envs/avatar.yaml"
     script:

@@ -1,4 +1,4 @@
-"""Rule evaluate_geometry: one variant's posed meshes against ground truth -> eval/geometry.csv."""
+"""Rule evaluate_geometry: one variant's posed meshes (its refined poses) against ground truth -> eval/geometry.csv."""
 
 from typing import TYPE_CHECKING
 
@@ -11,9 +11,9 @@ if TYPE_CHECKING:
 with stage_logging(snakemake.log[0], "evaluate_geometry", snakemake.threads):
     evaluate_geometry(
         frames_path=snakemake.input.frames,
-        mesh_path=snakemake.input.mesh,
-        rig_path=snakemake.input.rig,
-        poses_path=snakemake.input.get("poses"),
+        kind=snakemake.params.kind,
+        variant_paths={k: snakemake.input[k] for k in ("mesh", "rig", "model") if k in snakemake.input.keys()},
+        poses_path=snakemake.input.refined,
         variant=snakemake.wildcards.variant,
         out_csv=snakemake.output.csv,
         options=snakemake.params.evaluation,

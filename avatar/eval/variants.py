@@ -1,0 +1,108 @@
+"""Variants: one interface, "variant -> posed mesh at frame t", for every reconstruction evaluated.
+
+A Variant holds a frozen reconstruction (nothing in it is trained here) and poses it:
+
+    v = load_variant("lbs", {"mesh": ..., "rig": ...})
+    verts = v.posed(rotations, translation)  # [B,J,3], [B,3] -> [B,N,3] world, differentiable in the poses
+    v.faces                                  # [F,3] int64
+    v.rig                                    # the skeleton the poses drive (joint names, parents, rest joints)
+
+Kinds:
+- "lbs" (template_lbs, canonical_lbs): a mesh and its rig, posed by linear blend skinning.
+- "njf" (njf_coarse, njf_fine and the ablations): avatar.models.njf.NJFModel, posed by its Jacobian
+  field, Poisson solve and LBS; paths model (model.pt), mesh, rig and, for a fine stage built on a
+  coarse one, coarse (the coarse model.pt). It also renders colour: .colors(posed) -> [B,N,3].
+
+Evaluation (avatar.eval.stage) and test-time pose refinement (avatar.eval.refine) use only this
+interface, so every variant is measured and refined alike.
+"""
+
+from abc import ABC, abstractmethod
+
+import numpy as np
+import torch
+
+from avatar.body.lbs import lbs
+from avatar.body.rig import Rig, read_rig
+from avatar.device import get_device
+from avatar.io.ply import read_ply
+
+KINDS = ("lbs", "njf")
+
+
+class Variant(ABC):
+    """A frozen reconstruction that poses its mesh. Subclasses implement `posed`."""
+
+    def __init__(self, name: str, faces: np.ndarray, num_verts: int, rig: Rig, device):
+        self.name = name
+        self.device = torch.device(device)
+        self.faces = torch.as_tensor(faces, dtype=torch.int64, device=self.device)  # [F,3]
+        self.num_verts = int(num_verts)
+        self.rig = rig
+
+    @abstractmethod
+    def posed(self, rotations: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+        """Posed world vertices [B,N,3] for rotations [B,J,3] (axis-angle) and translation [B,3]."""
+
+    def check_poses(self, rotations: torch.Tensor, translation: torch.Tensor) -> None:
+        B = rotations.shape[0]
+        if rotations.shape != (B, self.rig.num_joints, 3) or translation.shape != (B, 3):
+            raise ValueError(
+                f"variant {self.name}: poses must be rotations [B,{self.rig.num_joints},3] and translation [B,3], "
+                f"got {tuple(rotations.shape)} and {tuple(translation.shape)}"
+            )
+
+
+class LBSVariant(Variant):
+    """A mesh [N,3] with its rig, posed by LBS (template_lbs, canonical_lbs)."""
+
+    def __init__(self, name: str, verts: np.ndarray, faces: np.ndarray, rig: Rig, device):
+        super().__init__(name, faces, len(verts), rig, device)
+        self.verts = torch.as_tensor(verts, dtype=torch.float32, device=self.device)  # [N,3]
+        self.weights = torch.as_tensor(rig.weights, dtype=torch.float32, device=self.device)  # [N,J]
+        self.rest_joints = torch.as_tensor(rig.rest_joints, dtype=torch.float32, device=self.device)  # [J,3]
+        self.parents = torch.as_tensor(rig.parents, device=self.device)
+
+    def posed(self, rotations, translation):
+        self.check_poses(rotations, translation)
+        return lbs(self.verts, self.weights, rotations, translation, self.rest_joints, self.parents)
+
+
+class NJFVariant(Variant):
+    """A trained NJFModel (avatar.models.njf), frozen: J(z, theta) -> Poisson -> LBS."""
+
+    def __init__(self, name: str, model, faces: np.ndarray, num_verts: int, rig: Rig, device):
+        super().__init__(name, faces, num_verts, rig, device)
+        self.model = model.to(self.device).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+
+    def posed(self, rotations, translation):
+        self.check_poses(rotations, translation)
+        return self.model.posed(rotations, translation)[0]
+
+    def colors(self, posed: torch.Tensor) -> torch.Tensor:
+        """Per-vertex colour [B,N,3] of posed vertices [B,N,3] (the colour fields, eq. 6)."""
+        return self.model.colors(posed)[1]
+
+
+def load_variant(kind: str, paths: dict, name: str | None = None, device=None) -> Variant:
+    """The variant of `kind` ("lbs" or "njf") from its files `paths` (see the module docstring)."""
+    if kind not in KINDS:
+        raise ValueError(f"variant {name or ''}: unknown kind {kind!r}; known: {list(KINDS)}")
+    device = device if device is not None else get_device()
+    name = name or kind
+    missing = [k for k in (("mesh", "rig") if kind == "lbs" else ("model", "mesh", "rig")) if not paths.get(k)]
+    if missing:
+        raise ValueError(f"variant {name}: paths lack {missing} (got {sorted(paths)})")
+    verts, faces = read_ply(paths["mesh"])
+    rig = read_rig(paths["rig"])
+    if len(rig.weights) != len(verts):
+        raise ValueError(f"variant {name}: {paths['rig']} weights cover {len(rig.weights)} vertices "
+                         f"but {paths['mesh']} has {len(verts)}")
+    if kind == "lbs":
+        return LBSVariant(name, verts, faces, rig, device)
+    from avatar.models.njf import load_njf
+
+    model = load_njf(paths["model"], verts, faces, rig, coarse_path=paths.get("coarse") or None)
+    return NJFVariant(name, model, faces, len(verts), rig, device)

@@ -1,0 +1,172 @@
+"""Variants and test-time pose refinement on a small synthetic articulated mesh."""
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from avatar.body.rig import Rig, write_rig
+from avatar.eval.pose import rotation_errors_deg
+from avatar.eval.refine import RefineConfig, frame_losses, refine_poses, refine_test_poses
+from avatar.eval.variants import LBSVariant, load_variant
+from avatar.io import frames as fr
+from avatar.io.ply import write_ply
+from avatar.io.store import read_group, write_group
+from avatar.render.camera import intrinsics, look_at
+from avatar.render.mesh import render_mesh
+
+RES = 64
+
+
+def two_bone_mesh():
+    """An asymmetric, lumpy 'arm' along +y from 0 to 0.8 m: root joint at 0, elbow at 0.4."""
+    m = trimesh.creation.icosphere(subdivisions=3)
+    v = np.asarray(m.vertices)
+    x, y, z = v.T
+    verts = np.stack([0.09 * x * (1.0 + 0.3 * (y > 0.2)), 0.4 + 0.4 * y, 0.06 * z * (1 + 0.4 * x)], 1)
+    t = np.clip((verts[:, 1] - 0.3) / 0.2, 0.0, 1.0)  # smooth blend around the elbow
+    weights = np.stack([1 - t, t], 1).astype(np.float32)
+    rig = Rig(["root", "elbow"], np.array([-1, 0]), np.array([[0, 0, 0], [0, 0.4, 0]], np.float32), weights)
+    return verts.astype(np.float32), np.asarray(m.faces, np.int64), rig
+
+
+def cameras(B):
+    eye = torch.tensor([[0.0, 0.4, 2.5]] * B)
+    w2c = look_at(eye, torch.tensor([[0.0, 0.4, 0.0]] * B), (0.0, 1.0, 0.0))  # [B,4,4]
+    K = intrinsics(180.0, 180.0, (RES - 1) / 2, (RES - 1) / 2)[None].expand(B, 3, 3).clone()
+    return K, w2c
+
+
+def true_and_perturbed(B=2):
+    rng = np.random.default_rng(1)
+    rot = np.zeros((B, 2, 3), np.float32)
+    rot[:, 1, 2] = np.deg2rad(40.0)  # elbow bend about z (in the image plane)
+    rot[:, 0, 0] = np.deg2rad(10.0)
+    trans = np.tile(np.array([[0.02, -0.01, 0.0]], np.float32), (B, 1))
+    noisy = rot.copy()
+    noisy[:, 0, 2] += np.deg2rad(rng.uniform(4, 6, B))
+    noisy[:, 1, 2] += np.deg2rad(rng.choice([-1, 1], B) * 12.0)
+    noisy_t = trans + np.array([[0.03, 0.02, 0.0]], np.float32)
+    return rot, trans, noisy.astype(np.float32), noisy_t.astype(np.float32)
+
+
+def labels_of(variant, rot, trans, K, w2c):
+    with torch.no_grad():
+        out = render_mesh(variant.posed(torch.as_tensor(rot), torch.as_tensor(trans)), variant.faces, K, w2c, RES, RES)
+    return out["mask"], out["normals"]
+
+
+def test_lbs_variant_poses_like_lbs_and_is_differentiable():
+    verts, faces, rig = two_bone_mesh()
+    v = LBSVariant("arm", verts, faces, rig, "cpu")
+    rot = torch.zeros(1, 2, 3)
+    np.testing.assert_allclose(v.posed(rot, torch.zeros(1, 3))[0].numpy(), verts, atol=1e-6)
+    rot = torch.zeros(1, 2, 3, dtype=torch.float32)
+    rot[0, 1, 2] = np.pi / 2
+    rot.requires_grad_(True)
+    out = v.posed(rot, torch.zeros(1, 3))
+    tip = int(np.argmax(verts[:, 1]))
+    # a 90-degree elbow bend about z takes the tip (0.4 above the elbow) to x = -0.4
+    assert out[0, tip, 0].item() == pytest.approx(-(verts[tip, 1] - 0.4), abs=1e-4)
+    out[0, tip, 0].backward()
+    assert rot.grad is not None and rot.grad[0, 1].abs().sum() > 0
+    with pytest.raises(ValueError, match=r"poses must be rotations \[B,2,3\]"):
+        v.posed(torch.zeros(1, 3, 3), torch.zeros(1, 3))
+
+
+def test_frame_losses_are_per_frame():
+    masks = torch.zeros(2, 4, 4)
+    masks[0, :2] = 1.0
+    normals = torch.zeros(2, 4, 4, 3)
+    normals[..., 2] = -1.0
+    out = {"mask": torch.zeros(2, 4, 4), "face_id": torch.full((2, 4, 4), -1), "normals": torch.zeros(2, 4, 4, 3)}
+    out["mask"][1] = 1.0
+    out["face_id"][0, 0] = 0
+    out["normals"][0, 0] = torch.tensor([0.0, 0.0, 1.0])  # flipped: 1 - cos = 2 on the 4 valid pixels
+    m, n = frame_losses(out, masks, normals)
+    np.testing.assert_allclose(m.numpy(), [0.5, 1.0])
+    np.testing.assert_allclose(n.numpy(), [2.0, 0.0])
+
+
+def test_refinement_recovers_a_known_pose_perturbation():
+    verts, faces, rig = two_bone_mesh()
+    v = LBSVariant("arm", verts, faces, rig, "cpu")
+    rot, trans, noisy, noisy_t = true_and_perturbed(B=2)
+    K, w2c = cameras(2)
+    masks, normals = labels_of(v, rot, trans, K, w2c)
+    opts = {"iterations": 80, "lr_pose": 0.01, "w_pose": 0.0, "w_trans": 0.0, "batch_frames": 2}
+    r, t, info = refine_poses(v, noisy, noisy_t, K, w2c, masks, normals, options=opts)
+
+    def vertex_error(rr, tt):  # [B] mean distance of the posed vertices from the true ones
+        with torch.no_grad():
+            a = v.posed(torch.as_tensor(rr), torch.as_tensor(tt))
+            b = v.posed(torch.as_tensor(rot), torch.as_tensor(trans))
+        return (a - b).norm(dim=-1).mean(-1).numpy()
+
+    before, after = vertex_error(noisy, noisy_t), vertex_error(r, t)
+    assert (before > 0.02).all() and (after < 0.25 * before).all(), (before, after)
+    # twist about the arm's own axis is barely visible, so the angle recovers less than the surface
+    assert (rotation_errors_deg(r, rot) < 0.8 * rotation_errors_deg(noisy, rot)).all()
+    xy_before = np.linalg.norm((noisy_t - trans)[:, :2], axis=1)
+    xy_after = np.linalg.norm((t - trans)[:, :2], axis=1)
+    assert (xy_after < 0.3 * xy_before).all(), (xy_before, xy_after)
+    assert (np.array(info["loss_after"]) < 0.2 * np.array(info["loss_before"])).all()
+    # the variant stayed frozen: the rest mesh is untouched
+    np.testing.assert_array_equal(v.verts.numpy(), verts)
+
+
+def test_frames_refine_independently_of_their_chunk():
+    """Without the temporal prior a frame's result does not depend on which frames share its chunk."""
+    verts, faces, rig = two_bone_mesh()
+    v = LBSVariant("arm", verts, faces, rig, "cpu")
+    rot, trans, noisy, noisy_t = true_and_perturbed(B=2)
+    K, w2c = cameras(2)
+    masks, normals = labels_of(v, rot, trans, K, w2c)
+    opts = {"iterations": 5, "lr_pose": 0.01}
+    together, _, _ = refine_poses(v, noisy, noisy_t, K, w2c, masks, normals, options={**opts, "batch_frames": 2})
+    alone, _, _ = refine_poses(v, noisy[1:], noisy_t[1:], K[1:], w2c[1:], masks[1:], normals[1:],
+                               options={**opts, "batch_frames": 1})
+    np.testing.assert_allclose(together[1], alone[0], atol=1e-5)
+
+
+def test_refine_test_poses_refines_only_test_frames(tmp_path):
+    verts, faces, rig = two_bone_mesh()
+    v = LBSVariant("arm", verts, faces, rig, "cpu")
+    T = 5
+    rot, trans, noisy, noisy_t = true_and_perturbed(B=T)
+    K, w2c = cameras(T)
+    masks, normals = labels_of(v, rot, trans, K, w2c)
+    frames = fr.Frames(images=np.zeros((T, RES, RES, 3), np.uint8), K=K.numpy(), world_to_cam=w2c.numpy(),
+                       rotations=noisy, translation=noisy_t, split={"train": [0, 1, 2], "test": [3, 4]})
+    fr.write_frames(tmp_path / "frames.zarr", frames)
+    write_group(tmp_path / "labels.zarr", {"masks": (masks.numpy() > 0.5).astype(np.uint8) * 255,
+                                            "normals": normals.numpy()}, {"normal_loss_weight": 1.0})
+    write_ply(tmp_path / "mesh.ply", verts, faces)
+    write_rig(tmp_path / "rig.zarr", rig)
+    # a fitted variant's poses.zarr: train rows fitted (here near the truth), test rows the input poses
+    fitted = {"rotations": np.concatenate([rot[:3] + 0.01, noisy[3:]]),
+              "translation": np.concatenate([trans[:3] + 0.001, noisy_t[3:]])}
+    write_group(tmp_path / "fitted.zarr", fitted)
+    paths = {"mesh": tmp_path / "mesh.ply", "rig": tmp_path / "rig.zarr", "poses": tmp_path / "fitted.zarr"}
+    summary = refine_test_poses(tmp_path / "frames.zarr", tmp_path / "labels.zarr", "lbs", paths, "arm",
+                                tmp_path / "poses.zarr", {"iterations": 40, "lr_pose": 0.01, "w_pose": 0.0, "w_trans": 0.0})
+    out, attrs = read_group(tmp_path / "poses.zarr")
+    np.testing.assert_array_equal(out["rotations"][:3], fitted["rotations"][:3])
+    np.testing.assert_array_equal(out["translation"][:3], fitted["translation"][:3])
+    assert attrs["refinement"]["refined_frames"] == [3, 4] == summary["refined_frames"]
+    assert (rotation_errors_deg(out["rotations"][3:], rot[3:]) < 0.8 * rotation_errors_deg(noisy[3:], rot[3:])).all()
+    assert summary["loss_after"] < summary["loss_before"]
+    with pytest.raises(ValueError, match="unknown settings"):
+        RefineConfig.from_dict({"iters": 3})
+
+
+def test_load_variant_checks_its_files(tmp_path):
+    verts, faces, rig = two_bone_mesh()
+    write_ply(tmp_path / "mesh.ply", verts, faces)
+    write_rig(tmp_path / "rig.zarr", Rig(rig.joint_names, rig.parents, rig.rest_joints, rig.weights[:-1]))
+    with pytest.raises(ValueError, match="weights cover"):
+        load_variant("lbs", {"mesh": tmp_path / "mesh.ply", "rig": tmp_path / "rig.zarr"}, "x", "cpu")
+    with pytest.raises(ValueError, match="paths lack \\['model'\\]"):
+        load_variant("njf", {"mesh": tmp_path / "mesh.ply", "rig": tmp_path / "rig.zarr"}, "x", "cpu")
+    with pytest.raises(ValueError, match="unknown kind"):
+        load_variant("nerf", {}, "x", "cpu")
