@@ -15,3 +15,5 @@ canonical:
   checkpoint_every: 10
 subdivision:
   levels: 1
+refinement:
+  iterations: 15
