@@ -3,6 +3,7 @@
 Real runs go through a subprocess with one temporary working directory per test.
 """
 
+import json
 import os
 import shutil
 import subprocess
@@ -35,7 +36,7 @@ def test_dry_run_lists_every_stage(workdir):
     assert res.returncode == 0, res.stderr
     out = res.stdout + res.stderr
     for rule in ["ingest_subject", "build_template", "infer_labels", "fit_canonical",
-                 "evaluate_geometry", "collect_metrics"]:
+                 "refine_test_poses", "evaluate_geometry", "collect_metrics"]:
         assert rule in out, f"{rule} missing from the dry run"
 
 
@@ -49,7 +50,7 @@ def test_rule_all_includes_flow_and_fine_mesh(workdir):
     res = snakemake(workdir, "all", "-n", "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stderr
     out = res.stdout + res.stderr
-    assert "infer_flow" in out and "subdivide_canonical" in out
+    assert "infer_flow" in out and "subdivide_canonical" in out and "evaluate_fit" in out
 
 
 def test_dag_is_dot(workdir):
@@ -92,25 +93,36 @@ def test_tiny_end_to_end(workdir):
     metrics = pd.read_csv(workdir / TARGET)
     expected = ["dataset", "subject", "variant", "split", "n_frames", "chamfer_mm", "chamfer_sq_cm2",
                 "f1_1cm", "f1_2cm", "normal_error", "psnr", "ssim", "lpips", "data_source",
-                "rot_err_deg", "trans_err_cm"]
+                "rot_err_deg", "trans_err_cm", "chamfer_unaligned_mm", "rot_err_major_deg"]
     assert list(metrics.columns) == expected
     assert set(metrics["split"]) == {"train", "test"}
-    assert list(metrics["variant"].unique()) == ["template_lbs", "canonical_lbs"]
+    variants = list(metrics["variant"].unique())
+    assert variants[:2] == ["template_lbs", "canonical_lbs"]
     assert (metrics["data_source"] == "synthetic_fallback").all()
     # The unfitted template is a different body without clothes: clearly off, but not absurd.
     assert (metrics["chamfer_mm"] > 1).all() and (metrics["chamfer_mm"] < 100).all()
     assert metrics[["f1_1cm", "f1_2cm"]].apply(lambda c: c.between(0, 1)).all().all()
     assert (metrics["f1_2cm"] >= metrics["f1_1cm"]).all()
+    assert (metrics["chamfer_unaligned_mm"] >= metrics["chamfer_mm"] - 0.05).all()  # ICP only helps
+    # Every learned variant beats the template on the held-out frames, each with its own refined poses.
+    test = metrics[metrics["split"] == "test"].set_index("variant")
+    for variant in variants[1:]:
+        for column in ("chamfer_mm", "chamfer_unaligned_mm"):
+            assert test.loc[variant, column] < test.loc["template_lbs", column], (variant, column, test)
+        assert test.loc[variant, "f1_1cm"] > test.loc["template_lbs", "f1_1cm"], (variant, test)
     assert metrics["psnr"].isna().all()
     base = workdir / "results/synwild/00000_random"
     for name in ["frames.zarr", "labels.zarr", "flow.zarr", "canonical/coarse.ply", "canonical/poses.zarr",
                  "canonical/fine.ply", "canonical/rig_fine.zarr", "canonical/fit_report.json",
-                 "canonical/fit_curves.png"]:
+                 "canonical/fit_curves.png", "canonical/eval/fit_quality.json",
+                 *(f"{v}/eval/poses.zarr" for v in variants)]:
         assert (base / name).exists(), name
     assert not (base / "canonical/fit_checkpoint.pt").exists()
+    quality = json.loads((base / "canonical/eval/fit_quality.json").read_text())
+    assert quality["chamfer_fitted_mm"] < quality["chamfer_template_mm"]
     for rule in ["ingest_subject", "build_template", "infer_labels", "infer_flow", "fit_canonical",
-                 "subdivide_canonical", "evaluate_geometry_template_lbs", "evaluate_geometry_canonical_lbs",
-                 "collect_metrics"]:
+                 "subdivide_canonical", "evaluate_fit", "collect_metrics",
+                 *(f"{r}_{v}" for v in variants for r in ("refine_test_poses", "evaluate_geometry"))]:
         assert (base / "benchmarks" / f"{rule}.tsv").exists()
         assert (base / "logs" / f"{rule}.log").stat().st_size > 0
     assert "SYNTHETIC" in (base / "logs/ingest_subject.log").read_text()
