@@ -1,6 +1,12 @@
-"""Image and mesh losses shared by the training stages."""
+"""Image and mesh losses shared by the training stages (the paper's L_mesh, eq. 7, term by term).
+
+D-SSIM and LPIPS live in avatar.eval.image (they double as metrics).
+"""
 
 import torch
+
+from avatar.render.camera import project, world_to_camera
+from avatar.render.mesh import vertex_normals
 
 
 def mask_loss(rendered: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -23,8 +29,99 @@ def normal_loss(rendered: torch.Tensor, target: torch.Tensor, valid: torch.Tenso
     return ((1.0 - cos) * valid).sum() / n
 
 
-def laplacian_loss(laplacian: torch.Tensor, displacement: torch.Tensor) -> torch.Tensor:
-    """Mean squared norm of L @ d: sparse L [N,N], displacement [N,3] (e.g. verts minus rest verts)."""
-    if displacement.shape != (laplacian.shape[0], 3):
-        raise ValueError(f"laplacian_loss: displacement {tuple(displacement.shape)} vs L {tuple(laplacian.shape)}")
-    return (laplacian @ displacement).pow(2).sum(-1).mean()
+def laplacian_loss(laplacian: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """Mean squared norm of L @ x: sparse L [N,N], values x [N,C].
+
+    With a vertex Laplacian and x a displacement (verts minus rest verts), a smoothness prior on
+    the deformation; with operators.dual_laplacian [F,F] and x per-face values (colours), the
+    paper's dual-Laplacian regulariser.
+    """
+    if values.dim() != 2 or values.shape[0] != laplacian.shape[0]:
+        raise ValueError(f"laplacian_loss: values {tuple(values.shape)} vs L {tuple(laplacian.shape)}")
+    return (laplacian @ values).pow(2).sum(-1).mean()
+
+
+def masked_rgb(image: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """image [B,H,W,3] times mask [B,H,W] (0..1): the image over a black background."""
+    if image.shape[:-1] != mask.shape:
+        raise ValueError(f"masked_rgb: image {tuple(image.shape)} vs mask {tuple(mask.shape)}")
+    return image * mask[..., None]
+
+
+def rgb_l1_loss(rendered: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Mean L1 between two [B,H,W,3] images (both over the same background)."""
+    if rendered.shape != target.shape:
+        raise ValueError(f"rgb_l1_loss: rendered {tuple(rendered.shape)} vs target {tuple(target.shape)}")
+    return (rendered - target).abs().mean()
+
+
+def projected_flow(prev_world: torch.Tensor, next_world: torch.Tensor, K_prev: torch.Tensor, K_next: torch.Tensor,
+                   w2c_prev: torch.Tensor, w2c_next: torch.Tensor) -> torch.Tensor:
+    """Per-vertex 2D displacement in pixels delta u = u_next - u_prev (paper eqs. 9-10).
+
+    prev_world, next_world [B,N,3] the same vertices posed at frames t-1 and t; K [B,3,3] and
+    world_to_cam [B,4,4] of each frame. Returns [B,N,2] (dx, dy), the flow.zarr convention.
+    """
+    u_prev = project(world_to_camera(prev_world, w2c_prev), K_prev)
+    u_next = project(world_to_camera(next_world, w2c_next), K_next)
+    return u_next - u_prev
+
+
+def residual_flow_loss(flow: torch.Tensor, residual: torch.Tensor, foreground: torch.Tensor) -> torch.Tensor:
+    """|W - stopgrad(W + dW)|_1 over foreground pixels: flow W [B,H,W,2] rendered from the model,
+    residual dW [B,H,W,2] from the flow estimator (no gradient), foreground [B,H,W] bool.
+
+    The value equals the mean |dW| (L1 over both components, summed); the gradient pulls W
+    towards the corrected flow W + dW. 0 without foreground pixels.
+    """
+    if flow.shape != residual.shape or foreground.shape != flow.shape[:-1]:
+        raise ValueError(f"residual_flow_loss: flow {tuple(flow.shape)}, residual {tuple(residual.shape)}, "
+                         f"foreground {tuple(foreground.shape)}")
+    target = (flow + residual).detach()
+    n = foreground.sum()
+    if n == 0:
+        return flow.sum() * 0.0
+    return ((flow - target).abs().sum(-1) * foreground).sum() / n
+
+
+def face_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
+    """Unit face normals [F,3] of verts [N,3] (counter-clockwise = outward); degenerate faces get 0."""
+    tri = verts[faces.long()]  # [F,3,3]
+    n = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-20)
+
+
+def sdf_normal_loss(sdf, verts: torch.Tensor, faces: torch.Tensor, w_face: float = 1.0,
+                    w_vertex: float = 1.0) -> torch.Tensor:
+    """Eq. 12: w_face mean_f (1 - n_f . n_sdf(x_f)) + w_vertex mean_v (1 - n_v . n_sdf(v)).
+
+    sdf: an avatar.geometry.sdf.SDFGrid of the initial coarse mesh (outward unit gradient);
+    verts [N,3] the deformed canonical mesh Phi_theta(V), faces [F,3]; x_f the face centres, n_f the
+    face normals, n_v the area-weighted vertex normals. Means instead of the paper's sums, so the
+    weight means the same at any face count. The gradient also flows through the sample points,
+    so the surface can move to where the prior's normals agree with its own (neighbouring
+    iso-surfaces).
+    """
+    if verts.dim() != 2 or verts.shape[-1] != 3:
+        raise ValueError(f"sdf_normal_loss: verts must be [N,3], got {tuple(verts.shape)}")
+    centres = verts[faces.long()].mean(1)  # [F,3]
+    target_f = sdf.normals(centres)
+    target_v = sdf.normals(verts)
+    nf = face_normals(verts, faces)
+    nv = vertex_normals(verts, faces)
+    return (w_face * (1.0 - (nf * target_f).sum(-1)).mean()
+            + w_vertex * (1.0 - (nv * target_v).sum(-1)).mean())
+
+
+def deformation_l1_loss(deformed: torch.Tensor, rest: torch.Tensor) -> torch.Tensor:
+    """L_reg: mean over vertices and frames of the L1 norm |Phi_theta(V)_i - V_i|_1 (metres).
+
+    deformed [B,N,3] is the screened-Poisson solution of the pose-conditioned Jacobians (canonical
+    space, before LBS), rest [N,3] the canonical mesh V the field starts from (J = I gives
+    Phi = V). Everything the Jacobian field adds to V depends on the pose, so this is the
+    pose-dependent deformation of the paper's L_reg.
+    """
+    if deformed.shape[-2:] != rest.shape:
+        raise ValueError(f"deformation_l1_loss: deformed {tuple(deformed.shape)} vs rest {tuple(rest.shape)}")
+    return (deformed - rest).abs().sum(-1).mean()
+

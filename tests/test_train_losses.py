@@ -1,0 +1,109 @@
+"""The mesh-stage losses (eq. 7): known answers, slow references and gradients."""
+
+import numpy as np
+import pytest
+import torch
+import trimesh
+
+from avatar.geometry.operators import dual_laplacian, face_normals_areas, to_torch_sparse
+from avatar.geometry.sdf import SDFGrid
+from avatar.train.losses import (deformation_l1_loss, face_normals, laplacian_loss, masked_rgb, projected_flow,
+                                 residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    m = trimesh.creation.icosphere(subdivisions=3, radius=0.3)
+    return np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+
+
+def camera(f=100.0, c=50.0):
+    K = torch.tensor([[[f, 0, c], [0, f, c], [0, 0, 1.0]]])
+    return K, torch.eye(4)[None]
+
+
+def test_projected_flow_known_answer():
+    K, w2c = camera()
+    prev = torch.tensor([[[0.0, 0.0, 2.0], [0.1, -0.2, 4.0]]])
+    nxt = prev + torch.tensor([0.02, 0.04, 0.0])
+    flow = projected_flow(prev, nxt, K, K, w2c, w2c)
+    assert flow.shape == (1, 2, 2)
+    assert torch.allclose(flow[0, 0], torch.tensor([1.0, 2.0]), atol=1e-5)  # f dx / z = 100 * 0.02 / 2
+    assert torch.allclose(flow[0, 1], torch.tensor([0.5, 1.0]), atol=1e-5)
+    # A moving camera alone (static point) gives the opposite image motion.
+    w2c_next = w2c.clone()
+    w2c_next[0, 0, 3] = -0.02
+    assert torch.allclose(projected_flow(prev, prev, K, K, w2c, w2c_next)[0, 0], torch.tensor([-1.0, 0.0]), atol=1e-5)
+
+
+def test_residual_flow_loss_value_and_gradient():
+    g = torch.Generator().manual_seed(0)
+    W = torch.randn(2, 5, 6, 2, generator=g, dtype=torch.float64, requires_grad=True)
+    dW = torch.randn(2, 5, 6, 2, generator=g, dtype=torch.float64)
+    fg = torch.rand(2, 5, 6, generator=g) > 0.4
+    loss = residual_flow_loss(W, dW, fg)
+    assert loss.item() == pytest.approx((dW.abs().sum(-1)[fg]).mean().item())
+    loss.backward()
+    expect = -torch.sign(dW) * fg[..., None] / fg.sum()  # pulls W towards W + dW, nothing off the foreground
+    assert torch.allclose(W.grad, expect)
+    assert residual_flow_loss(W, dW, torch.zeros_like(fg)).item() == 0.0
+
+
+def test_face_normals_match_numpy(sphere):
+    v, f = sphere
+    ours = face_normals(torch.from_numpy(v), torch.from_numpy(f)).numpy()
+    ref, _ = face_normals_areas(v, f)
+    assert np.allclose(ours, ref, atol=1e-10)
+    assert (np.einsum("fd,fd->f", ours, v[f].mean(1)) > 0).all()  # outward on the sphere
+
+
+def test_sdf_loss_small_on_its_own_surface_large_when_flipped(sphere):
+    v, f = sphere
+    sdf = SDFGrid.from_mesh(v, f, resolution=48)
+    V, Fc = torch.from_numpy(v), torch.from_numpy(f)
+    own = sdf_normal_loss(sdf, V, Fc, 1.0, 1.0).item()
+    assert own < 0.01
+    flipped = sdf_normal_loss(sdf, V, Fc[:, [0, 2, 1]], 1.0, 1.0).item()
+    assert flipped > 3.9  # every normal opposite the prior: 2 per term
+    # Dented: a bump rotates normals away from the sphere's and raises the loss.
+    dented = V * (1 + 0.3 * torch.exp(-((V[:, 0] - 0.3) ** 2) / 0.01))[:, None]
+    assert sdf_normal_loss(sdf, dented, Fc, 1.0, 0.0).item() > 5 * own
+    assert sdf_normal_loss(sdf, dented, Fc, 0.0, 2.0).item() == pytest.approx(
+        2 * sdf_normal_loss(sdf, dented, Fc, 0.0, 1.0).item())
+
+
+def test_sdf_loss_gradient_matches_finite_differences():
+    m = trimesh.creation.icosphere(subdivisions=1, radius=0.3)
+    v, f = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    sdf = SDFGrid.from_mesh(v, f, resolution=16)
+    x = (torch.from_numpy(v) * 1.02).requires_grad_(True)
+    Fc = torch.from_numpy(f)
+    assert torch.autograd.gradcheck(lambda p: sdf_normal_loss(sdf, p, Fc, 1.0, 0.5), (x,), eps=1e-6, atol=1e-5, fast_mode=True)
+
+
+def test_deformation_l1_known_answer():
+    rest = torch.zeros(3, 3)
+    deformed = torch.zeros(2, 3, 3)
+    deformed[0, 1] = torch.tensor([0.01, -0.02, 0.0])
+    deformed[1, 2] = torch.tensor([0.0, 0.0, 0.03])
+    assert deformation_l1_loss(deformed, rest).item() == pytest.approx(0.06 / 6)
+
+
+def test_dual_laplacian_loss(sphere):
+    _, f = sphere
+    L = to_torch_sparse(dual_laplacian(f), dtype=torch.float64)
+    flat = torch.full((len(f), 3), 0.4, dtype=torch.float64)
+    assert laplacian_loss(L, flat).item() == pytest.approx(0.0, abs=1e-20)
+    noisy = flat + 0.1 * torch.randn(len(f), 3, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    dense = torch.from_numpy(dual_laplacian(f).toarray())
+    assert laplacian_loss(L, noisy).item() == pytest.approx(((dense @ noisy) ** 2).sum(-1).mean().item())
+
+
+def test_rgb_l1_over_black_background():
+    img = torch.full((1, 2, 2, 3), 0.5)
+    mask = torch.tensor([[[1.0, 0.0], [0.5, 1.0]]])
+    out = masked_rgb(img, mask)
+    assert torch.allclose(out[0, 0, 1], torch.zeros(3)) and torch.allclose(out[0, 1, 0], torch.full((3,), 0.25))
+    assert rgb_l1_loss(out, img).item() == pytest.approx((0.5 + 0.25) / 4)
+    with pytest.raises(ValueError):
+        rgb_l1_loss(out, img[..., :2])
