@@ -1,0 +1,393 @@
+"""Stages train_njf_coarse and train_njf_fine: neural Jacobian fields and colour fields (paper Sec. 3.2-3.4).
+
+Per train frame t (pose theta_t from canonical/poses.zarr, the refined train poses):
+
+    J = psi(z, theta_t) -> Phi = screened Poisson(J) -> LBS(Phi, theta_t) -> mesh renderer
+    (RGB from the colour fields, normals, mask)
+
+and the loss L_mesh (eq. 7) on pairs of consecutive train frames (t-1, t):
+
+    w_rgb L1 + w_ssim D-SSIM + w_lpips LPIPS             images over a black background (label mask)
+    + w_mask |A^ - A|_1 + w_normal (1 - cos) * labels' normal_loss_weight
+    + w_residual |W - stopgrad(W + dW)|_1                 W: projected vertex flow t-1 -> t rendered
+                                                           on frame t-1's grid, dW from ResidualFlow
+    + w_sdf L_SDF(Phi)                                     eq. 12 against the initial coarse mesh's SDF
+    + w_reg |Phi - V|_1 + w_lap |L_u (Phi - V)|^2         pose-dependent deformation, its smoothness
+    + w_color_base |L_dual C_b|^2 + w_color |L_dual C|^2  colours averaged to faces
+
+The coarse stage trains (E_c, psi_c, psi_b, psi_r) on M_c; the fine stage trains (E_f, psi_f,
+psi_b, psi_r) on M_f with E_c frozen (z_f = E_f(x) + E_c(x), eq. 5), or alone (njf_no_c2f).
+Only train frames are read (read_frames(gt=False), split["train"]); batches depend only on
+(seed, iteration), so a killed and resumed run equals an uninterrupted one.
+"""
+
+import contextlib
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from avatar.body.lbs import lbs
+from avatar.body.rig import read_rig
+from avatar.device import get_device
+from avatar.eval.image import dssim_loss, load_lpips, lpips_loss, lpips_unavailable_reason
+from avatar.geometry.operators import dual_laplacian, to_torch_sparse, uniform_laplacian
+from avatar.geometry.sdf import SDFGrid
+from avatar.io.atomic import atomic_path
+from avatar.io.frames import read_frames
+from avatar.io.ply import read_ply, write_ply
+from avatar.labels.residual import ResidualFlow
+from avatar.models.njf import NJFModel, load_njf, save_njf
+from avatar.render.mesh import render_mesh
+from avatar.eval.stage import variant_poses
+from avatar.train.canonical import load_targets
+from avatar.train.checkpoint import Checkpoint, fingerprint
+from avatar.train.curves import write_curves
+from avatar.train.losses import (deformation_l1_loss, laplacian_loss, mask_loss, masked_rgb, normal_loss,
+                                 projected_flow, residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
+
+log = logging.getLogger(__name__)
+
+STAGES = ("coarse", "fine")
+TERMS = ("rgb", "ssim", "lpips", "mask", "normal", "residual", "sdf", "reg", "laplacian", "color_base", "color")
+
+
+@dataclasses.dataclass
+class NJFConfig:
+    """Settings of one NJF stage (config keys `njf.coarse` and `njf.fine`; a variant's switches override them).
+
+    Loss weights default to the paper's supplementary table for the coarse stage; `STAGE_DEFAULTS`
+    holds the fine stage's. The paper leaves the mask and normal weights unstated: ours are below.
+    """
+
+    iterations: int = 300
+    """Optimisation steps (one mini-batch of consecutive train-frame pairs each)."""
+    batch_pairs: int = 2
+    """Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair)."""
+    lr: float = 1e-3
+    """Adam learning rate of the MLPs (Jacobian and colour fields)."""
+    lr_triplane: float = 1e-2
+    """Adam learning rate of the tri-plane features."""
+    resolution: int = 64
+    """Tri-plane resolution (paper: 64 coarse, 128 fine)."""
+    channels: int = 32
+    """Tri-plane channels per plane (paper: 32)."""
+    hidden: int = 128
+    """Hidden width of the Jacobian-field MLPs."""
+    color_hidden: int = 64
+    """Hidden width of the colour MLPs."""
+    lam: float = 5.0
+    """Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned)."""
+    screen: str = "normalized"
+    """Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity"."""
+    padding: float = 0.1
+    """Tri-plane box padding, as a fraction of the mesh's extent per side."""
+    w_rgb: float = 10.0
+    """RGB L1 weight (paper 10)."""
+    w_ssim: float = 2.0
+    """D-SSIM (1 - SSIM) weight (paper 2)."""
+    w_lpips: float = 2.0
+    """LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine."""
+    w_mask: float = 10.0
+    """Mask L1 weight (unstated in the paper; chosen so the silhouette error weighs like the RGB L1)."""
+    w_normal: float = 2.0
+    """Normal (1 - cos) weight times the labels' normal_loss_weight (unstated in the paper; like D-SSIM)."""
+    w_residual: float = 10.0
+    """Residual flow weight (paper 10 coarse, 20 fine); pixels at the training resolution."""
+    w_sdf: float = 1.0
+    """SDF normal prior weight (paper 1 coarse, 0.1 fine)."""
+    sdf_face: float = 1.0
+    """lambda_face inside L_SDF (eq. 12)."""
+    sdf_vertex: float = 1.0
+    """lambda_vertex inside L_SDF (eq. 12)."""
+    w_reg: float = 1.0
+    """L1 weight on the pose-dependent deformation |Phi - V|_1 in metres (paper 1)."""
+    w_laplacian: float = 5000.0
+    """Weight of the uniform-Laplacian smoothness of Phi - V (paper 5000 coarse, 30000 fine)."""
+    w_color_base: float = 1.0
+    """Dual-Laplacian weight on the base colours C_b (paper 1 coarse, 0.1 fine)."""
+    w_color: float = 1.0
+    """Dual-Laplacian weight on the colours C (paper 1 coarse, 0.1 fine)."""
+    sdf_resolution: int = 64
+    """Samples along the largest axis of the SDF grid of the initial coarse mesh."""
+    residual_backend: str = "opencv_dis"
+    """Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback"."""
+    resolution_scale: float = 1.0
+    """Render and compare at this fraction of the frame resolution."""
+    checkpoint_every: int = 50
+    """Save a resumable checkpoint every this many steps."""
+    log_every: int = 10
+    """Record the loss curve every this many steps."""
+    seed: int = 0
+    """Seed of the pair sampling."""
+
+    @classmethod
+    def from_dict(cls, d: dict | None, stage: str = "coarse") -> "NJFConfig":
+        if stage not in STAGES:
+            raise ValueError(f"njf: stage must be one of {STAGES}, got {stage!r}")
+        d = {**STAGE_DEFAULTS[stage], **dict(d or {})}
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"njf.{stage}: unknown settings {unknown}; known: {sorted(names)}")
+        return cls(**d)
+
+
+# The fine stage's defaults where they differ from the coarse stage's (paper's table and Sec. 4.1).
+STAGE_DEFAULTS = {
+    "coarse": {},
+    "fine": {"resolution": 128, "lam": 1.0, "w_residual": 20.0, "w_sdf": 0.1, "w_laplacian": 30000.0,
+             "w_color_base": 0.1, "w_color": 0.1},
+}
+
+
+@contextlib.contextmanager
+def _timed(timer: dict | None, name: str, device: torch.device):
+    """Add the wall time of the block to timer[name] (seconds; CUDA synchronised); no-op for None."""
+    if timer is None:
+        yield
+        return
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    t0 = time.perf_counter()
+    yield
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    timer[name] = timer.get(name, 0.0) + time.perf_counter() - t0
+
+
+def consecutive_pairs(train: list[int]) -> np.ndarray:
+    """[P,2] pairs (t-1, t) with both frames in `train`."""
+    s = set(int(t) for t in train)
+    pairs = [(t - 1, t) for t in sorted(s) if t - 1 in s]
+    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+def sample_pairs(pairs: np.ndarray, n: int, seed: int, iteration: int) -> np.ndarray:
+    """n pairs (without repetition when there are enough) drawn from (seed, iteration) alone -> [n,2]."""
+    rng = np.random.default_rng([seed, iteration])
+    return pairs[rng.choice(len(pairs), size=min(n, len(pairs)), replace=False)]
+
+
+def scaled_images(images: np.ndarray, H: int, W: int, device) -> torch.Tensor:
+    """uint8 [T,H0,W0,3] -> float [T,H,W,3] in [0,1] at the training resolution (area filter)."""
+    x = torch.as_tensor(images, device=device).permute(0, 3, 1, 2).float() / 255.0
+    if x.shape[-2:] != (H, W):
+        x = F.interpolate(x, size=(H, W), mode="area")
+    return x.permute(0, 2, 3, 1).contiguous()
+
+
+class Trainer:
+    """One NJF stage's data, model and loss; `step(ids)` is one differentiable evaluation of L_mesh."""
+
+    def __init__(self, model: NJFModel, cfg: NJFConfig, images, masks, normals, K, w2c, rotations, translation,
+                 normal_weight: float, sdf: SDFGrid, residual: ResidualFlow | None, lpips_model=None):
+        self.model, self.cfg = model, cfg
+        self.images, self.masks, self.normals, self.K, self.w2c = images, masks, normals, K, w2c
+        self.rotations, self.translation = rotations, translation
+        self.normal_weight = normal_weight
+        self.sdf, self.residual, self.lpips = sdf, residual, lpips_model
+        self.H, self.W = masks.shape[1:]
+        device = model.verts.device
+        faces = model.faces.cpu().numpy()
+        self.lap = to_torch_sparse(uniform_laplacian(faces, model.verts.shape[0]), device=device)
+        self.dual = to_torch_sparse(dual_laplacian(faces), device=device)
+        self.weights = {t: getattr(cfg, f"w_{t}") for t in TERMS}
+        if lpips_model is None:
+            self.weights["lpips"] = 0.0
+
+    def step(self, pairs: torch.Tensor, timer: dict | None = None) -> dict[str, torch.Tensor]:
+        """pairs [P,2] frame ids (t-1, t) -> weighted loss terms (scalars, differentiable)."""
+        m, cfg, dev = self.model, self.cfg, self.model.verts.device
+        ids = torch.cat([pairs[:, 0], pairs[:, 1]])  # [2P]: all t-1 frames, then all t frames
+        P = len(pairs)
+        with _timed(timer, "field", dev):
+            jac = m.jacobians(self.rotations[ids])  # [2P,F,3,3]
+        with _timed(timer, "poisson", dev):
+            phi = m.poisson(jac)  # [2P,N,3]
+        with _timed(timer, "lbs", dev):
+            posed = lbs(phi, m.weights, self.rotations[ids], self.translation[ids], m.rest_joints, m.parents)
+        with _timed(timer, "field", dev):
+            c_b, c = m.colors(posed)
+        with _timed(timer, "residual_flow", dev):
+            du = projected_flow(posed[:P], posed[P:], self.K[pairs[:, 0]], self.K[pairs[:, 1]],
+                                self.w2c[pairs[:, 0]], self.w2c[pairs[:, 1]])  # [P,N,2]
+            flow_attr = torch.cat([du, torch.zeros_like(du)])  # rendered on the t-1 frames only
+        with _timed(timer, "render", dev):
+            out = render_mesh(posed, m.faces, self.K[ids], self.w2c[ids], self.H, self.W,
+                              attrs={"rgb": c, "flow": flow_attr})
+        with _timed(timer, "losses", dev):
+            target_mask = self.masks[ids]
+            rgb = out["rgb"].clamp(0.0, 1.0)
+            target = masked_rgb(self.images[ids], target_mask)
+            valid = (target_mask > 0.5) & (out["face_id"] >= 0)
+            terms = {
+                "rgb": rgb_l1_loss(rgb, target),
+                "ssim": dssim_loss(rgb, target),
+                "lpips": lpips_loss(self.lpips, rgb, target) if self.weights["lpips"] > 0 else rgb.sum() * 0.0,
+                "mask": mask_loss(out["mask"], target_mask),
+                "normal": self.normal_weight * normal_loss(out["normals"], self.normals[ids], valid),
+                "sdf": sdf_normal_loss(self.sdf, phi, m.faces, cfg.sdf_face, cfg.sdf_vertex),
+                "reg": deformation_l1_loss(phi, m.verts),
+                "laplacian": laplacian_loss(self.lap, (phi - m.verts).permute(1, 0, 2).reshape(len(m.verts), -1)) / len(ids),
+                "color_base": laplacian_loss(self.dual, c_b[m.faces].mean(1)),
+                "color": laplacian_loss(self.dual, c[:, m.faces].mean(2).permute(1, 0, 2).reshape(len(m.faces), -1)) / len(ids),
+            }
+        with _timed(timer, "residual_flow", dev):
+            if self.weights["residual"] > 0 and self.residual is not None:
+                W = out["flow"][:P]  # [P,H,W,2] on frame t-1's grid
+                dW = self.residual.residual_batch(self.images[pairs[:, 0]], self.images[pairs[:, 1]], W.detach())
+                fg = valid[:P]
+                terms["residual"] = residual_flow_loss(W, dW, fg)
+            else:
+                terms["residual"] = phi.sum() * 0.0
+        return {k: self.weights[k] * terms[k] for k in TERMS}
+
+    @torch.no_grad()
+    def label_losses(self, frame_ids, batch: int = 4) -> dict[str, float]:
+        """Mean unweighted mask L1 and normal (1 - cos) over `frame_ids` against the labels."""
+        mask_sum, normal_sum, n = 0.0, 0.0, 0
+        for s in range(0, len(frame_ids), batch):
+            ids = torch.as_tensor(frame_ids[s : s + batch], device=self.model.verts.device)
+            posed, _ = self.model.posed(self.rotations[ids], self.translation[ids])
+            out = render_mesh(posed, self.model.faces, self.K[ids], self.w2c[ids], self.H, self.W)
+            valid = (self.masks[ids] > 0.5) & (out["face_id"] >= 0)
+            mask_sum += mask_loss(out["mask"], self.masks[ids]).item() * len(ids)
+            normal_sum += normal_loss(out["normals"], self.normals[ids], valid).item() * len(ids)
+            n += len(ids)
+        return {"mask_l1": mask_sum / max(n, 1), "normal_cos": normal_sum / max(n, 1)}
+
+
+def mean_pose(rotations: np.ndarray, ids) -> np.ndarray:
+    """[1,J,3]: the per-joint mean of the axis-angle rotations of frames `ids` (the pose mesh.ply is written at)."""
+    return rotations[np.asarray(ids)].mean(0, keepdims=True)
+
+
+def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | None, device) -> NJFModel:
+    """The untrained NJFModel of this stage on its mesh; the fine stage gets the trained coarse encoder
+    (frozen) from `coarse` = {"model", "mesh", "rig"} paths, or none (njf_no_c2f: coarse=None)."""
+    verts, faces = read_ply(mesh_path)
+    rig = read_rig(rig_path)
+    coarse_encoder = None
+    if coarse is not None:
+        if stage != "fine":
+            raise ValueError("train_njf: only the fine stage builds on a coarse model")
+        cv, cf = read_ply(coarse["mesh"])
+        coarse_encoder = load_njf(coarse["model"], cv, cf, read_rig(coarse["rig"]), device=device).encoder
+    level = "fine" if coarse_encoder is not None else "coarse"  # njf_no_c2f: the fine mesh without E_c
+    return NJFModel(verts, faces, rig, level=level, resolution=cfg.resolution, channels=cfg.channels,
+                    hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.lam, screen=cfg.screen,
+                    padding=cfg.padding, coarse_encoder=coarse_encoder, device=device)
+
+
+def residual_estimator(cfg: NJFConfig, waft_model: str | None) -> ResidualFlow:
+    """WAFT (ONNX) when a model file is configured, else the configured OpenCV backend."""
+    if waft_model:
+        return ResidualFlow("onnx", model=waft_model)
+    return ResidualFlow(cfg.residual_backend)
+
+
+def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mesh_path, outputs: dict,
+              options: dict | None = None, stage: str = "coarse", coarse: dict | None = None,
+              waft_model: str | None = None, variant: str = "") -> dict:
+    """Train one NJF stage on the train frames; write every artifact named in `outputs`.
+
+    mesh_path, rig_path: this stage's canonical mesh and rig (coarse.ply or fine.ply);
+    poses_path: canonical/poses.zarr; sdf_mesh_path: the initial coarse mesh (SDF prior, eq. 12);
+    coarse: {"model", "mesh", "rig"} of the coarse variant the fine stage builds on (None: alone).
+    outputs keys: model (model.pt), mesh (mesh.ply, Phi at the mean train pose with base colours),
+    curves_csv, curves_png, report (report.json), checkpoint (.pt, kept only while unfinished).
+    """
+    cfg = NJFConfig.from_dict(options, stage)
+    device = get_device()
+    frames = read_frames(frames_path, gt=False)
+    train = sorted(int(t) for t in frames.split["train"])
+    masks, normals, K, normal_weight = load_targets(labels_path, frames, cfg.resolution_scale, device)
+    H, W = masks.shape[1:]
+    rot_np, trans_np = variant_poses(frames, poses_path)
+    pairs = consecutive_pairs(train)
+    if len(pairs) == 0:
+        raise ValueError(f"{frames_path}: the train split {train[:10]} has no two consecutive frames")
+
+    model = build_model(mesh_path, rig_path, stage, cfg, coarse, device)
+    sv, sf = read_ply(sdf_mesh_path)
+    sdf = SDFGrid.from_mesh(sv, sf, resolution=cfg.sdf_resolution)
+    lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
+    trainer = Trainer(
+        model, cfg, scaled_images(frames.images, H, W, device), masks, normals, K,
+        torch.as_tensor(frames.world_to_cam, dtype=torch.float32, device=device),
+        torch.as_tensor(rot_np, dtype=torch.float32, device=device),
+        torch.as_tensor(trans_np, dtype=torch.float32, device=device),
+        normal_weight, sdf, residual_estimator(cfg, waft_model) if cfg.w_residual > 0 else None, lpips_model)
+
+    planes = [p for n, p in model.named_parameters() if p.requires_grad and n.startswith("encoder.")]
+    others = [p for n, p in model.named_parameters() if p.requires_grad and not n.startswith("encoder.")]
+    opt = torch.optim.Adam([{"params": planes, "lr": cfg.lr_triplane}, {"params": others, "lr": cfg.lr}])
+    inputs = {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path,
+              "poses": poses_path, "sdf_mesh": sdf_mesh_path}
+    if coarse is not None:
+        inputs.update({f"coarse_{k}": v for k, v in coarse.items()})
+    if waft_model:
+        inputs["waft"] = waft_model
+    ckpt = Checkpoint(outputs["checkpoint"], fingerprint(inputs, {"stage": stage, **dataclasses.asdict(cfg)}),
+                      stage=f"train_njf_{stage}")
+    before = trainer.label_losses(train)  # J = I: the canonical mesh posed by LBS alone
+    start, curves = 0, []
+    state = ckpt.load()
+    if state is not None:
+        model.load_state_dict(state["model"])
+        opt.load_state_dict(state["opt"])
+        start, curves = state["iteration"], state["curves"]
+
+    t0 = time.perf_counter()
+    bar = tqdm(range(start, cfg.iterations), desc=f"train_njf_{stage}", initial=start, total=cfg.iterations)
+    for it in bar:
+        batch = torch.as_tensor(sample_pairs(pairs, cfg.batch_pairs, cfg.seed, it), device=device)
+        terms = trainer.step(batch)
+        loss = sum(terms.values())
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"train_njf_{stage}: loss became {loss.item()} at iteration {it}: "
+                                     f"{ {k: v.item() for k, v in terms.items()} }")
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if it % cfg.log_every == 0 or it == cfg.iterations - 1:
+            curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
+            bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
+        if (it + 1) % cfg.checkpoint_every == 0 and it + 1 < cfg.iterations:
+            ckpt.save({"iteration": it + 1, "curves": curves, "model": model.state_dict(), "opt": opt.state_dict()})
+    seconds = time.perf_counter() - t0
+
+    after = trainer.label_losses(train)
+    with torch.no_grad():
+        rest = torch.as_tensor(mean_pose(rot_np, train), device=device)
+        posed_rest, phi = model.posed(rest, torch.zeros(1, 3, device=device))
+        c_b, _ = model.colors(posed_rest)
+    lpips_reason = lpips_unavailable_reason() if cfg.w_lpips > 0 else "weight 0"
+    report = {
+        "stage": stage, "variant": variant, "iterations": cfg.iterations, "faces": int(model.faces.shape[0]),
+        "vertices": int(model.verts.shape[0]), "train_frames": len(train), "pairs": int(len(pairs)),
+        "builds_on_coarse": coarse is not None, "lpips": "used" if lpips_model is not None else f"off: {lpips_reason}",
+        "residual_flow": trainer.residual.provenance() if trainer.residual is not None else "off",
+        "seconds_per_step": seconds / max(cfg.iterations - start, 1),
+        "train_label_losses_before": before, "train_label_losses_after": after,
+        "mean_abs_deformation_mm": float(1000 * (phi[0] - model.verts).norm(dim=-1).mean()),
+        "final_loss": curves[-1] if curves else None,
+    }
+    log.info("train_njf_%s report: %s", stage, json.dumps(report))
+    meta = {"stage": stage, "variant": variant, "config": dataclasses.asdict(cfg),
+            "mesh": str(mesh_path), "poses": str(poses_path)}
+    save_njf(outputs["model"], model, meta)
+    write_ply(outputs["mesh"], phi[0].cpu().numpy(), model.faces.cpu().numpy(),
+              vertex_colors=c_b.clamp(0, 1).cpu().numpy())
+    write_curves(curves, outputs["curves_csv"], outputs["curves_png"], f"train_njf_{stage} ({variant})")
+    with atomic_path(outputs["report"]) as tmp:
+        Path(tmp).write_text(json.dumps(report, indent=2))
+    ckpt.clear()
+    return report
