@@ -51,8 +51,8 @@ def timed(fn, repeats: int, sync) -> tuple[float, float]:
 def run_case(level: int, batch: int, lam: float, device: torch.device, repeats: int) -> dict:
     v, f = icosphere(level)
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
-    factor_ms = timed(lambda: ScreenedPoisson(v, f, lam, device=device), max(3, repeats // 4), sync)
-    solver = ScreenedPoisson(v, f, lam, device=device)
+    factor_ms = timed(lambda: ScreenedPoisson(v, f, lam, screen="identity", device=device), max(3, repeats // 4), sync)
+    solver = ScreenedPoisson(v, f, lam, screen="identity", device=device)
     gen = torch.Generator().manual_seed(0)
     jac = (torch.eye(3) + 0.05 * torch.randn(batch, len(f), 3, 3, generator=gen)).to(device)
 

@@ -94,7 +94,7 @@ def test_true_jacobians_recover_deformed_mesh_as_lambda_shrinks():
     jac = torch.from_numpy(slow_face_jacobians(v, vd, f))[None]  # full 3x3, normal column included
     errors = []
     for lam in (1.0, 1e-2, 1e-4, 1e-6):
-        phi = ScreenedPoisson(v, f, lam=lam)(jac)[0].numpy()
+        phi = ScreenedPoisson(v, f, lam=lam, screen="identity")(jac)[0].numpy()
         errors.append(np.abs(phi - vd).max())
     assert errors[0] > errors[1] > errors[2] > errors[3]
     assert errors[0] > 1e-1  # screening visibly pulls toward the rest shape at lam = 1
@@ -170,7 +170,7 @@ def test_two_components_and_large_batch():
     v2 = v1 * 0.5 + np.array([3.0, 0, 0])
     v = np.concatenate([v1, v2])
     f = np.concatenate([f1, f1 + len(v1)])
-    solver = ScreenedPoisson(v, f, lam=0.1)
+    solver = ScreenedPoisson(v, f, lam=0.1, screen="identity")
     rng = np.random.default_rng(3)
     jac = torch.from_numpy(np.eye(3) + 0.2 * rng.normal(size=(150, len(f), 3, 3)))  # 450 RHS columns
     phi = solver(jac)
@@ -194,8 +194,8 @@ def test_float32_follows_input_dtype():
 
 def test_bad_inputs_raise_clear_errors():
     v, f = icosphere(1)
-    with pytest.raises(ValueError, match="lam must be > 0"):
-        ScreenedPoisson(v, f, lam=0.0)
+    with pytest.raises(ValueError, match="lam must be >= 0"):
+        ScreenedPoisson(v, f, lam=-1.0)
     with pytest.raises(ValueError, match="screen must be"):
         ScreenedPoisson(v, f, lam=1.0, screen="none")
     solver = ScreenedPoisson(v, f, lam=1.0)

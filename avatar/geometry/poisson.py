@@ -3,8 +3,23 @@
     min_Phi  sum_f a_f |grad_f Phi - J_f|^2 + lam |Phi - V|_S^2
     =>  (L + lam S) Phi = G^T A J + lam S V,      L = G^T A G = -cotmatrix
 
-S is the identity (paper) or the Voronoi vertex mass (`screen="mass"`; then lam is in 1/length^2
-and independent of resolution). The system matrix is factored once per mesh with cholespy
+Screening normalisation (`screen`):
+- "normalized" (default): S = M / l^2, M the Voronoi vertex mass and l^2 = A / SCREEN_CELLS with A
+  the mesh's total area (l = sqrt(A)/10, about 13 cm on an adult body). Both terms are then areas
+  times dimensionless quantities, so lam is a pure number that means the same at any face count
+  and in any length unit. For a deformation of wavelength w the solve keeps about
+  k^2 / (k^2 + lam / l^2) of it (k = 2 pi / w): with lam = 5 on a body, ~93% at 10 cm, ~60% at
+  30 cm and ~10% at 1 m, so short (wrinkle) scales follow J while the long, rigid-looking scales
+  that monocular images constrain poorly stay at the rest shape (benchmarks/poisson_recovery.py).
+- "identity": S = I (the paper taken literally). On a uniform mesh I ~ M / (mean vertex area), so
+  the held wavelength scales with the edge length: finer meshes are screened more strongly and
+  lam = 5 freezes body-scale deformation on our meshes.
+- "mass": S = M, lam in 1/length^2 (resolution independent, unit dependent).
+lam = 0 is plain (unscreened) Poisson: the translation null space of each connected component is
+pinned (one vertex held by a penalty, which a translation satisfies at no cost, so the minimiser is
+exact), then each component's area-weighted mean is set to the rest mean.
+
+The system matrix is factored once per mesh with cholespy
 (CHOLMOD on the CPU; CUDA triangular solves when the device is CUDA). The solve is an autograd
 Function whose backward is one more solve with the same factor (the matrix is symmetric), so it
 is differentiable any number of times. Frames are solved together as one multi-RHS solve.
@@ -18,11 +33,16 @@ import numpy as np
 import scipy.sparse as sp
 import torch
 from cholespy import CholeskySolverD, MatrixType
+from scipy.sparse.csgraph import connected_components
 
 from avatar.geometry import operators
 
 # cholespy's CUDA solver handles at most this many right-hand sides per call.
 CUDA_MAX_RHS = 128
+
+# screen="normalized": S = M * SCREEN_CELLS / total area (see the module docstring).
+SCREEN_CELLS = 100.0
+SCREENS = ("normalized", "identity", "mass")
 
 
 class CholeskyFactor:
@@ -114,9 +134,10 @@ def cholesky_solve(b: torch.Tensor, factor: CholeskyFactor) -> torch.Tensor:
 class ScreenedPoisson:
     """Prefactored screened Poisson system of one mesh: J [B,F,3,3] -> Phi [B,n,3].
 
-    verts [n,3] rest positions V, faces [F,3], lam > 0 the screening weight lambda_Phi
-    (paper: 5 coarse, 1 fine, with screen="identity"). device: where the factor and the per-face
-    operators live; inputs must be on it. Output dtype follows J.
+    verts [n,3] rest positions V, faces [F,3], lam >= 0 the screening weight lambda_Phi
+    (paper: 5 coarse, 1 fine; 0 = plain Poisson with the translations pinned), screen the
+    normalisation of S (module docstring). device: where the factor and the per-face operators
+    live; inputs must be on it. Output dtype follows J.
     """
 
     def __init__(
@@ -124,14 +145,14 @@ class ScreenedPoisson:
         verts,
         faces,
         lam: float,
-        screen: str = "identity",
+        screen: str = "normalized",
         device: torch.device | str | None = None,
     ):
         v, f = operators.check_mesh(verts, faces, "ScreenedPoisson")
-        if not (np.isfinite(lam) and lam > 0):
-            raise ValueError(f"ScreenedPoisson: lam must be > 0 (screening makes the system SPD), got {lam}")
-        if screen not in ("identity", "mass"):
-            raise ValueError(f"ScreenedPoisson: screen must be 'identity' or 'mass', got {screen!r}")
+        if not (np.isfinite(lam) and lam >= 0):
+            raise ValueError(f"ScreenedPoisson: lam must be >= 0 (0 = plain Poisson), got {lam}")
+        if screen not in SCREENS:
+            raise ValueError(f"ScreenedPoisson: screen must be one of {SCREENS}, got {screen!r}")
         if device is None:
             device = verts.device if isinstance(verts, torch.Tensor) else "cpu"
         self.device = torch.device(device)
@@ -142,16 +163,29 @@ class ScreenedPoisson:
         self.grad = operators.gradient(v, f)  # csr [3F,n], interleaved rows
         self.areas = operators.face_areas(v, f)  # [F]
         self.laplacian = operators.poisson_laplacian(self.grad, self.areas)  # [n,n] PSD
-        if screen == "identity":
-            s_diag = np.ones(len(v))
+        mass = operators.voronoi_mass(v, f).diagonal()  # [n]
+        self._mean_weights = None
+        if self.lam == 0:
+            # Plain Poisson: pin one vertex per connected component (diag weight ~ L's scale).
+            n_comp, label = connected_components(operators.vertex_adjacency(f, len(v)), directed=False)
+            pins = np.unique(label, return_index=True)[1]
+            weights = np.zeros(len(v))
+            weights[pins] = self.laplacian.diagonal().mean()
+            self._component = torch.from_numpy(label.astype(np.int64)).to(self.device)  # [n]
+            self._n_components = n_comp
+            self._mean_weights = mass
+        elif screen == "identity":
+            weights = self.lam * np.ones(len(v))
         else:
-            s_diag = operators.voronoi_mass(v, f).diagonal()
-        if (s_diag <= 0).any():
-            raise ValueError(
-                f"ScreenedPoisson: {(s_diag <= 0).sum()} vertices have zero mass (unreferenced?); "
-                "remove them or use screen='identity'"
-            )
-        self.system = (self.laplacian + self.lam * sp.diags(s_diag)).tocsr()
+            if (mass <= 0).any():
+                raise ValueError(
+                    f"ScreenedPoisson: {(mass <= 0).sum()} vertices have zero mass (unreferenced?); "
+                    "remove them or use screen='identity'"
+                )
+            scale = SCREEN_CELLS / self.areas.sum() if screen == "normalized" else 1.0
+            weights = self.lam * scale * mass
+        self.screen_weights = weights  # [n] the diagonal of lam S (or the pins)
+        self.system = (self.laplacian + sp.diags(weights)).tocsr()
         self.factor = CholeskyFactor(self.system, self.device, "L + lam*S")
 
         # Per-face hat-function gradients grads[f,i,d] = d phi_{f_i} / dx_d, and area-weighted copy.
@@ -159,9 +193,15 @@ class ScreenedPoisson:
         self._grads64 = torch.from_numpy(grads).to(self.device)  # [F,3(i),3(d)]
         self.faces = torch.from_numpy(f).to(self.device)  # [F,3]
         self.rest_verts = torch.from_numpy(v).to(self.device)  # [n,3] float64
-        self._screen_rhs_np = self.lam * s_diag[:, None] * v  # [n,3] float64
+        self._screen_rhs_np = weights[:, None] * v  # [n,3] float64
+        if self._mean_weights is not None:  # plain Poisson: per-component area-weighted rest means
+            w = torch.from_numpy(self._mean_weights).to(self.device)  # [n]
+            totals = torch.zeros(self._n_components, dtype=w.dtype, device=self.device).index_add(0, self._component, w)
+            self._mean_weights64 = (w / totals[self._component])[:, None]  # [n,1], sums to 1 per component
         self._screen_rhs64 = torch.from_numpy(self._screen_rhs_np).to(self.device)
         self._cache: dict = {}
+        if self._mean_weights is not None:
+            self._rest_means64 = self._component_means(self.rest_verts[None])[0]  # [C,3]
         # G^T A as one sparse operator D (3n x 9F) acting on flattened Jacobians: for one frame,
         # D @ J.reshape(9F) = (G^T A J).reshape(3n), i.e. D[3v+c, 9f+3c+d] = (G^T A)[v, 3f+d].
         # J's own memory order is the input and the solve's order the output: no strided copies.
@@ -171,6 +211,12 @@ class ScreenedPoisson:
         cols = np.concatenate([9 * fi + 3 * c + di for c in range(3)])
         d_mat = sp.coo_matrix((np.tile(r.data, 3), (rows, cols)), shape=(3 * len(v), 9 * len(f)))
         self.divergence_op = operators.SparseOperator(d_mat, self.device)
+
+    def _component_means(self, phi: torch.Tensor) -> torch.Tensor:
+        """Area-weighted mean per connected component [B,C,3] of phi [B,n,3] (plain Poisson only)."""
+        w = self._const("mean_weights", phi.dtype)  # [n,1]
+        out = phi.new_zeros(len(phi), self._n_components, 3)
+        return out.index_add(1, self._component, phi * w)
 
     def _const(self, name: str, dtype: torch.dtype) -> torch.Tensor:
         key = (name, dtype)
@@ -264,6 +310,9 @@ class ScreenedPoisson:
         bsz = jac.shape[0]
         x = _PoissonSolve.apply(jac, self)  # [n,3B]
         phi = x.reshape(self.n_verts, bsz, 3).permute(1, 0, 2)  # [B,n,3]
+        if self._mean_weights is not None:  # plain Poisson: fix each component's mean at the rest mean
+            shift = self._const("rest_means", phi.dtype)[None] - self._component_means(phi)  # [B,C,3]
+            phi = phi + shift[:, self._component]
         return phi[0] if single else phi
 
     def jacobians_of(self, verts: torch.Tensor) -> torch.Tensor:
