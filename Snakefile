@@ -9,6 +9,7 @@ include: "workflow/rules/frames.smk"
 include: "workflow/rules/template.smk"
 include: "workflow/rules/labels.smk"
 include: "workflow/rules/canonical.smk"
+include: "workflow/rules/njf.smk"
 include: "workflow/rules/evaluate.smk"
 
 

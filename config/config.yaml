@@ -129,6 +129,104 @@ subdivision:
   # "midpoint" (vertices stay on the coarse surface) or "loop".
   method: midpoint
 
+# train_njf_coarse / train_njf_fine: neural Jacobian fields and colour fields (avatar/train/njf.py).
+njf:
+  # The coarse stage (on canonical/coarse.ply).
+  coarse:
+    # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-plane features).
+    iterations: 300
+    batch_pairs: 2
+    lr: 0.001
+    lr_triplane: 0.01
+    # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
+    resolution: 64
+    channels: 32
+    hidden: 128
+    color_hidden: 64
+    padding: 0.1
+    # Screened Poisson: lambda_Phi (0 = plain Poisson) and the screening matrix (normalized: same meaning at any face count).
+    lam: 5.0
+    screen: normalized
+    # Loss weights (the paper's supplementary table; mask and normal weights are ours, the paper leaves them unstated).
+    w_rgb: 10.0
+    w_ssim: 2.0
+    w_lpips: 2.0
+    w_mask: 10.0
+    w_normal: 2.0
+    w_residual: 10.0
+    w_sdf: 1.0
+    w_reg: 1.0
+    w_laplacian: 5000.0
+    w_color_base: 1.0
+    w_color: 1.0
+    # Inside the SDF prior (eq. 12): face and vertex terms; SDF grid samples along the largest axis.
+    sdf_face: 1.0
+    sdf_vertex: 1.0
+    sdf_resolution: 64
+    # Residual flow estimator without a WAFT model; render resolution as a fraction of the frames'.
+    residual_backend: opencv_dis
+    resolution_scale: 1.0
+    # Checkpoint and loss-curve intervals, pair-sampling seed.
+    checkpoint_every: 50
+    log_every: 10
+    seed: 0
+  # The fine stage (on canonical/fine.ply, with the coarse encoder's features).
+  fine:
+    # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-plane features).
+    iterations: 300
+    batch_pairs: 2
+    lr: 0.001
+    lr_triplane: 0.01
+    # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
+    resolution: 128
+    channels: 32
+    hidden: 128
+    color_hidden: 64
+    padding: 0.1
+    # Screened Poisson: lambda_Phi (0 = plain Poisson) and the screening matrix (normalized: same meaning at any face count).
+    lam: 1.0
+    screen: normalized
+    # Loss weights (the paper's supplementary table; mask and normal weights are ours, the paper leaves them unstated).
+    w_rgb: 10.0
+    w_ssim: 2.0
+    w_lpips: 2.0
+    w_mask: 10.0
+    w_normal: 2.0
+    w_residual: 20.0
+    w_sdf: 0.1
+    w_reg: 1.0
+    w_laplacian: 30000.0
+    w_color_base: 0.1
+    w_color: 0.1
+    # Inside the SDF prior (eq. 12): face and vertex terms; SDF grid samples along the largest axis.
+    sdf_face: 1.0
+    sdf_vertex: 1.0
+    sdf_resolution: 64
+    # Residual flow estimator without a WAFT model; render resolution as a fraction of the frames'.
+    residual_backend: opencv_dis
+    resolution_scale: 1.0
+    # Checkpoint and loss-curve intervals, pair-sampling seed.
+    checkpoint_every: 50
+    log_every: 10
+    seed: 0
+  # Variants: one trained model each, named here and by the results folder. A variant is a stage,
+  # the coarse variant a fine one builds on (null: none) and switches over the stage's settings.
+  # njf_coarse and njf_fine are the method; the rest are the paper's ablations (ablation.csv).
+  variants:
+    njf_coarse: {stage: coarse}
+    njf_fine: {stage: fine, coarse: njf_coarse}
+    # Without the SDF prior (both stages).
+    njf_no_sdf_coarse: {stage: coarse, switches: {w_sdf: 0.0}}
+    njf_no_sdf: {stage: fine, coarse: njf_no_sdf_coarse, switches: {w_sdf: 0.0}}
+    # Without the residual flow loss (both stages).
+    njf_no_residual_coarse: {stage: coarse, switches: {w_residual: 0.0}}
+    njf_no_residual: {stage: fine, coarse: njf_no_residual_coarse, switches: {w_residual: 0.0}}
+    # Plain Poisson (no screening; the translation null space pinned) in both stages.
+    njf_no_screening_coarse: {stage: coarse, switches: {lam: 0.0}}
+    njf_no_screening: {stage: fine, coarse: njf_no_screening_coarse, switches: {lam: 0.0}}
+    # The fine field alone on the fine mesh: no coarse stage, no coarse features.
+    njf_no_c2f: {stage: fine}
+
 # Evaluation (evaluate_geometry, collect_metrics).
 evaluation:
   # Variants measured and listed in metrics.csv, one row per variant and split.

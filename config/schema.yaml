@@ -346,6 +346,109 @@ properties:
       levels: {description: Subdivision levels (the paper uses 2)., type: integer, minimum: 0, default: 2}
       method: {description: '"midpoint" keeps vertices on the coarse surface; "loop" smooths.', type: string, enum: [midpoint, loop], default: midpoint}
 
+  njf:
+    description: train_njf_coarse and train_njf_fine (avatar.train.njf); each variant is one trained model.
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      coarse:
+        description: train_njf_coarse (avatar.train.njf.NJFConfig).
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 300}
+          batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 2}
+          lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.001}
+          lr_triplane: {description: 'Adam learning rate of the tri-plane features.', type: number, minimum: 0, default: 0.01}
+          resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 64}
+          channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
+          hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 128}
+          color_hidden: {description: 'Hidden width of the colour MLPs.', type: integer, minimum: 1, default: 64}
+          lam: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 5.0}
+          screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: "normalized"}
+          padding: {description: 'Tri-plane box padding, as a fraction of the mesh''s extent per side.', type: number, minimum: 0, default: 0.1}
+          w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
+          w_ssim: {description: 'D-SSIM (1 - SSIM) weight (paper 2).', type: number, minimum: 0, default: 2.0}
+          w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
+          w_mask: {description: 'Mask L1 weight (unstated in the paper; chosen so the silhouette error weighs like the RGB L1).', type: number, minimum: 0, default: 10.0}
+          w_normal: {description: 'Normal (1 - cos) weight times the labels'' normal_loss_weight (unstated in the paper; like D-SSIM).', type: number, minimum: 0, default: 2.0}
+          w_residual: {description: 'Residual flow weight (paper 10 coarse, 20 fine); pixels at the training resolution.', type: number, minimum: 0, default: 10.0}
+          w_sdf: {description: 'SDF normal prior weight (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
+          sdf_face: {description: 'lambda_face inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
+          sdf_vertex: {description: 'lambda_vertex inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
+          w_reg: {description: 'L1 weight on the pose-dependent deformation |Phi - V|_1 in metres (paper 1).', type: number, minimum: 0, default: 1.0}
+          w_laplacian: {description: 'Weight of the uniform-Laplacian smoothness of Phi - V (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 5000.0}
+          w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
+          w_color: {description: 'Dual-Laplacian weight on the colours C (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
+          sdf_resolution: {description: 'Samples along the largest axis of the SDF grid of the initial coarse mesh.', type: integer, minimum: 4, default: 64}
+          residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
+          resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+          checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 50}
+          log_every: {description: 'Record the loss curve every this many steps.', type: integer, minimum: 1, default: 10}
+          seed: {description: 'Seed of the pair sampling.', type: integer, default: 0}
+      fine:
+        description: train_njf_fine (avatar.train.njf.NJFConfig; the fine defaults from STAGE_DEFAULTS).
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 300}
+          batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 2}
+          lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.001}
+          lr_triplane: {description: 'Adam learning rate of the tri-plane features.', type: number, minimum: 0, default: 0.01}
+          resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 128}
+          channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
+          hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 128}
+          color_hidden: {description: 'Hidden width of the colour MLPs.', type: integer, minimum: 1, default: 64}
+          lam: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 1.0}
+          screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: "normalized"}
+          padding: {description: 'Tri-plane box padding, as a fraction of the mesh''s extent per side.', type: number, minimum: 0, default: 0.1}
+          w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
+          w_ssim: {description: 'D-SSIM (1 - SSIM) weight (paper 2).', type: number, minimum: 0, default: 2.0}
+          w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
+          w_mask: {description: 'Mask L1 weight (unstated in the paper; chosen so the silhouette error weighs like the RGB L1).', type: number, minimum: 0, default: 10.0}
+          w_normal: {description: 'Normal (1 - cos) weight times the labels'' normal_loss_weight (unstated in the paper; like D-SSIM).', type: number, minimum: 0, default: 2.0}
+          w_residual: {description: 'Residual flow weight (paper 10 coarse, 20 fine); pixels at the training resolution.', type: number, minimum: 0, default: 20.0}
+          w_sdf: {description: 'SDF normal prior weight (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
+          sdf_face: {description: 'lambda_face inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
+          sdf_vertex: {description: 'lambda_vertex inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
+          w_reg: {description: 'L1 weight on the pose-dependent deformation |Phi - V|_1 in metres (paper 1).', type: number, minimum: 0, default: 1.0}
+          w_laplacian: {description: 'Weight of the uniform-Laplacian smoothness of Phi - V (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 30000.0}
+          w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
+          w_color: {description: 'Dual-Laplacian weight on the colours C (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
+          sdf_resolution: {description: 'Samples along the largest axis of the SDF grid of the initial coarse mesh.', type: integer, minimum: 4, default: 64}
+          residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
+          resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+          checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 50}
+          log_every: {description: 'Record the loss curve every this many steps.', type: integer, minimum: 1, default: 10}
+          seed: {description: 'Seed of the pair sampling.', type: integer, default: 0}
+      variants:
+        description: >
+          NJF variants by name (the results folder): the stage that trains it, the coarse variant a
+          fine one builds on (null or absent = none, e.g. njf_no_c2f) and switches, NJFConfig keys
+          overriding the stage's settings.
+        type: object
+        additionalProperties:
+          type: object
+          additionalProperties: false
+          required: [stage]
+          properties:
+            stage: {description: Which stage trains it., type: string, enum: [coarse, fine]}
+            coarse: {description: The coarse variant whose encoder a fine variant adds (eq. 5)., type: [string, "null"], default: null}
+            switches: {description: NJFConfig settings overriding the stage's (e.g. w_sdf 0)., type: object, default: {}}
+        default:
+          njf_coarse: {stage: coarse}
+          njf_fine: {stage: fine, coarse: njf_coarse}
+          njf_no_sdf_coarse: {stage: coarse, switches: {w_sdf: 0.0}}
+          njf_no_sdf: {stage: fine, coarse: njf_no_sdf_coarse, switches: {w_sdf: 0.0}}
+          njf_no_residual_coarse: {stage: coarse, switches: {w_residual: 0.0}}
+          njf_no_residual: {stage: fine, coarse: njf_no_residual_coarse, switches: {w_residual: 0.0}}
+          njf_no_screening_coarse: {stage: coarse, switches: {lam: 0.0}}
+          njf_no_screening: {stage: fine, coarse: njf_no_screening_coarse, switches: {lam: 0.0}}
+          njf_no_c2f: {stage: fine}
+
   evaluation:
     description: Geometry evaluation and metrics.csv.
     type: object
@@ -353,11 +456,10 @@ properties:
     additionalProperties: false
     properties:
       variants:
-        description: Variants measured and listed in metrics.csv (one row per variant and split).
+        description: Variants measured and listed in metrics.csv (one row per variant and split), template_lbs, canonical_lbs or names in njf.variants.
         type: array
         items:
           type: string
-          enum: [template_lbs, canonical_lbs]
         minItems: 1
         default: [template_lbs, canonical_lbs]
       frame_stride:

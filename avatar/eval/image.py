@@ -59,10 +59,17 @@ def _gaussian_1d(size: int, sigma: float, dtype: torch.dtype, device: str) -> to
 
 
 def _blur(x: torch.Tensor, g: torch.Tensor) -> torch.Tensor:
-    """Separable Gaussian filter, valid positions only: x [N,1,H,W] -> [N,1,H-k+1,W-k+1]."""
-    k = g.numel()
-    x = F.conv2d(x, g.view(1, 1, 1, k))
-    return F.conv2d(x, g.view(1, 1, k, 1))
+    """Separable Gaussian filter, valid positions only: x [...,H,W] -> [...,H-k+1,W-k+1].
+
+    Every leading index is one channel of a depthwise (grouped) convolution: on the CPU several
+    times faster, forward and backward, than conv2d over a batch of single-channel images.
+    """
+    *lead, H, W = x.shape
+    k, m = g.numel(), x[..., 0, 0].numel()
+    y = x.reshape(1, m, H, W)
+    y = F.conv2d(y, g.view(1, 1, 1, k).expand(m, 1, 1, k), groups=m)
+    y = F.conv2d(y, g.view(1, 1, k, 1).expand(m, 1, k, 1), groups=m)
+    return y.reshape(*lead, H - k + 1, W - k + 1)
 
 
 def ssim_map(pred: torch.Tensor, target: torch.Tensor, data_range: float = 1.0,
@@ -73,16 +80,13 @@ def ssim_map(pred: torch.Tensor, target: torch.Tensor, data_range: float = 1.0,
     if H < window or W < window:
         raise ValueError(f"ssim: images {H}x{W} are smaller than the {window}x{window} window")
     g = _gaussian_1d(window, float(sigma), pred.dtype, str(pred.device))
-    x = pred.permute(0, 3, 1, 2).reshape(B * C, 1, H, W)
-    y = target.permute(0, 3, 1, 2).reshape(B * C, 1, H, W).to(pred.dtype)
-    mx, my = _blur(x, g), _blur(y, g)
-    sxx = _blur(x * x, g) - mx * mx
-    syy = _blur(y * y, g) - my * my
-    sxy = _blur(x * y, g) - mx * my
+    x = pred.permute(0, 3, 1, 2)  # [B,C,H,W]
+    y = target.permute(0, 3, 1, 2).to(pred.dtype)
+    mx, my, xx, yy, xy = _blur(torch.stack([x, y, x * x, y * y, x * y]), g).unbind(0)  # one pass for all five
+    sxx, syy, sxy = xx - mx * mx, yy - my * my, xy - mx * my
     c1, c2 = (0.01 * data_range) ** 2, (0.03 * data_range) ** 2
     s = ((2 * mx * my + c1) * (2 * sxy + c2)) / ((mx * mx + my * my + c1) * (sxx + syy + c2))
-    h, w = s.shape[-2:]
-    return s.reshape(B, C, h, w).permute(0, 2, 3, 1)
+    return s.permute(0, 2, 3, 1)
 
 
 def ssim(pred: torch.Tensor, target: torch.Tensor, data_range: float = 1.0) -> torch.Tensor:

@@ -14,6 +14,24 @@ SUBJECTS = [
     for subject in dcfg["subjects"]
 ]
 VARIANTS = list(config["evaluation"]["variants"])
+NJF_VARIANTS = dict(config["njf"]["variants"])
+LBS_VARIANTS = ("template_lbs", "canonical_lbs")
+
+
+def _check_variants():
+    """Every fine NJF variant builds on a coarse one (or none); evaluated variants exist."""
+    for name, v in NJF_VARIANTS.items():
+        base = v.get("coarse")
+        if v["stage"] == "coarse" and base:
+            raise ValueError(f"config njf.variants.{name}: a coarse variant builds on nothing (coarse: {base!r})")
+        if base and NJF_VARIANTS.get(base, {}).get("stage") != "coarse":
+            raise ValueError(f"config njf.variants.{name}: coarse {base!r} is not a coarse-stage variant")
+    unknown = [v for v in VARIANTS if v not in LBS_VARIANTS and v not in NJF_VARIANTS]
+    if unknown:
+        raise ValueError(f"config evaluation.variants: {unknown} are neither {list(LBS_VARIANTS)} nor in njf.variants")
+
+
+_check_variants()
 
 
 def _alternation(names):
@@ -23,7 +41,7 @@ def _alternation(names):
 wildcard_constraints:
     dataset=_alternation(d for d, _ in SUBJECTS),
     subject=_alternation(s for _, s in SUBJECTS),
-    variant=_alternation(VARIANTS),
+    variant=_alternation([*LBS_VARIANTS, *VARIANTS, *NJF_VARIANTS]),
 
 
 def subject_source(wildcards):
@@ -62,6 +80,38 @@ VARIANT_MODELS = {
         "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
     },
 }
+
+
+def njf_variants(stage):
+    """Names of the NJF variants trained by one stage ("coarse" or "fine")."""
+    return [name for name, v in NJF_VARIANTS.items() if v["stage"] == stage]
+
+
+NJF_DIR = "results/{dataset}/{subject}/{variant}"
+NJF_OUTPUTS = {
+    "model": NJF_DIR + "/model.pt",
+    "mesh": NJF_DIR + "/mesh.ply",
+    "curves_csv": NJF_DIR + "/curves.csv",
+    "curves_png": NJF_DIR + "/curves.png",
+    "report": NJF_DIR + "/report.json",
+}
+NJF_CHECKPOINT = NJF_DIR + "/checkpoint.pt"
+
+
+def njf_options(wildcards):
+    """A variant's stage settings: njf.{stage} with the variant's switches over it."""
+    v = NJF_VARIANTS[wildcards.variant]
+    return {**config["njf"][v["stage"]], **v.get("switches", {})}
+
+
+def njf_coarse_inputs(wildcards):
+    """The coarse model (and its mesh and rig) a fine variant builds on; nothing for njf_no_c2f."""
+    base = NJF_VARIANTS[wildcards.variant].get("coarse")
+    if not base:
+        return {}
+    root = f"results/{wildcards.dataset}/{wildcards.subject}"
+    return {"coarse_model": f"{root}/{base}/model.pt", "coarse_mesh": f"{root}/canonical/coarse.ply",
+            "coarse_rig": f"{root}/canonical/rig_coarse.zarr"}
 
 
 def variant_model(wildcards):
