@@ -10,8 +10,9 @@ A Variant holds a frozen reconstruction (nothing in it is trained here) and pose
 Kinds:
 - "lbs" (template_lbs, canonical_lbs): a mesh and its rig, posed by linear blend skinning.
 - "njf" (njf_coarse, njf_fine and the ablations): avatar.models.njf.NJFModel, posed by its Jacobian
-  field, Poisson solve and LBS; paths model (model.pt), mesh, rig and, for a fine stage built on a
-  coarse one, coarse (the coarse model.pt). It also renders colour: .colors(posed) -> [B,N,3].
+  field, Poisson solve and LBS; paths model (model.pt, self-contained: a fine model holds its frozen
+  coarse encoder), mesh and rig (the level's canonical mesh and rig it was trained on). It also
+  renders colour: .colors(posed) -> [B,N,3].
 
 Evaluation (avatar.eval.stage) and test-time pose refinement (avatar.eval.refine) use only this
 interface, so every variant is measured and refined alike.
@@ -26,6 +27,7 @@ from avatar.body.lbs import lbs
 from avatar.body.rig import Rig, read_rig
 from avatar.device import get_device
 from avatar.io.ply import read_ply
+from avatar.models.njf import load_njf
 
 KINDS = ("lbs", "njf")
 
@@ -102,7 +104,5 @@ def load_variant(kind: str, paths: dict, name: str | None = None, device=None) -
                          f"but {paths['mesh']} has {len(verts)}")
     if kind == "lbs":
         return LBSVariant(name, verts, faces, rig, device)
-    from avatar.models.njf import load_njf
-
-    model = load_njf(paths["model"], verts, faces, rig, coarse_path=paths.get("coarse") or None)
+    model = load_njf(paths["model"], verts, faces, rig, device=device)
     return NJFVariant(name, model, faces, len(verts), rig, device)
