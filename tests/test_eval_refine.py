@@ -50,6 +50,14 @@ def true_and_perturbed(B=2):
     return rot, trans, noisy.astype(np.float32), noisy_t.astype(np.float32)
 
 
+def vertex_error(variant, rot, trans, true_rot, true_trans):
+    """[B] mean distance of the variant's posed vertices from those at the true poses."""
+    with torch.no_grad():
+        a = variant.posed(torch.as_tensor(rot), torch.as_tensor(trans))
+        b = variant.posed(torch.as_tensor(true_rot), torch.as_tensor(true_trans))
+    return (a - b).norm(dim=-1).mean(-1).numpy()
+
+
 def labels_of(variant, rot, trans, K, w2c):
     with torch.no_grad():
         out = render_mesh(variant.posed(torch.as_tensor(rot), torch.as_tensor(trans)), variant.faces, K, w2c, RES, RES)
@@ -97,13 +105,7 @@ def test_refinement_recovers_a_known_pose_perturbation():
     opts = {"iterations": 80, "lr_pose": 0.01, "w_pose": 0.0, "w_trans": 0.0, "batch_frames": 2}
     r, t, info = refine_poses(v, noisy, noisy_t, K, w2c, masks, normals, options=opts)
 
-    def vertex_error(rr, tt):  # [B] mean distance of the posed vertices from the true ones
-        with torch.no_grad():
-            a = v.posed(torch.as_tensor(rr), torch.as_tensor(tt))
-            b = v.posed(torch.as_tensor(rot), torch.as_tensor(trans))
-        return (a - b).norm(dim=-1).mean(-1).numpy()
-
-    before, after = vertex_error(noisy, noisy_t), vertex_error(r, t)
+    before, after = vertex_error(v, noisy, noisy_t, rot, trans), vertex_error(v, r, t, rot, trans)
     assert (before > 0.02).all() and (after < 0.25 * before).all(), (before, after)
     # twist about the arm's own axis is barely visible, so the angle recovers less than the surface
     assert (rotation_errors_deg(r, rot) < 0.8 * rotation_errors_deg(noisy, rot)).all()
@@ -149,12 +151,14 @@ def test_refine_test_poses_refines_only_test_frames(tmp_path):
     write_group(tmp_path / "fitted.zarr", fitted)
     paths = {"mesh": tmp_path / "mesh.ply", "rig": tmp_path / "rig.zarr", "poses": tmp_path / "fitted.zarr"}
     summary = refine_test_poses(tmp_path / "frames.zarr", tmp_path / "labels.zarr", "lbs", paths, "arm",
-                                tmp_path / "poses.zarr", {"iterations": 40, "lr_pose": 0.01, "w_pose": 0.0, "w_trans": 0.0})
+                                tmp_path / "poses.zarr", {"iterations": 40, "lr_pose": 0.01, "w_pose": 0.0, "w_trans": 0.0,
+                                                           "resolution_scale": 1.0})
     out, attrs = read_group(tmp_path / "poses.zarr")
     np.testing.assert_array_equal(out["rotations"][:3], fitted["rotations"][:3])
     np.testing.assert_array_equal(out["translation"][:3], fitted["translation"][:3])
     assert attrs["refinement"]["refined_frames"] == [3, 4] == summary["refined_frames"]
-    assert (rotation_errors_deg(out["rotations"][3:], rot[3:]) < 0.8 * rotation_errors_deg(noisy[3:], rot[3:])).all()
+    err = lambda r, t: vertex_error(v, r[3:], t[3:], rot[3:], trans[3:])  # noqa: E731
+    assert (err(out["rotations"], out["translation"]) < 0.5 * err(noisy, noisy_t)).all()
     assert summary["loss_after"] < summary["loss_before"]
     with pytest.raises(ValueError, match="unknown settings"):
         RefineConfig.from_dict({"iters": 3})

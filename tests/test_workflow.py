@@ -53,6 +53,18 @@ def test_rule_all_includes_flow_and_fine_mesh(workdir):
     assert "infer_flow" in out and "subdivide_canonical" in out and "evaluate_fit" in out
 
 
+def test_ablation_target_is_off_the_main_path(workdir):
+    ablation = TARGET.replace("metrics.csv", "ablation.csv")
+    res = snakemake(workdir, ablation, "-n", "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    out = res.stdout + res.stderr
+    assert "collect_ablation" in out and "collect_metrics" not in out
+    for variant in ["njf_fine", "njf_no_sdf", "njf_no_residual", "njf_no_screening", "njf_no_c2f"]:
+        assert f"{variant}/eval/geometry.csv" in out and f"{variant}/eval/poses.zarr" in out, variant
+    res = snakemake(workdir, "all", "-n", "--configfile", "config/tiny.yaml")
+    assert "collect_ablation" not in res.stdout + res.stderr
+
+
 def test_dag_is_dot(workdir):
     res = snakemake(workdir, TARGET, "--dag")
     assert res.returncode == 0, res.stderr
