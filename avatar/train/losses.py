@@ -85,9 +85,9 @@ def residual_flow_loss(flow: torch.Tensor, residual: torch.Tensor, foreground: t
 
 
 def face_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
-    """Unit face normals [F,3] of verts [N,3] (counter-clockwise = outward); degenerate faces get 0."""
-    tri = verts[faces.long()]  # [F,3,3]
-    n = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    """Unit face normals [...,F,3] of verts [...,N,3] (counter-clockwise = outward); degenerate faces get 0."""
+    tri = verts[..., faces.long(), :]  # [...,F,3,3]
+    n = torch.linalg.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :])
     return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-20)
 
 
@@ -96,15 +96,15 @@ def sdf_normal_loss(sdf, verts: torch.Tensor, faces: torch.Tensor, w_face: float
     """Eq. 12: w_face mean_f (1 - n_f . n_sdf(x_f)) + w_vertex mean_v (1 - n_v . n_sdf(v)).
 
     sdf: an avatar.geometry.sdf.SDFGrid of the initial coarse mesh (outward unit gradient);
-    verts [N,3] the deformed canonical mesh Phi_theta(V), faces [F,3]; x_f the face centres, n_f the
+    verts [N,3] or [B,N,3] the deformed canonical mesh Phi_theta(V) (per frame), faces [F,3]; x_f the face centres, n_f the
     face normals, n_v the area-weighted vertex normals. Means instead of the paper's sums, so the
     weight means the same at any face count. The gradient also flows through the sample points,
     so the surface can move to where the prior's normals agree with its own (neighbouring
     iso-surfaces).
     """
-    if verts.dim() != 2 or verts.shape[-1] != 3:
-        raise ValueError(f"sdf_normal_loss: verts must be [N,3], got {tuple(verts.shape)}")
-    centres = verts[faces.long()].mean(1)  # [F,3]
+    if verts.dim() not in (2, 3) or verts.shape[-1] != 3:
+        raise ValueError(f"sdf_normal_loss: verts must be [N,3] or [B,N,3], got {tuple(verts.shape)}")
+    centres = verts[..., faces.long(), :].mean(-2)  # [...,F,3]
     target_f = sdf.normals(centres)
     target_v = sdf.normals(verts)
     nf = face_normals(verts, faces)

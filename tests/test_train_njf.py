@@ -1,0 +1,168 @@
+"""train_njf on a tiny synthetic subject: it beats its baseline on held-out frames, resumes after a kill,
+the fine stage builds on the coarse encoder, and only train frames are read."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from avatar.body.lbs import lbs
+from avatar.body.rig import Rig, read_rig, write_rig
+from avatar.body.template import export_template
+from avatar.geometry.subdivide import subdivide
+from avatar.io.frames import read_frames, write_frames
+from avatar.io.ply import read_ply, write_ply
+from avatar.io.store import read_group, write_group
+from avatar.models.njf import load_njf
+from avatar.render.mesh import render_mesh
+from avatar.synth.subject import SynthConfig, generate_subject
+from avatar.train import njf
+from avatar.train.canonical import prepare_mesh
+from avatar.train.losses import mask_loss, normal_loss
+from avatar.train.njf import NJFConfig, consecutive_pairs, sample_pairs, train_njf
+
+# Small and quick: 64x64 frames, a 1500-face coarse mesh, no LPIPS. The canonical mesh here is the
+# unfitted template (far from the subject), so the shape priors are weaker than the stage's defaults,
+# which expect a fitted canonical mesh.
+FAST = {"iterations": 40, "batch_pairs": 1, "hidden": 32, "color_hidden": 32, "resolution": 16, "channels": 8,
+        "sdf_resolution": 24, "w_lpips": 0.0, "checkpoint_every": 4, "log_every": 2, "lr": 0.005, "lr_triplane": 0.05,
+        "w_sdf": 0.1, "w_laplacian": 500.0}
+
+
+@pytest.fixture(scope="module")
+def subject(tmp_path_factory):
+    """frames (frames 0-9 train, 10-13 test), labels from gt, the remeshed template as canonical mesh."""
+    root = tmp_path_factory.mktemp("njf_subject")
+    frames = generate_subject(SynthConfig(n_frames=14, height=64, width=64, subdivide=0))
+    frames.split = {"train": list(range(10)), "test": list(range(10, 14))}
+    write_frames(root / "frames.zarr", frames)
+    write_group(root / "labels.zarr", {"masks": frames.gt.masks, "normals": frames.gt.normals}, {"normal_loss_weight": 1.0})
+    export_template(root / "mesh.ply", root / "rig.zarr")
+    tv, tf = read_ply(root / "mesh.ply")
+    rig = read_rig(root / "rig.zarr")
+    V, F, W, _ = prepare_mesh(tv, tf, rig, 1500)
+    write_ply(root / "coarse.ply", V, F)
+    write_rig(root / "rig_coarse.zarr", Rig(rig.joint_names, rig.parents, rig.rest_joints, W))
+    fv, ff, fw = subdivide(V, F, levels=1, weights=W)
+    write_ply(root / "fine.ply", fv.astype(np.float32), ff)
+    write_rig(root / "rig_fine.zarr", Rig(rig.joint_names, rig.parents, rig.rest_joints, fw.astype(np.float32)))
+    write_group(root / "poses.zarr", {"rotations": frames.rotations, "translation": frames.translation}, {})
+    return root
+
+
+def outputs(d):
+    d.mkdir(parents=True, exist_ok=True)
+    names = {"model": "model.pt", "mesh": "mesh.ply", "curves_csv": "curves.csv", "curves_png": "curves.png",
+             "report": "report.json", "checkpoint": "checkpoint.pt"}
+    return {k: str(d / v) for k, v in names.items()}
+
+
+def run(subject, out_dir, stage="coarse", coarse=None, **overrides):
+    mesh = "coarse" if stage == "coarse" else "fine"
+    out = outputs(out_dir)
+    report = train_njf(subject / "frames.zarr", subject / "labels.zarr", subject / f"{mesh}.ply",
+                       subject / f"rig_{mesh}.zarr", subject / "poses.zarr", subject / "coarse.ply", out,
+                       {**FAST, **overrides}, stage=stage, coarse=coarse, variant=f"test_{stage}")
+    return out, report
+
+
+def held_out_losses(subject, posed_fn, faces):
+    """Mean mask L1 and normal loss of posed_fn(rotations, translation) on the test frames, against the labels."""
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    labels, _ = read_group(subject / "labels.zarr")
+    ids = frames.split["test"]
+    rot = torch.as_tensor(frames.rotations[ids])
+    trans = torch.as_tensor(frames.translation[ids])
+    with torch.no_grad():
+        posed = posed_fn(rot, trans)
+        out = render_mesh(posed, faces, torch.as_tensor(frames.K[ids]), torch.as_tensor(frames.world_to_cam[ids]),
+                          frames.H, frames.W)
+    masks = torch.as_tensor(labels["masks"][ids]).float() / 255
+    normals = torch.as_tensor(labels["normals"][ids])
+    valid = (masks > 0.5) & (out["face_id"] >= 0)
+    return mask_loss(out["mask"], masks).item(), normal_loss(out["normals"], normals, valid).item()
+
+
+@pytest.fixture(scope="module")
+def coarse_run(subject, tmp_path_factory):
+    return run(subject, tmp_path_factory.mktemp("coarse"))
+
+
+def test_coarse_stage_beats_canonical_lbs_on_held_out_frames(subject, coarse_run):
+    out, report = coarse_run
+    verts, faces = read_ply(subject / "coarse.ply")
+    rig = read_rig(subject / "rig_coarse.zarr")
+    v, f = torch.as_tensor(verts), torch.as_tensor(faces)
+    w, joints = torch.as_tensor(rig.weights), torch.as_tensor(rig.rest_joints)
+    baseline = held_out_losses(subject, lambda r, t: lbs(v, w, r, t, joints, rig.parents), f)
+    model = load_njf(out["model"], verts, faces, rig)
+    learned = held_out_losses(subject, lambda r, t: model.posed(r, t)[0], f)
+    assert learned[0] < 0.9 * baseline[0], (learned, baseline)  # silhouettes of unseen frames
+    assert learned[1] < baseline[1], (learned, baseline)  # normals of unseen frames
+    after, before = report["train_label_losses_after"], report["train_label_losses_before"]
+    assert after["mask_l1"] < before["mask_l1"]
+    saved = json.loads(open(out["report"]).read())
+    assert saved["train_frames"] == 10 and saved["pairs"] == 9 and saved["lpips"].startswith("off")
+    mesh_v, mesh_f = read_ply(out["mesh"])
+    assert mesh_v.shape == verts.shape and np.array_equal(mesh_f, faces)
+    assert not np.allclose(mesh_v, verts)  # the deformed canonical mesh, not the input
+    assert not Path(out["checkpoint"]).exists()  # removed once the stage is done
+
+
+def test_fine_stage_builds_on_frozen_coarse_encoder(subject, coarse_run, tmp_path):
+    coarse_out, _ = coarse_run
+    coarse = {"model": coarse_out["model"], "mesh": str(subject / "coarse.ply"), "rig": str(subject / "rig_coarse.zarr")}
+    out, report = run(subject, tmp_path, stage="fine", coarse=coarse, iterations=3)
+    assert report["builds_on_coarse"] and report["faces"] == 4 * len(read_ply(subject / "coarse.ply")[1])
+    fv, ff = read_ply(subject / "fine.ply")
+    fine = load_njf(out["model"], fv, ff, read_rig(subject / "rig_fine.zarr"))
+    cv, cf = read_ply(subject / "coarse.ply")
+    coarse_model = load_njf(coarse_out["model"], cv, cf, read_rig(subject / "rig_coarse.zarr"))
+    for name, p in coarse_model.encoder.state_dict().items():
+        assert torch.equal(fine.coarse_encoder.state_dict()[name], p), name  # frozen: unchanged by training
+
+
+def test_killed_run_resumes_to_the_same_result(subject, tmp_path, monkeypatch):
+    full, _ = run(subject, tmp_path / "full", iterations=6, checkpoint_every=3)
+    calls = {"n": 0}
+    real = njf.render_mesh
+
+    def dying_render(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > 6:  # 3 renders of the 10 train frames' label losses, then one per step: dies in step 4
+            raise KeyboardInterrupt("killed")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(njf, "render_mesh", dying_render)
+    with pytest.raises(KeyboardInterrupt):
+        run(subject, tmp_path / "resumed", iterations=6, checkpoint_every=3)
+    state = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)
+    assert state["iteration"] == 3
+    assert not (tmp_path / "resumed" / "mesh.ply").exists()
+    monkeypatch.setattr(njf, "render_mesh", real)
+    resumed, _ = run(subject, tmp_path / "resumed", iterations=6, checkpoint_every=3)
+    a, _ = read_ply(full["mesh"])
+    b, _ = read_ply(resumed["mesh"])
+    assert np.allclose(a, b, atol=1e-6)
+    ca = np.genfromtxt(full["curves_csv"], delimiter=",", names=True)
+    cb = np.genfromtxt(resumed["curves_csv"], delimiter=",", names=True)
+    assert np.allclose(ca["total"], cb["total"], rtol=1e-5)
+
+
+def test_pairs_come_from_consecutive_train_frames_only():
+    pairs = consecutive_pairs([0, 1, 2, 5, 6, 9])
+    assert pairs.tolist() == [[0, 1], [1, 2], [5, 6]]
+    a = sample_pairs(pairs, 2, seed=3, iteration=7)
+    assert np.array_equal(a, sample_pairs(pairs, 2, seed=3, iteration=7))  # depends on (seed, iteration) only
+    assert len({tuple(p) for p in a}) == 2 and all(tuple(p) in {(0, 1), (1, 2), (5, 6)} for p in a)
+
+
+def test_stage_defaults_and_unknown_settings():
+    coarse, fine = NJFConfig.from_dict({}, "coarse"), NJFConfig.from_dict({}, "fine")
+    assert (coarse.lam, coarse.resolution, coarse.w_sdf, coarse.w_laplacian) == (5.0, 64, 1.0, 5000.0)
+    assert (fine.lam, fine.resolution, fine.w_sdf, fine.w_laplacian, fine.w_residual) == (1.0, 128, 0.1, 30000.0, 20.0)
+    assert NJFConfig.from_dict({"w_sdf": 0.0}, "fine").w_sdf == 0.0
+    with pytest.raises(ValueError, match="unknown settings \\['w_sfd'\\]"):
+        NJFConfig.from_dict({"w_sfd": 0.0}, "coarse")
