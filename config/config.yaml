@@ -256,6 +256,8 @@ evaluation:
   variants:
     - template_lbs
     - canonical_lbs
+    - njf_coarse
+    - njf_fine
   # Variants of results/{dataset}/{subject}/ablation.csv (its own target, off the main command's path).
   ablation_variants:
     - njf_fine

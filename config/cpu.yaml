@@ -8,3 +8,21 @@ evaluation:
   frame_stride: 1
   n_samples: 10000
   ne_resolution: 256
+# The fine mesh is subdivided once (6k -> 24k faces; the paper: twice) so the fine NJF stage fits the
+# main command's 15-minute budget on 2 cores; paper.yaml subdivides twice.
+subdivision:
+  levels: 1
+# NJF stages at CPU size: half-resolution renders, one pair of frames per step, narrower MLPs.
+njf:
+  coarse:
+    iterations: 300
+    batch_pairs: 1
+    hidden: 64
+    resolution_scale: 0.5
+    checkpoint_every: 100
+  fine:
+    iterations: 200
+    batch_pairs: 1
+    hidden: 64
+    resolution_scale: 0.5
+    checkpoint_every: 100

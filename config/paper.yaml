@@ -17,3 +17,16 @@ evaluation:
   frame_stride: 1
   n_samples: 10000
   ne_resolution: 512
+# NJF stages at the paper's sizes (tri-planes 64 / 128 with 32 channels, lambda 5 / 1, the loss
+# table's weights: the defaults) with longer training and full-resolution renders.
+njf:
+  coarse:
+    iterations: 3000
+    batch_pairs: 4
+    hidden: 128
+    resolution_scale: 1.0
+  fine:
+    iterations: 3000
+    batch_pairs: 4
+    hidden: 128
+    resolution_scale: 1.0

@@ -483,7 +483,7 @@ properties:
         items:
           type: string
         minItems: 1
-        default: [template_lbs, canonical_lbs]
+        default: [template_lbs, canonical_lbs, njf_coarse, njf_fine]
       ablation_variants:
         description: Variants of results/{dataset}/{subject}/ablation.csv (one row per variant and split; not on the main command's path), template_lbs, canonical_lbs or names in njf.variants.
         type: array

@@ -17,3 +17,22 @@ subdivision:
   levels: 1
 refinement:
   iterations: 15
+njf:
+  coarse:
+    iterations: 20
+    batch_pairs: 1
+    hidden: 32
+    color_hidden: 32
+    resolution: 16
+    channels: 8
+    sdf_resolution: 24
+    checkpoint_every: 10
+  fine:
+    iterations: 10
+    batch_pairs: 1
+    hidden: 32
+    color_hidden: 32
+    resolution: 32
+    channels: 8
+    sdf_resolution: 24
+    checkpoint_every: 10

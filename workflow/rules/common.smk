@@ -89,15 +89,14 @@ def njf_variants(stage):
     return [name for name, v in NJF_VARIANTS.items() if v["stage"] == stage]
 
 
-NJF_DIR = "results/{dataset}/{subject}/{variant}"
 NJF_OUTPUTS = {
-    "model": NJF_DIR + "/model.pt",
-    "mesh": NJF_DIR + "/mesh.ply",
-    "curves_csv": NJF_DIR + "/curves.csv",
-    "curves_png": NJF_DIR + "/curves.png",
-    "report": NJF_DIR + "/report.json",
+    "model": "results/{dataset}/{subject}/{variant}/model.pt",
+    "mesh": "results/{dataset}/{subject}/{variant}/mesh.ply",
+    "curves_csv": "results/{dataset}/{subject}/{variant}/curves.csv",
+    "curves_png": "results/{dataset}/{subject}/{variant}/curves.png",
+    "report": "results/{dataset}/{subject}/{variant}/report.json",
 }
-NJF_CHECKPOINT = NJF_DIR + "/checkpoint.pt"
+NJF_CHECKPOINT = "results/{dataset}/{subject}/{variant}/checkpoint.pt"
 
 
 def njf_options(wildcards):
