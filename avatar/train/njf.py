@@ -46,11 +46,11 @@ from avatar.labels.residual import ResidualFlow
 from avatar.models.njf import NJFModel, load_njf, save_njf
 from avatar.render.mesh import render_mesh
 from avatar.eval.stage import variant_poses
-from avatar.train.canonical import load_targets
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
 from avatar.train.losses import (deformation_l1_loss, laplacian_loss, mask_loss, masked_rgb, normal_loss,
                                  projected_flow, residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
+from avatar.train.targets import load_targets
 
 log = logging.getLogger(__name__)
 
@@ -184,7 +184,11 @@ def scaled_images(images: np.ndarray, H: int, W: int, device) -> torch.Tensor:
 
 
 class Trainer:
-    """One NJF stage's data, model and loss; `step(ids)` is one differentiable evaluation of L_mesh."""
+    """One NJF stage's data, model and loss; `step(pairs)` is one differentiable evaluation of L_mesh.
+
+    images [T',H,W,3] in [0,1], masks [T',H,W], normals [T',H,W,3], K [T',3,3], w2c [T',4,4],
+    rotations [T',J,3], translation [T',3]: the training frames' rows, at the training resolution.
+    """
 
     def __init__(self, model: NJFModel, cfg: NJFConfig, images, masks, normals, K, w2c, rotations, translation,
                  normal_weight: float, sdf: SDFGrid, residual: ResidualFlow | None, lpips_model=None):
@@ -203,7 +207,8 @@ class Trainer:
             self.weights["lpips"] = 0.0
 
     def step(self, pairs: torch.Tensor, timer: dict | None = None) -> dict[str, torch.Tensor]:
-        """pairs [P,2] frame ids (t-1, t) -> weighted loss terms (scalars, differentiable)."""
+        """pairs [P,2] rows of the data tensors holding frames (t-1, t) -> weighted loss terms (scalars,
+        differentiable). `timer` (optional) accumulates seconds per part of the step."""
         m, cfg, dev = self.model, self.cfg, self.model.verts.device
         ids = torch.cat([pairs[:, 0], pairs[:, 1]])  # [2P]: all t-1 frames, then all t frames
         P = len(pairs)
@@ -250,11 +255,11 @@ class Trainer:
         return {k: self.weights[k] * terms[k] for k in TERMS}
 
     @torch.no_grad()
-    def label_losses(self, frame_ids, batch: int = 4) -> dict[str, float]:
-        """Mean unweighted mask L1 and normal (1 - cos) over `frame_ids` against the labels."""
+    def label_losses(self, rows, batch: int = 4) -> dict[str, float]:
+        """Mean unweighted mask L1 and normal (1 - cos) over the frames at positions `rows` against the labels."""
         mask_sum, normal_sum, n = 0.0, 0.0, 0
-        for s in range(0, len(frame_ids), batch):
-            ids = torch.as_tensor(frame_ids[s : s + batch], device=self.model.verts.device)
+        for s in range(0, len(rows), batch):
+            ids = torch.as_tensor(rows[s : s + batch], device=self.model.verts.device)
             posed, _ = self.model.posed(self.rotations[ids], self.translation[ids])
             out = render_mesh(posed, self.model.faces, self.K[ids], self.w2c[ids], self.H, self.W)
             valid = (self.masks[ids] > 0.5) & (out["face_id"] >= 0)
@@ -307,23 +312,24 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
     cfg = NJFConfig.from_dict(options, stage)
     device = get_device()
     frames = read_frames(frames_path, gt=False)
-    train = sorted(int(t) for t in frames.split["train"])
-    masks, normals, K, normal_weight = load_targets(labels_path, frames, cfg.resolution_scale, device)
+    train = np.asarray(sorted(int(t) for t in frames.split["train"]), dtype=np.int64)
+    # Only train rows are loaded; the trainer's tensors are indexed by position in `train`.
+    masks, normals, K, normal_weight = load_targets(labels_path, frames, cfg.resolution_scale, device, train)
     H, W = masks.shape[1:]
     rot_np, trans_np = variant_poses(frames, poses_path)
-    pairs = consecutive_pairs(train)
+    pairs = np.searchsorted(train, consecutive_pairs(train))  # [P,2] positions of (t-1, t)
     if len(pairs) == 0:
-        raise ValueError(f"{frames_path}: the train split {train[:10]} has no two consecutive frames")
+        raise ValueError(f"{frames_path}: the train split {train[:10].tolist()} has no two consecutive frames")
 
     model = build_model(mesh_path, rig_path, stage, cfg, coarse, device)
     sv, sf = read_ply(sdf_mesh_path)
     sdf = SDFGrid.from_mesh(sv, sf, resolution=cfg.sdf_resolution)
     lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
     trainer = Trainer(
-        model, cfg, scaled_images(frames.images, H, W, device), masks, normals, K,
-        torch.as_tensor(frames.world_to_cam, dtype=torch.float32, device=device),
-        torch.as_tensor(rot_np, dtype=torch.float32, device=device),
-        torch.as_tensor(trans_np, dtype=torch.float32, device=device),
+        model, cfg, scaled_images(frames.images[train], H, W, device), masks, normals, K,
+        torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32, device=device),
+        torch.as_tensor(rot_np[train], dtype=torch.float32, device=device),
+        torch.as_tensor(trans_np[train], dtype=torch.float32, device=device),
         normal_weight, sdf, residual_estimator(cfg, waft_model) if cfg.w_residual > 0 else None, lpips_model)
 
     planes = [p for n, p in model.named_parameters() if p.requires_grad and n.startswith("encoder.")]
@@ -337,7 +343,7 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
         inputs["waft"] = waft_model
     ckpt = Checkpoint(outputs["checkpoint"], fingerprint(inputs, {"stage": stage, **dataclasses.asdict(cfg)}),
                       stage=f"train_njf_{stage}")
-    before = trainer.label_losses(train)  # J = I: the canonical mesh posed by LBS alone
+    before = trainer.label_losses(np.arange(len(train)))  # J = I: the canonical mesh posed by LBS alone
     start, curves = 0, []
     state = ckpt.load()
     if state is not None:
@@ -364,7 +370,7 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
             ckpt.save({"iteration": it + 1, "curves": curves, "model": model.state_dict(), "opt": opt.state_dict()})
     seconds = time.perf_counter() - t0
 
-    after = trainer.label_losses(train)
+    after = trainer.label_losses(np.arange(len(train)))
     with torch.no_grad():
         rest = torch.as_tensor(mean_pose(rot_np, train), device=device)
         posed_rest, phi = model.posed(rest, torch.zeros(1, 3, device=device))
