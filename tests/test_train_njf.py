@@ -28,7 +28,7 @@ from avatar.train.njf import NJFConfig, consecutive_pairs, sample_pairs, train_n
 # which expect a fitted canonical mesh.
 FAST = {"iterations": 40, "batch_pairs": 1, "hidden": 32, "color_hidden": 32, "resolution": 16, "channels": 8,
         "sdf_resolution": 24, "w_lpips": 0.0, "checkpoint_every": 4, "log_every": 2, "lr": 0.005, "lr_triplane": 0.05,
-        "w_sdf": 0.1, "w_laplacian": 500.0}
+        "w_sdf": 0.1, "w_laplacian": 500.0, "w_residual": 1.0}
 
 
 @pytest.fixture(scope="module")
