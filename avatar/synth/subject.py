@@ -227,6 +227,20 @@ def _json_config(cfg: SynthConfig) -> dict:
     return d
 
 
+def clothed_body(cfg: SynthConfig):
+    """The subject's body before motion: (template, rig on the subdivided body, faces [F,3],
+    clothed rest vertices [N,3] (gt.canonical_verts), the pose-dependent WrinkleField)."""
+    dev = torch.device(cfg.device)
+    tpl = template_mod.build_anny_template(cfg.phenotype)
+    v, f, w = subdivide(tpl.verts, tpl.faces, levels=cfg.subdivide, method="midpoint", weights=tpl.rig.weights)
+    rig = dataclasses.replace(tpl.rig, weights=w.astype(np.float32))
+    verts = torch.as_tensor(v, dtype=torch.float32, device=dev)  # [N,3]
+    faces = torch.as_tensor(f, dtype=torch.int64, device=dev)  # [F,3]
+    canonical = garment.dress(verts, faces, rig, cfg.garment_torso_mm, cfg.garment_legs_mm)  # [N,3]
+    wrinkles = garment.build_wrinkles(canonical, rig, cfg.wrinkle_amplitude_mm, cfg.seed)
+    return tpl, rig, faces, canonical, wrinkles
+
+
 def generate_subject(cfg: SynthConfig | None = None) -> Frames:
     """Generate the synthetic subject (Frames with gt filled). See the module docstring."""
     cfg = cfg or SynthConfig()
@@ -234,14 +248,8 @@ def generate_subject(cfg: SynthConfig | None = None) -> Frames:
     dev = torch.device(cfg.device)
     T, H, W = cfg.n_frames, cfg.height, cfg.width
 
-    tpl = template_mod.build_anny_template(cfg.phenotype)
-    v, f, w = subdivide(tpl.verts, tpl.faces, levels=cfg.subdivide, method="midpoint", weights=tpl.rig.weights)
-    rig = dataclasses.replace(tpl.rig, weights=w.astype(np.float32))
-    verts = torch.as_tensor(v, dtype=torch.float32, device=dev)  # [N,3]
-    faces = torch.as_tensor(f, dtype=torch.int64, device=dev)  # [F,3]
-    canonical = garment.dress(verts, faces, rig, cfg.garment_torso_mm, cfg.garment_legs_mm)  # [N,3]
+    tpl, rig, faces, canonical, wrinkles = clothed_body(cfg)
     region = garment.region_weights(rig).to(dev)  # [N,3]
-    wrinkles = garment.build_wrinkles(canonical, rig, cfg.wrinkle_amplitude_mm, cfg.seed)
 
     mot = motion_mod.make_motion(cfg.motion, rig, T, cfg.seed, cfg.motion_params)
     rot_true = torch.as_tensor(mot.rotations, device=dev)  # [T,J,3]
@@ -294,7 +302,7 @@ def generate_subject(cfg: SynthConfig | None = None) -> Frames:
                                             cfg.seed, cfg.pose_noise_frames)
     gt = GroundTruth(
         verts=posed.cpu().numpy().astype(np.float32),
-        faces=f.astype(np.int64),
+        faces=faces.cpu().numpy().astype(np.int64),
         canonical_verts=canonical.cpu().numpy().astype(np.float32),
         masks=masks,
         normals=normals,
@@ -311,7 +319,7 @@ def generate_subject(cfg: SynthConfig | None = None) -> Frames:
         "motion": cfg.motion,
         "motion_params": motion_mod.params_dict(cfg.motion, cfg.motion_params),
         "template": dict(tpl.provenance),
-        "mesh": {"subdivide": int(cfg.subdivide), "n_verts": int(v.shape[0]), "n_faces": int(f.shape[0])},
+        "mesh": {"subdivide": int(cfg.subdivide), "n_verts": int(canonical.shape[0]), "n_faces": int(faces.shape[0])},
         "joint_names": list(rig.joint_names),
         "wrinkle_sites": list(wrinkles.names),
         "camera": {"focal_px": float(cam.K[0, 0]), "distance_m": float(cfg.camera_distance_m)},
