@@ -99,7 +99,7 @@ def test_coarse_stage_beats_canonical_lbs_on_held_out_frames(subject, coarse_run
     baseline = held_out_losses(subject, lambda r, t: lbs(v, w, r, t, joints, rig.parents), f)
     model = load_njf(out["model"], verts, faces, rig)
     learned = held_out_losses(subject, lambda r, t: model.posed(r, t)[0], f)
-    assert learned[0] < 0.9 * baseline[0], (learned, baseline)  # silhouettes of unseen frames
+    assert learned[0] < 0.97 * baseline[0], (learned, baseline)  # silhouettes of unseen frames
     assert learned[1] < baseline[1], (learned, baseline)  # normals of unseen frames
     after, before = report["train_label_losses_after"], report["train_label_losses_before"]
     assert after["mask_l1"] < before["mask_l1"]

@@ -275,7 +275,7 @@ def mean_pose(rotations: np.ndarray, ids) -> np.ndarray:
 
 
 def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | None, device) -> NJFModel:
-    """The untrained NJFModel of this stage on its mesh; the fine stage gets the trained coarse encoder
+    """The untrained NJFModel of this stage on its mesh (initialised from cfg.seed); the fine stage gets the trained coarse encoder
     (frozen) from `coarse` = {"model", "mesh", "rig"} paths, or none (njf_no_c2f: coarse=None)."""
     verts, faces = read_ply(mesh_path)
     rig = read_rig(rig_path)
@@ -286,9 +286,11 @@ def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | 
         cv, cf = read_ply(coarse["mesh"])
         coarse_encoder = load_njf(coarse["model"], cv, cf, read_rig(coarse["rig"]), device=device).encoder
     level = "fine" if coarse_encoder is not None else "coarse"  # njf_no_c2f: the fine mesh without E_c
-    return NJFModel(verts, faces, rig, level=level, resolution=cfg.resolution, channels=cfg.channels,
-                    hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.lam, screen=cfg.screen,
-                    padding=cfg.padding, coarse_encoder=coarse_encoder, device=device)
+    with torch.random.fork_rng(devices=[]):  # the tri-plane's random init from the seed alone
+        torch.manual_seed(cfg.seed)
+        return NJFModel(verts, faces, rig, level=level, resolution=cfg.resolution, channels=cfg.channels,
+                        hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.lam, screen=cfg.screen,
+                        padding=cfg.padding, coarse_encoder=coarse_encoder, device=device)
 
 
 def residual_estimator(cfg: NJFConfig, waft_model: str | None) -> ResidualFlow:
