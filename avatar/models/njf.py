@@ -5,18 +5,20 @@ Per frame t with pose theta_t (rotations [B,J,3], translation [B,3]):
     J   = psi(z, code(theta))                          per face, in the face frames  [B,F,3,3]
     Phi = screened Poisson solve of J                   canonical space               [B,N,3]
     V_t = LBS(Phi, theta_t) + translation               world space                   [B,N,3]
-    c_b, c = psi_b(z_v), psi_b(z_v) + psi_r(z_v, n_t)  per vertex, z_v = E(v) (+ E_c(v))
+    c_b = sigmoid(psi_b(z_v)), c = c_b + psi_r(z_v, n_t)  per vertex, z_v = E(v) (+ E_c(v)), n_t posed world normals
 
 Vertex latents sample the tri-plane(s) at the vertices themselves (not an average of the adjacent
 face latents): the same field as the face latents, without the blur of averaging, and one
-grid_sample per level. The fine level's coarse encoder E_c is frozen (requires_grad False) and is
-stored in the fine model's state dict, so a fine .pt file is self-contained.
+sparse sampling per level. The fine level's coarse encoder E_c is a frozen copy (requires_grad False;
+optimise `[p for p in model.parameters() if p.requires_grad]`) and is stored in the fine model's
+state dict, so a fine .pt file is self-contained.
 
 The Poisson factor (cholespy) lives outside the state dict: it is rebuilt from the mesh on
 construction, on `device`. Build the model on the device you train on (`.to()` moves the tensors,
 not the factor; a mismatch raises in the solve).
 """
 
+import copy
 import hashlib
 import os
 
@@ -104,25 +106,37 @@ class NJFModel(nn.Module):
             if coarse_encoder.channels != channels:
                 raise ValueError(f"NJFModel: coarse encoder has {coarse_encoder.channels} channels, the fine {channels}")
             self.config["coarse"] = dict(resolution=coarse_encoder.resolution, channels=coarse_encoder.channels)
-            coarse_encoder = coarse_encoder.to(device).requires_grad_(False)
+            coarse_encoder = copy.deepcopy(coarse_encoder).to(device).requires_grad_(False)  # a frozen copy
         self.coarse_encoder = coarse_encoder
+        self._build_interpolation()
+        # Loading a state dict may change the encoders' boxes: rebuild the sampling then.
+        self.register_load_state_dict_post_hook(lambda module, _keys: module._build_interpolation())
         self.pose_code = PoseCode(rig, joints).to(device)
         self.field = JacobianField(self.encoder.dim, self.pose_code.dim, hidden).to(device)
         self.color = ColorField(self.encoder.dim, color_hidden).to(device)
 
-    def _encode(self, x: torch.Tensor) -> torch.Tensor:  # [M,3] -> [M,D]
-        z = self.encoder(x)
+    def _build_interpolation(self) -> None:
+        """Bilinear tri-plane sampling at the fixed centroids and vertices, built once (TriPlane.interpolation)."""
+        self._interp = {
+            (name, which): enc.interpolation(x)
+            for name, enc in (("encoder", self.encoder), ("coarse", self.coarse_encoder))
+            if enc is not None
+            for which, x in (("faces", self.centroids), ("verts", self.verts))
+        }
+
+    def _encode(self, which: str) -> torch.Tensor:  # "faces" -> [F,D], "verts" -> [N,D]
+        z = self.encoder.features(self._interp["encoder", which])
         if self.coarse_encoder is not None:
-            z = z + self.coarse_encoder(x)
+            z = z + self.coarse_encoder.features(self._interp["coarse", which])
         return z
 
     def latent(self) -> torch.Tensor:
         """Per-face latent z [F,D] at the face centroids (eq. 4-5)."""
-        return self._encode(self.centroids)
+        return self._encode("faces")
 
     def vertex_latent(self) -> torch.Tensor:
         """Per-vertex latent [N,D]: the same encoder(s) sampled at the vertices."""
-        return self._encode(self.verts)
+        return self._encode("verts")
 
     def jacobians(self, rotations: torch.Tensor) -> torch.Tensor:
         """rotations [B,J,3] -> J [B,F,3,3] (I for every face before training)."""
