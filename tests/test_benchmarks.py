@@ -108,3 +108,17 @@ def test_poisson_recovery_quick(tmp_path):
         assert e["normalized"]["y"]["100"] < 0.8  # long wavelengths are still held in part
         assert all(abs(e["plain"][a][w] - 1) < 1e-6 for a in "xyz" for w in e["plain"][a])
         assert e["identity"]["y"]["10"] < 0.5  # S = I at the paper's lambda freezes them
+
+
+def test_njf_benchmark_quick(tmp_path):
+    out = tmp_path / "njf.json"
+    run_script("njf.py", "--quick", "--json", str(out), timeout=600)
+    result = json.loads(out.read_text())
+    assert result["preset"] == "tiny"
+    for stage in ("coarse", "fine"):
+        case = result[stage]
+        for part in ("field", "poisson", "lbs", "render", "residual_flow", "losses", "backward", "step"):
+            assert positive(case[f"{part}_ms"]), (stage, part, case[f"{part}_ms"])
+        parts = sum(case[f"{p}_ms"] for p in ("field", "poisson", "lbs", "render", "residual_flow", "losses", "backward", "optimizer"))
+        assert parts <= case["step_ms"] * 1.05  # the parts are disjoint pieces of the step
+    assert result["fine"]["faces"] > result["coarse"]["faces"]
