@@ -17,6 +17,7 @@ subdivision:
   levels: 1
 refinement:
   iterations: 15
+# NJF: the cpu preset's residual weight and learning rates (see cpu.yaml), at toy sizes.
 njf:
   coarse:
     iterations: 20
@@ -26,6 +27,9 @@ njf:
     resolution: 16
     channels: 8
     sdf_resolution: 24
+    lr: 0.003
+    lr_triplane: 0.03
+    w_residual: 1.0
     checkpoint_every: 10
   fine:
     iterations: 10
@@ -35,4 +39,7 @@ njf:
     resolution: 32
     channels: 8
     sdf_resolution: 24
+    lr: 0.003
+    lr_triplane: 0.03
+    w_residual: 2.0
     checkpoint_every: 10
