@@ -24,11 +24,13 @@ properties:
           description: >
             Reader that turns a subject folder into frames.zarr, by name in the avatar.io.readers
             registry ("video" = video file or image folder plus cameras.npz and poses.npz;
-            "synthetic" = always generate the synthetic subject).
+            "synthetic" = always generate the synthetic subject; SMPL-family poses retargeted to the
+            template: "smpl_video" (a video + GVHMR or SMPL npz), "vid2avatar", "instant_avatar",
+            "dna_rendering"; docs/data-format.md).
           type: string
           default: video
         reader_options:
-          description: Options passed to the reader (those listed are the "video" reader's).
+          description: Options passed to the reader (the "video" reader's, then those of the SMPL-family readers, each naming its reader; docs/data-format.md).
           type: object
           default: {}
           properties:
@@ -59,6 +61,40 @@ properties:
               description: Which input to read when the folder holds several (video.mp4, video.avi or images); unset or null picks the only one present.
               type: [string, "null"]
               enum: [video.mp4, video.avi, images, null]
+            pose_file:
+              description: "smpl_video: the pose file to read when the folder holds several (hmr4d_results.pt, smpl.npz or smpl.pkl)."
+              type: [string, "null"]
+              enum: [hmr4d_results.pt, smpl.npz, smpl.pkl, null]
+            model:
+              description: "smpl_video: the SMPL family of the poses (smpl, smplh, smplx); unset: smplx for GVHMR, else from body_pose's size."
+              type: [string, "null"]
+              enum: [smpl, smplh, smplx, null]
+            pose_axes:
+              description: "SMPL-family readers: the frame the poses are given in (opencv = a camera frame with y down, y_up, z_up as AMASS); unset takes the reader's default (docs/data-format.md)."
+              type: [string, "null"]
+              enum: [opencv, y_up, z_up, null]
+            smpl_model:
+              description: "SMPL-family readers: your own SMPL/SMPL-X model file (.npz with v_template, shapedirs, J_regressor; read without pickle) for the exact pelvis J0(beta); unset uses the mean-body constant (docs/data-format.md states the error)."
+              type: [string, "null"]
+            pelvis:
+              description: "SMPL-family readers: the pelvis J0 in metres [x, y, z], overriding the mean-body constant."
+              type: [array, "null"]
+              items: {type: number}
+              minItems: 3
+              maxItems: 3
+            split_frames:
+              description: "instant_avatar: image index ranges [start, stop, step] of each pose file's split ({train: [...], val: [...], test: [...]}); unset lays the splits end to end over the images."
+              type: [object, "null"]
+            seed:
+              description: "dna_rendering: seed of the per-frame camera draw."
+              type: integer
+            cameras:
+              description: "dna_rendering: camera ids the per-frame camera is drawn from; unset = every camera of camera_group."
+              type: [array, "null"]
+              items: {type: [string, integer]}
+            camera_group:
+              description: "dna_rendering: the .smc camera group (Camera_5mp or Camera_12mp)."
+              type: string
         synthetic_fallback:
           description: >
             Dataset-wide default: when a subject's folder is missing, generate the synthetic
@@ -76,6 +112,31 @@ properties:
               synthetic_fallback:
                 description: Per-subject override of the dataset's synthetic_fallback.
                 type: boolean
+              reader_options:
+                description: Per-subject overrides of the dataset's reader_options (the reader rejects unknown keys).
+                type: object
+              synthetic:
+                description: >
+                  Per-subject overrides of the synthetic settings (any key of the top-level synthetic block:
+                  seed, phenotype label by label, motion, motion_params, garment, ...), so one dataset can hold
+                  several generated subjects. Checked by avatar.synth.SynthConfig (unknown keys rejected).
+                type: object
+              template:
+                description: Per-subject overrides of the template settings (phenotype label by label).
+                type: object
+                additionalProperties: false
+                properties:
+                  model:
+                    description: Body model; "anny" is built in.
+                    type: string
+                    enum: [anny]
+                  phenotype:
+                    description: Anny phenotype labels of this subject's template (value in [0, 1]).
+                    type: object
+                    additionalProperties:
+                      type: number
+                      minimum: 0
+                      maximum: 1
 
   synthetic:
     description: The synthetic subject generator (avatar/synth), used by the fallback and by reader "synthetic".
@@ -265,6 +326,10 @@ properties:
         minItems: 2
         maxItems: 2
         default: null
+      dataset_masks:
+        description: Use the masks shipped with the dataset (frames.zarr `masks`, e.g. vid2avatar mask/ or instant_avatar masks/) instead of inferring them; recorded in provenance; an error when the reader shipped none.
+        type: boolean
+        default: false
       masks:
         description: Overrides of the classical mask parameters (avatar.labels.classical_masks.MaskParams field -> value).
         type: object
