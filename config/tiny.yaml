@@ -27,3 +27,31 @@ report:
   test_frames: 2
   turntable_views: 4
   image_size: 64
+refinement:
+  iterations: 15
+# NJF: the cpu preset's residual weight and learning rates (see cpu.yaml), at toy sizes.
+njf:
+  coarse:
+    iterations: 20
+    batch_pairs: 1
+    hidden: 32
+    color_hidden: 32
+    resolution: 16
+    channels: 8
+    sdf_resolution: 24
+    lr: 0.003
+    lr_triplane: 0.03
+    w_residual: 1.0
+    checkpoint_every: 10
+  fine:
+    iterations: 10
+    batch_pairs: 1
+    hidden: 32
+    color_hidden: 32
+    resolution: 32
+    channels: 8
+    sdf_resolution: 24
+    lr: 0.003
+    lr_triplane: 0.03
+    w_residual: 2.0
+    checkpoint_every: 10
