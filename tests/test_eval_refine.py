@@ -151,7 +151,7 @@ def test_refine_test_poses_refines_only_test_frames(tmp_path):
     write_group(tmp_path / "fitted.zarr", fitted)
     paths = {"mesh": tmp_path / "mesh.ply", "rig": tmp_path / "rig.zarr", "poses": tmp_path / "fitted.zarr"}
     summary = refine_test_poses(tmp_path / "frames.zarr", tmp_path / "labels.zarr", "lbs", paths, "arm",
-                                tmp_path / "poses.zarr", {"iterations": 40, "lr_pose": 0.01, "w_pose": 0.0, "w_trans": 0.0,
+                                tmp_path / "poses.zarr", {"iterations": 80, "lr_pose": 0.01, "w_pose": 0.0, "w_trans": 0.0,
                                                            "resolution_scale": 1.0})
     out, attrs = read_group(tmp_path / "poses.zarr")
     np.testing.assert_array_equal(out["rotations"][:3], fitted["rotations"][:3])
