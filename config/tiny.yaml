@@ -5,14 +5,15 @@ synthetic:
   height: 96
   width: 96
 evaluation:
-  frame_stride: 2
+  frame_stride: 1
   n_samples: 2000
   ne_resolution: 64
 canonical:
   target_faces: 1500
-  iterations: 30
+  iterations: 60
   batch_frames: 2
-  checkpoint_every: 10
+  lr_verts: 0.01
+  checkpoint_every: 20
 subdivision:
   levels: 1
 refinement:
