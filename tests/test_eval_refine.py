@@ -174,3 +174,34 @@ def test_load_variant_checks_its_files(tmp_path):
         load_variant("njf", {"mesh": tmp_path / "mesh.ply", "rig": tmp_path / "rig.zarr"}, "x", "cpu")
     with pytest.raises(ValueError, match="unknown kind"):
         load_variant("nerf", {}, "x", "cpu")
+
+
+def test_njf_variant_poses_like_lbs_at_initialisation_and_stays_frozen(tmp_path):
+    """A fresh NJF model has J = I, so Phi = V: its variant poses exactly like the LBS variant, and
+    test-time refinement moves only the poses."""
+    from avatar.models.njf import NJFModel, save_njf
+
+    verts, faces, rig = two_bone_mesh()
+    model = NJFModel(verts, faces, rig, level="coarse", resolution=8, channels=4, hidden=16, color_hidden=8,
+                     joints=("elbow",))
+    save_njf(tmp_path / "model.pt", model)
+    write_ply(tmp_path / "mesh.ply", verts, faces)
+    write_rig(tmp_path / "rig.zarr", rig)
+    njf = load_variant("njf", {"model": tmp_path / "model.pt", "mesh": tmp_path / "mesh.ply",
+                               "rig": tmp_path / "rig.zarr"}, "njf_coarse", "cpu")
+    lbs_v = LBSVariant("arm", verts, faces, rig, "cpu")
+    rot, trans, noisy, noisy_t = true_and_perturbed(B=2)
+    with torch.no_grad():
+        a = njf.posed(torch.as_tensor(rot), torch.as_tensor(trans))
+        b = lbs_v.posed(torch.as_tensor(rot), torch.as_tensor(trans))
+    np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-4)
+    assert njf.colors(a).shape == (2, len(verts), 3)
+    assert not any(p.requires_grad for p in njf.model.parameters())
+    state = {k: v.clone() for k, v in njf.model.state_dict().items()}
+    K, w2c = cameras(2)
+    masks, normals = labels_of(lbs_v, rot, trans, K, w2c)
+    r, t, info = refine_poses(njf, noisy, noisy_t, K, w2c, masks, normals,
+                              options={"iterations": 30, "lr_pose": 0.01, "w_pose": 0.0, "w_trans": 0.0})
+    assert (vertex_error(lbs_v, r, t, rot, trans) < 0.6 * vertex_error(lbs_v, noisy, noisy_t, rot, trans)).all()
+    for k, v in njf.model.state_dict().items():
+        assert torch.equal(v, state[k]), k
