@@ -8,6 +8,7 @@ include: "workflow/rules/common.smk"
 include: "workflow/rules/frames.smk"
 include: "workflow/rules/template.smk"
 include: "workflow/rules/labels.smk"
+include: "workflow/rules/shape.smk"
 include: "workflow/rules/canonical.smk"
 include: "workflow/rules/evaluate.smk"
 

@@ -102,6 +102,31 @@ flow:
   # Frames per ONNX call.
   batch_size: 1
 
+# fit_body_shape: the template's Anny phenotype, a global scale and the root translations fitted to the
+# train frames' masks and normals (before fit_canonical, which starts from the shaped template).
+body_shape:
+  # Adam steps after the global-scale grid search, each on a mini-batch of train frames (0 = grid only).
+  iterations: 100
+  # Train frames rendered per step.
+  batch_frames: 4
+  # Adam learning rates: phenotype logits and log scale; root translation corrections (metres).
+  lr_shape: 0.03
+  lr_trans: 0.003
+  # Loss weights: silhouette, normals (times the labels' recommended weight), translation prior, phenotype prior.
+  w_mask: 1.0
+  w_normal: 0.5
+  w_trans: 10.0
+  w_phenotype: 0.01
+  # Grid search of the global scale: range, number of candidates, train frames scored.
+  scale_min: 0.6
+  scale_max: 1.4
+  scale_candidates: 33
+  grid_frames: 8
+  # Render and compare at this fraction of the frame resolution.
+  resolution_scale: 0.5
+  # Save a resumable checkpoint every this many steps.
+  checkpoint_every: 25
+
 # fit_canonical: template remeshed, vertices and per-frame poses fitted to masks and normals.
 canonical:
   # Face count of the coarse canonical mesh (the paper: MHR LoD 3; small on a CPU).

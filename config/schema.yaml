@@ -377,6 +377,29 @@ properties:
         type: boolean
         default: true
 
+  body_shape:
+    description: fit_body_shape (avatar.train.body_shape.ShapeConfig).
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      iterations: {description: Adam steps after the global-scale grid search (one mini-batch of train frames each; 0 keeps the grid's scale)., type: integer, minimum: 0, default: 100}
+      batch_frames: {description: Train frames rendered per step., type: integer, minimum: 1, default: 4}
+      lr_shape: {description: Adam learning rate of the phenotype logits and the log global scale., type: number, minimum: 0, default: 0.03}
+      lr_trans: {description: Adam learning rate of the root translation corrections (metres)., type: number, minimum: 0, default: 0.003}
+      w_mask: {description: Weight of the L1 silhouette loss., type: number, minimum: 0, default: 1.0}
+      w_normal: {description: Weight of the normal loss (1 - cos) times the labels' recommended weight., type: number, minimum: 0, default: 0.5}
+      w_trans: {description: Weight of the L2 prior on the translation corrections (metres squared)., type: number, minimum: 0, default: 10.0}
+      w_phenotype: {description: Weight of the L2 prior keeping the phenotype near the template's., type: number, minimum: 0, default: 0.01}
+      scale_min: {description: Smallest global scale of the grid search., type: number, exclusiveMinimum: 0, default: 0.6}
+      scale_max: {description: Largest global scale of the grid search., type: number, exclusiveMinimum: 0, default: 1.4}
+      scale_candidates: {description: Number of evenly spaced scales the grid search tries., type: integer, minimum: 1, default: 33}
+      grid_frames: {description: Train frames (evenly spaced) the grid search scores., type: integer, minimum: 1, default: 8}
+      resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+      checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 25}
+      log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
+      seed: {description: Seed of the mini-batch sampling., type: integer, default: 0}
+
   canonical:
     description: fit_canonical (avatar.train.canonical.FitConfig).
     type: object

@@ -8,6 +8,11 @@ evaluation:
   frame_stride: 2
   n_samples: 2000
   ne_resolution: 64
+body_shape:
+  iterations: 6
+  batch_frames: 2
+  scale_candidates: 9
+  grid_frames: 3
 canonical:
   target_faces: 1500
   iterations: 30

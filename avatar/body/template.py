@@ -179,6 +179,35 @@ def _body_component() -> tuple[np.ndarray, np.ndarray]:
     return keep, remap[body_faces]
 
 
+def _canonical_offset(verts: torch.Tensor, root: torch.Tensor) -> torch.Tensor:
+    """Offset [B,3] that puts the lowest rest vertex at y = 0 and the root at x = z = 0: verts [B,N,3] and
+    root [B,3] in canonical axes."""
+    return torch.stack([-root[:, 0], -verts[:, :, 1].min(1).values, -root[:, 2]], dim=-1)
+
+
+def anny_rest_shape(phenotype: dict[str, torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
+    """Differentiable rest body of B phenotypes in the canonical frame, body component only.
+
+    phenotype: Anny label -> [B] float64 tensor (labels left out are 0.5; the extra labels load the "all"
+    model). Returns (verts [B,N,3], rest joints [B,J,3]) float64, each body with its lowest vertex at y = 0 and
+    its root at x = z = 0, exactly as build_anny_template places it. Skin weights do not depend on the phenotype.
+    """
+    known = DEFAULT_PHENOTYPE_LABELS + EXTRA_PHENOTYPE_LABELS
+    unknown = sorted(set(phenotype) - set(known))
+    if unknown or not phenotype:
+        raise ValueError(f"anny_rest_shape: phenotype needs Anny labels from {list(known)}; unknown: {unknown}")
+    model = _model_for(phenotype)
+    ref = next(iter(phenotype.values()))
+    kw = {k: phenotype.get(k, torch.full_like(ref, 0.5)) for k in model.phenotype_labels}
+    out = model(pose_parameters=None, phenotype_kwargs=kw)
+    keep, _ = _body_component()
+    C = torch.as_tensor(ANNY_TO_CANONICAL, dtype=torch.float64, device=ref.device)
+    verts = out["rest_vertices"][:, keep] @ C.T  # [B,N,3]
+    joints = out["rest_bone_heads"] @ C.T  # [B,J,3]
+    offset = _canonical_offset(verts, joints[:, 0])[:, None]  # [B,1,3]
+    return verts + offset, joints + offset
+
+
 def _anny_rest(phen: dict[str, float]) -> dict:
     """Anny's rest state for a phenotype (Anny frame, float64 torch, batch 1) and the canonical offset."""
     return _anny_rest_cached(tuple(sorted(phen.items())))
@@ -192,9 +221,8 @@ def _anny_rest_cached(phen_items: tuple) -> dict:
         out = model(pose_parameters=None, phenotype_kwargs={k: phen[k] for k in model.phenotype_labels})
     keep, _ = _body_component()
     C = torch.as_tensor(ANNY_TO_CANONICAL, dtype=torch.float64)
-    verts = out["rest_vertices"][0, keep] @ C.T  # [N,3] canonical axes, before the offset
-    root = out["rest_bone_heads"][0, 0] @ C.T
-    offset = torch.stack([-root[0], -verts[:, 1].min(), -root[2]])  # [3]
+    verts = out["rest_vertices"][:, keep] @ C.T  # [1,N,3] canonical axes, before the offset
+    offset = _canonical_offset(verts, out["rest_bone_heads"][:, 0] @ C.T)[0]  # [3]
     return dict(
         model=model,
         rest_vertices=out["rest_vertices"][0],  # [N0,3] Anny frame

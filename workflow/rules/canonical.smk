@@ -1,4 +1,4 @@
-# Canonical mesh: the template remeshed and fitted with the poses to the labels, then subdivided.
+# Canonical mesh: the shaped template remeshed and fitted with the poses to the labels, then subdivided.
 
 
 rule fit_canonical:
@@ -8,8 +8,8 @@ rule fit_canonical:
     input:
         frames=rules.ingest_subject.output.frames,
         labels=rules.infer_labels.output.labels,
-        mesh=rules.build_template.output.mesh,
-        rig=rules.build_template.output.rig,
+        mesh=rules.fit_body_shape.output.mesh,
+        rig=rules.fit_body_shape.output.rig,
     output:
         mesh="results/{dataset}/{subject}/canonical/coarse.ply",
         rig=directory("results/{dataset}/{subject}/canonical/rig_coarse.zarr"),

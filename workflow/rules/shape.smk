@@ -1,0 +1,27 @@
+# Body shape: the template's phenotype, global scale and root translations fitted to the train frames.
+
+
+rule fit_body_shape:
+    threads: 2
+    resources:
+        gpu=1,
+    input:
+        frames=rules.ingest_subject.output.frames,
+        labels=rules.infer_labels.output.labels,
+        mesh=rules.build_template.output.mesh,
+        rig=rules.build_template.output.rig,
+    output:
+        mesh="results/{dataset}/{subject}/template/shaped.ply",
+        rig=directory("results/{dataset}/{subject}/template/shaped_rig.zarr"),
+        report="results/{dataset}/{subject}/template/shape_report.json",
+    params:
+        options=config["body_shape"],
+        checkpoint="results/{dataset}/{subject}/template/shape_checkpoint.pt",
+    log:
+        "results/{dataset}/{subject}/logs/fit_body_shape.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/fit_body_shape.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/fit_body_shape.py"
