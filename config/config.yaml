@@ -55,7 +55,8 @@ synthetic:
   garment_legs_mm: 8.0
   # Pose-dependent wrinkle amplitude in millimetres at full joint bend.
   wrinkle_amplitude_mm: 10.0
-  # Procedural motion: "turn_and_bend" = a full turn while elbows and knees bend.
+  # Procedural motion: "turn_and_bend" = a full turn while elbows and knees bend,
+  # "stand_still" = almost no motion, "fast_turn" = two turns with four bend cycles.
   motion: turn_and_bend
   # Noise added to the true poses handed to the pipeline (the true ones go to gt/).
   pose_noise_deg: 3.0

@@ -187,8 +187,9 @@ properties:
         minimum: 0
         default: 10.0
       motion:
-        description: Procedural motion ("turn_and_bend" = a full turn while elbows and knees bend).
+        description: Procedural motion ("turn_and_bend" = a full turn while elbows and knees bend; "stand_still" = almost no motion; "fast_turn" = two turns with four bend cycles).
         type: string
+        enum: [turn_and_bend, stand_still, fast_turn]
         default: turn_and_bend
       pose_noise_deg:
         description: Standard deviation of the rotation noise added to each joint of the poses handed to the pipeline, in degrees.

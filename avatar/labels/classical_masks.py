@@ -69,7 +69,8 @@ def sample_indices(T: int, k: int) -> np.ndarray:
     return np.unique(np.linspace(0, T - 1, min(T, max(1, k))).round().astype(int))
 
 
-def background_model(images: np.ndarray, params: MaskParams, background: np.ndarray | None = None):
+def background_model(images: np.ndarray, params: MaskParams, background: np.ndarray | None = None,
+                     exclude: np.ndarray | None = None):
     """-> (background Lab [H,W,3], sigma [H,W,3], reliability [H,W], sampled frame indices).
 
     Per pixel, over sampled frames t whose next frame t+1 is also read:
@@ -82,12 +83,16 @@ def background_model(images: np.ndarray, params: MaskParams, background: np.ndar
     - reliability = the cluster's share of the samples; 0 where the pixel was never stable
       (a person covering it in every sampled frame), and the plain densest cluster is used there.
     A median needs the background visible in over half of the frames; this needs it in a few.
-    With a `background` plate (uint8 [H,W,3]) the plate is the background."""
+    With a `background` plate (uint8 [H,W,3]) the plate is the background. `exclude` (bool [T,H,W], e.g.
+    where a projected body may be) marks samples that never count as stable: a person who stands still
+    there is not taken for the background."""
     T = int(images.shape[0])
     idx = sample_indices(max(1, T - 1), params.max_background_frames)
     lab = to_lab(np.stack([np.asarray(images[int(i)]) for i in idx]))  # [S,H,W,3]; images may be lazy
     nxt = to_lab(np.stack([np.asarray(images[min(int(i) + 1, T - 1)]) for i in idx]))
     S, H, W, _ = lab.shape
+    if exclude is not None:
+        ex = np.stack([np.asarray(exclude[int(i)]) | np.asarray(exclude[min(int(i) + 1, T - 1)]) for i in idx]).reshape(S, H * W)
     wl = np.float32([params.luminance_weight, 1.0, 1.0])
     x, y = lab.reshape(S, H * W, 3), nxt.reshape(S, H * W, 3)
     r2 = params.cluster_radius**2
@@ -99,6 +104,8 @@ def background_model(images: np.ndarray, params: MaskParams, background: np.ndar
     for a in range(0, H * W, step):
         c = x[:, a : a + step]  # [S,P,3]
         stable = (((c - y[:, a : a + step]) * wl) ** 2).sum(-1) < r2 / 4 if T > 1 else np.ones(c.shape[:2], bool)
+        if exclude is not None:
+            stable &= ~ex[:, a : a + step]
         if plate is None:
             d = (((c[:, None] - c[None]) * wl) ** 2).sum(-1) < r2  # [S,S,P]
             dens = (d & stable[None]).sum(1)  # [S,P] stable neighbours of each sample
@@ -164,18 +171,25 @@ def grabcut_refine(image: np.ndarray, mask: np.ndarray, score: np.ndarray, param
     tri[ring & (score < params.low_threshold)] = cv2.GC_BGD
     tri[mask] = cv2.GC_PR_FGD
     tri[core] = cv2.GC_FGD
-    ys, xs = np.nonzero(mask)
-    H, W = mask.shape
-    pad = 3 * b
+    out = grabcut_trimap(image, tri, mask, 3 * b, params.grabcut_iters)
+    return mask if out is None else out
+
+
+def grabcut_trimap(image: np.ndarray, tri: np.ndarray, region: np.ndarray, pad: int, iters: int) -> np.ndarray | None:
+    """cv2.grabCut (mask mode) of one uint8 RGB frame [H,W,3] from a trimap tri (uint8 [H,W] of cv2.GC_*), on the
+    bounding box of bool `region` [H,W] padded by `pad` px -> bool foreground [H,W]; None when the box lacks
+    either side."""
+    ys, xs = np.nonzero(region)
+    H, W = region.shape
     y0, y1 = max(0, ys.min() - pad), min(H, ys.max() + pad + 1)
     x0, x1 = max(0, xs.min() - pad), min(W, xs.max() + pad + 1)
     roi = np.ascontiguousarray(tri[y0:y1, x0:x1])
     if not (np.isin(roi, (cv2.GC_BGD, cv2.GC_PR_BGD)).any() and np.isin(roi, (cv2.GC_FGD, cv2.GC_PR_FGD)).any()):
-        return mask
+        return None
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
     bgr = cv2.cvtColor(np.ascontiguousarray(image[y0:y1, x0:x1]), cv2.COLOR_RGB2BGR)
-    cv2.grabCut(bgr, roi, None, bgd, fgd, params.grabcut_iters, cv2.GC_INIT_WITH_MASK)
-    out = np.zeros_like(mask)
+    cv2.grabCut(bgr, roi, None, bgd, fgd, iters, cv2.GC_INIT_WITH_MASK)
+    out = np.zeros(region.shape, bool)
     out[y0:y1, x0:x1] = (roi == cv2.GC_FGD) | (roi == cv2.GC_PR_FGD)
     return out
 

@@ -9,6 +9,8 @@ Motions (MOTIONS):
   elbows and knees bend and unbend (knees as a squat with the feet kept planted), the shoulders swing, the
   hips flex and the spine bends and twists. Everything is a smooth sinusoid of time; the seed jitters
   amplitudes and phases.
+- "stand_still": the same with small amplitudes and no turn (StandStillParams).
+- "fast_turn": the same with two turns and four bend cycles (FastTurnParams).
 """
 
 from dataclasses import asdict, dataclass, fields
@@ -57,7 +59,31 @@ class TurnAndBendParams:
     """Set the root translation so the midpoint of the ankles stays where it is at rest."""
 
 
-MOTION_PARAMS = {"turn_and_bend": TurnAndBendParams}
+@dataclass
+class StandStillParams(TurnAndBendParams):
+    """Parameters of "stand_still": a person standing almost still (a slight sway, small arm and knee
+    movements), as in front of a wall; the same generator as "turn_and_bend" with small amplitudes."""
+
+    turns: float = 0.0
+    bend_cycles: float = 1.0
+    elbow_deg: float = 6.0
+    knee_deg: float = 4.0
+    shoulder_flex_deg: float = 3.0
+    shoulder_abduct_deg: float = 4.0
+    spine_bend_deg: float = 2.0
+    spine_twist_deg: float = 3.0
+
+
+@dataclass
+class FastTurnParams(TurnAndBendParams):
+    """Parameters of "fast_turn": two full turns with four bend cycles over the sequence (large
+    frame-to-frame motion, as a dancer's); the same generator as "turn_and_bend"."""
+
+    turns: float = 2.0
+    bend_cycles: float = 4.0
+
+
+MOTION_PARAMS = {"turn_and_bend": TurnAndBendParams, "stand_still": StandStillParams, "fast_turn": FastTurnParams}
 
 
 def motion_params(name: str, options: dict | None = None):
@@ -232,7 +258,7 @@ def turn_and_bend(rig, n_frames: int, seed: int, params: TurnAndBendParams | Non
     return Motion(rotations=rot.astype(np.float32), translation=trans.astype(np.float32))
 
 
-MOTIONS = {"turn_and_bend": turn_and_bend}
+MOTIONS = {"turn_and_bend": turn_and_bend, "stand_still": turn_and_bend, "fast_turn": turn_and_bend}
 
 
 def make_motion(name: str, rig, n_frames: int, seed: int, options: dict | None = None) -> Motion:

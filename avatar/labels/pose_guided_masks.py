@@ -1,0 +1,204 @@
+"""Pose-guided classical person masks: the posed template, projected with the known cameras, guides
+the background model and GrabCut.
+
+Poses and cameras are known when labels are made, so each frame has a projected body silhouette P
+(LBS of the template with the input poses, rasterised). With h = the height in pixels of P's
+bounding box (margins follow the silhouette's size, since the input poses are noisy and the
+template is not the subject's shape):
+
+1. Background model (classical_masks.background_model) with every sample inside the dilated P
+   excluded: a person who stands still is never taken for the background; pixels the body always
+   covers get no reliable background.
+2. Colour model: P(foreground | RGB bin) from the histograms of the cores (P eroded by erode_fraction * h)
+   and of everything outside the zones (P dilated by dilate_fraction * h) over the background frames.
+   Trimap: sure foreground in the core; in the zone, probable foreground where the colour model says
+   so (P(fg) > 0.5, 3x3 averaged), probable background elsewhere; sure background outside.
+   Where the background model is confident (reliability >= MaskParams.min_reliability) it wins in the
+   zone: z > threshold is sure foreground, z < low_threshold sure background.
+3. GrabCut from that trimap on the zone's box (padded by the dilation), then components and holes
+   (keep_components).
+4. A frame whose mask is almost empty (< warn_min_fraction of the image) or far from the projected
+   body (IoU < warn_min_iou) is logged as a warning naming the frames, and listed in the provenance.
+"""
+
+import logging
+from dataclasses import asdict, dataclass, fields
+
+import cv2
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from avatar.body.lbs import lbs
+from avatar.body.rig import Rig
+from avatar.device import get_device
+from avatar.labels.classical_masks import (
+    MaskParams, _disk, background_model, foreground_score, grabcut_trimap, keep_components, static_camera_check,
+)
+from avatar.render.mesh import render_mesh
+
+log = logging.getLogger(__name__)
+
+COLOUR_LEVELS = 16  # colour-model bins per RGB channel
+
+
+@dataclass
+class GuideParams:
+    """Settings of the pose-guided masks (config key `labels.pose_guided`)."""
+
+    enabled: bool = True
+    """Use the projected template when there is no segmentation model (False: the unguided classical masks)."""
+    erode_fraction: float = 0.06
+    """Sure-foreground erosion of the projected silhouette, times its bounding-box height."""
+    dilate_fraction: float = 0.12
+    """Extent of the probable zone around the projected silhouette, times its bounding-box height."""
+    grabcut_iters: int = 3
+    """GrabCut iterations per frame."""
+    warn_min_fraction: float = 0.002
+    """A mask covering less than this fraction of the image is implausible (warned)."""
+    warn_min_iou: float = 0.4
+    """A mask whose IoU with the projected body is below this is implausible (warned)."""
+    batch_frames: int = 8
+    """Frames projected at once."""
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "GuideParams":
+        d = dict(d or {})
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"labels.pose_guided: unknown settings {unknown}; known: {sorted(names)}")
+        return cls(**d)
+
+
+def project_silhouettes(verts, faces, rig: Rig, rotations, translation, K, world_to_cam, H: int, W: int,
+                        batch: int = 8) -> np.ndarray:
+    """bool [T,H,W]: the template verts [N,3] / faces [F,3] with rig, posed by LBS with rotations [T,J,3] and
+    translation [T,3], rasterised with cameras K [T,3,3], world_to_cam [T,4,4]."""
+    dev = get_device()
+    f32 = dict(dtype=torch.float32, device=dev)
+    v, w = torch.as_tensor(verts, **f32), torch.as_tensor(rig.weights, **f32)
+    joints, fcs = torch.as_tensor(rig.rest_joints, **f32), torch.as_tensor(faces, device=dev)
+    T = len(rotations)
+    out = np.zeros((T, H, W), bool)
+    with torch.no_grad():
+        for a in range(0, T, batch):
+            b = min(T, a + batch)
+            posed = lbs(v, w, torch.as_tensor(rotations[a:b], **f32), torch.as_tensor(translation[a:b], **f32),
+                        joints, rig.parents)
+            r = render_mesh(posed, fcs, torch.as_tensor(K[a:b], **f32), torch.as_tensor(world_to_cam[a:b], **f32),
+                            H, W, antialias=False)
+            out[a:b] = (r["face_id"] >= 0).cpu().numpy()
+    return out
+
+
+def silhouette_height(sil: np.ndarray) -> int:
+    """Height in pixels of the bounding box of bool sil [H,W] (0 when empty)."""
+    rows = np.flatnonzero(sil.any(1))
+    return int(rows[-1] - rows[0] + 1) if rows.size else 0
+
+
+def colour_bins(image: np.ndarray) -> np.ndarray:
+    """int64 [H,W]: the RGB colour bin (COLOUR_LEVELS per channel) of each pixel of a uint8 frame [H,W,3]."""
+    q = (image.astype(np.int64) * COLOUR_LEVELS) >> 8
+    return (q[..., 0] * COLOUR_LEVELS + q[..., 1]) * COLOUR_LEVELS + q[..., 2]
+
+
+def colour_model(images, cores: np.ndarray, zones: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """P(foreground | colour bin) [COLOUR_LEVELS^3] from the sure-foreground cores (bool [T,H,W]) and everything
+    outside the zones (bool [T,H,W]) of the given frames, each class's histogram normalised (equal priors)."""
+    n = COLOUR_LEVELS**3
+    fg, bg = np.zeros(n), np.zeros(n)
+    for t in frames:
+        b = colour_bins(np.asarray(images[int(t)]))
+        fg += np.bincount(b[cores[t]], minlength=n)
+        bg += np.bincount(b[~zones[t]], minlength=n)
+    fg = (fg + 0.5) / (fg.sum() + 0.5 * n)
+    bg = (bg + 0.5) / (bg.sum() + 0.5 * n)
+    return fg / (fg + bg)
+
+
+def guided_trimap(sil: np.ndarray, core: np.ndarray, zone: np.ndarray, p_fg: np.ndarray, z: np.ndarray,
+                  confident: np.ndarray, params: MaskParams) -> np.ndarray:
+    """GrabCut trimap uint8 [H,W] (cv2.GC_*) from the projected silhouette sil, its eroded core and dilated zone
+    (bool [H,W]), the colour model's P(foreground) per pixel p_fg (float [H,W]), the background model's score z
+    (float [H,W]) and confidence (bool [H,W]); see the module docstring, step 2."""
+    fg = confident & (z > params.threshold)
+    bg = confident & (z < params.low_threshold)
+    tri = np.full(sil.shape, cv2.GC_BGD, np.uint8)
+    tri[zone] = np.where(p_fg[zone] > 0.5, cv2.GC_PR_FGD, cv2.GC_PR_BGD)
+    tri[core] = cv2.GC_FGD
+    tri[zone & bg] = cv2.GC_BGD
+    tri[zone & fg] = cv2.GC_FGD
+    return tri
+
+
+def implausible_frames(masks: np.ndarray, silhouettes: np.ndarray, guide: GuideParams) -> dict[str, list[int]]:
+    """Frames whose mask (bool [T,H,W]) is almost empty or far (IoU) from the projected body (bool [T,H,W])."""
+    inter = (masks & silhouettes).sum((1, 2))
+    union = np.maximum((masks | silhouettes).sum((1, 2)), 1)
+    empty = masks.mean((1, 2)) < guide.warn_min_fraction
+    far = ~empty & (inter / union < guide.warn_min_iou)
+    return {"almost_empty": np.flatnonzero(empty).tolist(), "far_from_body": np.flatnonzero(far).tolist()}
+
+
+def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None = None,
+                      guide: GuideParams | None = None, progress: bool = True) -> tuple[np.ndarray, dict]:
+    """uint8 RGB frames [T,H,W,3] (numpy or lazy) and projected silhouettes bool [T,H,W] -> (uint8 masks [T,H,W]
+    0/255, provenance with "warnings" and "implausible_frames")."""
+    params, guide = params or MaskParams(), guide or GuideParams()
+    shape = tuple(images.shape)
+    if len(shape) != 4 or shape[-1] != 3 or images.dtype != np.uint8:
+        raise ValueError(f"pose-guided masks: frames must be uint8 RGB [T,H,W,3], got {images.dtype} {list(shape)}")
+    if silhouettes.shape != shape[:3]:
+        raise ValueError(f"pose-guided masks: silhouettes {list(silhouettes.shape)} do not match frames {list(shape[:3])}")
+    T = shape[0]
+    heights = np.array([silhouette_height(s) for s in silhouettes])  # [T]
+    dilate = np.maximum(2, np.round(guide.dilate_fraction * heights)).astype(int)
+    erode = np.maximum(1, np.round(guide.erode_fraction * heights)).astype(int)
+    zone = np.stack([cv2.dilate(s.astype(np.uint8), _disk(int(d))).astype(bool) for s, d in zip(silhouettes, dilate)])
+    core = np.stack([cv2.erode(s.astype(np.uint8), _disk(int(e))).astype(bool) for s, e in zip(silhouettes, erode)])
+    med, sigma, share, idx = background_model(images, params, exclude=zone)
+    confident = share >= params.min_reliability
+    p_fg = colour_model(images, core, zone, idx)  # [COLOUR_LEVELS^3]
+    masks = np.zeros(shape[:3], np.uint8)
+    fg_fraction = np.zeros(T)
+    cv2.setRNGSeed(0)  # GrabCut's GMM initialisation draws from OpenCV's RNG
+    for t in tqdm(range(T), desc="pose-guided masks", unit="frame", disable=not progress):
+        if heights[t] == 0:
+            continue
+        image = np.asarray(images[t])
+        z = foreground_score(image, med, sigma, params)
+        fg_fraction[t] = (z > params.threshold).mean()
+        prob = cv2.blur(p_fg[colour_bins(image)].astype(np.float32), (3, 3))
+        tri = guided_trimap(silhouettes[t], core[t], zone[t], prob, z, confident, params)
+        m = grabcut_trimap(image, tri, zone[t], int(dilate[t]), guide.grabcut_iters)
+        if m is None:
+            m = np.isin(tri, (cv2.GC_FGD, cv2.GC_PR_FGD))
+        masks[t] = np.where(keep_components(m, params), 255, 0)
+    bad = implausible_frames(masks > 127, silhouettes, guide)
+    warnings = []
+    for kind, frames in bad.items():
+        if frames:
+            msg = (f"pose-guided masks: {len(frames)} of {T} frames have implausible masks ({kind.replace('_', ' ')}): "
+                   f"frames {frames[:20]}{' ...' if len(frames) > 20 else ''}; check the poses and cameras of these frames")
+            log.warning(msg)
+            warnings.append(msg)
+    check = static_camera_check(images, fg_fraction, params)
+    if not check["static"]:
+        msg = ("pose-guided masks: the static-camera background model does not hold (" + "; ".join(check["reasons"])
+               + "): only the projected body and GrabCut guide these masks.")
+        log.warning(msg)
+        warnings.append(msg)
+    prov = {
+        "method": "opencv:pose_guided_trimap+background+grabcut",
+        "kind": "classical",
+        "params": asdict(params),
+        "guide": asdict(guide),
+        "background_frames": [int(i) for i in idx],
+        "background": "densest_stable_colour outside the dilated projected body",
+        "static_camera": check,
+        "implausible_frames": bad,
+        "warnings": warnings,
+    }
+    return masks, prov
