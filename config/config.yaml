@@ -90,6 +90,13 @@ labels:
   dataset_masks: false
   # Overrides of the silhouette-inflation normal prior (avatar/labels/classical_normals.py).
   normals: {}
+  # Classical masks guided by the template posed with the input poses and projected with the cameras
+  # (avatar/labels/pose_guided_masks.py): a trimap from its eroded and dilated silhouette (margins
+  # relative to its height), a colour model, the background model where it is confident, GrabCut.
+  pose_guided:
+    enabled: true
+    erode_fraction: 0.06
+    dilate_fraction: 0.12
 
 # infer_flow options.
 flow:

@@ -334,6 +334,19 @@ properties:
         description: Overrides of the silhouette-inflation normal prior parameters (avatar.labels.classical_normals).
         type: object
         default: {}
+      pose_guided:
+        description: Pose-guided classical masks (avatar.labels.pose_guided_masks.GuideParams), used when there is no segmentation model.
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          enabled: {description: Guide the classical masks with the template projected by the input poses and cameras (false = the unguided background model)., type: boolean, default: true}
+          erode_fraction: {description: Sure-foreground erosion of the projected silhouette times its bounding-box height., type: number, minimum: 0, default: 0.06}
+          dilate_fraction: {description: Extent of the uncertain zone around the projected silhouette times its bounding-box height., type: number, minimum: 0, default: 0.12}
+          grabcut_iters: {description: GrabCut iterations per frame., type: integer, minimum: 1, default: 3}
+          warn_min_fraction: {description: A mask covering less than this fraction of the image is warned as implausible., type: number, minimum: 0, default: 0.002}
+          warn_min_iou: {description: A mask whose IoU with the projected body is below this is warned as implausible., type: number, minimum: 0, maximum: 1, default: 0.4}
+          batch_frames: {description: Frames projected at once., type: integer, minimum: 1, default: 8}
       progress:
         description: Show progress bars.
         type: boolean

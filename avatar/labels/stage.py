@@ -1,7 +1,8 @@
 """The infer_labels and infer_flow stages: frames.zarr -> labels.zarr / flow.zarr.
 
 Models come from config `models.sapiens_seg`, `models.sapiens_normal`, `models.waft` (paths to
-ONNX files). An unset or missing file falls back to the classical method with one logged warning;
+ONNX files). An unset or missing file falls back to the classical method with one logged warning
+(for masks, guided by the template posed with the frames' poses when a template is given);
 a file whose signature does not fit raises SignatureError (no silent fallback).
 
 labels.zarr: masks uint8 [T,H,W] (0/255), normals float32 [T,H,W,3] (OpenCV camera frame, 0 off
@@ -21,11 +22,14 @@ import numpy as np
 from tqdm import tqdm
 
 import avatar
+from avatar.body.rig import read_rig
 from avatar.io.frames import open_frames
+from avatar.io.ply import read_ply
 from avatar.io.store import write_group
 from avatar.labels.classical_masks import MaskParams, classical_masks
 from avatar.labels.classical_normals import DEFAULT_WEIGHT, InflationParams, classical_normals
 from avatar.labels.flow_cv import make_estimator
+from avatar.labels.pose_guided_masks import GuideParams, pose_guided_masks, project_silhouettes
 from avatar.labels.sapiens import SapiensNormals, SapiensSegmentation
 from avatar.labels.waft import DEFAULT_STRIDE, WaftFlow
 
@@ -37,6 +41,7 @@ LABEL_OPTIONS = {
     "masks": {},  # MaskParams overrides for the classical masks
     "normals": {},  # InflationParams overrides for the silhouette prior
     "dataset_masks": False,  # use the masks shipped with the dataset (frames.zarr `masks`) instead of inferring them
+    "pose_guided": {},  # GuideParams overrides for the pose-guided classical masks
     "progress": True,
 }
 FLOW_OPTIONS = {
@@ -76,8 +81,12 @@ def _batches(n: int, size: int):
         yield a, min(n, a + max(1, size))
 
 
-def infer_labels(frames_path, out_path, models: dict | None = None, options: dict | None = None) -> Path:
-    """frames.zarr -> labels.zarr (masks, normals) with provenance; see the module docstring."""
+def infer_labels(frames_path, out_path, models: dict | None = None, options: dict | None = None,
+                 template: dict | None = None) -> Path:
+    """frames.zarr -> labels.zarr (masks, normals) with provenance; see the module docstring.
+
+    template: {"mesh": mesh.ply, "rig": rig.zarr}; without a segmentation model, the classical masks are
+    guided by it, posed with the frames' poses (unless options pose_guided.enabled is false)."""
     opt = _options(LABEL_OPTIONS, options, "infer_labels")
     reader = open_frames(frames_path)
     T, H, W = reader.T, reader.H, reader.W
@@ -98,7 +107,12 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
                 pbar.update(b - a)
         mask_prov = seg.provenance()
     else:
-        masks, mask_prov = classical_masks(reader.images, MaskParams(**opt["masks"]), progress=opt["progress"])
+        guide = GuideParams.from_dict(opt["pose_guided"])
+        if template is not None and guide.enabled:
+            sil = template_silhouettes(reader, template, guide.batch_frames)
+            masks, mask_prov = pose_guided_masks(reader.images, sil, MaskParams(**opt["masks"]), guide, opt["progress"])
+        else:
+            masks, mask_prov = classical_masks(reader.images, MaskParams(**opt["masks"]), progress=opt["progress"])
 
     normal_path = model_path(models, "sapiens_normal", "opencv:silhouette_inflation prior")
     if normal_path is not None:
@@ -125,6 +139,16 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
         "normal_loss_weight": weight,
     }
     return write_group(out_path, {"masks": masks, "normals": normals}, attrs)
+
+
+def template_silhouettes(reader, template: dict, batch: int) -> np.ndarray:
+    """bool [T,H,W]: the template (mesh.ply, rig.zarr) posed with the frames' poses and projected."""
+    verts, faces = read_ply(template["mesh"])
+    rig = read_rig(template["rig"])
+    if rig.num_joints != reader.J:
+        raise ValueError(f"{reader.path}: poses have {reader.J} joints but {template['rig']} has {rig.num_joints}")
+    return project_silhouettes(verts, faces, rig, reader.rotations, reader.translation, reader.K, reader.world_to_cam,
+                               reader.H, reader.W, batch)
 
 
 def infer_flow(frames_path, out_path, models: dict | None = None, options: dict | None = None) -> Path:

@@ -6,6 +6,8 @@ rule infer_labels:
     input:
         frames=rules.ingest_subject.output.frames,
         models=label_model_files,
+        mesh=rules.build_template.output.mesh,
+        rig=rules.build_template.output.rig,
     output:
         labels=directory("results/{dataset}/{subject}/labels.zarr"),
     params:

@@ -1,4 +1,5 @@
-"""Rule infer_labels: frames.zarr -> labels.zarr (ONNX models when configured, else OpenCV fallbacks)."""
+"""Rule infer_labels: frames.zarr -> labels.zarr (ONNX models when configured, else OpenCV fallbacks,
+the masks guided by the posed template)."""
 
 from typing import TYPE_CHECKING
 
@@ -9,4 +10,5 @@ if TYPE_CHECKING:
     from snakemake.script import snakemake
 
 with stage_logging(snakemake.log[0], "infer_labels", snakemake.threads):
-    infer_labels(snakemake.input.frames, snakemake.output.labels, snakemake.params.models, snakemake.params.options)
+    infer_labels(snakemake.input.frames, snakemake.output.labels, snakemake.params.models, snakemake.params.options,
+                 template={"mesh": snakemake.input.mesh, "rig": snakemake.input.rig})
