@@ -1,0 +1,105 @@
+"""Pose-guided classical masks: trimap and colour model known answers, a still subject, the stage, warnings."""
+
+import logging
+
+import cv2
+import numpy as np
+import pytest
+
+from avatar.body.template import build_anny_template, export_template
+from avatar.io.frames import write_frames
+from avatar.io.store import read_group
+from avatar.labels.classical_masks import MaskParams, classical_masks
+from avatar.labels.pose_guided_masks import (
+    COLOUR_LEVELS, colour_bins, colour_model, guided_trimap, implausible_frames, GuideParams, pose_guided_masks,
+    project_silhouettes,
+)
+from avatar.labels.stage import infer_labels
+from avatar.synth.subject import SynthConfig, generate_subject
+
+
+def disk(H, W, cy, cx, r):
+    yy, xx = np.mgrid[:H, :W]
+    return (yy - cy) ** 2 + (xx - cx) ** 2 <= r * r
+
+
+def test_trimap_known_answer():
+    H = W = 40
+    sil, core, zone = disk(H, W, 20, 20, 10), disk(H, W, 20, 20, 6), disk(H, W, 20, 20, 14)
+    p_fg = np.where(disk(H, W, 20, 20, 12), 0.9, 0.1)  # the colour model sees the body 2 px larger
+    z = np.zeros((H, W))
+    z[20, 33] = 10.0  # a confident background-model change in the zone
+    confident = np.zeros((H, W), bool)
+    confident[20, 33] = confident[20, 20] = True  # z = 0 at the centre: confident background wins over the core
+    tri = guided_trimap(sil, core, zone, p_fg, z, confident, MaskParams())
+    assert tri[0, 0] == cv2.GC_BGD and tri[20, 33] == cv2.GC_FGD and tri[20, 20] == cv2.GC_BGD
+    assert tri[20, 22] == cv2.GC_FGD  # core
+    assert tri[20, 31] == cv2.GC_PR_FGD and tri[33, 20] == cv2.GC_PR_BGD  # the colour model decides in the zone
+    assert tri[20, 20 + 15] == cv2.GC_BGD  # outside the zone
+
+
+def test_colour_model_separates_two_colours():
+    H = W = 32
+    body = disk(H, W, 16, 16, 8)
+    img = np.where(body[..., None], np.uint8([200, 30, 30]), np.uint8([30, 200, 200])).astype(np.uint8)
+    images = np.stack([img, img])
+    cores = np.stack([disk(H, W, 16, 16, 5)] * 2)
+    zones = np.stack([disk(H, W, 16, 16, 11)] * 2)
+    p = colour_model(images, cores, zones, np.arange(2))
+    assert p.shape == (COLOUR_LEVELS**3,)
+    assert p[colour_bins(img[16:17, 16:17])[0, 0]] > 0.99 and p[colour_bins(img[:1, :1])[0, 0]] < 0.01
+
+
+def test_implausible_frames_are_named():
+    sil = np.stack([disk(32, 32, 16, 16, 8)] * 3)
+    masks = sil.copy()
+    masks[1] = False  # empty
+    masks[2] = np.roll(sil[2], 16, axis=1)  # far from the body
+    bad = implausible_frames(masks, sil, GuideParams())
+    assert bad == {"almost_empty": [1], "far_from_body": [2]}
+
+
+@pytest.fixture(scope="module")
+def still(tmp_path_factory):
+    """A tiny subject who stands almost still, written as frames.zarr, with the default template."""
+    root = tmp_path_factory.mktemp("still")
+    frames = generate_subject(SynthConfig(n_frames=10, height=96, width=96, subdivide=0, motion="stand_still"))
+    write_frames(root / "frames.zarr", frames)
+    export_template(root / "mesh.ply", root / "rig.zarr")
+    return root, frames
+
+
+def iou(masks, truth):
+    m = masks > 127
+    return (m & truth).sum((1, 2)) / np.maximum((m | truth).sum((1, 2)), 1)
+
+
+def test_still_subject_guided_beats_unguided_and_stage_uses_it(still, tmp_path):
+    root, frames = still
+    truth = frames.gt.masks > 127
+    unguided, _ = classical_masks(frames.images, progress=False)
+    out = infer_labels(root / "frames.zarr", tmp_path / "labels.zarr", {}, {"progress": False},
+                       template={"mesh": root / "mesh.ply", "rig": root / "rig.zarr"})
+    arrays, attrs = read_group(out)
+    prov = attrs["provenance"]["masks"]
+    assert prov["method"] == "opencv:pose_guided_trimap+background+grabcut"
+    guided = iou(arrays["masks"], truth)
+    assert iou(unguided, truth).mean() < 0.5  # the background model absorbs a still person
+    assert guided.mean() > 0.75 and guided.min() > 0.65  # (about 0.92 at 128 px and 24 frames: benchmarks/labels_quality.py)
+    off = infer_labels(root / "frames.zarr", tmp_path / "off.zarr", {}, {"progress": False, "pose_guided": {"enabled": False}},
+                       template={"mesh": root / "mesh.ply", "rig": root / "rig.zarr"})
+    assert read_group(off)[1]["provenance"]["masks"]["method"] == "opencv:median_background+grabcut"
+
+
+def test_wrong_pose_is_warned_with_its_frame(still, caplog):
+    _, frames = still
+    tpl = build_anny_template()
+    trans = frames.translation.copy()
+    trans[3, 0] += 1.0  # frame 3's input pose puts the body a metre to the side
+    sil = project_silhouettes(tpl.verts, tpl.faces, tpl.rig, frames.rotations, trans, frames.K, frames.world_to_cam,
+                              frames.H, frames.W)
+    with caplog.at_level(logging.WARNING, logger="avatar.labels.pose_guided_masks"):
+        _, prov = pose_guided_masks(frames.images, sil, progress=False)
+    bad = prov["implausible_frames"]["almost_empty"] + prov["implausible_frames"]["far_from_body"]
+    assert 3 in bad and len(bad) <= 2
+    assert any("frames [3" in r.message for r in caplog.records)
