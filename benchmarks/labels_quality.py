@@ -1,8 +1,14 @@
 """Quality of the classical label fallbacks on the synthetic subject, against its ground truth.
 
-    python benchmarks/labels_quality.py --json out.json [--frames 30 --size 256]
+    python benchmarks/labels_quality.py --json out.json [--frames 30 --size 256] [--masks-only]
 
-Keys: mask_iou (mean over frames), normal_err_deg (mean angle on pixels inside both the true and
+Masks, today's classical method ("classical", classical_masks) beside the pose-guided one
+("pose_guided", pose_guided_masks with the default template projected by the noisy input poses), on
+the default subject and on each of --motions (default turn_and_bend, stand_still, fast_turn):
+mask_iou_<method>_<motion> and mask_iou_min_<method>_<motion>, mask_seconds_<method>_<motion>,
+mask_implausible_<motion> (frames the pose-guided method warned about). --masks-only skips the rest.
+
+Keys on the default subject: mask_iou (mean over frames, classical), normal_err_deg (mean angle on pixels inside both the true and
 the estimated mask), flow from frames alone (t >= 1, mean end-point error per frame, averaged):
 - flow_epe_<method>: on the true foreground of frame t-1 (every pixel, the original protocol);
 - flow_epe_<method>_covisible: on foreground pixels whose surface point is also visible at t
@@ -27,10 +33,12 @@ import cv2
 import numpy as np
 import torch
 
+from avatar.body.template import build_anny_template
 from avatar.labels.classical_masks import classical_masks
 from avatar.labels.classical_normals import classical_normals
 from avatar.labels.stage import FLOW_OPTIONS
 from avatar.labels.flow_cv import DisFlow, make_estimator, sample
+from avatar.labels.pose_guided_masks import pose_guided_masks, project_silhouettes
 from avatar.labels.residual import ResidualFlow
 from avatar.synth.subject import SynthConfig, generate_subject
 from avatar.synth.visibility import covisible
@@ -53,24 +61,62 @@ def flow_errors(estimate, images, gt_flow, fg, vis) -> dict:
             "occluded": float(np.mean(e_occ)) if e_occ else None, "ms": float(np.median(times) * 1000)}  # fmt: skip
 
 
+def mask_iou(masks: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Per-frame IoU of uint8 masks [T,H,W] against bool truth [T,H,W]."""
+    est = masks > 127
+    return (est & truth).sum((1, 2)) / np.maximum((est | truth).sum((1, 2)), 1)
+
+
+def compare_masks(frames, template, motion: str) -> dict:
+    """Classical vs pose-guided mask IoU on one synthetic subject (keys suffixed with the motion)."""
+    truth = frames.gt.masks > 127
+    out = {}
+    t0 = time.perf_counter()
+    classical, _ = classical_masks(frames.images, progress=False)
+    out[f"mask_seconds_classical_{motion}"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sil = project_silhouettes(template.verts, template.faces, template.rig, frames.rotations, frames.translation,
+                              frames.K, frames.world_to_cam, frames.H, frames.W)
+    guided, prov = pose_guided_masks(frames.images, sil, progress=False)
+    out[f"mask_seconds_pose_guided_{motion}"] = time.perf_counter() - t0
+    for name, m in (("classical", classical), ("pose_guided", guided)):
+        iou = mask_iou(m, truth)
+        out[f"mask_iou_{name}_{motion}"], out[f"mask_iou_min_{name}_{motion}"] = float(iou.mean()), float(iou.min())
+    out[f"mask_implausible_{motion}"] = prov["implausible_frames"]
+    return out
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--json", required=True, help="output JSON path")
     ap.add_argument("--frames", type=int, default=30)
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--motions", default="turn_and_bend,stand_still,fast_turn", help="comma-separated synthetic motions")
+    ap.add_argument("--masks-only", action="store_true", help="only the mask comparison")
     args = ap.parse_args()
 
-    frames = generate_subject(SynthConfig(seed=args.seed, n_frames=args.frames, height=args.size, width=args.size))
+    template = build_anny_template()
+    out = {"frames": args.frames, "size": args.size, "seed": args.seed}
+    subjects = {}
+    for motion in args.motions.split(","):
+        subjects[motion] = generate_subject(SynthConfig(seed=args.seed, n_frames=args.frames, height=args.size,
+                                                        width=args.size, motion=motion))
+        out.update(compare_masks(subjects[motion], template, motion))
+    if args.masks_only:
+        write(out, args.json)
+        return
+
+    frames = subjects.get("turn_and_bend") or generate_subject(
+        SynthConfig(seed=args.seed, n_frames=args.frames, height=args.size, width=args.size))
     images, gt = frames.images, frames.gt
     truth = gt.masks > 127
-    out = {"frames": args.frames, "size": args.size, "seed": args.seed}
 
     t0 = time.perf_counter()
     masks, mprov = classical_masks(images, progress=False)
     out["mask_seconds"] = time.perf_counter() - t0
     est = masks > 127
-    iou = (est & truth).sum((1, 2)) / np.maximum((est | truth).sum((1, 2)), 1)
+    iou = mask_iou(masks, truth)
     out["mask_iou"], out["mask_iou_min"] = float(iou.mean()), float(iou.min())
     out["static_camera"] = mprov["static_camera"]["static"]
 
@@ -113,7 +159,11 @@ def main():
     out["residual_ms"] = out["residual_ms_opencv_dis"]
     out["residual_seed_epe"] = float(np.hypot(2.0, 2.0))
 
-    with open(args.json, "w") as f:
+    write(out, args.json)
+
+
+def write(out: dict, path: str) -> None:
+    with open(path, "w") as f:
         json.dump(out, f, indent=2)
     print(json.dumps(out, indent=2))
 
