@@ -34,7 +34,7 @@ def test_dry_run_lists_every_stage(workdir):
     res = snakemake(workdir, TARGET, "-n", "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stderr
     out = res.stdout + res.stderr
-    for rule in ["ingest_subject", "build_template", "infer_labels", "fit_canonical",
+    for rule in ["ingest_subject", "build_template", "infer_labels", "fit_body_shape", "fit_canonical",
                  "evaluate_geometry", "collect_metrics"]:
         assert rule in out, f"{rule} missing from the dry run"
 
@@ -105,10 +105,11 @@ def test_tiny_end_to_end(workdir):
     base = workdir / "results/synwild/00000_random"
     for name in ["frames.zarr", "labels.zarr", "flow.zarr", "canonical/coarse.ply", "canonical/poses.zarr",
                  "canonical/fine.ply", "canonical/rig_fine.zarr", "canonical/fit_report.json",
-                 "canonical/fit_curves.png"]:
+                 "canonical/fit_curves.png", "template/shaped.ply", "template/shape_report.json"]:
         assert (base / name).exists(), name
     assert not (base / "canonical/fit_checkpoint.pt").exists()
-    for rule in ["ingest_subject", "build_template", "infer_labels", "infer_flow", "fit_canonical",
+    assert not (base / "template/shape_checkpoint.pt").exists()
+    for rule in ["ingest_subject", "build_template", "infer_labels", "infer_flow", "fit_body_shape", "fit_canonical",
                  "subdivide_canonical", "evaluate_geometry_template_lbs", "evaluate_geometry_canonical_lbs",
                  "collect_metrics"]:
         assert (base / "benchmarks" / f"{rule}.tsv").exists()
