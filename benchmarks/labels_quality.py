@@ -3,10 +3,11 @@
     python benchmarks/labels_quality.py --json out.json [--frames 30 --size 256] [--masks-only]
 
 Masks, today's classical method ("classical", classical_masks) beside the pose-guided one
-("pose_guided", pose_guided_masks with the default template projected by the noisy input poses), on
-the default subject and on each of --motions (default turn_and_bend, stand_still, fast_turn):
+("pose_guided", template_masks: the default template projected by the noisy input poses, its scale
+adapted), on the default subject and on each of --motions (default turn_and_bend, stand_still, fast_turn):
 mask_iou_<method>_<motion> and mask_iou_min_<method>_<motion>, mask_seconds_<method>_<motion>,
-mask_implausible_<motion> (frames the pose-guided method warned about). --masks-only skips the rest.
+mask_implausible_<motion> (frames the pose-guided method warned about), mask_template_scale_<motion>;
+--phenotype (JSON) makes subjects of another build. --masks-only skips the rest.
 
 Keys on the default subject: mask_iou (mean over frames, classical), normal_err_deg (mean angle on pixels inside both the true and
 the estimated mask), flow from frames alone (t >= 1, mean end-point error per frame, averaged):
@@ -38,7 +39,7 @@ from avatar.labels.classical_masks import classical_masks
 from avatar.labels.classical_normals import classical_normals
 from avatar.labels.stage import FLOW_OPTIONS
 from avatar.labels.flow_cv import DisFlow, make_estimator, sample
-from avatar.labels.pose_guided_masks import pose_guided_masks, project_silhouettes
+from avatar.labels.pose_guided_masks import template_masks
 from avatar.labels.residual import ResidualFlow
 from avatar.synth.subject import SynthConfig, generate_subject
 from avatar.synth.visibility import covisible
@@ -75,14 +76,14 @@ def compare_masks(frames, template, motion: str) -> dict:
     classical, _ = classical_masks(frames.images, progress=False)
     out[f"mask_seconds_classical_{motion}"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    sil = project_silhouettes(template.verts, template.faces, template.rig, frames.rotations, frames.translation,
-                              frames.K, frames.world_to_cam, frames.H, frames.W)
-    guided, prov = pose_guided_masks(frames.images, sil, progress=False)
+    guided, prov = template_masks(frames.images, template.verts, template.faces, template.rig, frames.rotations,
+                                  frames.translation, frames.K, frames.world_to_cam, progress=False)
     out[f"mask_seconds_pose_guided_{motion}"] = time.perf_counter() - t0
     for name, m in (("classical", classical), ("pose_guided", guided)):
         iou = mask_iou(m, truth)
         out[f"mask_iou_{name}_{motion}"], out[f"mask_iou_min_{name}_{motion}"] = float(iou.mean()), float(iou.min())
     out[f"mask_implausible_{motion}"] = prov["implausible_frames"]
+    out[f"mask_template_scale_{motion}"] = prov["template_scale"]
     return out
 
 
@@ -94,14 +95,16 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--motions", default="turn_and_bend,stand_still,fast_turn", help="comma-separated synthetic motions")
     ap.add_argument("--masks-only", action="store_true", help="only the mask comparison")
+    ap.add_argument("--phenotype", default=None, help="JSON Anny phenotype of the subjects (default: the synthetic default)")
     args = ap.parse_args()
 
     template = build_anny_template()
-    out = {"frames": args.frames, "size": args.size, "seed": args.seed}
+    out = {"frames": args.frames, "size": args.size, "seed": args.seed, "phenotype": args.phenotype}
     subjects = {}
     for motion in args.motions.split(","):
+        build = {"phenotype": json.loads(args.phenotype)} if args.phenotype else {}
         subjects[motion] = generate_subject(SynthConfig(seed=args.seed, n_frames=args.frames, height=args.size,
-                                                        width=args.size, motion=motion))
+                                                        width=args.size, motion=motion, **build))
         out.update(compare_masks(subjects[motion], template, motion))
     if args.masks_only:
         write(out, args.json)

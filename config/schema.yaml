@@ -345,8 +345,14 @@ properties:
           dilate_fraction: {description: Extent of the uncertain zone around the projected silhouette times its bounding-box height., type: number, minimum: 0, default: 0.12}
           grabcut_iters: {description: GrabCut iterations per frame., type: integer, minimum: 1, default: 3}
           warn_min_fraction: {description: A mask covering less than this fraction of the image is warned as implausible., type: number, minimum: 0, default: 0.002}
-          warn_min_iou: {description: A mask whose IoU with the projected body is below this is warned as implausible., type: number, minimum: 0, maximum: 1, default: 0.4}
+          warn_min_iou: {description: A mask whose IoU with the projected body is below this is warned as implausible (a child against the default template is about 0.38)., type: number, minimum: 0, maximum: 1, default: 0.25}
           batch_frames: {description: Frames projected at once., type: integer, minimum: 1, default: 8}
+          rescale_passes: {description: Times the template's global scale is re-estimated from the masks and the masks made again (0 = never)., type: integer, minimum: 0, default: 2}
+          rescale_tolerance: {description: A re-estimated scale within this of the current one ends the re-estimation., type: number, minimum: 0, default: 0.03}
+          scale_min: {description: Smallest template scale tried., type: number, exclusiveMinimum: 0, default: 0.6}
+          scale_max: {description: Largest template scale tried., type: number, exclusiveMinimum: 0, default: 1.4}
+          scale_candidates: {description: Number of evenly spaced template scales tried., type: integer, minimum: 1, default: 17}
+          scale_frames: {description: Frames (evenly spaced) the template scale is estimated on., type: integer, minimum: 1, default: 6}
       progress:
         description: Show progress bars.
         type: boolean

@@ -83,6 +83,7 @@ def test_still_subject_guided_beats_unguided_and_stage_uses_it(still, tmp_path):
     arrays, attrs = read_group(out)
     prov = attrs["provenance"]["masks"]
     assert prov["method"] == "opencv:pose_guided_trimap+background+grabcut"
+    assert 1.0 <= prov["template_scale"] <= 1.15  # the subject is 1.75 m, the template 1.63 m
     guided = iou(arrays["masks"], truth)
     assert iou(unguided, truth).mean() < 0.5  # the background model absorbs a still person
     assert guided.mean() > 0.75 and guided.min() > 0.65  # (about 0.92 at 128 px and 24 frames: benchmarks/labels_quality.py)

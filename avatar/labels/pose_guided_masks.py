@@ -17,7 +17,10 @@ template is not the subject's shape):
    zone: z > threshold is sure foreground, z < low_threshold sure background.
 3. GrabCut from that trimap on the zone's box (padded by the dilation), then components and holes
    (keep_components).
-4. A frame whose mask is almost empty (< warn_min_fraction of the image) or far from the projected
+4. template_masks adapts the template's size: after a first pass, the global scale whose projection
+   best matches the masks is found by a grid search and the masks are made again with the scaled
+   template (a child or a very tall subject is far outside any fixed margin).
+5. A frame whose mask is almost empty (< warn_min_fraction of the image) or far from the projected
    body (IoU < warn_min_iou) is logged as a warning naming the frames, and listed in the provenance.
 """
 
@@ -33,7 +36,8 @@ from avatar.body.lbs import lbs
 from avatar.body.rig import Rig
 from avatar.device import get_device
 from avatar.labels.classical_masks import (
-    MaskParams, _disk, background_model, foreground_score, grabcut_trimap, keep_components, static_camera_check,
+    MaskParams, _disk, background_model, foreground_score, grabcut_trimap, keep_components, sample_indices,
+    static_camera_check,
 )
 from avatar.render.mesh import render_mesh
 
@@ -56,10 +60,22 @@ class GuideParams:
     """GrabCut iterations per frame."""
     warn_min_fraction: float = 0.002
     """A mask covering less than this fraction of the image is implausible (warned)."""
-    warn_min_iou: float = 0.4
+    warn_min_iou: float = 0.25
     """A mask whose IoU with the projected body is below this is implausible (warned)."""
     batch_frames: int = 8
     """Frames projected at once."""
+    rescale_passes: int = 2
+    """Times the template's global scale is re-estimated from the masks and the masks made again (0 = never)."""
+    rescale_tolerance: float = 0.03
+    """A scale within this of the current one ends the re-estimation."""
+    scale_min: float = 0.6
+    """Smallest template scale tried."""
+    scale_max: float = 1.4
+    """Largest template scale tried."""
+    scale_candidates: int = 17
+    """Number of evenly spaced scales tried."""
+    scale_frames: int = 6
+    """Frames (evenly spaced) the scale is estimated on."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "GuideParams":
@@ -72,9 +88,10 @@ class GuideParams:
 
 
 def project_silhouettes(verts, faces, rig: Rig, rotations, translation, K, world_to_cam, H: int, W: int,
-                        batch: int = 8) -> np.ndarray:
-    """bool [T,H,W]: the template verts [N,3] / faces [F,3] with rig, posed by LBS with rotations [T,J,3] and
-    translation [T,3], rasterised with cameras K [T,3,3], world_to_cam [T,4,4]."""
+                        batch: int = 8, scale: float = 1.0) -> np.ndarray:
+    """bool [T,H,W]: the template verts [N,3] / faces [F,3] with rig, scaled about the canonical origin (feet
+    stay on the floor), posed by LBS with rotations [T,J,3] and translation [T,3], rasterised with cameras
+    K [T,3,3], world_to_cam [T,4,4]."""
     dev = get_device()
     f32 = dict(dtype=torch.float32, device=dev)
     v, w = torch.as_tensor(verts, **f32), torch.as_tensor(rig.weights, **f32)
@@ -84,8 +101,9 @@ def project_silhouettes(verts, faces, rig: Rig, rotations, translation, K, world
     with torch.no_grad():
         for a in range(0, T, batch):
             b = min(T, a + batch)
-            posed = lbs(v, w, torch.as_tensor(rotations[a:b], **f32), torch.as_tensor(translation[a:b], **f32),
-                        joints, rig.parents)
+            zero = torch.zeros(b - a, 3, **f32)
+            posed = scale * lbs(v, w, torch.as_tensor(rotations[a:b], **f32), zero, joints, rig.parents)
+            posed = posed + torch.as_tensor(translation[a:b], **f32)[:, None]
             r = render_mesh(posed, fcs, torch.as_tensor(K[a:b], **f32), torch.as_tensor(world_to_cam[a:b], **f32),
                             H, W, antialias=False)
             out[a:b] = (r["face_id"] >= 0).cpu().numpy()
@@ -142,10 +160,53 @@ def implausible_frames(masks: np.ndarray, silhouettes: np.ndarray, guide: GuideP
     return {"almost_empty": np.flatnonzero(empty).tolist(), "far_from_body": np.flatnonzero(far).tolist()}
 
 
+def template_masks(images, verts, faces, rig: Rig, rotations, translation, K, world_to_cam,
+                   params: MaskParams | None = None, guide: GuideParams | None = None,
+                   progress: bool = True) -> tuple[np.ndarray, dict]:
+    """Pose-guided masks from the template (verts [N,3], faces [F,3], rig) posed with rotations [T,J,3] and
+    translation [T,3], with its size adapted to the subject: after a pass with the template as it is, the
+    global scale whose projection best matches the masks (IoU, grid over [scale_min, scale_max] on
+    scale_frames frames) is taken and the masks are made again, up to rescale_passes times, until the scale
+    changes by less than rescale_tolerance. -> (uint8 masks [T,H,W], provenance with "template_scale")."""
+    guide = guide or GuideParams()
+    T, H, W = (int(n) for n in images.shape[:3])
+    ids = sample_indices(T, guide.scale_frames)
+    scales = np.linspace(guide.scale_min, guide.scale_max, guide.scale_candidates)
+
+    def project(idx, s):
+        return project_silhouettes(verts, faces, rig, rotations[idx], translation[idx], K[idx], world_to_cam[idx],
+                                   H, W, guide.batch_frames, s)
+
+    scale, tried = 1.0, [1.0]
+    for n in range(guide.rescale_passes + 1):
+        masks, prov = pose_guided_masks(images, project(np.arange(T), scale), params, guide, progress, warn=False)
+        if n == guide.rescale_passes:
+            break
+        m = masks[ids] > 127
+        ious = [float(np.mean([(a & b).sum() / max(1, (a | b).sum()) for a, b in zip(m, project(ids, s))])) for s in scales]
+        best = float(scales[int(np.argmax(ious))])
+        log.info("pose-guided masks: template scale %.3f fits the pass-%d masks best (IoU %.3f)", best, n + 1, max(ious))
+        if abs(best - scale) < guide.rescale_tolerance:
+            break
+        scale = best
+        tried.append(scale)
+    for msg in prov["warnings"]:
+        log.warning(msg)
+    prov["template_scale"], prov["template_scales_tried"] = scale, tried
+    return masks, prov
+
+
+def implausible_messages(bad: dict[str, list[int]], T: int) -> list[str]:
+    """One warning per kind of implausible frames (implausible_frames' dict), naming the frames."""
+    return [f"pose-guided masks: {len(frames)} of {T} frames have implausible masks ({kind.replace('_', ' ')}): "
+            f"frames {frames[:20]}{' ...' if len(frames) > 20 else ''}; check the poses and cameras of these frames"
+            for kind, frames in bad.items() if frames]
+
+
 def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None = None,
-                      guide: GuideParams | None = None, progress: bool = True) -> tuple[np.ndarray, dict]:
+                      guide: GuideParams | None = None, progress: bool = True, warn: bool = True) -> tuple[np.ndarray, dict]:
     """uint8 RGB frames [T,H,W,3] (numpy or lazy) and projected silhouettes bool [T,H,W] -> (uint8 masks [T,H,W]
-    0/255, provenance with "warnings" and "implausible_frames")."""
+    0/255, provenance with "warnings" and "implausible_frames"; logged when `warn`)."""
     params, guide = params or MaskParams(), guide or GuideParams()
     shape = tuple(images.shape)
     if len(shape) != 4 or shape[-1] != 3 or images.dtype != np.uint8:
@@ -177,19 +238,11 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
             m = np.isin(tri, (cv2.GC_FGD, cv2.GC_PR_FGD))
         masks[t] = np.where(keep_components(m, params), 255, 0)
     bad = implausible_frames(masks > 127, silhouettes, guide)
-    warnings = []
-    for kind, frames in bad.items():
-        if frames:
-            msg = (f"pose-guided masks: {len(frames)} of {T} frames have implausible masks ({kind.replace('_', ' ')}): "
-                   f"frames {frames[:20]}{' ...' if len(frames) > 20 else ''}; check the poses and cameras of these frames")
-            log.warning(msg)
-            warnings.append(msg)
+    warnings = implausible_messages(bad, T)
     check = static_camera_check(images, fg_fraction, params)
     if not check["static"]:
-        msg = ("pose-guided masks: the static-camera background model does not hold (" + "; ".join(check["reasons"])
-               + "): only the projected body and GrabCut guide these masks.")
-        log.warning(msg)
-        warnings.append(msg)
+        warnings.append("pose-guided masks: the static-camera background model does not hold ("
+                        + "; ".join(check["reasons"]) + "): only the projected body and GrabCut guide these masks.")
     prov = {
         "method": "opencv:pose_guided_trimap+background+grabcut",
         "kind": "classical",
@@ -201,4 +254,6 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
         "implausible_frames": bad,
         "warnings": warnings,
     }
+    for msg in warnings if warn else []:
+        log.warning(msg)
     return masks, prov

@@ -29,7 +29,7 @@ from avatar.io.store import write_group
 from avatar.labels.classical_masks import MaskParams, classical_masks
 from avatar.labels.classical_normals import DEFAULT_WEIGHT, InflationParams, classical_normals
 from avatar.labels.flow_cv import make_estimator
-from avatar.labels.pose_guided_masks import GuideParams, pose_guided_masks, project_silhouettes
+from avatar.labels.pose_guided_masks import GuideParams, template_masks
 from avatar.labels.sapiens import SapiensNormals, SapiensSegmentation
 from avatar.labels.waft import DEFAULT_STRIDE, WaftFlow
 
@@ -93,7 +93,7 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
     hw = opt["sapiens_input_hw"]
     bar = {"unit": "frame", "disable": not opt["progress"]}
 
-    seg_path = None if opt["dataset_masks"] else model_path(models, "sapiens_seg", "opencv:median_background+grabcut masks")
+    seg_path = None if opt["dataset_masks"] else model_path(models, "sapiens_seg", "classical OpenCV masks")
     if opt["dataset_masks"]:
         masks = reader.dataset_masks()
         mask_prov = {"method": "dataset", "source": reader.provenance.get("masks"), "reader": reader.provenance.get("source")}
@@ -109,8 +109,7 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
     else:
         guide = GuideParams.from_dict(opt["pose_guided"])
         if template is not None and guide.enabled:
-            sil = template_silhouettes(reader, template, guide.batch_frames)
-            masks, mask_prov = pose_guided_masks(reader.images, sil, MaskParams(**opt["masks"]), guide, opt["progress"])
+            masks, mask_prov = template_guided_masks(reader, template, MaskParams(**opt["masks"]), guide, opt["progress"])
         else:
             masks, mask_prov = classical_masks(reader.images, MaskParams(**opt["masks"]), progress=opt["progress"])
 
@@ -141,14 +140,14 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
     return write_group(out_path, {"masks": masks, "normals": normals}, attrs)
 
 
-def template_silhouettes(reader, template: dict, batch: int) -> np.ndarray:
-    """bool [T,H,W]: the template (mesh.ply, rig.zarr) posed with the frames' poses and projected."""
+def template_guided_masks(reader, template: dict, params: MaskParams, guide: GuideParams, progress: bool):
+    """Pose-guided masks of the frames with the template (mesh.ply, rig.zarr) posed by the frames' poses."""
     verts, faces = read_ply(template["mesh"])
     rig = read_rig(template["rig"])
     if rig.num_joints != reader.J:
         raise ValueError(f"{reader.path}: poses have {reader.J} joints but {template['rig']} has {rig.num_joints}")
-    return project_silhouettes(verts, faces, rig, reader.rotations, reader.translation, reader.K, reader.world_to_cam,
-                               reader.H, reader.W, batch)
+    return template_masks(reader.images, verts, faces, rig, reader.rotations, reader.translation, reader.K,
+                          reader.world_to_cam, params, guide, progress)
 
 
 def infer_flow(frames_path, out_path, models: dict | None = None, options: dict | None = None) -> Path:
