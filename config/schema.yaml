@@ -187,8 +187,9 @@ properties:
         minimum: 0
         default: 10.0
       motion:
-        description: Procedural motion ("turn_and_bend" = a full turn while elbows and knees bend).
+        description: Procedural motion ("turn_and_bend" = a full turn while elbows and knees bend; "stand_still" = almost no motion; "fast_turn" = two turns with four bend cycles).
         type: string
+        enum: [turn_and_bend, stand_still, fast_turn]
         default: turn_and_bend
       pose_noise_deg:
         description: Standard deviation of the rotation noise added to each joint of the poses handed to the pipeline, in degrees.
@@ -338,6 +339,25 @@ properties:
         description: Overrides of the silhouette-inflation normal prior parameters (avatar.labels.classical_normals).
         type: object
         default: {}
+      pose_guided:
+        description: Pose-guided classical masks (avatar.labels.pose_guided_masks.GuideParams), used when there is no segmentation model.
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          enabled: {description: Guide the classical masks with the template projected by the input poses and cameras (false = the unguided background model)., type: boolean, default: true}
+          erode_fraction: {description: Sure-foreground erosion of the projected silhouette times its bounding-box height., type: number, minimum: 0, default: 0.06}
+          dilate_fraction: {description: Extent of the uncertain zone around the projected silhouette times its bounding-box height., type: number, minimum: 0, default: 0.12}
+          grabcut_iters: {description: GrabCut iterations per frame., type: integer, minimum: 1, default: 3}
+          warn_min_fraction: {description: A mask covering less than this fraction of the image is warned as implausible., type: number, minimum: 0, default: 0.002}
+          warn_min_iou: {description: A mask whose IoU with the projected body is below this is warned as implausible (a child against the default template is about 0.38)., type: number, minimum: 0, maximum: 1, default: 0.25}
+          batch_frames: {description: Frames projected at once., type: integer, minimum: 1, default: 8}
+          rescale_passes: {description: Times the template's global scale is re-estimated from the masks and the masks made again (0 = never)., type: integer, minimum: 0, default: 2}
+          rescale_tolerance: {description: A re-estimated scale within this of the current one ends the re-estimation., type: number, minimum: 0, default: 0.03}
+          scale_min: {description: Smallest template scale tried., type: number, exclusiveMinimum: 0, default: 0.6}
+          scale_max: {description: Largest template scale tried., type: number, exclusiveMinimum: 0, default: 1.4}
+          scale_candidates: {description: Number of evenly spaced template scales tried., type: integer, minimum: 1, default: 17}
+          scale_frames: {description: Frames (evenly spaced) the template scale is estimated on., type: integer, minimum: 1, default: 6}
       progress:
         description: Show progress bars.
         type: boolean
@@ -381,6 +401,29 @@ properties:
         description: Show progress bars.
         type: boolean
         default: true
+
+  body_shape:
+    description: fit_body_shape (avatar.train.body_shape.ShapeConfig).
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      iterations: {description: Adam steps after the global-scale grid search (one mini-batch of train frames each; 0 keeps the grid's scale)., type: integer, minimum: 0, default: 100}
+      batch_frames: {description: Train frames rendered per step., type: integer, minimum: 1, default: 4}
+      lr_shape: {description: Adam learning rate of the phenotype logits and the log global scale., type: number, minimum: 0, default: 0.03}
+      lr_trans: {description: Adam learning rate of the root translation corrections (metres)., type: number, minimum: 0, default: 0.003}
+      w_mask: {description: Weight of the L1 silhouette loss., type: number, minimum: 0, default: 1.0}
+      w_normal: {description: Weight of the normal loss (1 - cos) times the labels' recommended weight., type: number, minimum: 0, default: 0.5}
+      w_trans: {description: Weight of the L2 prior on the translation corrections (metres squared)., type: number, minimum: 0, default: 10.0}
+      w_phenotype: {description: Weight of the L2 prior keeping the phenotype near the template's., type: number, minimum: 0, default: 0.01}
+      scale_min: {description: Smallest global scale of the grid search., type: number, exclusiveMinimum: 0, default: 0.6}
+      scale_max: {description: Largest global scale of the grid search., type: number, exclusiveMinimum: 0, default: 1.4}
+      scale_candidates: {description: Number of evenly spaced scales the grid search tries., type: integer, minimum: 1, default: 33}
+      grid_frames: {description: Train frames (evenly spaced) the grid search scores., type: integer, minimum: 1, default: 8}
+      resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+      checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 25}
+      log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
+      seed: {description: Seed of the mini-batch sampling., type: integer, default: 0}
 
   canonical:
     description: fit_canonical (avatar.train.canonical.FitConfig).

@@ -36,7 +36,7 @@ def test_dry_run_lists_every_stage(workdir):
     res = snakemake(workdir, TARGET, "-n", "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stderr
     out = res.stdout + res.stderr
-    for rule in ["ingest_subject", "build_template", "infer_labels", "fit_canonical",
+    for rule in ["ingest_subject", "build_template", "infer_labels", "fit_body_shape", "fit_canonical",
                  "refine_test_poses", "evaluate_geometry", "collect_metrics"]:
         assert rule in out, f"{rule} missing from the dry run"
 
@@ -155,12 +155,14 @@ def test_tiny_end_to_end(workdir):
     for name in ["frames.zarr", "labels.zarr", "flow.zarr", "canonical/coarse.ply", "canonical/poses.zarr",
                  "canonical/fine.ply", "canonical/rig_fine.zarr", "canonical/fit_report.json",
                  "canonical/fit_curves.png", "canonical/eval/fit_quality.json",
+                 "template/shaped.ply", "template/shape_report.json",
                  *(f"{v}/eval/poses.zarr" for v in variants)]:
         assert (base / name).exists(), name
     assert not (base / "canonical/fit_checkpoint.pt").exists()
+    assert not (base / "template/shape_checkpoint.pt").exists()
     quality = json.loads((base / "canonical/eval/fit_quality.json").read_text())
     assert quality["chamfer_fitted_mm"] < quality["chamfer_template_mm"]
-    for rule in ["ingest_subject", "build_template", "infer_labels", "infer_flow", "fit_canonical",
+    for rule in ["ingest_subject", "build_template", "infer_labels", "infer_flow", "fit_body_shape", "fit_canonical",
                  "subdivide_canonical", "evaluate_fit", "collect_metrics",
                  *(f"{r}_{v}" for v in variants for r in ("refine_test_poses", "evaluate_geometry"))]:
         assert (base / "benchmarks" / f"{rule}.tsv").exists()
