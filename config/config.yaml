@@ -74,10 +74,13 @@ models:
 labels:
   # Frames per ONNX call.
   batch_size: 1
-  # Overrides of the classical mask parameters (avatar/labels/classical_masks.py MaskParams), e.g. threshold: 4.0.
+  # Overrides of the classical mask parameters (avatar/labels/classical_masks.py MaskParams), e.g. threshold: 4.0;
+  # every key, its range and default: config/schema.yaml (a typo or an out-of-range value fails validation).
   masks: {}
-  # Overrides of the silhouette-inflation normal prior (avatar/labels/classical_normals.py).
+  # Overrides of the silhouette-inflation normal prior (avatar/labels/classical_normals.py), likewise.
   normals: {}
+  # Seed of OpenCV's random state (GrabCut) for the classical masks: the same masks in any process.
+  seed: 0
 
 # infer_flow options.
 flow:
@@ -85,7 +88,7 @@ flow:
   method: dis
   # DIS preset: "ultrafast", "fast" or "medium".
   dis_preset: medium
-  # DIS overrides; finest_scale 0 = refine up to full resolution.
+  # DIS overrides (keys and ranges: config/schema.yaml); finest_scale 0 = refine up to full resolution.
   dis:
     finest_scale: 0
   # Frames per ONNX call.

@@ -9,13 +9,20 @@ required: [datasets]
 
 properties:
   datasets:
-    description: Datasets by name. Results land in results/{dataset}/{subject}/.
+    description: >
+      Datasets by name. Results land in results/{dataset}/{subject}/. Dataset and subject names are
+      letters, digits, "_" and "-", with single dots between them (no leading or trailing dot, no "..",
+      no "/"), so that no result can land outside results/ or in another dataset's folder.
     type: object
     minProperties: 1
+    propertyNames: {pattern: "^[A-Za-z0-9_-]+(\\.[A-Za-z0-9_-]+)*$"}
     additionalProperties:
       type: object
       additionalProperties: false
       required: [root, subjects]
+      # The "video" reader (the default) accepts only the reader_options listed below: a typo fails here.
+      if: {properties: {reader: {enum: [video, folder]}}}
+      then: {properties: {reader_options: {propertyNames: {enum: [stride, max_frames, resize, train_fraction, source]}}}}
       properties:
         root:
           description: Folder holding one sub-folder per subject, {root}/{subject}/ (docs/data-format.md).
@@ -28,7 +35,7 @@ properties:
           type: string
           default: video
         reader_options:
-          description: Options passed to the reader (those listed are the "video" reader's).
+          description: Options passed to the reader (those listed are the "video" reader's; for it, no other key is allowed).
           type: object
           default: {}
           properties:
@@ -66,9 +73,10 @@ properties:
           type: boolean
           default: false
         subjects:
-          description: Subjects by name (the folder name under root), each with optional overrides.
+          description: Subjects by name (the folder name under root; a safe name as for datasets), each with optional overrides.
           type: object
           minProperties: 1
+          propertyNames: {pattern: "^[A-Za-z0-9_-]+(\\.[A-Za-z0-9_-]+)*$"}
           additionalProperties:
             type: [object, "null"]
             additionalProperties: false
@@ -261,13 +269,39 @@ properties:
         maxItems: 2
         default: null
       masks:
-        description: Overrides of the classical mask parameters (avatar.labels.classical_masks.MaskParams field -> value).
+        description: Overrides of the classical mask parameters (avatar.labels.classical_masks.MaskParams); a key left out keeps the default named in its description.
         type: object
         default: {}
+        additionalProperties: false
+        properties:
+          max_background_frames: {description: Frames sampled (evenly spaced) for the background model (default 25)., type: integer, minimum: 1}
+          threshold: {description: Robust colour z-score above which a pixel is foreground (default 4.0)., type: number, exclusiveMinimum: 0}
+          low_threshold: {description: Z-score below which a pixel of GrabCut's band is sure background (default 1.5)., type: number, minimum: 0}
+          luminance_weight: {description: Weight of the luminance difference relative to the chroma channels (default 0.5)., type: number, minimum: 0}
+          noise_floor: {description: 'Smallest per-pixel noise sigma, Lab 0-255 units (default 2.0).', type: number, exclusiveMinimum: 0}
+          cluster_radius: {description: Lab distance (luminance weighted) of one background colour cluster (default 10.0)., type: number, exclusiveMinimum: 0}
+          min_reliability: {description: Enclosed holes whose background was seen less often than this share are filled (default 0.4)., type: number, minimum: 0, maximum: 1}
+          open_px: {description: 'Opening radius in pixels, removes speckle (default 1).', type: integer, minimum: 0}
+          close_px: {description: 'Closing radius in pixels, bridges small gaps (default 3).', type: integer, minimum: 0}
+          keep_fraction: {description: Keep components of at least this share of the largest (default 0.1)., type: number, minimum: 0, maximum: 1}
+          max_hole_fraction: {description: Fill enclosed holes smaller than this share of the mask area (default 0.01)., type: number, minimum: 0, maximum: 1}
+          grabcut_iters: {description: GrabCut iterations; 0 disables GrabCut (default 2)., type: integer, minimum: 0}
+          band_px: {description: Width in pixels of GrabCut's probable zone on each side of the boundary (default 6)., type: integer, minimum: 1}
+          moving_fraction: {description: 'Static-camera check, median foreground share above which the camera counts as moving (default 0.5).', type: number, minimum: 0, maximum: 1}
+          moving_shift_px: {description: 'Static-camera check, median global shift between frames in pixels above which the camera counts as moving (default 1.0).', type: number, minimum: 0}
       normals:
-        description: Overrides of the silhouette-inflation normal prior parameters (avatar.labels.classical_normals).
+        description: Overrides of the silhouette-inflation normal prior (avatar.labels.classical_normals.InflationParams); a key left out keeps the default named in its description.
         type: object
         default: {}
+        additionalProperties: false
+        properties:
+          smooth_sigma: {description: Gaussian sigma in pixels on the height field; 0 = no smoothing (default 1.5)., type: number, minimum: 0}
+          max_radius_px: {description: 'Largest disk tried for the local tube radius, in pixels (default 512).', type: integer, minimum: 1}
+      seed:
+        description: Seed of OpenCV's random state (GrabCut) for the classical masks; 0 is the state of a fresh process.
+        type: integer
+        minimum: 0
+        default: 0
       progress:
         description: Show progress bars.
         type: boolean
@@ -290,13 +324,33 @@ properties:
         enum: [ultrafast, fast, medium]
         default: medium
       dis:
-        description: Overrides of DIS parameters (avatar.labels.flow_cv.DisFlow, e.g. finest_scale, patch_size, var_refine_iterations); finest_scale 0 runs the finest level at full resolution (about 3x the time of the preset, clearly more accurate on fine texture).
+        description: Overrides of DIS parameters (avatar.labels.flow_cv.DisFlow); a key left out keeps the preset's value. finest_scale 0 runs the finest level at full resolution (about 3x the time of the preset, clearly more accurate on fine texture).
         type: object
         default: {finest_scale: 0}
+        additionalProperties: false
+        properties:
+          finest_scale: {description: Finest pyramid level processed (0 = full resolution)., type: integer, minimum: 0}
+          patch_size: {description: Patch side in pixels., type: integer, minimum: 1}
+          patch_stride: {description: Stride between patches in pixels (at most patch_size)., type: integer, minimum: 1}
+          gradient_descent_iterations: {description: Gradient-descent iterations per patch., type: integer, minimum: 1}
+          var_refine_iterations: {description: Variational refinement iterations (0 = none)., type: integer, minimum: 0}
+          var_refine_alpha: {description: Variational refinement smoothness weight., type: number, minimum: 0}
+          var_refine_delta: {description: Variational refinement colour-constancy weight., type: number, minimum: 0}
+          var_refine_gamma: {description: Variational refinement gradient-constancy weight., type: number, minimum: 0}
+          use_mean_normalization: {description: Normalise patch means (robust to illumination changes)., type: boolean}
+          use_spatial_propagation: {description: Propagate good patch matches to neighbours., type: boolean}
       farneback:
-        description: Overrides of the Farneback parameters (avatar.labels.flow_cv.FarnebackParams).
+        description: Overrides of the Farneback parameters (avatar.labels.flow_cv.FarnebackParams); a key left out keeps the default named in its description.
         type: object
         default: {}
+        additionalProperties: false
+        properties:
+          pyr_scale: {description: Scale between pyramid levels (default 0.5)., type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
+          levels: {description: Pyramid levels (default 3)., type: integer, minimum: 1}
+          winsize: {description: Averaging window in pixels (default 15)., type: integer, minimum: 1}
+          iterations: {description: Iterations per level (default 3)., type: integer, minimum: 1}
+          poly_n: {description: Neighbourhood of the polynomial expansion in pixels (default 5)., type: integer, minimum: 1}
+          poly_sigma: {description: Gaussian sigma of the polynomial expansion (default 1.2)., type: number, exclusiveMinimum: 0}
       waft_stride:
         description: Pad WAFT inputs to a multiple of this many pixels.
         type: integer

@@ -225,3 +225,19 @@ def test_template_and_pose_shape_errors(tpl):
         template.anny_posed_vertices(None, torch.zeros(104 * 3), torch.zeros(3))
     with pytest.raises(ValueError, match=r"expected \[B,104,3\] and \[B,3\]"):
         template.anny_posed_vertices(None, torch.zeros(2, 104, 3), torch.zeros(1, 3))
+
+
+def test_pose_joints_are_checked_against_the_rig():
+    from avatar.body.rig import check_pose_joints
+
+    names = ["root", "spine", "neck"]
+    rig = Rig(names, np.array([-1, 0, 1]), np.zeros((3, 3), np.float32), np.full((2, 3), 1 / 3, np.float32))
+    check_pose_joints(3, None, rig, "s/poses.npz", "rig.zarr")
+    check_pose_joints(3, names, rig, "s/poses.npz", "rig.zarr")
+    with pytest.raises(RigError, match=r"s/poses\.npz: poses have 2 joints but the template rig rig\.zarr has 3"):
+        check_pose_joints(2, None, rig, "s/poses.npz", "rig.zarr")
+    with pytest.raises(RigError, match=r"not in the order of the template rig rig\.zarr: 2 of 3 positions differ, "
+                                       r"the first at 0 \('neck' where the rig has 'root'\)"):
+        check_pose_joints(3, names[::-1], rig, "s/poses.npz", "rig.zarr")
+    with pytest.raises(RigError, match=r"joint_names \['pelvis'\] \(1 names\) are not joints of the template rig"):
+        check_pose_joints(3, ["pelvis", "spine", "neck"], rig, "s/poses.npz", "rig.zarr")

@@ -148,3 +148,19 @@ def test_corrupt_chunk_names_the_array(tmp_path):
     with pytest.raises(store.StoreError, match=r"c\.zarr: array 'a' cannot be read"):
         store.read_group(tmp_path / "c.zarr")
     np.testing.assert_array_equal(store.read_array(tmp_path / "c.zarr", "b"), np.ones(2))
+
+
+def test_stale_temporaries_of_the_target_are_removed_by_the_next_write(tmp_path):
+    """A killed writer leaves `.tmp-*`/`.old-*` siblings; the next successful write of the same
+    target removes them, and only them (another target's temporaries may belong to a live writer)."""
+    (tmp_path / ".tmp-0123abcd-labels.zarr").mkdir()
+    (tmp_path / ".tmp-0123abcd-labels.zarr" / "zarr.json").write_text("{}")
+    (tmp_path / ".old-89abcdef-labels.zarr").mkdir()
+    (tmp_path / ".tmp-feedbeef-flow.zarr").mkdir()
+    (tmp_path / ".tmp-deadbeef-labels.zarr.bak").write_text("not ours")
+    store.write_group(tmp_path / "labels.zarr", {"a": np.arange(3)})
+    assert _leftovers(tmp_path) == [".tmp-deadbeef-labels.zarr.bak", ".tmp-feedbeef-flow.zarr"]
+    (tmp_path / ".tmp-00000000-out.txt").write_text("partial")
+    with atomic_path(tmp_path / "out.txt") as tmp:
+        tmp.write_text("done")
+    assert (tmp_path / "out.txt").read_text() == "done" and not (tmp_path / ".tmp-00000000-out.txt").exists()

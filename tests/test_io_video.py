@@ -60,7 +60,7 @@ def test_corrupt_empty_and_missing_video(tmp_path):
     with pytest.raises(SubjectError, match=r"junk\.mp4: (cannot open video|no decodable frames)"):
         video.read_video(tmp_path / "junk.mp4")
     (tmp_path / "empty.avi").write_bytes(b"")
-    with pytest.raises(SubjectError, match=r"empty\.avi: (cannot open video|no decodable frames)"):
+    with pytest.raises(SubjectError, match=r"empty\.avi: video file is empty \(0 bytes\)"):
         video.read_video(tmp_path / "empty.avi")
     with pytest.raises(SubjectError, match=r"nope\.mp4: video file does not exist"):
         video.read_video(tmp_path / "nope.mp4")
@@ -111,6 +111,9 @@ def test_image_folder_errors(tmp_path):
     bad = _write_folder(tmp_path / "bad", n=2)
     (bad / "frame2.png").write_bytes(b"\x89PNG garbage")
     with pytest.raises(SubjectError, match=r"frame2\.png: cannot decode image"):
+        video.read_image_folder(bad)
+    (bad / "frame2.png").write_bytes(b"")
+    with pytest.raises(SubjectError, match=r"frame2\.png: image file is empty \(0 bytes\)"):
         video.read_image_folder(bad)
 
 
@@ -252,15 +255,20 @@ def _short_cameras(folder):
 @pytest.mark.parametrize(
     "mutate, options, msg",
     [
-        (_nan_poses, {}, r"poses\.npz: rotations has 1 NaN values at frames \[5\]"),
-        (_short_poses, {}, r"poses\.npz: rotations has 10 frames but video\.mp4 has 12"),
-        (_short_cameras, {"stride": 2}, r"cameras\.npz: K has 11 frames but video\.mp4 has 12"),
-        (lambda d: (d / "poses.npz").unlink(), {}, r"poses\.npz: missing"),
+        (_nan_poses, {}, r"s/poses\.npz: rotations has 1 NaN values at frames \[5\] \(1 frame\)"),
+        (_short_poses, {}, r"s/poses\.npz: rotations has 10 frames but video\.mp4 has 12"),
+        (_short_cameras, {"stride": 2}, r"s/cameras\.npz: K has 11 frames but video\.mp4 has 12"),
+        (lambda d: (d / "poses.npz").unlink(), {}, r"s/poses\.npz: missing"),
         (lambda d: np.savez(d / "cameras.npz", K=np.eye(3), w2c=np.eye(4)), {}, r"cameras\.npz: unknown arrays \['w2c'\]"),
         (lambda d: np.savez(d / "cameras.npz", K=np.zeros((3, 4))), {}, r"cameras\.npz: K has shape \[3, 4\]"),
-        (lambda d: np.savez(d / "cameras.npz", K=np.diag([-5.0, 5.0, 1.0])), {}, r"K has non-positive focal length"),
+        (lambda d: np.savez(d / "cameras.npz", K=np.diag([-5.0, 5.0, 1.0])), {},
+         r"s/cameras\.npz: K has non-positive focal length at frames \[0, .*\] \.\.\. \(12 frames\)"),
+        (lambda d: np.savez(d / "cameras.npz", world_to_cam=np.diag([1.0, 1.0, -1.0, 1.0])), {"stride": 3},
+         r"s/cameras\.npz: world_to_cam rotation is not orthonormal with det \+1 at frames"),  # a reflection
+        (lambda d: np.savez(d / "cameras.npz", K=np.full((3, 3), np.inf)), {},
+         r"s/cameras\.npz: K has 108 infinite values"),
         (lambda d: np.savez(d / "poses.npz", rotations=np.zeros((T, J)), translation=np.zeros((T, 3))), {},
-         r"poses\.npz: rotations has shape \[12, 4\], expected \[T,J,3\]"),
+         r"s/poses\.npz: rotations has shape \[12, 4\], expected \[T,J,3\]"),
         (lambda d: np.savez(d / "poses.npz", rotations=np.array([None] * 3), translation=np.zeros((T, 3))), {},
          r"poses\.npz: cannot read npz"),  # pickled object arrays are never loaded
         (lambda d: (d / "poses.npz").write_bytes((d / "poses.npz").read_bytes()[:-30]), {},

@@ -2,6 +2,7 @@
 
 import hashlib
 import logging
+import warnings
 
 import cv2
 import numpy as np
@@ -97,8 +98,8 @@ def test_infer_labels_wrong_signature_stops(scene, tmp_path):
 def test_infer_flow_classical(scene, tmp_path, method, caplog):
     path, _, truth = scene
     with caplog.at_level(logging.WARNING, logger="avatar.labels.stage"):
-        out = infer_flow(path, tmp_path / "flow.zarr", {"waft": str(tmp_path / "missing.onnx")}, {"method": method, "progress": False})
-    assert sum("does not exist" in r.message for r in caplog.records) == 1
+        out = infer_flow(path, tmp_path / "flow.zarr", {"waft": ""}, {"method": method, "progress": False})
+    assert sum("is not set" in r.message for r in caplog.records) == 1
     arrays, attrs = read_group(out)
     flow = arrays["flow"]
     assert flow.shape == (T, H, W, 2) and flow.dtype == np.float32 and (flow[0] == 0).all()
@@ -122,3 +123,132 @@ def test_infer_flow_waft_pairs_and_grid(scene, tmp_path):
     np.testing.assert_array_equal(flow[1:, ..., 0], images[:-1, ..., 0])
     np.testing.assert_array_equal(flow[1:, ..., 1], images[1:, ..., 1])
     assert attrs["provenance"]["flow"]["sha256"] == hashlib.sha256(model.read_bytes()).hexdigest()
+
+
+# ---------------------------------------------------------------- checks before writing (issue 8)
+
+
+class NanNormals(torch.nn.Module):
+    """A normal model gone wrong: NaN everywhere."""
+
+    def forward(self, x):
+        return x[:, :, ::2, ::2] * float("nan")
+
+
+class AllForeground(torch.nn.Module):
+    """A segmentation model that calls every pixel a body part."""
+
+    def forward(self, x):
+        r = torch.nn.functional.avg_pool2d(x[:, :1], 2)
+        return torch.cat([r * 0 - 10.0, r * 0 + 10.0] + [r * 0 - 10.0] * 26, 1)
+
+
+def _scene_with(tmp_path, scene, images, name="frames.zarr", joint_names=None):
+    """The scene's frames.zarr with other images (and optionally joint_names in its provenance)."""
+    from avatar.io.frames import read_frames
+
+    frames = read_frames(scene[0], gt=False)
+    frames.images = images
+    if joint_names is not None:
+        frames.provenance = {**frames.provenance, "joint_names": joint_names}
+    return write_frames(tmp_path / name, frames)
+
+
+def test_nan_normals_are_not_written(scene, tmp_path):
+    path, _, _ = scene
+    img = torch.zeros(1, 3, 1024, 768)
+    nan = export(NanNormals(), (img,), tmp_path / "nan_normal.onnx", ["input"], ["output"])
+    with pytest.raises(ValueError, match=r"normals from the normal model .*nan_normal\.onnx have \d+ non-finite "
+                                         r"pixels in frames \[0, 1, 2, 3, 4, 5, 6, 7\] \(8 frames\)"):
+        infer_labels(path, tmp_path / "labels.zarr", {"sapiens_normal": str(nan)}, {"progress": False})
+    assert not (tmp_path / "labels.zarr").exists() and not list(tmp_path.glob(".tmp-*"))
+
+
+def test_no_person_and_all_foreground_masks_are_errors(scene, tmp_path):
+    path, images, _ = scene
+    empty = _scene_with(tmp_path, scene, np.repeat(_texture(H, W, 0, 3.0)[None], T, 0), "empty.zarr")
+    with pytest.raises(ValueError, match=r"masks from the classical fallback .* show no person in any of the 8 "
+                                         r"frames: empty \(under 0\.1% of the frame\) in frames \[0, .*\] \(8 frames\)"):
+        infer_labels(empty, tmp_path / "labels.zarr", {}, {"progress": False})
+    with pytest.raises(ValueError, match=r"cover more than 95% of the frame in frames .* \(8 frames\)"):
+        infer_labels(path, tmp_path / "labels.zarr", {}, {"progress": False, "masks": {"threshold": -1.0}})
+    seg = export(AllForeground(), (torch.zeros(1, 3, 1024, 768),), tmp_path / "everything.onnx", ["input"], ["output"])
+    with pytest.raises(ValueError, match=r"masks from the segmentation model .*everything\.onnx show no person"):
+        infer_labels(path, tmp_path / "labels.zarr", {"sapiens_seg": str(seg)}, {"progress": False})
+    assert not (tmp_path / "labels.zarr").exists()
+
+
+def test_a_frame_without_the_person_is_warned_and_recorded(scene, tmp_path, caplog):
+    path, images, _ = scene
+    images = images.copy()
+    images[3] = _texture(H, W, 0, 3.0)  # the background alone: the person left the frame
+    frames = _scene_with(tmp_path, scene, images)
+    with caplog.at_level(logging.WARNING, logger="avatar.labels.checks"):
+        out = infer_labels(frames, tmp_path / "labels.zarr", {}, {"progress": False})
+    warned = [r.getMessage() for r in caplog.records if r.name == "avatar.labels.checks"]
+    assert len(warned) == 1 and "empty (under 0.1% of the frame) in frames [3] (1 frame)" in warned[0]
+    arrays, attrs = read_group(out)
+    share = (arrays["masks"] > 127).mean((1, 2))
+    assert share[3] < 0.001 and (np.delete(share, 3) > 0.05).all()  # a few speckles where no one is
+    assert attrs["provenance"]["mask_check"]["implausible_frames"] == [3]
+    assert attrs["provenance"]["mask_check"]["empty_frames"] == [3]
+
+
+def test_configured_model_that_is_missing_is_an_error(scene, tmp_path):
+    path, _, _ = scene
+    for key, run, out in (("sapiens_seg", infer_labels, "labels.zarr"), ("sapiens_normal", infer_labels, "labels.zarr"),
+                          ("waft", infer_flow, "flow.zarr")):
+        with pytest.raises(FileNotFoundError, match=rf"models\.{key} = .*missing\.onnx does not exist"):
+            run(path, tmp_path / out, {key: str(tmp_path / "missing.onnx")}, {"progress": False})
+        assert not (tmp_path / out).exists()
+
+
+def test_segmentation_with_a_dynamic_class_dimension_is_checked(scene, tmp_path):
+    path, _, _ = scene
+    from test_labels_onnx import ColourSeg
+
+    img = torch.zeros(1, 3, 1024, 768)
+    model = tmp_path / "seg24.onnx"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(ColourSeg(24).eval(), (img,), str(model), input_names=["input"], output_names=["output"],
+                          dynamic_axes={"input": {0: "b"}, "output": {0: "b", 1: "classes"}}, dynamo=False,
+                          opset_version=17)
+    with pytest.raises(SignatureError, match=r"seg24\.onnx returned 24 classes, expected Sapiens' 28"):
+        infer_labels(path, tmp_path / "labels.zarr", {"sapiens_seg": str(model)}, {"progress": False})
+    assert not (tmp_path / "labels.zarr").exists()
+
+
+def test_classical_masks_are_deterministic_in_one_process(scene):
+    """GrabCut draws from OpenCV's global random state; the masks seed it, so a second call in the
+    same process (after anything else drew from it) gives the same masks, and the seed matters."""
+    from avatar.labels.classical_masks import classical_masks
+
+    _, images, _ = scene
+    first, prov = classical_masks(images, progress=False)
+    cv2.randu(np.zeros(100, np.float32), 0, 1)  # someone else draws from the global state
+    again, _ = classical_masks(images, progress=False)
+    np.testing.assert_array_equal(first, again)
+    other, _ = classical_masks(images, progress=False, seed=7)
+    assert (other != first).any()
+    assert prov["seed"] == 0
+
+
+def test_joints_are_checked_against_the_rig_before_any_work(scene, tmp_path, monkeypatch):
+    from avatar.body.rig import Rig, RigError, write_rig
+    from avatar.labels import stage
+
+    def rig(names):
+        J = len(names)
+        return write_rig(tmp_path / f"rig{J}{names[0]}.zarr", Rig(names, np.arange(J) - 1, np.zeros((J, 3), np.float32),
+                                                                 np.full((4, J), 1.0 / J, np.float32)))
+
+    monkeypatch.setattr(stage, "classical_masks", None)  # nothing expensive may start
+    path, images, _ = scene
+    with pytest.raises(RigError, match=r"poses have 2 joints but the template rig .*rig3a\.zarr has 3"):
+        infer_labels(path, tmp_path / "labels.zarr", {}, {"progress": False}, rig_path=rig(["a", "b", "c"]))
+    reversed_ = _scene_with(tmp_path, scene, images, joint_names=["b", "a"])
+    with pytest.raises(RigError, match=r"joint_names are not in the order of the template rig .*: 2 of 2 positions "
+                                       r"differ, the first at 0 \('b' where the rig has 'a'\)"):
+        infer_flow(reversed_, tmp_path / "flow.zarr", {}, {"progress": False}, rig_path=rig(["a", "b"]))
+    assert not (tmp_path / "labels.zarr").exists() and not (tmp_path / "flow.zarr").exists()

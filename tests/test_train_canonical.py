@@ -1,6 +1,9 @@
 """fit_canonical and subdivide_canonical on a tiny synthetic subject (labels taken from its ground truth)."""
 
 import json
+import logging
+
+import cv2
 
 import numpy as np
 import pytest
@@ -80,29 +83,62 @@ def test_fit_reduces_loss_and_improves_shape_and_poses(subject, tmp_path):
     assert not (tmp_path / "ckpt.pt").exists()  # removed once the stage is done
 
 
-def test_killed_fit_resumes_from_checkpoint(subject, tmp_path, monkeypatch):
-    full_out, _ = run_fit(subject, tmp_path / "full")
+def kill_fit(subject, out_dir, monkeypatch, after_renders=13):
+    """Run the fit and kill it (KeyboardInterrupt) at render call `after_renders` + 1."""
     calls = {"n": 0}
     real = canonical.render_mesh
 
     def dying_render(*args, **kwargs):
         calls["n"] += 1
-        if calls["n"] > 13:
+        if calls["n"] > after_renders:
             raise KeyboardInterrupt("killed")
         return real(*args, **kwargs)
 
-    (tmp_path / "resumed").mkdir()
+    out_dir.mkdir(exist_ok=True)
     monkeypatch.setattr(canonical, "render_mesh", dying_render)
     with pytest.raises(KeyboardInterrupt):
-        run_fit(subject, tmp_path / "resumed")
-    ckpt = torch.load(tmp_path / "resumed" / "ckpt.pt", weights_only=True)
-    assert ckpt["iteration"] == 8
-    assert not (tmp_path / "resumed" / "coarse.ply").exists()
+        run_fit(subject, out_dir)
     monkeypatch.setattr(canonical, "render_mesh", real)
-    resumed_out, _ = run_fit(subject, tmp_path / "resumed")
+    assert torch.load(out_dir / "ckpt.pt", weights_only=True)["iteration"] == 8
+    assert not (out_dir / "coarse.ply").exists()
+
+
+def test_killed_fit_resumes_from_checkpoint(subject, tmp_path, monkeypatch, caplog):
+    full_out, _ = run_fit(subject, tmp_path / "full")
+    kill_fit(subject, tmp_path / "resumed", monkeypatch)
+    with caplog.at_level(logging.INFO, logger="avatar.train.checkpoint"):
+        resumed_out, _ = run_fit(subject, tmp_path / "resumed")
+    messages = [r.getMessage() for r in caplog.records if r.name == "avatar.train.checkpoint"]
+    assert len(messages) == 1 and "resuming from" in messages[0] and "at iteration 8" in messages[0]
     a, _ = read_ply(full_out["mesh"])
     b, _ = read_ply(resumed_out["mesh"])
     assert np.allclose(a, b, atol=1e-5)
+    assert open(full_out["curves_csv"]).read() == open(resumed_out["curves_csv"]).read()
+
+
+def test_killed_fit_starts_fresh_when_labels_changed(subject, tmp_path, monkeypatch, caplog):
+    """Kill, change the labels (same frame count), rerun: one warning naming the labels, then the
+    result of an uninterrupted run on the new labels (not ten steps on the old ones)."""
+    arrays, attrs = read_group(subject / "labels.zarr")
+    own_subject = tmp_path / "own"
+    own_subject.mkdir()
+    for name in ("frames.zarr", "mesh.ply", "rig.zarr"):
+        (own_subject / name).symlink_to(subject / name)
+    write_group(own_subject / "labels.zarr", arrays, attrs)
+    kill_fit(own_subject, tmp_path / "killed", monkeypatch)
+    arrays["masks"] = np.stack([cv2.erode(m, np.ones((5, 5), np.uint8)) for m in arrays["masks"]])
+    write_group(own_subject / "labels.zarr", arrays, attrs)  # e.g. another mask threshold
+    with caplog.at_level(logging.INFO, logger="avatar.train.checkpoint"):
+        rerun_out, _ = run_fit(own_subject, tmp_path / "killed")
+    messages = [(r.levelno, r.getMessage()) for r in caplog.records if r.name == "avatar.train.checkpoint"]
+    assert len(messages) == 1 and messages[0][0] == logging.WARNING
+    assert "not resuming" in messages[0][1] and "input 'labels' changed" in messages[0][1]
+    assert "starting fresh" in messages[0][1]
+    fresh_out, _ = run_fit(own_subject, tmp_path / "fresh")
+    a, _ = read_ply(rerun_out["mesh"])
+    b, _ = read_ply(fresh_out["mesh"])
+    assert np.allclose(a, b, atol=1e-5)
+    assert not (tmp_path / "killed" / "ckpt.pt").exists()
 
 
 def test_fit_rejects_empty_masks(subject, tmp_path):

@@ -132,3 +132,25 @@ def read_rig(path: str | os.PathLike) -> Rig:
     rig.weights = np.asarray(arrays["weights"])
     rig.validate(where=str(path))
     return rig
+
+
+def check_pose_joints(n_joints: int, joint_names: list[str] | None, rig: Rig, where: str, rig_where: str) -> None:
+    """Poses with `n_joints` joints (and, when given, `joint_names` in their order) against the rig.
+
+    Raises RigError naming both sides: a different count, names the rig does not have, or the same
+    names in another order (poses must follow the rig's joint order, docs/data-format.md)."""
+    if n_joints != rig.num_joints:
+        raise RigError(f"{where}: poses have {n_joints} joints but the template rig {rig_where} has {rig.num_joints}")
+    if joint_names is None:
+        return
+    names = [str(n) for n in joint_names]
+    unknown = [n for n in names if n not in rig.joint_names]
+    if unknown:
+        raise RigError(f"{where}: joint_names {unknown[:10]} ({len(unknown)} names) are not joints of the "
+                       f"template rig {rig_where}")
+    moved = [i for i, (a, b) in enumerate(zip(names, rig.joint_names)) if a != b]
+    if moved:
+        i = moved[0]
+        raise RigError(f"{where}: joint_names are not in the order of the template rig {rig_where}: "
+                       f"{len(moved)} of {n_joints} positions differ, the first at {i} ({names[i]!r} where the "
+                       f"rig has {rig.joint_names[i]!r}); reorder the poses' joints to the rig's order")

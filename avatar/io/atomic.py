@@ -1,13 +1,28 @@
 """Atomic artifact writes: build beside the target, then rename into place.
 
-A killed job leaves only a hidden `.tmp-*` sibling, never an artifact that looks complete.
+A killed job leaves only a hidden `.tmp-*` sibling, never an artifact that looks complete; the
+next successful write of the same target removes such leftovers (`.tmp-*` and `.old-*` of that
+target only).
 """
 
 import contextlib
 import os
+import re
 import shutil
 import uuid
 from pathlib import Path
+
+
+def _remove_stale(target: Path) -> None:
+    """Remove the `.tmp-<8 hex>-<name>` / `.old-<8 hex>-<name>` siblings of `target` that killed
+    writers left behind."""
+    own = re.compile(r"\.(tmp|old)-[0-9a-f]{8}-" + re.escape(target.name) + r"\Z")
+    for p in target.parent.iterdir():
+        if own.match(p.name):
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                p.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager
@@ -29,6 +44,7 @@ def atomic_path(target: str | os.PathLike):
             shutil.rmtree(old, ignore_errors=True)
         else:
             os.replace(tmp, target)
+        _remove_stale(target)
     finally:
         if tmp.is_dir():
             shutil.rmtree(tmp, ignore_errors=True)

@@ -90,10 +90,11 @@ def default_split(T: int, train_fraction: float = 0.8) -> dict:
 # --- validation helpers ---------------------------------------------------------------------
 
 
-def _frames_list(mask_t: np.ndarray) -> str:
+def frame_list(mask_t: np.ndarray) -> str:
+    """The frames set in bool [T], with their count: "[2, 5] (2 frames)", "[0, ..., 9] ... (30 frames)"."""
     idx = np.flatnonzero(mask_t).tolist()
-    more = f" ... ({len(idx)} frames)" if len(idx) > _MAX_LISTED else ""
-    return f"{idx[:_MAX_LISTED]}{more}"
+    more = " ..." if len(idx) > _MAX_LISTED else ""
+    return f"{idx[:_MAX_LISTED]}{more} ({len(idx)} frame{'s' if len(idx) != 1 else ''})"
 
 
 def check_finite(where: str, name: str, arr: np.ndarray, per_frame: bool = True) -> list[str]:
@@ -105,7 +106,7 @@ def check_finite(where: str, name: str, arr: np.ndarray, per_frame: bool = True)
     for label, sel in (("NaN", np.isnan(arr)), ("infinite", np.isinf(arr))):
         n = int(sel.sum())
         if n:
-            loc = f" at frames {_frames_list(sel.reshape(len(arr), -1).any(1))}" if per_frame and arr.ndim else ""
+            loc = f" at frames {frame_list(sel.reshape(len(arr), -1).any(1))}" if per_frame and arr.ndim else ""
             parts.append(f"{where}: {name} has {n} {label} values{loc}")
     return parts
 
@@ -156,12 +157,12 @@ def check_intrinsics(where: str, name: str, K: np.ndarray) -> list[str]:
         return errors
     focal_bad = (K[:, 0, 0] <= 0) | (K[:, 1, 1] <= 0)
     if focal_bad.any():
-        errors.append(f"{where}: {name} has non-positive focal length at frames {_frames_list(focal_bad)}")
+        errors.append(f"{where}: {name} has non-positive focal length at frames {frame_list(focal_bad)}")
     lower = np.stack([K[:, 1, 0], K[:, 2, 0], K[:, 2, 1], K[:, 2, 2] - 1.0], axis=1)
     form_bad = np.abs(lower).max(1) > 1e-6
     if form_bad.any():
         errors.append(
-            f"{where}: {name} is not of the form [[fx,s,cx],[0,fy,cy],[0,0,1]] at frames {_frames_list(form_bad)}"
+            f"{where}: {name} is not of the form [[fx,s,cx],[0,fy,cy],[0,0,1]] at frames {frame_list(form_bad)}"
         )
     return errors
 
@@ -173,13 +174,13 @@ def check_extrinsics(where: str, name: str, M: np.ndarray) -> list[str]:
         return errors
     row_bad = np.abs(M[:, 3, :] - np.array([0, 0, 0, 1], M.dtype)).max(1) > 1e-6
     if row_bad.any():
-        errors.append(f"{where}: {name} last row is not [0,0,0,1] at frames {_frames_list(row_bad)}")
+        errors.append(f"{where}: {name} last row is not [0,0,0,1] at frames {frame_list(row_bad)}")
     R = M[:, :3, :3].astype(np.float64)
     gram = np.einsum("tji,tjk->tik", R, R) - np.eye(3)
     rot_bad = (np.abs(gram).max((1, 2)) > _ORTHO_TOL) | (np.linalg.det(R) < 0)
     if rot_bad.any():
         errors.append(
-            f"{where}: {name} rotation is not orthonormal with det +1 at frames {_frames_list(rot_bad)}"
+            f"{where}: {name} rotation is not orthonormal with det +1 at frames {frame_list(rot_bad)}"
         )
     return errors
 
@@ -265,7 +266,7 @@ def validate_ground_truth(where: str, gt: GroundTruth, T: int, H: int, W: int, J
         if bad.any():
             errors.append(
                 f"{where}: gt/normals are not unit on foreground (or 0/unit on background) at "
-                f"{int(bad.sum())} pixels in frames {_frames_list(bad.reshape(T, -1).any(1))}"
+                f"{int(bad.sum())} pixels in frames {frame_list(bad.reshape(T, -1).any(1))}"
             )
     if shape_ok["flow"] and T and np.abs(v["flow"][0]).max(initial=0) > 0:
         errors.append(f"{where}: gt/flow[0] must be 0 (flow[t] is from frame t-1 to t)")

@@ -16,7 +16,8 @@ from typing import Callable
 
 import numpy as np
 
-from avatar.io.frames import Frames, SubjectError, check_finite, default_split, validate_frames
+from avatar.io.frames import (Frames, SubjectError, check_extrinsics, check_finite, check_intrinsics, default_split,
+                              validate_frames)
 from avatar.io.video import extract_frames, scale_intrinsics
 
 READERS: dict[str, Callable] = {}
@@ -71,13 +72,13 @@ def _load_npz(path: Path, allowed: set[str], required: set[str]) -> dict:
         raise SubjectError(f"{path}: cannot read npz ({err})") from err
     unknown = sorted(set(data) - allowed)
     if unknown:
-        raise SubjectError(f"{path.name}: unknown arrays {unknown}; allowed: {sorted(allowed)}")
+        raise SubjectError(f"{path}: unknown arrays {unknown}; allowed: {sorted(allowed)}")
     missing = sorted(required - set(data))
     if missing:
-        raise SubjectError(f"{path.name}: missing arrays {missing}")
+        raise SubjectError(f"{path}: missing arrays {missing}")
     for k, v in data.items():
         if k != "joint_names" and v.dtype.kind not in "fiu":
-            raise SubjectError(f"{path.name}: {k} has dtype {v.dtype}, expected float")
+            raise SubjectError(f"{path}: {k} has dtype {v.dtype}, expected float")
     return data
 
 
@@ -164,16 +165,16 @@ def read_video_folder(folder: Path, options: dict) -> Frames:
     poses = _load_npz(pose_path, _POSE_KEYS, {"rotations", "translation"})
     rot, trans = poses["rotations"], poses["translation"]
     if rot.ndim != 3 or rot.shape[2] != 3:
-        raise SubjectError(f"poses.npz: rotations has shape {list(rot.shape)}, expected [T,J,3]")
+        raise SubjectError(f"{pose_path}: rotations has shape {list(rot.shape)}, expected [T,J,3]")
     if trans.ndim != 2 or trans.shape[1] != 3:
-        raise SubjectError(f"poses.npz: translation has shape {list(trans.shape)}, expected [T,3]")
+        raise SubjectError(f"{pose_path}: translation has shape {list(trans.shape)}, expected [T,3]")
     for name, arr in (("rotations", rot), ("translation", trans)):
         if arr.shape[0] != T0:
             raise SubjectError(
-                f"poses.npz: {name} has {arr.shape[0]} frames but {src.name} has {T0} "
+                f"{pose_path}: {name} has {arr.shape[0]} frames but {src.name} has {T0} "
                 "(give one pose per source frame; stride and max_frames are applied to poses)"
             )
-        errors = check_finite("poses.npz", name, arr.astype(np.float64))
+        errors = check_finite(str(pose_path), name, arr.astype(np.float64))
         if errors:
             raise SubjectError("\n".join(errors))
 
@@ -181,9 +182,12 @@ def read_video_folder(folder: Path, options: dict) -> Frames:
     cams = _load_npz(cam_path, _CAMERA_KEYS, set()) if cam_path.is_file() else {}
     f0 = float(max(H0, W0))
     K_default = np.array([[f0, 0, (W0 - 1) / 2], [0, f0, (H0 - 1) / 2], [0, 0, 1]])
-    K0 = _per_frame("cameras.npz", "K", cams.get("K", K_default).astype(np.float64), (3, 3), T0, src.name)
+    K0 = _per_frame(str(cam_path), "K", cams.get("K", K_default).astype(np.float64), (3, 3), T0, src.name)
     M_given = cams.get("world_to_cam", np.eye(4)).astype(np.float64)
-    M0 = _per_frame("cameras.npz", "world_to_cam", M_given, (4, 4), T0, src.name)
+    M0 = _per_frame(str(cam_path), "world_to_cam", M_given, (4, 4), T0, src.name)
+    errors = check_intrinsics(str(cam_path), "K", K0) + check_extrinsics(str(cam_path), "world_to_cam", M0)
+    if errors:  # checked here, before resizing and striding, so the message names cameras.npz
+        raise SubjectError("\n".join(errors))
     K = scale_intrinsics(K0[idx], (H0, W0), (H, W))  # [T,3,3]
 
     split_path = folder / "split.json"
@@ -213,7 +217,7 @@ def read_video_folder(folder: Path, options: dict) -> Frames:
     if "joint_names" in poses:
         if poses["joint_names"].shape != (rot.shape[1],):
             raise SubjectError(
-                f"poses.npz: joint_names has shape {list(poses['joint_names'].shape)} "
+                f"{pose_path}: joint_names has shape {list(poses['joint_names'].shape)} "
                 f"but rotations has {rot.shape[1]} joints"
             )
         provenance["joint_names"] = [str(n) for n in poses["joint_names"].tolist()]

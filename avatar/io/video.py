@@ -98,7 +98,7 @@ def read_image_folder(folder, stride: int = 1, max_frames: int | None = None, re
         p = files[idx]
         img = cv2.imread(str(p), cv2.IMREAD_COLOR)  # BGR uint8; greyscale and alpha become 3 channels
         if img is None:
-            raise SubjectError(f"{p}: cannot decode image")
+            raise SubjectError(f"{p}: " + ("image file is empty (0 bytes)" if p.stat().st_size == 0 else "cannot decode image"))
         if first_hw is None:
             first_hw = img.shape[:2]
             out_hw = resize_shape(first_hw, resize)
@@ -121,6 +121,8 @@ def read_video(path, stride: int = 1, max_frames: int | None = None, resize=None
     path = Path(path)
     if not path.is_file():
         raise SubjectError(f"{path}: video file does not exist")
+    if path.stat().st_size == 0:
+        raise SubjectError(f"{path}: video file is empty (0 bytes)")
     cap = cv2.VideoCapture(str(path))
     try:
         if not cap.isOpened():

@@ -210,15 +210,20 @@ def static_camera_check(images: np.ndarray, fg_fraction: np.ndarray, params: Mas
 
 
 def classical_masks(
-    images: np.ndarray, params: MaskParams | None = None, background: np.ndarray | None = None, progress: bool = True
+    images: np.ndarray, params: MaskParams | None = None, background: np.ndarray | None = None, progress: bool = True,
+    seed: int = 0,
 ) -> tuple[np.ndarray, dict]:
-    """uint8 RGB frames [T,H,W,3] (numpy or a lazy array) -> (uint8 masks [T,H,W] 0/255, provenance)."""
+    """uint8 RGB frames [T,H,W,3] (numpy or a lazy array) -> (uint8 masks [T,H,W] 0/255, provenance).
+
+    GrabCut draws from OpenCV's global random state: it is seeded with `seed` first, so two calls
+    in one process give the same masks (seed 0 is the state of a fresh process)."""
     params = params or MaskParams()
     shape = tuple(images.shape)
     if len(shape) != 4 or shape[-1] != 3 or images.dtype != np.uint8:
         raise ValueError(f"classical masks: frames must be uint8 RGB [T,H,W,3], got {images.dtype} {list(shape)}")
     if background is not None and (background.shape != shape[1:] or background.dtype != np.uint8):
         raise ValueError(f"classical masks: background plate must be uint8 {list(shape[1:])}, got {background.dtype} {list(background.shape)}")
+    cv2.setRNGSeed(int(seed))
     med, sigma, share, idx = background_model(images, params, background)
     unreliable = share < params.min_reliability
     masks = np.zeros(shape[:3], np.uint8)
@@ -249,6 +254,7 @@ def classical_masks(
         "method": "opencv:median_background+grabcut",
         "kind": "classical",
         "params": asdict(params),
+        "seed": int(seed),
         "background_frames": [int(i) for i in idx],
         "background": "plate" if background is not None else "densest_stable_colour",
         "static_camera": check,

@@ -17,7 +17,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from avatar.labels.onnx_model import OnnxModel, TensorSpec
+from avatar.labels.onnx_model import OnnxModel, SignatureError, TensorSpec
 
 MEAN = np.array([123.5, 116.5, 103.5], np.float32)  # RGB
 STD = np.array([58.5, 57.0, 57.5], np.float32)
@@ -86,6 +86,9 @@ class SapiensSegmentation:
         """uint8 RGB [B,H,W,3] -> int64 part labels [B,H,W] (0 = background)."""
         images = _check_images(images, "Sapiens segmentation")
         logits = self.model.run_batched({"image": preprocess(images, self.input_hw)}, self.batch_size)["logits"]
+        if logits.shape[1] != NUM_CLASSES:  # a dynamic class dimension is only known once the model ran
+            raise SignatureError(f"Sapiens segmentation: {self.model.path.name} returned {logits.shape[1]} classes, "
+                                 f"expected Sapiens' {NUM_CLASSES} (0 = background)")
         hw = images.shape[1:3]
         return np.stack([resize_back(logits[b : b + 1], hw)[0].argmax(0).numpy() for b in range(len(logits))])
 

@@ -1,18 +1,22 @@
 """The infer_labels and infer_flow stages: frames.zarr -> labels.zarr / flow.zarr.
 
 Models come from config `models.sapiens_seg`, `models.sapiens_normal`, `models.waft` (paths to
-ONNX files). An unset or missing file falls back to the classical method with one logged warning;
-a file whose signature does not fit raises SignatureError (no silent fallback).
+ONNX files). An empty key falls back to the classical method with one logged warning; a path that
+is set but does not exist raises FileNotFoundError, and a file whose signature does not fit raises
+SignatureError (no silent fallback). Given the template rig, both stages first check the poses'
+joint count and order against it (avatar.body.rig.check_pose_joints), before any expensive work.
+Masks and normals are checked before they are written (avatar.labels.checks).
 
 labels.zarr: masks uint8 [T,H,W] (0/255), normals float32 [T,H,W,3] (OpenCV camera frame, 0 off
-the mask); attrs: provenance {"masks": {...}, "normals": {...}, "source": frames provenance,
-"package_version"}, normal_loss_weight (1.0 for a measured map, classical_normals.DEFAULT_WEIGHT
+the mask); attrs: provenance {"masks": {...}, "normals": {...}, "mask_check": {...} (implausible
+frames), "source": frames provenance, "package_version"}, normal_loss_weight (1.0 for a measured map, classical_normals.DEFAULT_WEIGHT
 for the silhouette prior).
 flow.zarr: flow float32 [T,H,W,2], flow[t] = frame t-1 -> t on frame t-1's grid, flow[0] = 0;
 attrs: provenance {"flow": {...}, "source", "package_version"}.
 Each array's provenance names the ONNX file and its sha256, or `opencv:<method>` with parameters.
 """
 
+import dataclasses
 import logging
 import os
 from pathlib import Path
@@ -21,11 +25,13 @@ import numpy as np
 from tqdm import tqdm
 
 import avatar
+from avatar.body.rig import check_pose_joints, read_rig
 from avatar.io.frames import open_frames
 from avatar.io.store import write_group
+from avatar.labels.checks import check_masks, check_normals
 from avatar.labels.classical_masks import MaskParams, classical_masks
 from avatar.labels.classical_normals import DEFAULT_WEIGHT, InflationParams, classical_normals
-from avatar.labels.flow_cv import make_estimator
+from avatar.labels.flow_cv import FarnebackParams, make_estimator
 from avatar.labels.sapiens import SapiensNormals, SapiensSegmentation
 from avatar.labels.waft import DEFAULT_STRIDE, WaftFlow
 
@@ -36,6 +42,7 @@ LABEL_OPTIONS = {
     "sapiens_input_hw": None,  # [H, W] for models with dynamic size; default 1024x768
     "masks": {},  # MaskParams overrides for the classical masks
     "normals": {},  # InflationParams overrides for the silhouette prior
+    "seed": 0,  # OpenCV's random state (GrabCut) for the classical masks
     "progress": True,
 }
 FLOW_OPTIONS = {
@@ -57,17 +64,34 @@ def _options(defaults: dict, options: dict | None, what: str) -> dict:
     return {**defaults, **options}
 
 
+def _params(cls, overrides: dict, what: str):
+    """A parameter dataclass from config overrides; unknown keys are a ValueError naming them."""
+    known = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"{what}: unknown parameters {unknown} (known: {sorted(known)})")
+    return cls(**overrides)
+
+
 def model_path(models: dict | None, key: str, fallback: str) -> Path | None:
-    """The configured ONNX path for `key`, or None (with one warning) when unset or missing."""
+    """The configured ONNX path for `key`; None (with one warning) when the key is empty.
+
+    A path that is set is an intent: a missing file is a FileNotFoundError, never a fallback."""
     value = (models or {}).get(key)
     if not value:
         log.warning("models.%s is not set: using the classical fallback (%s)", key, fallback)
         return None
     path = Path(os.path.expanduser(str(value)))
     if not path.is_file():
-        log.warning("models.%s = %s does not exist: using the classical fallback (%s)", key, path, fallback)
-        return None
+        raise FileNotFoundError(f"models.{key} = {path} does not exist (leave the key empty to use {fallback})")
     return path
+
+
+def _check_rig(reader, rig_path) -> None:
+    """The poses' joint count and order against the template rig (when one is given)."""
+    if rig_path is not None:
+        check_pose_joints(reader.J, reader.provenance.get("joint_names"), read_rig(rig_path),
+                          f"{reader.path} (poses)", str(rig_path))
 
 
 def _batches(n: int, size: int):
@@ -75,10 +99,14 @@ def _batches(n: int, size: int):
         yield a, min(n, a + max(1, size))
 
 
-def infer_labels(frames_path, out_path, models: dict | None = None, options: dict | None = None) -> Path:
-    """frames.zarr -> labels.zarr (masks, normals) with provenance; see the module docstring."""
+def infer_labels(frames_path, out_path, models: dict | None = None, options: dict | None = None,
+                 rig_path=None) -> Path:
+    """frames.zarr -> labels.zarr (masks, normals) with provenance; see the module docstring.
+
+    rig_path: the template rig.zarr the poses must match (checked first), or None."""
     opt = _options(LABEL_OPTIONS, options, "infer_labels")
     reader = open_frames(frames_path)
+    _check_rig(reader, rig_path)
     T, H, W = reader.T, reader.H, reader.W
     hw = opt["sapiens_input_hw"]
     bar = {"unit": "frame", "disable": not opt["progress"]}
@@ -92,8 +120,12 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
                 masks[a:b] = seg.masks(np.asarray(reader.images[a:b]))
                 pbar.update(b - a)
         mask_prov = seg.provenance()
+        mask_method = f"the segmentation model {seg_path}"
     else:
-        masks, mask_prov = classical_masks(reader.images, MaskParams(**opt["masks"]), progress=opt["progress"])
+        params = _params(MaskParams, opt["masks"], "labels.masks")
+        masks, mask_prov = classical_masks(reader.images, params, progress=opt["progress"], seed=opt["seed"])
+        mask_method = "the classical fallback (opencv:median_background+grabcut)"
+    mask_check = check_masks(masks, mask_method)
 
     normal_path = model_path(models, "sapiens_normal", "opencv:silhouette_inflation prior")
     if normal_path is not None:
@@ -104,16 +136,20 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
                 normals[a:b] = net.normals(np.asarray(reader.images[a:b]), masks[a:b])
                 pbar.update(b - a)
         normal_prov, weight = {**net.provenance(), "background": "0 where mask < 128"}, 1.0
+        normal_method = f"the normal model {normal_path}"
     else:
-        params = InflationParams(**opt["normals"])
+        params = _params(InflationParams, opt["normals"], "labels.normals")
         normals, normal_prov = classical_normals(masks, params, progress=opt["progress"])
         weight = DEFAULT_WEIGHT
+        normal_method = "the classical fallback (opencv:silhouette_inflation)"
         log.info("normals are a silhouette prior: recommended normal loss weight %.2f", weight)
+    check_normals(normals, masks, normal_method)
 
     attrs = {
         "provenance": {
             "masks": mask_prov,
             "normals": normal_prov,
+            "mask_check": mask_check,
             "source": reader.provenance,
             "package_version": avatar.__version__,
         },
@@ -122,10 +158,14 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
     return write_group(out_path, {"masks": masks, "normals": normals}, attrs)
 
 
-def infer_flow(frames_path, out_path, models: dict | None = None, options: dict | None = None) -> Path:
-    """frames.zarr -> flow.zarr (flow[t] = t-1 -> t on t-1's grid, flow[0] = 0) with provenance."""
+def infer_flow(frames_path, out_path, models: dict | None = None, options: dict | None = None,
+               rig_path=None) -> Path:
+    """frames.zarr -> flow.zarr (flow[t] = t-1 -> t on t-1's grid, flow[0] = 0) with provenance.
+
+    rig_path: the template rig.zarr the poses must match (checked first), or None."""
     opt = _options(FLOW_OPTIONS, options, "infer_flow")
     reader = open_frames(frames_path)
+    _check_rig(reader, rig_path)
     T, H, W = reader.T, reader.H, reader.W
     flow = np.zeros((T, H, W, 2), np.float32)
     bar = {"unit": "pair", "disable": not opt["progress"]}
@@ -143,7 +183,8 @@ def infer_flow(frames_path, out_path, models: dict | None = None, options: dict 
         if opt["method"] == "dis":
             est = make_estimator("dis", preset=opt["dis_preset"], **opt["dis"])
         else:
-            est = make_estimator(opt["method"], **opt["farneback"])
+            params = _params(FarnebackParams, opt["farneback"], "flow.farneback")
+            est = make_estimator(opt["method"], **dataclasses.asdict(params))
         prov = est.provenance()
         prev = reader.image(0) if T else None
         for t in tqdm(range(1, T), desc=f"{opt['method']} flow", **bar):

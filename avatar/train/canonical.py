@@ -17,7 +17,7 @@ import torch
 from tqdm import tqdm
 
 from avatar.body.lbs import lbs
-from avatar.body.rig import Rig, read_rig, write_rig
+from avatar.body.rig import Rig, check_pose_joints, read_rig, write_rig
 from avatar.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from avatar.body.skin_transfer import transfer_skin_weights
 from avatar.body.template import SEMANTIC_JOINTS, joint_indices
@@ -28,7 +28,7 @@ from avatar.geometry.large_steps import AdamUniform, LargeSteps
 from avatar.geometry.operators import to_torch_sparse, uniform_laplacian
 from avatar.geometry.remesh import remesh
 from avatar.io.atomic import atomic_path
-from avatar.io.frames import read_frames
+from avatar.io.frames import frame_list, read_frames
 from avatar.io.ply import read_ply, write_ply
 from avatar.io.store import read_group, write_group
 from avatar.io.video import scale_intrinsics
@@ -178,9 +178,9 @@ def load_targets(labels_path, frames, scale: float, device):
     masks_np, normals_np = labels["masks"], labels["normals"]
     if masks_np.shape[0] != frames.T or normals_np.shape[0] != frames.T:
         raise ValueError(f"{labels_path}: labels have {masks_np.shape[0]} frames but the frames have {frames.T}")
-    empty = np.flatnonzero(~(masks_np > 127).any(axis=(1, 2)))
-    if len(empty):
-        raise ValueError(f"{labels_path}: masks are empty in frames {empty[:10].tolist()}; cannot fit a silhouette there")
+    empty = ~(masks_np > 127).any(axis=(1, 2))
+    if empty.any():
+        raise ValueError(f"{labels_path}: masks are empty in frames {frame_list(empty)}; cannot fit a silhouette there")
     H, W = int(round(frames.H * scale)), int(round(frames.W * scale))
     masks = torch.as_tensor(masks_np, dtype=torch.float32)[:, None] / 255.0  # [T,1,H,W]
     normals = torch.as_tensor(normals_np, dtype=torch.float32).permute(0, 3, 1, 2)  # [T,3,H,W]
@@ -234,8 +234,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
 
     t_verts, t_faces = read_ply(mesh_path)
     rig = read_rig(rig_path)
-    if frames.J != rig.num_joints:
-        raise ValueError(f"{frames_path}: poses have {frames.J} joints but {rig_path} has {rig.num_joints}")
+    check_pose_joints(frames.J, frames.provenance.get("joint_names"), rig, f"{frames_path} (poses)", str(rig_path))
     V0, F, W, matched = prepare_mesh(t_verts, t_faces, rig, cfg.target_faces)
 
     w2c = torch.as_tensor(frames.world_to_cam, dtype=torch.float32, device=device)

@@ -49,10 +49,10 @@ def content_hash(path: str | os.PathLike) -> str:
             p for p in path.rglob("*")
             if p.is_file() and not any(part.startswith(_IGNORED_PREFIXES) for part in p.relative_to(path).parts)
         )
-        for p in files:
-            h.update(p.relative_to(path).as_posix().encode() + b"\0")
-            _hash_file(p, h)
-            h.update(b"\0")
+        for p in files:  # relative path (no NUL in it) and the file's own digest: unambiguous
+            inner = hashlib.sha256()
+            _hash_file(p, inner)
+            h.update(p.relative_to(path).as_posix().encode() + b"\0" + inner.digest())
     else:
         raise FileNotFoundError(f"checkpoint fingerprint: input {path} does not exist")
     return h.hexdigest()

@@ -20,6 +20,7 @@ def _alternation(names):
     return "|".join(re.escape(str(n)) for n in sorted(set(names)))
 
 
+# Only configured names match; the schema allows only safe ones (no "/", "..", leading dot).
 wildcard_constraints:
     dataset=_alternation(d for d, _ in SUBJECTS),
     subject=_alternation(s for _, s in SUBJECTS),
@@ -94,16 +95,17 @@ def label_models(wildcards):
     return {k: str(v or "") for k, v in config.get("models", {}).items()}
 
 
-def _existing(paths):
-    return [p for p in paths if p and Path(p).is_file()]
+def _configured(paths):
+    """The model paths that are set: a missing one stops the DAG (a set path is an intent)."""
+    return [str(Path(p).expanduser()) for p in paths if p]
 
 
 def label_model_files(wildcards):
-    """Sapiens model files that exist, so a changed model reruns infer_labels."""
+    """The configured Sapiens model files, so a changed model reruns infer_labels."""
     models = label_models(wildcards)
-    return _existing([models.get("sapiens_seg"), models.get("sapiens_normal")])
+    return _configured([models.get("sapiens_seg"), models.get("sapiens_normal")])
 
 
 def flow_model_files(wildcards):
-    """The WAFT model file when it exists."""
-    return _existing([label_models(wildcards).get("waft")])
+    """The configured WAFT model file."""
+    return _configured([label_models(wildcards).get("waft")])

@@ -1,10 +1,12 @@
 # Pseudo-labels: masks and normals (Sapiens ONNX or OpenCV fallbacks), and optical flow (WAFT ONNX or OpenCV).
+# Both read the template rig first: the poses' joint count and order are checked before any work.
 
 
 rule infer_labels:
     threads: 2
     input:
         frames=rules.ingest_subject.output.frames,
+        rig=rules.build_template.output.rig,
         models=label_model_files,
     output:
         labels=directory("results/{dataset}/{subject}/labels.zarr"),
@@ -25,6 +27,7 @@ rule infer_flow:
     threads: 1
     input:
         frames=rules.ingest_subject.output.frames,
+        rig=rules.build_template.output.rig,
         models=flow_model_files,
     output:
         flow=directory("results/{dataset}/{subject}/flow.zarr"),

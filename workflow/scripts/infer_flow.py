@@ -9,4 +9,5 @@ if TYPE_CHECKING:
     from snakemake.script import snakemake
 
 with stage_logging(snakemake.log[0], "infer_flow", snakemake.threads):
-    infer_flow(snakemake.input.frames, snakemake.output.flow, snakemake.params.models, snakemake.params.options)
+    infer_flow(snakemake.input.frames, snakemake.output.flow, snakemake.params.models, snakemake.params.options,
+               rig_path=snakemake.input.rig)

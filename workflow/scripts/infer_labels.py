@@ -9,4 +9,5 @@ if TYPE_CHECKING:
     from snakemake.script import snakemake
 
 with stage_logging(snakemake.log[0], "infer_labels", snakemake.threads):
-    infer_labels(snakemake.input.frames, snakemake.output.labels, snakemake.params.models, snakemake.params.options)
+    infer_labels(snakemake.input.frames, snakemake.output.labels, snakemake.params.models, snakemake.params.options,
+                 rig_path=snakemake.input.rig)
