@@ -85,6 +85,59 @@ def test_missing_subject_without_fallback_fails_clearly(workdir):
     assert not (workdir / "results/synwild/00000_random/frames.zarr").exists()
 
 
+@pytest.mark.parametrize("dataset, subject", [("synwild", "../../../escaped"), ("synwild", "a/b"),
+                                              ("../up", "s1"), ("synwild", ".hidden")])
+def test_unsafe_names_fail_at_validation_before_any_job(workdir, dataset, subject):
+    (workdir / "config" / "names.yaml").write_text(
+        f"datasets:\n  '{dataset}':\n    root: data\n    subjects:\n      '{subject}':\n        synthetic_fallback: true\n")
+    res = snakemake(workdir, "all", "--cores", "1", "--configfile", "config/names.yaml")
+    out = res.stdout + res.stderr
+    assert res.returncode != 0 and "does not match" in out and "Error validating config file" in out, out[-2000:]
+    assert not (workdir / "results").exists() and not (workdir.parent / "escaped").exists()
+
+
+def test_configured_model_that_is_missing_stops_the_dag(workdir):
+    (workdir / "config" / "model.yaml").write_text("models:\n  sapiens_seg: models/seg.onnx\n")
+    res = snakemake(workdir, TARGET, "-n", "--configfile", "config/model.yaml")
+    out = res.stdout + res.stderr
+    assert res.returncode != 0 and "MissingInputException" in out and "models/seg.onnx" in out, out[-2000:]
+
+
+@pytest.mark.slow
+def test_hard_kill_recovery(workdir):
+    """Snakemake killed hard (kill -9) mid-job: the next run asks for --unlock (README); after it,
+    the default profile's rerun-incomplete redoes the output without a flag, and the atomic writer
+    removes the temporaries the killed job left behind."""
+    import signal
+    import time
+
+    target = "results/synwild/00000_random/frames.zarr"
+    cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(workdir),
+           target, "--cores", "1", "--configfile", "config/tiny.yaml"]
+    proc = subprocess.Popen(cmd, cwd=workdir, env=dict(os.environ, PYTHONPATH=str(REPO)), start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    marker = workdir / ".snakemake" / "incomplete"
+    deadline = time.time() + 600
+    while not (marker.is_dir() and any(marker.iterdir())) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert proc.poll() is None, "the job finished before it could be killed"
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    base = workdir / "results/synwild/00000_random"
+    # What a kill during output writing leaves: a half-written temporary, or an output Snakemake never
+    # marked complete (a writer killed right after its rename).
+    (base / ".tmp-0123abcd-frames.zarr").mkdir(parents=True)
+    (base / "frames.zarr").mkdir(exist_ok=True)
+    res = snakemake(workdir, target, "--cores", "1", "--configfile", "config/tiny.yaml")
+    assert res.returncode != 0 and "--unlock" in res.stdout + res.stderr
+    assert snakemake(workdir, "--unlock", "--configfile", "config/tiny.yaml").returncode == 0
+    res = snakemake(workdir, target, "--cores", "1", "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert "Using workflow specific profile profiles/default" in res.stdout + res.stderr
+    assert (base / "frames.zarr" / "zarr.json").exists()
+    assert not [p.name for p in base.iterdir() if p.name.startswith((".tmp-", ".old-"))]
+
+
 @pytest.mark.slow
 def test_tiny_end_to_end(workdir):
     res = snakemake(workdir, TARGET, "all", "--cores", "2", "--configfile", "config/tiny.yaml")
