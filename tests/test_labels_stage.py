@@ -92,6 +92,8 @@ def test_infer_labels_wrong_signature_stops(scene, tmp_path):
     assert not (tmp_path / "labels.zarr").exists()
     with pytest.raises(ValueError, match="unknown options"):
         infer_labels(path, tmp_path / "labels.zarr", {}, {"bogus": 1})
+    with pytest.raises(ValueError, match=r"labels\.masks: unknown parameters \['treshold'\]"):
+        infer_labels(path, tmp_path / "labels.zarr", {}, {"masks": {"treshold": 3.0}})
 
 
 @pytest.mark.parametrize("method", ["dis", "farneback"])
@@ -251,4 +253,24 @@ def test_joints_are_checked_against_the_rig_before_any_work(scene, tmp_path, mon
     with pytest.raises(RigError, match=r"joint_names are not in the order of the template rig .*: 2 of 2 positions "
                                        r"differ, the first at 0 \('b' where the rig has 'a'\)"):
         infer_flow(reversed_, tmp_path / "flow.zarr", {}, {"progress": False}, rig_path=rig(["a", "b"]))
+    assert not (tmp_path / "labels.zarr").exists() and not (tmp_path / "flow.zarr").exists()
+
+
+class NanFlow(torch.nn.Module):
+    """A flow model gone wrong: NaN flow."""
+
+    def forward(self, a, b):
+        return (a[:, :2] + b[:, :2]) * float("nan")
+
+
+def test_not_an_onnx_file_and_nan_flow_are_errors(scene, tmp_path):
+    path, _, _ = scene
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(np.random.default_rng(0).bytes(2000))
+    with pytest.raises(SignatureError, match=r"junk\.onnx is not a loadable ONNX model"):
+        infer_labels(path, tmp_path / "labels.zarr", {"sapiens_seg": str(junk)}, {"progress": False})
+    nan = export(NanFlow(), (torch.zeros(1, 3, 112, 112),) * 2, tmp_path / "nan_flow.onnx", ["image1", "image2"],
+                 ["flow"], dynamic="all")
+    with pytest.raises(FloatingPointError, match=r"infer_flow: the estimator \(waft\) produced non-finite"):
+        infer_flow(path, tmp_path / "flow.zarr", {"waft": str(nan)}, {"progress": False})
     assert not (tmp_path / "labels.zarr").exists() and not (tmp_path / "flow.zarr").exists()
