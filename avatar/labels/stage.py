@@ -9,8 +9,8 @@ Masks and normals are checked before they are written (avatar.labels.checks).
 
 labels.zarr: masks uint8 [T,H,W] (0/255), normals float32 [T,H,W,3] (OpenCV camera frame, 0 off
 the mask); attrs: provenance {"masks": {...}, "normals": {...}, "mask_check": {...} (implausible
-frames), "source": frames provenance, "package_version"}, normal_loss_weight (1.0 for a measured map, classical_normals.DEFAULT_WEIGHT
-for the silhouette prior).
+frames), "source": frames provenance, "package_version"}, normal_loss_weight (1.0 for a measured
+map, classical_normals.DEFAULT_WEIGHT for the silhouette prior).
 flow.zarr: flow float32 [T,H,W,2], flow[t] = frame t-1 -> t on frame t-1's grid, flow[0] = 0;
 attrs: provenance {"flow": {...}, "source", "package_version"}.
 Each array's provenance names the ONNX file and its sha256, or `opencv:<method>` with parameters.
@@ -110,8 +110,9 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
     T, H, W = reader.T, reader.H, reader.W
     hw = opt["sapiens_input_hw"]
     bar = {"unit": "frame", "disable": not opt["progress"]}
-
     seg_path = model_path(models, "sapiens_seg", "opencv:median_background+grabcut masks")
+    normal_path = model_path(models, "sapiens_normal", "opencv:silhouette_inflation prior")
+
     if seg_path is not None:
         seg = SapiensSegmentation(seg_path, input_hw=hw, batch_size=opt["batch_size"])
         masks = np.zeros((T, H, W), np.uint8)
@@ -127,7 +128,6 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
         mask_method = "the classical fallback (opencv:median_background+grabcut)"
     mask_check = check_masks(masks, mask_method)
 
-    normal_path = model_path(models, "sapiens_normal", "opencv:silhouette_inflation prior")
     if normal_path is not None:
         net = SapiensNormals(normal_path, input_hw=hw, batch_size=opt["batch_size"])
         normals = np.zeros((T, H, W, 3), np.float32)
