@@ -4,6 +4,7 @@ Real runs go through a subprocess with one temporary working directory per test.
 """
 
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -133,7 +134,7 @@ def test_hard_kill_recovery(workdir):
     assert snakemake(workdir, "--unlock", "--configfile", "config/tiny.yaml").returncode == 0
     res = snakemake(workdir, target, "--cores", "1", "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    assert "Using workflow specific profile profiles/default" in res.stdout + res.stderr
+    assert re.search(r"Using workflow specific profile \S*profiles/default", res.stdout + res.stderr)
     assert (base / "frames.zarr" / "zarr.json").exists()
     assert not [p.name for p in base.iterdir() if p.name.startswith((".tmp-", ".old-"))]
 
