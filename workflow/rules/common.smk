@@ -20,7 +20,7 @@ def _alternation(names):
     return "|".join(re.escape(str(n)) for n in sorted(set(names)))
 
 
-# Only configured names match; the schema allows only safe ones (no "/", "..", leading dot).
+# Only configured names match, and the schema admits only safe ones (no slash, no "..", no leading dot).
 wildcard_constraints:
     dataset=_alternation(d for d, _ in SUBJECTS),
     subject=_alternation(s for _, s in SUBJECTS),
