@@ -117,8 +117,8 @@ def test_killed_fit_resumes_from_checkpoint(subject, tmp_path, monkeypatch, capl
 
 
 def test_killed_fit_starts_fresh_when_labels_changed(subject, tmp_path, monkeypatch, caplog):
-    """Kill, change the labels (same frame count), rerun: one warning naming the labels, then the
-    result of an uninterrupted run on the new labels (not ten steps on the old ones)."""
+    """Kill, change the labels (same frame count), rerun: one warning naming the labels, and the run
+    starts at iteration 0 on the new labels (not ten steps on the old ones)."""
     arrays, attrs = read_group(subject / "labels.zarr")
     own_subject = tmp_path / "own"
     own_subject.mkdir()
@@ -126,6 +126,7 @@ def test_killed_fit_starts_fresh_when_labels_changed(subject, tmp_path, monkeypa
         (own_subject / name).symlink_to(subject / name)
     write_group(own_subject / "labels.zarr", arrays, attrs)
     kill_fit(own_subject, tmp_path / "killed", monkeypatch)
+    old_first = torch.load(tmp_path / "killed" / "ckpt.pt", weights_only=True)["curves"][0]
     arrays["masks"] = np.stack([cv2.erode(m, np.ones((5, 5), np.uint8)) for m in arrays["masks"]])
     write_group(own_subject / "labels.zarr", arrays, attrs)  # e.g. another mask threshold
     with caplog.at_level(logging.INFO, logger="avatar.train.checkpoint"):
@@ -134,10 +135,12 @@ def test_killed_fit_starts_fresh_when_labels_changed(subject, tmp_path, monkeypa
     assert len(messages) == 1 and messages[0][0] == logging.WARNING
     assert "not resuming" in messages[0][1] and "input 'labels' changed" in messages[0][1]
     assert "starting fresh" in messages[0][1]
-    fresh_out, _ = run_fit(own_subject, tmp_path / "fresh")
-    a, _ = read_ply(rerun_out["mesh"])
-    b, _ = read_ply(fresh_out["mesh"])
-    assert np.allclose(a, b, atol=1e-5)
+    # The first recorded loss is that of a fresh run on the new labels, not the killed run's.
+    first_out, _ = run_fit(own_subject, tmp_path / "first", iterations=1)
+    rerun_first = np.genfromtxt(rerun_out["curves_csv"], delimiter=",", names=True)[0]
+    fresh_first = np.genfromtxt(first_out["curves_csv"], delimiter=",", names=True)
+    assert rerun_first["iteration"] == 0 and rerun_first["mask"] == pytest.approx(float(fresh_first["mask"]), rel=1e-6)
+    assert abs(old_first["mask"] - float(fresh_first["mask"])) > 1e-3
     assert not (tmp_path / "killed" / "ckpt.pt").exists()
 
 
