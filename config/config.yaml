@@ -86,7 +86,8 @@ models:
 labels:
   # Frames per ONNX call.
   batch_size: 1
-  # Overrides of the classical mask parameters (avatar/labels/classical_masks.py MaskParams), e.g. threshold: 4.0.
+  # Overrides of the classical mask parameters (avatar/labels/classical_masks.py MaskParams), e.g. threshold: 4.0;
+  # every key, its range and default: config/schema.yaml (a typo or an out-of-range value fails validation).
   masks: {}
   # Use the masks shipped with the dataset (vid2avatar mask/, instant_avatar masks/) instead of inferring
   # them; recorded in labels.zarr provenance. An error when the subject's reader shipped none.
@@ -100,6 +101,8 @@ labels:
     enabled: true
     erode_fraction: 0.06
     dilate_fraction: 0.12
+  # Seed of OpenCV's random state (GrabCut) for the classical masks: the same masks in any process.
+  seed: 0
 
 # infer_flow options.
 flow:
@@ -107,7 +110,7 @@ flow:
   method: dis
   # DIS preset: "ultrafast", "fast" or "medium".
   dis_preset: medium
-  # DIS overrides; finest_scale 0 = refine up to full resolution.
+  # DIS overrides (keys and ranges: config/schema.yaml); finest_scale 0 = refine up to full resolution.
   dis:
     finest_scale: 0
   # Frames per ONNX call.

@@ -21,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 from avatar.body.lbs import lbs
-from avatar.body.rig import Rig, read_rig, write_rig
+from avatar.body.rig import Rig, check_pose_joints, read_rig, write_rig
 from avatar.body.rotations import axis_angle_to_matrix
 from avatar.body.skin_transfer import transfer_skin_weights
 from avatar.device import get_device
@@ -142,8 +142,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
 
     t_verts, t_faces = read_ply(mesh_path)
     rig = read_rig(rig_path)
-    if frames.J != rig.num_joints:
-        raise ValueError(f"{frames_path}: poses have {frames.J} joints but {rig_path} has {rig.num_joints}")
+    check_pose_joints(frames.J, frames.provenance.get("joint_names"), rig, f"{frames_path} (poses)", str(rig_path))
     V0, F, W, matched = prepare_mesh(t_verts, t_faces, rig, cfg.target_faces)
 
     # Everything below is indexed by position in `train`, not by frame id.

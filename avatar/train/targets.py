@@ -3,6 +3,7 @@
 import numpy as np
 import torch
 
+from avatar.io.frames import frame_list
 from avatar.io.store import read_group
 from avatar.io.video import scale_intrinsics
 
@@ -20,9 +21,10 @@ def load_targets(labels_path, frames, scale: float, device, ids=None):
         raise ValueError(f"{labels_path}: labels have {masks_np.shape[0]} frames but the frames have {frames.T}")
     ids = np.arange(frames.T) if ids is None else np.asarray(ids, dtype=np.int64)
     masks_np, normals_np = masks_np[ids], normals_np[ids]
-    empty = ids[~(masks_np > 127).any(axis=(1, 2))]
-    if len(empty):
-        raise ValueError(f"{labels_path}: masks are empty in frames {empty[:10].tolist()}; cannot fit a silhouette there")
+    empty = np.zeros(frames.T, bool)
+    empty[ids] = ~(masks_np > 127).any(axis=(1, 2))
+    if empty.any():
+        raise ValueError(f"{labels_path}: masks are empty in frames {frame_list(empty)}; cannot fit a silhouette there")
     H, W = int(round(frames.H * scale)), int(round(frames.W * scale))
     masks = torch.as_tensor(masks_np, dtype=torch.float32)[:, None] / 255.0  # [B,1,H,W]
     normals = torch.as_tensor(normals_np, dtype=torch.float32).permute(0, 3, 1, 2)  # [B,3,H,W]

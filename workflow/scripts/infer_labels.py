@@ -11,4 +11,5 @@ if TYPE_CHECKING:
 
 with stage_logging(snakemake.log[0], "infer_labels", snakemake.threads):
     infer_labels(snakemake.input.frames, snakemake.output.labels, snakemake.params.models, snakemake.params.options,
-                 template={"mesh": snakemake.input.mesh, "rig": snakemake.input.rig})
+                 template={"mesh": snakemake.input.mesh, "rig": snakemake.input.rig},
+                 rig_path=snakemake.input.rig)
