@@ -14,6 +14,7 @@ from avatar.labels.pose_guided_masks import (
     COLOUR_LEVELS, colour_bins, colour_model, guided_trimap, implausible_frames, GuideParams, pose_guided_masks,
     project_silhouettes,
 )
+from avatar.labels.checks import LabelError
 from avatar.labels.stage import infer_labels
 from avatar.synth.subject import SynthConfig, generate_subject
 
@@ -87,9 +88,11 @@ def test_still_subject_guided_beats_unguided_and_stage_uses_it(still, tmp_path):
     guided = iou(arrays["masks"], truth)
     assert iou(unguided, truth).mean() < 0.5  # the background model absorbs a still person
     assert guided.mean() > 0.75 and guided.min() > 0.65  # (about 0.92 at 128 px and 24 frames: benchmarks/labels_quality.py)
-    off = infer_labels(root / "frames.zarr", tmp_path / "off.zarr", {}, {"progress": False, "pose_guided": {"enabled": False}},
-                       template={"mesh": root / "mesh.ply", "rig": root / "rig.zarr"})
-    assert read_group(off)[1]["provenance"]["masks"]["method"] == "opencv:median_background+grabcut"
+    # Unguided, the still person is absorbed by the background in every frame: a clear error, nothing written.
+    with pytest.raises(LabelError, match="no person in any"):
+        infer_labels(root / "frames.zarr", tmp_path / "off.zarr", {}, {"progress": False, "pose_guided": {"enabled": False}},
+                     template={"mesh": root / "mesh.ply", "rig": root / "rig.zarr"})
+    assert not (tmp_path / "off.zarr").exists()
 
 
 def test_wrong_pose_is_warned_with_its_frame(still, caplog):
