@@ -1,6 +1,5 @@
 """OpenCV flow, warping/composition helpers and the residual-flow API on pairs with known flow."""
 
-import importlib.util
 
 import cv2
 import numpy as np
@@ -130,6 +129,7 @@ def test_residual_torch_in_torch_out_and_errors():
         ResidualFlow("onnx")
 
 
+@pytest.mark.parametrize("backend", ["opencv_dis", "opencv_farneback"])
 def test_residual_on_synthetic_subject(synth_frames, backend):
     """With W = the true flow, dW is near zero on the body (median under half a pixel); with W off by
     (2, -2) px, dW recovers minus the shift, and W + dW is much closer to the truth than the seed
