@@ -1,6 +1,5 @@
 """OpenCV flow, warping/composition helpers and the residual-flow API on pairs with known flow."""
 
-
 import cv2
 import numpy as np
 import pytest
