@@ -36,6 +36,7 @@ from avatar.io.store import read_group, write_group
 from avatar.render.mesh import render_mesh
 from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, temporal_second_difference
 from avatar.train.targets import load_targets
+from avatar.settings import settings_from_dict
 
 log = logging.getLogger(__name__)
 
@@ -67,12 +68,7 @@ class RefineConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "RefineConfig":
-        d = dict(d or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"refinement: unknown settings {unknown}; known: {sorted(names)}")
-        return cls(**d)
+        return settings_from_dict(cls, d, "refinement")
 
 
 def frame_losses(out: dict, masks: torch.Tensor, normals: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:

@@ -25,7 +25,7 @@ template is not the subject's shape):
 """
 
 import logging
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
@@ -40,6 +40,7 @@ from avatar.labels.classical_masks import (
     static_camera_check,
 )
 from avatar.render.mesh import render_mesh
+from avatar.settings import settings_from_dict
 
 log = logging.getLogger(__name__)
 
@@ -79,12 +80,7 @@ class GuideParams:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "GuideParams":
-        d = dict(d or {})
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"labels.pose_guided: unknown settings {unknown}; known: {sorted(names)}")
-        return cls(**d)
+        return settings_from_dict(cls, d, "labels.pose_guided")
 
 
 def project_silhouettes(verts, faces, rig: Rig, rotations, translation, K, world_to_cam, H: int, W: int,

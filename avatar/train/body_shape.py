@@ -36,6 +36,7 @@ from avatar.render.mesh import render_mesh
 from avatar.train.canonical import load_targets
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.losses import mask_loss, normal_loss
+from avatar.settings import settings_from_dict
 
 log = logging.getLogger(__name__)
 
@@ -79,12 +80,7 @@ class ShapeConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "ShapeConfig":
-        d = dict(d or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"body_shape: unknown settings {unknown}; known: {sorted(names)}")
-        cfg = cls(**d)
+        cfg = settings_from_dict(cls, d, "body_shape")
         if not 0 < cfg.scale_min <= cfg.scale_max or cfg.scale_candidates < 1:
             raise ValueError(f"body_shape: need 0 < scale_min <= scale_max and scale_candidates >= 1, got {d}")
         return cfg

@@ -38,6 +38,7 @@ from avatar.train.curves import write_curves
 from avatar.train.losses import laplacian_loss, mask_loss, normal_loss
 from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen, temporal_second_difference
 from avatar.train.targets import load_targets
+from avatar.settings import settings_from_dict
 
 log = logging.getLogger(__name__)
 
@@ -88,12 +89,7 @@ class FitConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "FitConfig":
-        d = dict(d or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"canonical: unknown settings {unknown}; known: {sorted(names)}")
-        return cls(**d)
+        return settings_from_dict(cls, d, "canonical")
 
 
 def prepare_mesh(template_verts, template_faces, rig: Rig, target_faces: int):

@@ -51,6 +51,7 @@ from avatar.train.curves import write_curves
 from avatar.train.losses import (deformation_l1_loss, laplacian_loss, mask_loss, masked_rgb, normal_loss,
                                  projected_flow, residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
 from avatar.train.targets import load_targets
+from avatar.settings import settings_from_dict
 
 log = logging.getLogger(__name__)
 
@@ -131,12 +132,7 @@ class NJFConfig:
     def from_dict(cls, d: dict | None, stage: str = "coarse") -> "NJFConfig":
         if stage not in STAGES:
             raise ValueError(f"njf: stage must be one of {STAGES}, got {stage!r}")
-        d = {**STAGE_DEFAULTS[stage], **dict(d or {})}
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"njf.{stage}: unknown settings {unknown}; known: {sorted(names)}")
-        return cls(**d)
+        return settings_from_dict(cls, {**STAGE_DEFAULTS[stage], **dict(d or {})}, f"njf.{stage}")
 
 
 # The fine stage's defaults where they differ from the coarse stage's (paper's table and Sec. 4.1).
