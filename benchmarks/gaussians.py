@@ -30,7 +30,7 @@ from pathlib import Path
 
 import torch
 
-from avatar.body.rotations import matrix_to_quaternion
+from avatar.geometry.rotations import matrix_to_quaternion
 from avatar.render import camera
 from avatar.render.gaussians import rasterize_gaussians
 

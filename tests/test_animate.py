@@ -114,7 +114,7 @@ def test_smpl_files_retarget_alike_in_any_axes(anny_rig, tmp_path):
     """The same SMPL motion as an AIST++ file (y-up, 60 fps) and as an AMASS file (z-up, 120 fps)
     gives the same clip on the template; both equal the retargeting called directly."""
     from avatar.body import retarget
-    from avatar.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+    from avatar.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
     from avatar.body.smpl import SMPL_PELVIS
 
     rng = np.random.default_rng(3)

@@ -6,7 +6,7 @@ import torch
 
 from avatar.body import retarget as rt_mod
 from avatar.body.lbs import posed_joints
-from avatar.body.rotations import axis_angle_to_matrix
+from avatar.geometry.rotations import axis_angle_to_matrix
 from avatar.body.smpl import SMPL_JOINTS, SMPL_PELVIS, SMPL_REST_JOINTS, pelvis_from_model_file, pose24, smpl_joints
 from avatar.body.template import build_anny_template
 

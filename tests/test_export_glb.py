@@ -85,7 +85,7 @@ def test_top_k_weights_renormalised_and_sorted():
 
 
 def test_quaternion_matches_rotation_matrix():
-    from avatar.body.rotations import axis_angle_to_matrix
+    from avatar.geometry.rotations import axis_angle_to_matrix
 
     aa = np.random.default_rng(1).normal(size=(20, 3)) * 1.5
     aa[0] = 0

@@ -7,7 +7,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from avatar.body.rotations import matrix_to_quaternion, quaternion_to_matrix
+from avatar.geometry.rotations import matrix_to_quaternion, quaternion_to_matrix
 from avatar.render import camera
 from avatar.render.gaussians import (
     face_frames,

@@ -9,7 +9,7 @@ import torch
 
 from avatar.body import lbs as lbs_mod
 from avatar.body import template as template_mod
-from avatar.body.rotations import axis_angle_to_matrix
+from avatar.geometry.rotations import axis_angle_to_matrix
 from avatar.io.frames import SubjectError, validate_frames
 from avatar.io.readers import read_subject
 from avatar.render import camera as camera_mod

@@ -18,7 +18,7 @@ import functools
 import numpy as np
 import torch
 
-from avatar.body.rotations import axis_angle_to_matrix
+from avatar.geometry.rotations import axis_angle_to_matrix
 
 
 def _parents_list(parents) -> list[int]:

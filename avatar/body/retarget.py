@@ -38,7 +38,7 @@ import torch
 
 from avatar.body.lbs import forward_kinematics, posed_joints
 from avatar.body.rig import Rig
-from avatar.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from avatar.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from avatar.body.smpl import SMPL_JOINTS, SMPL_PARENTS, SMPL_PELVIS, SMPL_REST_JOINTS, smpl_joints, smpl_orientations
 
 CHAIN, FAN = "chain", "fan"

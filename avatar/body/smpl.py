@@ -26,7 +26,7 @@ import zipfile
 import numpy as np
 import torch
 
-from avatar.body.rotations import axis_angle_to_matrix
+from avatar.geometry.rotations import axis_angle_to_matrix
 
 SMPL_JOINTS = (
     "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from avatar.body.rig import Rig, write_rig
-from avatar.body.rotations import axis_angle_to_matrix
+from avatar.geometry.rotations import axis_angle_to_matrix
 from avatar.io.ply import write_ply
 
 ANNY_RIG = "anny"

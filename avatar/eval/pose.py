@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from avatar.body.rotations import axis_angle_to_matrix
+from avatar.geometry.rotations import axis_angle_to_matrix
 
 
 def rotation_errors_deg(rot_a, rot_b, joints: np.ndarray | None = None) -> np.ndarray:

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from avatar.body.rotations import axis_angle_to_matrix
+from avatar.geometry.rotations import axis_angle_to_matrix
 from avatar.device import get_device
 from avatar.eval.variants import Variant, load_variant
 from avatar.io.frames import read_frames

@@ -1,6 +1,6 @@
 """Per-face Jacobian parameterisation J = R U (paper supplementary, "Details for Network of Jacobian fields").
 
-R comes from a 6D rotation (Zhou et al. 2019, `avatar.body.rotations.rotation_6d_to_matrix`), U is
+R comes from a 6D rotation (Zhou et al. 2019, `avatar.geometry.rotations.rotation_6d_to_matrix`), U is
 upper triangular with 3 scales on the diagonal and 3 shears above it. The inputs are the raw network
 heads, offset so that all-zero heads give J = I exactly (zero-initialised last layers => Phi = V):
 
@@ -24,7 +24,7 @@ and never change Phi (their gradient through the solve is zero).
 
 import torch
 
-from avatar.body.rotations import rotation_6d_to_matrix
+from avatar.geometry.rotations import rotation_6d_to_matrix
 
 # First two columns of the identity, concatenated (the 6D code of R = I).
 IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)

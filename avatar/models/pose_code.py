@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from avatar.body.rig import Rig
-from avatar.body.rotations import axis_angle_to_matrix, matrix_to_rotation_6d
+from avatar.geometry.rotations import axis_angle_to_matrix, matrix_to_rotation_6d
 from avatar.body.template import joint_indices
 from avatar.geometry.jacobian import IDENTITY_6D
 

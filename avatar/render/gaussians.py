@@ -30,7 +30,7 @@ import math
 
 import torch
 
-from avatar.body.rotations import matrix_to_quaternion, quaternion_to_matrix
+from avatar.geometry.rotations import matrix_to_quaternion, quaternion_to_matrix
 
 ALPHA_MIN = 1.0 / 255.0  # pairs below this alpha are skipped (reference 3DGS)
 ALPHA_MAX = 0.99  # alpha clamp (reference 3DGS)

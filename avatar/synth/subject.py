@@ -16,7 +16,7 @@ from scipy.ndimage import convolve1d
 
 import avatar
 from avatar.body import template as template_mod
-from avatar.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from avatar.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from avatar.geometry.subdivide import subdivide
 from avatar.io.frames import Frames, GroundTruth, SubjectError, default_split
 from avatar.io.readers import register_reader

@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from avatar.body.lbs import lbs
 from avatar.body.rig import Rig, check_pose_joints, read_rig, write_rig
-from avatar.body.rotations import axis_angle_to_matrix
+from avatar.geometry.rotations import axis_angle_to_matrix
 from avatar.body.skin_transfer import transfer_skin_weights
 from avatar.device import get_device
 from avatar.geometry.large_steps import AdamUniform, LargeSteps

@@ -9,7 +9,7 @@ import numpy as np
 import torch
 
 from avatar.body.rig import Rig
-from avatar.body.rotations import axis_angle_to_matrix, matrix_to_axis_angle
+from avatar.geometry.rotations import axis_angle_to_matrix, matrix_to_axis_angle
 from avatar.body.template import major_joints
 
 

@@ -1,11 +1,11 @@
-"""avatar.body.rotations against scipy's Rotation, plus float64 gradchecks (also at and near zero angle)."""
+"""avatar.geometry.rotations against scipy's Rotation, plus float64 gradchecks (also at and near zero angle)."""
 
 import numpy as np
 import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from avatar.body.rotations import (
+from avatar.geometry.rotations import (
     axis_angle_to_matrix,
     matrix_to_axis_angle,
     matrix_to_rotation_6d,
