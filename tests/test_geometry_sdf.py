@@ -4,6 +4,8 @@ import torch
 
 import igl
 from avatar.geometry.sdf import SDFGrid, trilinear
+from avatar.io.sdf_store import read_sdf, write_sdf
+from avatar.io.store import StoreError, write_group
 
 
 @pytest.fixture(scope="module")
@@ -97,13 +99,16 @@ def test_gradients_match_finite_differences(sphere_grid):
 def test_save_load_roundtrip(tmp_path, sphere_grid):
     _, _, sdf = sphere_grid
     path = tmp_path / "sdf.zarr"
-    sdf.save(path, attrs={"source": "test"})
-    back = SDFGrid.load(path)
+    write_sdf(path, sdf.values, sdf.origin, sdf.voxel_size, {**sdf.attrs, "source": "test"})
+    back = SDFGrid(*read_sdf(path))
     np.testing.assert_array_equal(back.values, sdf.values)
     np.testing.assert_array_equal(back.origin, sdf.origin)
     assert back.voxel_size == sdf.voxel_size and back.attrs["source"] == "test"
     q = torch.rand(10, 3) * 2 - 1
     torch.testing.assert_close(back.sample(q), sdf.sample(q))
+    write_group(tmp_path / "bad.zarr", {"values": sdf.values}, {"voxel_size": 0.1})
+    with pytest.raises(StoreError, match="lacks array 'origin'"):
+        read_sdf(tmp_path / "bad.zarr")
 
 
 def test_bad_input():

@@ -4,9 +4,9 @@ Grid layout: values[i, j, k] is the signed distance at origin + voxel_size * (i,
 j along y, k along z; negative inside. Normals are the normalised central-difference gradient of
 the grid, itself interpolated trilinearly, so they vary continuously with the query point (paper
 Sec. "Signed distance-based Jacobian regularization"). Queries outside the grid are clamped to it.
+On disk: avatar.io.sdf_store (write_sdf / read_sdf; SDFGrid(*read_sdf(path))).
 """
 
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -14,7 +14,6 @@ import torch
 
 import igl
 from avatar.geometry.operators import check_mesh
-from avatar.io.store import read_group, write_group
 
 SIGN_TYPES = {
     "default": igl.SIGNED_DISTANCE_TYPE_DEFAULT,
@@ -119,19 +118,3 @@ class SDFGrid:
         coords, _, grad = self._coords(points)
         g = trilinear(grad, coords)
         return g / torch.linalg.vector_norm(g, dim=-1, keepdim=True).clamp(min=eps)
-
-    def save(self, path: str | os.PathLike, attrs: dict | None = None):
-        """Write to a zarr group (atomic): arrays `values`, `origin`; attrs voxel_size plus provenance."""
-        meta = {**self.attrs, **(attrs or {}), "voxel_size": self.voxel_size, "kind": "sdf_grid"}
-        return write_group(path, {"values": self.values, "origin": self.origin}, meta)
-
-    @classmethod
-    def load(cls, path: str | os.PathLike) -> "SDFGrid":
-        arrays, attrs = read_group(path)
-        for key in ("values", "origin"):
-            if key not in arrays:
-                raise ValueError(f"{path}: SDF store lacks array {key!r}")
-        if "voxel_size" not in attrs:
-            raise ValueError(f"{path}: SDF store lacks attr 'voxel_size'")
-        extra = {k: v for k, v in attrs.items() if k not in ("voxel_size", "kind")}
-        return cls(arrays["values"], arrays["origin"], attrs["voxel_size"], extra)
