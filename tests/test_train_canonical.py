@@ -19,7 +19,8 @@ from avatar.io.store import read_group, write_group
 from avatar.synth.subject import SynthConfig, generate_subject
 from avatar.train import canonical
 from avatar.eval.pose import rotation_error_deg, translation_error_cm
-from avatar.train.canonical import fit_canonical, joint_regressor, subdivide_canonical
+from avatar.train.canonical import fit_canonical, joint_regressor
+from avatar.train.subdivision import subdivide_canonical
 
 FIT = {"target_faces": 1500, "iterations": 24, "batch_frames": 2, "checkpoint_every": 8, "log_every": 4}
 

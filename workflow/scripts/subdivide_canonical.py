@@ -3,7 +3,7 @@
 from typing import TYPE_CHECKING
 
 from avatar.logs import stage_logging
-from avatar.train.canonical import subdivide_canonical
+from avatar.train.subdivision import subdivide_canonical
 
 if TYPE_CHECKING:
     from snakemake.script import snakemake
