@@ -129,7 +129,7 @@ def test_camera_bad_input_raises():
         rasterize(torch.zeros(1, 3, 3), torch.tensor([[0, 1, 5]]), torch.eye(3)[None], 8, 8)
     with pytest.raises(ValueError, match=r"K: expected \[B,3,3\] with B=1, got <class 'list'>"):
         rasterize(torch.zeros(1, 3, 3), torch.tensor([[0, 1, 2]]), [[1.0, 0, 0], [0, 1, 0], [0, 0, 1]], 8, 8)
-    with pytest.raises(ValueError, match="faces: expected int64 or int32"):
+    with pytest.raises(ValueError, match="faces must be integer"):
         rasterize(torch.zeros(1, 3, 3), torch.tensor([[0.0, 1, 2]]), torch.eye(3)[None], 8, 8)
 
 

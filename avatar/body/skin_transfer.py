@@ -19,21 +19,7 @@ from cholespy import CholeskySolverD, MatrixType
 from scipy.sparse.csgraph import connected_components, dijkstra
 
 import igl
-
-
-def _check(verts, faces, name: str) -> tuple[np.ndarray, np.ndarray]:
-    v = np.ascontiguousarray(np.asarray(verts, dtype=np.float64))
-    f = np.asarray(faces)
-    if v.ndim != 2 or v.shape[1] != 3:
-        raise ValueError(f"transfer_skin_weights: {name}_verts must be [n,3], got {v.shape}")
-    if not np.isfinite(v).all():
-        raise ValueError(f"transfer_skin_weights: {name}_verts contain NaN or Inf")
-    if f.ndim != 2 or f.shape[1] != 3 or f.dtype.kind not in "iu" or len(f) == 0:
-        raise ValueError(f"transfer_skin_weights: {name}_faces must be a non-empty integer [F,3], got {f.shape} {f.dtype}")
-    f = np.ascontiguousarray(f, dtype=np.int64)
-    if f.min() < 0 or f.max() >= len(v):
-        raise ValueError(f"transfer_skin_weights: {name}_faces index out of range [0, {len(v)})")
-    return v, f
+from avatar.geometry.validate import check_mesh
 
 
 def barycentric(points: np.ndarray, tri: np.ndarray) -> np.ndarray:
@@ -143,8 +129,8 @@ def transfer_skin_weights(
 
     Returns (weights [m,J] in src_weights' float dtype, non-negative, rows sum to 1; matched [m] bool).
     """
-    sv, sf = _check(src_verts, src_faces, "src")
-    dv, df = _check(dst_verts, dst_faces, "dst")
+    sv, sf = check_mesh(src_verts, src_faces, "src")
+    dv, df = check_mesh(dst_verts, dst_faces, "dst")
     sw = np.asarray(src_weights)
     if sw.ndim != 2 or sw.shape[0] != len(sv):
         raise ValueError(f"transfer_skin_weights: src_weights must be [{len(sv)},J], got {sw.shape}")

@@ -29,41 +29,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from avatar.geometry.operators import face_areas, face_normals_areas
+from avatar.geometry.validate import check_mesh, check_points
 
 
 # ----------------------------------------------------------------------------- inputs
-
-
-def as_points(x, name: str) -> np.ndarray:
-    """Any [N,3] array-like (numpy or torch) -> float64 numpy [N,3], finite, N >= 1."""
-    if hasattr(x, "detach"):
-        x = x.detach().cpu().numpy()
-    a = np.asarray(x, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"{name}: expected an [N,3] array of points, got shape {a.shape}")
-    if a.shape[0] == 0:
-        raise ValueError(f"{name}: no points")
-    if not np.isfinite(a).all():
-        raise ValueError(f"{name}: contains NaN or infinite coordinates")
-    return a
-
-
-def as_faces(f, name: str, n_verts: int) -> np.ndarray:
-    """Any [F,3] integer array-like -> int64 numpy [F,3] with indices in [0, n_verts)."""
-    if hasattr(f, "detach"):
-        f = f.detach().cpu().numpy()
-    a = np.asarray(f)
-    if a.ndim != 2 or a.shape[1] != 3:
-        raise ValueError(f"{name}: expected an [F,3] array of triangle indices, got shape {a.shape}")
-    if a.shape[0] == 0:
-        raise ValueError(f"{name}: no faces")
-    if not np.issubdtype(a.dtype, np.integer):
-        if not np.all(np.mod(a, 1) == 0):
-            raise ValueError(f"{name}: face indices must be integers, got dtype {a.dtype}")
-    a = a.astype(np.int64)
-    if a.min() < 0 or a.max() >= n_verts:
-        raise ValueError(f"{name}: face indices must lie in [0, {n_verts}), got [{a.min()}, {a.max()}]")
-    return a
 
 
 def _as_transform(T, name: str) -> np.ndarray:
@@ -87,8 +56,7 @@ def sample_surface(verts, faces, n: int, seed: int = 0) -> tuple[np.ndarray, np.
     verts [N,3], faces [F,3] -> (points [n,3] float64, face index [n] int64).
     Seeded (numpy default_rng); the same inputs and seed give the same samples.
     """
-    v = as_points(verts, "verts")
-    f = as_faces(faces, "faces", len(v))
+    v, f = check_mesh(verts, faces, "sample_surface")
     if n < 1:
         raise ValueError(f"sample_surface: n must be >= 1, got {n}")
     area = face_areas(v, f)
@@ -116,8 +84,7 @@ class SurfaceQuery:
     """
 
     def __init__(self, verts, faces):
-        self.verts = np.ascontiguousarray(as_points(verts, "verts"))
-        self.faces = np.ascontiguousarray(as_faces(faces, "faces", len(self.verts)))
+        self.verts, self.faces = check_mesh(verts, faces, "SurfaceQuery")
         self.tree = igl.AABB()
         self.tree.init(self.verts, self.faces)
         self.face_normals = face_normals_areas(self.verts, self.faces)[0]  # [F,3] unit, 0 if degenerate
@@ -142,8 +109,8 @@ def kabsch(src, dst, with_scale: bool = False, weights=None) -> np.ndarray:
     with_scale=False: proper rotation + translation (s = 1). True: similarity (Umeyama 1991),
     T[:3,:3] = s R. Reflections are excluded (det R = +1).
     """
-    s = as_points(src, "kabsch src")
-    d = as_points(dst, "kabsch dst")
+    s = check_points(src, "kabsch src")
+    d = check_points(dst, "kabsch dst")
     if s.shape != d.shape:
         raise ValueError(f"kabsch: src {s.shape} and dst {d.shape} must have the same shape")
     if weights is None:
@@ -268,11 +235,11 @@ def icp(src_points, dst_points, init=None, max_iters: int = 50, tol: float = 1e-
     Returns (T [4,4] mapping src onto dst, info dict: iterations, converged, rmse,
     rmse_history (per iteration, before that iteration's step), n_inliers).
     """
-    src = as_points(src_points, "icp src_points")
-    dst = as_points(dst_points, "icp dst_points")
+    src = check_points(src_points, "icp src_points")
+    dst = check_points(dst_points, "icp dst_points")
     nrm = None
     if dst_normals is not None:
-        nrm = as_points(dst_normals, "icp dst_normals")
+        nrm = check_points(dst_normals, "icp dst_normals")
         if nrm.shape != dst.shape:
             raise ValueError(f"icp: dst_normals {nrm.shape} must match dst_points {dst.shape}")
         nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
@@ -296,7 +263,7 @@ def icp_to_mesh(src_points, verts, faces, init=None, max_iters: int = 50, tol: f
     point_to_plane: None -> point-to-plane (face normal of the closest triangle) unless
     with_scale, which needs point-to-point. Other arguments and returns as in `icp`.
     """
-    src = as_points(src_points, "icp src_points")
+    src = check_points(src_points, "icp src_points")
     q = query if query is not None else SurfaceQuery(verts, faces)
     plane = (not with_scale) if point_to_plane is None else point_to_plane
 
@@ -319,8 +286,7 @@ def align_mesh(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int = 1000
     against the GT surface, applies the transform to all predicted vertices.
     Returns (aligned pred verts [N,3] float64, T [4,4]) and the ICP info dict when return_info.
     """
-    pv = as_points(pred_verts, "pred_verts")
-    pf = as_faces(pred_faces, "pred_faces", len(pv))
+    pv, pf = check_mesh(pred_verts, pred_faces, "pred")
     pts, _ = sample_surface(pv, pf, n_samples, seed)
     T, info = icp_to_mesh(pts, gt_verts, gt_faces, init=init, max_iters=max_iters, tol=tol,
                           with_scale=with_scale, trim=trim, max_distance=max_distance)

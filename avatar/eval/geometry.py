@@ -54,7 +54,8 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
-from avatar.eval.align import SurfaceQuery, apply_transform, as_faces, as_points, icp_to_mesh, sample_surface
+from avatar.eval.align import SurfaceQuery, apply_transform, icp_to_mesh, sample_surface
+from avatar.geometry.validate import check_mesh, check_points
 
 METRIC_COLUMNS = ["chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error", "chamfer_unaligned_mm"]
 
@@ -68,7 +69,7 @@ VIEWS = {"front": (1.0, 0.0), "back": (-1.0, 0.0), "left": (0.0, 1.0), "right": 
 
 def surface_distance(points, verts, faces) -> np.ndarray:
     """Unsquared distance [P] from points [P,3] to the surface of mesh (verts [N,3], faces [F,3])."""
-    return SurfaceQuery(verts, faces).distance(as_points(points, "points"))
+    return SurfaceQuery(verts, faces).distance(check_points(points, "points"))
 
 
 def fscore(d_pred_to_gt: np.ndarray, d_gt_to_pred: np.ndarray, tau: float) -> tuple[float, float, float]:
@@ -178,7 +179,7 @@ def normal_error(pred_verts, pred_faces, gt_verts, gt_faces, res: int = 256, dev
     pred_verts [N,3], pred_faces [F,3], gt_verts [M,3], gt_faces [G,3] (already aligned).
     Pixel-weighted over the four views; NaN when no pixel is covered by both meshes.
     """
-    gv = as_points(gt_verts, "gt_verts")
+    gv = check_points(gt_verts, "gt_verts")
     center = 0.5 * (gv.min(0) + gv.max(0))
     radius = float(np.linalg.norm(gv - center, axis=1).max())
     K, w2c, _ = view_cameras(center, radius, res, distance_factor, front, up)
@@ -206,10 +207,8 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
     Returns dict(chamfer_mm, chamfer_sq_cm2, f1_1cm, f1_2cm, normal_error, chamfer_unaligned_mm)
     (+ "transform" [4,4] when return_transform).
     """
-    pv = as_points(pred_verts, "pred_verts")
-    pf = as_faces(pred_faces, "pred_faces", len(pv))
-    gv = as_points(gt_verts, "gt_verts")
-    gf = as_faces(gt_faces, "gt_faces", len(gv))
+    pv, pf = check_mesh(pred_verts, pred_faces, "pred")
+    gv, gf = check_mesh(gt_verts, gt_faces, "gt")
     gt_query = SurfaceQuery(gv, gf)
     pred_pts, _ = sample_surface(pv, pf, n_samples, seed)
     gt_pts, _ = sample_surface(gv, gf, n_samples, seed + 1)

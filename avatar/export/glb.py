@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from avatar.body.rig import Rig
+from avatar.geometry.validate import check_mesh
 from avatar.io.atomic import atomic_path
 
 GLB_MAGIC = 0x46546C67  # "glTF"
@@ -136,13 +137,9 @@ def build_gltf(
     influences: int = 4,
 ) -> tuple[dict, bytes]:
     """The glTF JSON document and its binary buffer (see the module docstring)."""
-    verts = np.asarray(verts, dtype=np.float32)
-    faces = np.asarray(faces)
+    verts, faces = check_mesh(verts, faces, "glb")
+    verts = verts.astype(np.float32)
     N, J = len(verts), rig.num_joints
-    if verts.ndim != 2 or verts.shape[1] != 3:
-        raise ValueError(f"glb: verts must be [N,3], got {list(verts.shape)}")
-    if faces.ndim != 2 or faces.shape[1] != 3 or (faces.size and (faces.min() < 0 or faces.max() >= N)):
-        raise ValueError(f"glb: faces must be [F,3] indices in [0,{N})")
     if rig.weights.shape[0] != N:
         raise ValueError(f"glb: rig weights cover {rig.weights.shape[0]} vertices but the mesh has {N}")
     if influences != 4:

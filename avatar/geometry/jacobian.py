@@ -25,6 +25,7 @@ and never change Phi (their gradient through the solve is zero).
 import torch
 
 from avatar.geometry.rotations import rotation_6d_to_matrix
+from avatar.geometry.validate import check_mesh
 
 # First two columns of the identity, concatenated (the 6D code of R = I).
 IDENTITY_6D = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
@@ -66,8 +67,7 @@ def face_frames(verts: torch.Tensor, faces: torch.Tensor, up=(0.0, 1.0, 0.0)) ->
     least aligned with `up` is projected instead), b = n x t.
     Rotating verts and `up` by Q rotates every frame by Q.
     """
-    if verts.ndim != 2 or verts.shape[-1] != 3 or faces.ndim != 2 or faces.shape[-1] != 3:
-        raise ValueError(f"face_frames: verts must be [N,3], faces [F,3], got {tuple(verts.shape)}, {tuple(faces.shape)}")
+    check_mesh(verts, faces, "face_frames", numpy=False)
     tri = verts[faces.long()]  # [F,3,3]
     n = torch.linalg.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])  # [F,3]
     n = n / n.norm(dim=-1, keepdim=True).clamp_min(1e-30)

@@ -16,32 +16,7 @@ import scipy.sparse as sp
 import torch
 
 import igl
-
-
-def check_mesh(verts, faces, name: str = "mesh") -> tuple[np.ndarray, np.ndarray]:
-    """Validate and convert to (verts float64 [n,3] C-contiguous, faces int64 [F,3])."""
-    if isinstance(verts, torch.Tensor):
-        verts = verts.detach().cpu().numpy()
-    if isinstance(faces, torch.Tensor):
-        faces = faces.detach().cpu().numpy()
-    verts = np.ascontiguousarray(verts, dtype=np.float64)
-    faces = np.asarray(faces)
-    if verts.ndim != 2 or verts.shape[1] != 3:
-        raise ValueError(f"{name}: verts must be [n,3], got shape {verts.shape}")
-    if faces.ndim != 2 or faces.shape[1] != 3:
-        raise ValueError(f"{name}: faces must be [F,3], got shape {faces.shape}")
-    if faces.dtype.kind not in "iu":
-        raise ValueError(f"{name}: faces must be integer, got dtype {faces.dtype}")
-    faces = np.ascontiguousarray(faces, dtype=np.int64)
-    if len(faces) == 0:
-        raise ValueError(f"{name}: faces is empty")
-    if faces.min() < 0 or faces.max() >= len(verts):
-        raise ValueError(
-            f"{name}: faces index out of range [0, {len(verts)}): min {faces.min()}, max {faces.max()}"
-        )
-    if not np.isfinite(verts).all():
-        raise ValueError(f"{name}: verts contain NaN or Inf")
-    return verts, faces
+from avatar.geometry.validate import check_mesh
 
 
 def face_normals_areas(verts, faces) -> tuple[np.ndarray, np.ndarray]:

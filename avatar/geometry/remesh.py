@@ -11,7 +11,8 @@ then a clear error).
 import numpy as np
 import pymeshlab
 
-from avatar.geometry.operators import check_mesh, face_areas
+from avatar.geometry.operators import face_areas
+from avatar.geometry.validate import check_mesh
 from avatar.geometry.subdivide import mesh_quality
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 import igl
-from avatar.geometry.operators import check_mesh
+from avatar.geometry.validate import check_mesh
 
 SIGN_TYPES = {
     "default": igl.SIGNED_DISTANCE_TYPE_DEFAULT,

@@ -4,7 +4,8 @@ import torch
 
 from avatar.render.antialias import antialias as antialias_image
 from avatar.render.camera import world_to_camera
-from avatar.render.raster import check_mesh, interpolate, rasterize
+from avatar.geometry.validate import check_mesh
+from avatar.render.raster import check_inputs, interpolate, rasterize
 
 
 def vertex_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
@@ -16,7 +17,7 @@ def vertex_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     squeeze = verts.dim() == 2
     if squeeze:
         verts = verts[None]
-    check_mesh(verts, faces)
+    check_mesh(verts, faces, "vertex_normals", numpy=False, batched=True)
     f = faces.long()
     B, N, _ = verts.shape
     tri = verts[:, f]  # [B,F,3,3]
@@ -71,7 +72,7 @@ def render_mesh(
     - every entry of `attrs`, interpolated perspective-correctly -> [B,H,W,C], 0 on background;
       with `antialias` blended across silhouettes like the mask (premultiplied by coverage).
     """
-    check_mesh(verts_world, faces, K, "verts_world")
+    check_inputs(verts_world, faces, K, "render_mesh")
     if world_to_cam.dim() != 3 or tuple(world_to_cam.shape[1:]) != (4, 4) or world_to_cam.shape[0] != verts_world.shape[0]:
         raise ValueError(f"world_to_cam: expected [B={verts_world.shape[0]},4,4], got {tuple(world_to_cam.shape)}")
     B, N, _ = verts_world.shape

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
+from avatar.geometry.validate import check_mesh
 from avatar.render.camera import raster_coords
 
 DEFAULT_CHUNK_PAIRS = 1 << 21  # (face, pixel) candidates handled at once; bounds memory
@@ -33,21 +34,9 @@ class Fragments:
         return tuple(self.face_id.shape)
 
 
-def check_mesh(verts: torch.Tensor, faces: torch.Tensor, K: torch.Tensor | None = None, name: str = "verts") -> None:
-    """Clear errors for malformed inputs: verts [B,N,3] float, faces [F,3] int64 in range, K [B,3,3]."""
-    if not isinstance(verts, torch.Tensor) or verts.dim() != 3 or verts.shape[-1] != 3:
-        raise ValueError(f"{name}: expected a [B,N,3] tensor, got {getattr(verts, 'shape', type(verts))}")
-    if not verts.is_floating_point():
-        raise ValueError(f"{name}: expected a floating dtype, got {verts.dtype}")
-    if not isinstance(faces, torch.Tensor) or faces.dim() != 2 or faces.shape[-1] != 3:
-        raise ValueError(f"faces: expected a [F,3] tensor, got {getattr(faces, 'shape', type(faces))}")
-    if faces.dtype not in (torch.int64, torch.int32):
-        raise ValueError(f"faces: expected int64 or int32, got {faces.dtype}")
-    if faces.numel() and (int(faces.min()) < 0 or int(faces.max()) >= verts.shape[1]):
-        raise ValueError(
-            f"faces: indices must lie in [0, {verts.shape[1]}), got range "
-            f"[{int(faces.min())}, {int(faces.max())}]"
-        )
+def check_inputs(verts: torch.Tensor, faces: torch.Tensor, K: torch.Tensor | None = None, name: str = "mesh") -> None:
+    """Clear errors for malformed inputs: the mesh verts [B,N,3], faces [F,3] (avatar.geometry.validate), K [B,3,3]."""
+    check_mesh(verts, faces, name, numpy=False, batched=True)
     if K is not None and (not isinstance(K, torch.Tensor) or K.dim() != 3 or tuple(K.shape[1:]) != (3, 3) or K.shape[0] != verts.shape[0]):
         raise ValueError(f"K: expected [B,3,3] with B={verts.shape[0]}, got {getattr(K, 'shape', type(K))}")
 
@@ -69,7 +58,7 @@ def rasterize(
     O(chunk)), keeps those whose edge functions say the centre is inside (edges inclusive), and
     the closest sample wins (ties: the larger face id).
     """
-    check_mesh(verts_cam, faces, K, "verts_cam")
+    check_inputs(verts_cam, faces, K, "rasterize")
     B, N, _ = verts_cam.shape
     F = faces.shape[0]
     dev = verts_cam.device
@@ -182,7 +171,7 @@ def pixel_barycentrics(
     Returns (pix [M] flat index into B*H*W, vid [M,3] flat vertex index into B*N,
     w [M,3] weights carrying gradients to verts_cam).
     """
-    check_mesh(verts_cam, faces, K, "verts_cam")
+    check_inputs(verts_cam, faces, K, "pixel_barycentrics")
     B, H, W = frags.face_id.shape
     N = verts_cam.shape[1]
     if B != verts_cam.shape[0]:
@@ -239,4 +228,4 @@ def interpolate(
 
 from avatar.render.antialias import antialias  # noqa: E402  (re-export; antialias imports this module)
 
-__all__ = ["Fragments", "rasterize", "interpolate", "pixel_barycentrics", "antialias", "check_mesh"]
+__all__ = ["Fragments", "rasterize", "interpolate", "pixel_barycentrics", "antialias", "check_inputs"]
