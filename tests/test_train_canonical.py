@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
-from avatar.body.rig import read_rig
-from avatar.body.template import export_template
+from avatar.body.rig import Rig, read_rig, write_rig
+from avatar.body.template import build_anny_template
 from avatar.eval.fit_quality import fit_quality
 from avatar.io.frames import read_frames, write_frames
-from avatar.io.ply import read_ply
+from avatar.io.ply import read_ply, write_ply
 from avatar.io.store import read_group, write_group
 from avatar.synth.subject import SynthConfig, generate_subject
 from avatar.train import canonical
@@ -33,7 +33,13 @@ def subject(tmp_path_factory):
     write_frames(root / "frames.zarr", frames)
     write_group(root / "labels.zarr", {"masks": frames.gt.masks, "normals": frames.gt.normals},
                 {"normal_loss_weight": 1.0})
-    export_template(root / "mesh.ply", root / "rig.zarr")
+    # The template already remeshed to the fit's face count: every fit here remeshes again (pymeshlab, the
+    # costliest step of a short fit), now from 1.5k faces instead of 27k. Remeshing the full template is
+    # test_geometry_remesh's and the workflow end-to-end test's.
+    tpl = build_anny_template()
+    V, F, W, _ = canonical.prepare_mesh(tpl.verts, tpl.faces, tpl.rig, FIT["target_faces"])
+    write_ply(root / "mesh.ply", V, F)
+    write_rig(root / "rig.zarr", Rig(list(tpl.rig.joint_names), tpl.rig.parents, tpl.rig.rest_joints, W))
     return root
 
 
