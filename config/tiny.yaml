@@ -4,8 +4,12 @@ synthetic:
   n_frames: 10
   height: 96
   width: 96
+  # The body undivided (13k vertices, not 53k): the ground truth every evaluate_geometry measures against
+  # per frame and variant is 4x smaller.
+  subdivide: 0
 evaluation:
-  frame_stride: 1
+  # Every other frame: train 0, 2, 4, 6 and test 8 per variant (the template is ~2x off on each frame).
+  frame_stride: 2
   n_samples: 2000
   ne_resolution: 64
 body_shape:
