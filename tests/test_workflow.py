@@ -242,13 +242,15 @@ def test_tiny_end_to_end(workdir):
 @pytest.mark.slow
 def test_tiny_end_to_end_on_real_format_data(workdir):
     """A subject folder in the documented input format (images/, cameras.npz, poses.npz), no ground
-    truth: the video reader, the classical labels and the fit run; geometry metrics stay empty."""
+    truth: the video reader, the classical labels, the fits, refinement and evaluation run; geometry
+    metrics stay empty. Only the LBS variants, at few iterations: the NJF stages read frames without
+    ground truth whatever the source, and test_tiny_end_to_end runs them."""
     import cv2
     import numpy as np
 
     from avatar.synth.subject import SynthConfig, generate_subject
 
-    frames = generate_subject(SynthConfig(n_frames=10, height=96, width=96))
+    frames = generate_subject(SynthConfig(n_frames=10, height=96, width=96, subdivide=0))
     folder = workdir / "data/synwild/00000_random"
     (folder / "images").mkdir(parents=True)
     for t, image in enumerate(frames.images):
@@ -256,9 +258,14 @@ def test_tiny_end_to_end_on_real_format_data(workdir):
     np.savez(folder / "cameras.npz", K=frames.K, world_to_cam=frames.world_to_cam)
     np.savez(folder / "poses.npz", rotations=frames.rotations, translation=frames.translation)
 
-    res = snakemake(workdir, TARGET, "--cores", "2", "--configfile", "config/tiny.yaml")
+    (workdir / "config" / "lbs.yaml").write_text(
+        "evaluation: {variants: [template_lbs, canonical_lbs]}\n"
+        "body_shape: {iterations: 2}\ncanonical: {iterations: 6, target_faces: 800}\nrefinement: {iterations: 2}\n"
+    )
+    res = snakemake(workdir, TARGET, "--cores", "2", "--configfile", "config/tiny.yaml", "config/lbs.yaml")
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     metrics = pd.read_csv(workdir / TARGET)
+    assert list(metrics["variant"].unique()) == ["template_lbs", "canonical_lbs"]
     assert metrics["data_source"].str.startswith("video:").all()
     assert metrics["chamfer_mm"].isna().all() and (metrics["n_frames"] == 0).all()
     base = workdir / "results/synwild/00000_random"

@@ -82,6 +82,7 @@ def test_gvhmr_subject_fits_and_generated_subjects_run_in_parallel(workdir):  # 
     (workdir / "config" / "three.yaml").write_text(THREE_FORMATS)
     (workdir / "config" / "fast.yaml").write_text(
         "canonical: {iterations: 6, target_faces: 800}\nsynthetic: {n_frames: 4, height: 32, width: 32, subdivide: 0}\n"
+        "body_shape: {iterations: 2}\nlabels: {pose_guided: {rescale_passes: 0}}\n"  # shape fit, label rescaling: test_tiny_end_to_end
     )
     targets = ["results/gv/clip1/canonical/coarse.ply", "results/gen/a/frames.zarr", "results/gen/b/frames.zarr",
                "results/gen/b/template/rig.zarr"]
