@@ -12,27 +12,23 @@ evaluation:
 # main command's 15-minute budget on 2 cores; paper.yaml subdivides twice.
 subdivision:
   levels: 1
-# NJF stages at CPU size: half-resolution renders, one pair of frames per step, narrower MLPs, higher
-# learning rates for the few steps. The residual flow weight is a tenth of the paper's: the OpenCV
-# fallback's residual is much noisier than WAFT's (on the synthetic subject at 96 px, DIS adds 0.5 px of
-# residual to an exact W), and at the paper's weight it roughened the surface and raised the mask and
-# normal losses (measured on the tiny subject); njf_no_residual measures what it still brings.
+# NJF stages at CPU size: half-resolution renders, one pair of frames per step, narrower MLPs. The
+# coarse stage starts from J = I and takes larger steps for its few iterations; the fine stage starts
+# from the coarse stage's networks (avatar.train.njf.build_model) and keeps the default learning rates
+# (Adam's first steps are about lr per parameter whatever the gradient, so large ones would scramble
+# the inherited solution). Loss weights: the paper's.
 njf:
   coarse:
-    iterations: 300
+    iterations: 150
     batch_pairs: 1
     hidden: 64
     lr: 0.003
     lr_triplane: 0.03
-    w_residual: 1.0
     resolution_scale: 0.5
-    checkpoint_every: 100
+    checkpoint_every: 50
   fine:
-    iterations: 200
+    iterations: 60
     batch_pairs: 1
     hidden: 64
-    lr: 0.003
-    lr_triplane: 0.03
-    w_residual: 2.0
     resolution_scale: 0.5
-    checkpoint_every: 100
+    checkpoint_every: 20

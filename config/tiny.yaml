@@ -39,7 +39,7 @@ report:
   image_size: 64
 refinement:
   iterations: 15
-# NJF: the cpu preset's residual weight and learning rates (see cpu.yaml), at toy sizes.
+# NJF at toy sizes: the cpu preset's learning rates (see cpu.yaml), the paper's loss weights.
 njf:
   coarse:
     iterations: 20
@@ -51,7 +51,6 @@ njf:
     sdf_resolution: 24
     lr: 0.003
     lr_triplane: 0.03
-    w_residual: 1.0
     checkpoint_every: 10
   fine:
     iterations: 10
@@ -61,7 +60,4 @@ njf:
     resolution: 32
     channels: 8
     sdf_resolution: 24
-    lr: 0.003
-    lr_triplane: 0.03
-    w_residual: 2.0
     checkpoint_every: 10

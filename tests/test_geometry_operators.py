@@ -114,6 +114,20 @@ def test_uniform_laplacian_matches_loop_reference():
     np.testing.assert_array_equal(op.uniform_laplacian(f, n).toarray(), ref)
 
 
+def test_umbrella_is_x_minus_the_neighbour_mean():
+    v, f = icosphere(1)
+    L = op.uniform_laplacian(f, len(v))
+    U = op.umbrella(L)
+    x = np.random.default_rng(0).normal(size=(len(v), 3))
+    nbrs = [set() for _ in range(len(v))]
+    for tri in f:
+        for a in tri:
+            nbrs[a].update(int(b) for b in tri if b != a)
+    ref = np.stack([x[i] - x[sorted(nbrs[i])].mean(0) for i in range(len(v))])
+    np.testing.assert_allclose(U @ x, ref, atol=1e-12)
+    np.testing.assert_allclose(op.umbrella(op.dual_laplacian(f)) @ np.ones(len(f)), 0.0, atol=1e-12)
+
+
 def test_dual_laplacian_matches_edge_dict_reference():
     v, f = icosphere(1)
     nf = len(f)

@@ -86,7 +86,7 @@ def test_deformation_l1_known_answer():
     deformed = torch.zeros(2, 3, 3)
     deformed[0, 1] = torch.tensor([0.01, -0.02, 0.0])
     deformed[1, 2] = torch.tensor([0.0, 0.0, 0.03])
-    assert deformation_l1_loss(deformed, rest).item() == pytest.approx(0.06 / 6)
+    assert deformation_l1_loss(deformed, rest).item() == pytest.approx(0.06 / 18)  # mean over 2 x 3 x 3 entries
 
 
 def test_dual_laplacian_loss(sphere):

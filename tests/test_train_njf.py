@@ -28,7 +28,7 @@ from avatar.train.njf import NJFConfig, consecutive_pairs, sample_pairs, train_n
 # which expect a fitted canonical mesh.
 FAST = {"iterations": 40, "batch_pairs": 1, "hidden": 32, "color_hidden": 32, "resolution": 16, "channels": 8,
         "sdf_resolution": 24, "w_lpips": 0.0, "checkpoint_every": 4, "log_every": 2, "lr": 0.005, "lr_triplane": 0.05,
-        "w_sdf": 0.1, "w_laplacian": 500.0, "w_residual": 1.0}
+        "w_sdf": 0.1}
 
 
 @pytest.fixture(scope="module")
@@ -122,6 +122,27 @@ def test_fine_stage_builds_on_frozen_coarse_encoder(subject, coarse_run, tmp_pat
     coarse_model = load_njf(coarse_out["model"], cv, cf, read_rig(subject / "rig_coarse.zarr"))
     for name, p in coarse_model.encoder.state_dict().items():
         assert torch.equal(fine.coarse_encoder.state_dict()[name], p), name  # frozen: unchanged by training
+
+
+def test_fine_stage_starts_from_the_coarse_deformation(subject, coarse_run):
+    """psi_f starts as the trained psi_c and E_f at zero: the fine mesh starts deformed like the coarse one."""
+    coarse_out, _ = coarse_run
+    coarse = {"model": coarse_out["model"], "mesh": str(subject / "coarse.ply"), "rig": str(subject / "rig_coarse.zarr")}
+    cfg = NJFConfig.from_dict({**FAST, "lam": 5.0}, "fine")  # the coarse stage's screening, to compare like with like
+    fine = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
+    cv, cf = read_ply(subject / "coarse.ply")
+    coarse_model = load_njf(coarse_out["model"], cv, cf, read_rig(subject / "rig_coarse.zarr"))
+    assert not fine.encoder.planes.any()
+    rot = torch.as_tensor(read_group(subject / "poses.zarr")[0]["rotations"][:4])
+    with torch.no_grad():
+        d_c = coarse_model.deform(rot) - coarse_model.verts  # [4,Nc,3]
+        d_f = fine.deform(rot)[:, : len(cv)] - coarse_model.verts  # midpoint subdivision keeps the coarse vertices first
+    assert d_c.norm(dim=-1).mean() > 1e-4  # the coarse stage did deform
+    cos = (d_c * d_f).sum() / (d_c.norm() * d_f.norm())
+    assert cos > 0.9 and 0.7 < d_f.norm() / d_c.norm() < 1.4, (cos, d_f.norm() / d_c.norm())
+    with pytest.raises(ValueError, match="njf.fine.hidden"):
+        njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine",
+                        NJFConfig.from_dict({**FAST, "hidden": 16}, "fine"), coarse, "cpu")
 
 
 def test_killed_run_resumes_to_the_same_result(subject, tmp_path, monkeypatch):

@@ -102,6 +102,16 @@ def uniform_laplacian(faces, n_verts: int) -> sp.csr_matrix:
     return (sp.diags(np.asarray(a.sum(axis=1)).ravel()) - a).tocsr()
 
 
+def umbrella(laplacian: sp.spmatrix) -> sp.csr_matrix:
+    """D^-1 L of a graph Laplacian L = D - Adj (uniform_laplacian, dual_laplacian): the umbrella operator,
+    (U x)_i = x_i - mean of x over i's neighbours. Its size does not grow with the valence; rows of
+    isolated entries stay 0."""
+    L = sp.csr_matrix(laplacian, dtype=np.float64)
+    d = L.diagonal()
+    inv = np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)
+    return (sp.diags(inv) @ L).tocsr()
+
+
 def face_adjacency(faces) -> sp.csr_matrix:
     """Symmetric 0/1 face adjacency (F x F): faces sharing an (undirected) edge."""
     f = np.asarray(faces, dtype=np.int64)

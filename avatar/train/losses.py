@@ -114,7 +114,8 @@ def sdf_normal_loss(sdf, verts: torch.Tensor, faces: torch.Tensor, w_face: float
 
 
 def deformation_l1_loss(deformed: torch.Tensor, rest: torch.Tensor) -> torch.Tensor:
-    """L_reg: mean over vertices and frames of the L1 norm |Phi_theta(V)_i - V_i|_1 (metres).
+    """L_reg: mean over frames, vertices and coordinates of |Phi_theta(V) - V| (metres): a mean over
+    entries, like every regulariser of the NJF stages (avatar.train.njf.REG_NOTE).
 
     deformed [B,N,3] is the screened-Poisson solution of the pose-conditioned Jacobians (canonical
     space, before LBS), rest [N,3] the canonical mesh V the field starts from (J = I gives
@@ -123,5 +124,5 @@ def deformation_l1_loss(deformed: torch.Tensor, rest: torch.Tensor) -> torch.Ten
     """
     if deformed.shape[-2:] != rest.shape:
         raise ValueError(f"deformation_l1_loss: deformed {tuple(deformed.shape)} vs rest {tuple(rest.shape)}")
-    return (deformed - rest).abs().sum(-1).mean()
+    return (deformed - rest).abs().mean()
 

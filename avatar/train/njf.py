@@ -12,11 +12,20 @@ and the loss L_mesh (eq. 7) on pairs of consecutive train frames (t-1, t):
     + w_residual |W - stopgrad(W + dW)|_1                 W: projected vertex flow t-1 -> t rendered
                                                            on frame t-1's grid, dW from ResidualFlow
     + w_sdf L_SDF(Phi)                                     eq. 12 against the initial coarse mesh's SDF
-    + w_reg |Phi - V|_1 + w_lap |L_u (Phi - V)|^2         pose-dependent deformation, its smoothness
-    + w_color_base |L_dual C_b|^2 + w_color |L_dual C|^2  colours averaged to faces
+    + w_reg mean|Phi - V| + w_lap mean|U (Phi - V)|^2     pose-dependent deformation, its smoothness
+    + w_color_base mean|U_dual C_b|^2 + w_color mean|U_dual C|^2   colours averaged to faces
+
+Normalisation of the regularisers (the paper gives weights, not definitions): each is a mean over
+its entries, as in the ExAvatar code the paper builds on (its LaplacianReg and offset terms): the
+Laplacian terms use the umbrella operator (x_i minus the mean of its neighbours, `operators.umbrella`),
+squared and averaged over vertices (faces), coordinates (channels) and frames; L_reg averages |Phi - V|
+over frames, vertices and coordinates. The paper's weights (5000 / 30000 on the Laplacian) assume this
+scale: the combinatorial Laplacian D - A summed over coordinates is about 3 * valence^2 ~ 100 times
+larger and, at those weights, held Phi at V (the fields barely moved in the cpu preset).
 
 The coarse stage trains (E_c, psi_c, psi_b, psi_r) on M_c; the fine stage trains (E_f, psi_f,
-psi_b, psi_r) on M_f with E_c frozen (z_f = E_f(x) + E_c(x), eq. 5), or alone (njf_no_c2f).
+psi_b, psi_r) on M_f with E_c frozen (z_f = E_f(x) + E_c(x), eq. 5), starting from the coarse stage's
+psi_c, psi_b, psi_r and E_f = 0 (`build_model`), or alone from scratch (njf_no_c2f).
 Only train frames are read (read_frames(gt=False), split["train"]); batches depend only on
 (seed, iteration), so a killed and resumed run equals an uninterrupted one.
 """
@@ -37,7 +46,7 @@ from avatar.body.lbs import lbs
 from avatar.body.rig import read_rig
 from avatar.device import get_device
 from avatar.eval.image import dssim_loss, load_lpips, lpips_loss, lpips_unavailable_reason
-from avatar.geometry.operators import dual_laplacian, to_torch_sparse, uniform_laplacian
+from avatar.geometry.operators import dual_laplacian, to_torch_sparse, umbrella, uniform_laplacian
 from avatar.geometry.sdf import SDFGrid
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
@@ -100,7 +109,9 @@ class NJFConfig:
     w_normal: float = 2.0
     """Normal (1 - cos) weight times the labels' normal_loss_weight (unstated in the paper; like D-SSIM)."""
     w_residual: float = 10.0
-    """Residual flow weight (paper 10 coarse, 20 fine); pixels at the training resolution."""
+    """Residual flow weight (paper 10 coarse, 20 fine). The flows are measured in normalised image
+    coordinates ([-1, 1] across the image), so the weight means the same at any resolution (in pixels,
+    a 2 px error at 128 px weighed as much as 16 px at 1024 px)."""
     w_sdf: float = 1.0
     """SDF normal prior weight (paper 1 coarse, 0.1 fine)."""
     sdf_face: float = 1.0
@@ -196,8 +207,12 @@ class Trainer:
         self.H, self.W = masks.shape[1:]
         device = model.verts.device
         faces = model.faces.cpu().numpy()
-        self.lap = to_torch_sparse(uniform_laplacian(faces, model.verts.shape[0]), device=device)
-        self.dual = to_torch_sparse(dual_laplacian(faces), device=device)
+        # Umbrella operators (x_i minus its neighbours' mean); each loss is a mean over entries (module docstring).
+        self.lap = to_torch_sparse(umbrella(uniform_laplacian(faces, model.verts.shape[0])), device=device)
+        self.dual = to_torch_sparse(umbrella(dual_laplacian(faces)), device=device)
+        # The residual flow loss is measured in normalised image coordinates (x, y in [-1, 1] across the
+        # image, grid_sample's convention), so w_residual means the same at any resolution.
+        self.flow_unit = torch.tensor([2.0 / self.W, 2.0 / self.H], device=device)
         self.weights = {t: getattr(cfg, f"w_{t}") for t in TERMS}
         if lpips_model is None:
             self.weights["lpips"] = 0.0
@@ -236,16 +251,18 @@ class Trainer:
                 "normal": self.normal_weight * normal_loss(out["normals"], self.normals[ids], valid),
                 "sdf": sdf_normal_loss(self.sdf, phi, m.faces, cfg.sdf_face, cfg.sdf_vertex),
                 "reg": deformation_l1_loss(phi, m.verts),
-                "laplacian": laplacian_loss(self.lap, (phi - m.verts).permute(1, 0, 2).reshape(len(m.verts), -1)) / len(ids),
-                "color_base": laplacian_loss(self.dual, c_b[m.faces].mean(1)),
-                "color": laplacian_loss(self.dual, c[:, m.faces].mean(2).permute(1, 0, 2).reshape(len(m.faces), -1)) / len(ids),
+                # laplacian_loss sums over its columns: divide by their count for a mean over entries.
+                "laplacian": laplacian_loss(self.lap, (phi - m.verts).permute(1, 0, 2).reshape(len(m.verts), -1)) / (3 * len(ids)),
+                "color_base": laplacian_loss(self.dual, c_b[m.faces].mean(1)) / 3,
+                "color": laplacian_loss(self.dual, c[:, m.faces].mean(2).permute(1, 0, 2).reshape(len(m.faces), -1)) / (3 * len(ids)),
             }
         with _timed(timer, "residual_flow", dev):
             if self.weights["residual"] > 0 and self.residual is not None:
                 W = out["flow"][:P]  # [P,H,W,2] on frame t-1's grid
                 dW = self.residual.residual_batch(self.images[pairs[:, 0]], self.images[pairs[:, 1]], W.detach())
                 fg = valid[:P]
-                terms["residual"] = residual_flow_loss(W, dW, fg)
+                unit = self.flow_unit.to(W)  # pixels -> normalised image coordinates
+                terms["residual"] = residual_flow_loss(W * unit, dW * unit, fg)
             else:
                 terms["residual"] = phi.sum() * 0.0
         return {k: self.weights[k] * terms[k] for k in TERMS}
@@ -271,22 +288,42 @@ def mean_pose(rotations: np.ndarray, ids) -> np.ndarray:
 
 
 def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | None, device) -> NJFModel:
-    """The untrained NJFModel of this stage on its mesh (initialised from cfg.seed); the fine stage gets the trained coarse encoder
-    (frozen) from `coarse` = {"model", "mesh", "rig"} paths, or none (njf_no_c2f: coarse=None)."""
+    """The NJFModel this stage starts from, on its mesh (initialised from cfg.seed).
+
+    coarse = {"model", "mesh", "rig"} paths of the trained coarse stage the fine stage builds on, or
+    None (the coarse stage; njf_no_c2f: the fine mesh alone, initialised like a coarse stage).
+    Building on a coarse stage, the fine model gets its encoder E_c (frozen, eq. 5) and starts where
+    the coarse stage ended: psi_f, psi_b and psi_r start from the coarse stage's trained weights (the
+    paper: "the network structure is same as the coarse MLP") and E_f from zero, so z_f = E_c(x) and
+    J_f = psi_c(E_c(x), theta) at the fine face centroids: Phi_f is the coarse deformation resolved on
+    M_f. The paper leaves this initialisation open; a zero-initialised psi_f would discard the coarse
+    stage's deformation (Phi_f = V_f) and spend the fine stage's steps learning it again.
+    """
     verts, faces = read_ply(mesh_path)
     rig = read_rig(rig_path)
-    coarse_encoder = None
+    trained = None
     if coarse is not None:
         if stage != "fine":
             raise ValueError("train_njf: only the fine stage builds on a coarse model")
         cv, cf = read_ply(coarse["mesh"])
-        coarse_encoder = load_njf(coarse["model"], cv, cf, read_rig(coarse["rig"]), device=device).encoder
-    level = "fine" if coarse_encoder is not None else "coarse"  # njf_no_c2f: the fine mesh without E_c
+        trained = load_njf(coarse["model"], cv, cf, read_rig(coarse["rig"]), device=device)
+        for key in ("channels", "hidden", "color_hidden"):
+            if trained.config[key] != getattr(cfg, key):
+                raise ValueError(f"train_njf: the fine stage starts from the coarse model {coarse['model']}, whose {key} "
+                                 f"is {trained.config[key]}; njf.fine.{key} is {getattr(cfg, key)}: set them equal")
+    level = "fine" if trained is not None else "coarse"  # njf_no_c2f: the fine mesh without E_c
     with torch.random.fork_rng(devices=[]):  # the tri-plane's random init from the seed alone
         torch.manual_seed(cfg.seed)
-        return NJFModel(verts, faces, rig, level=level, resolution=cfg.resolution, channels=cfg.channels,
-                        hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.lam, screen=cfg.screen,
-                        padding=cfg.padding, coarse_encoder=coarse_encoder, device=device)
+        model = NJFModel(verts, faces, rig, level=level, resolution=cfg.resolution, channels=cfg.channels,
+                         hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.lam, screen=cfg.screen,
+                         padding=cfg.padding, coarse_encoder=trained.encoder if trained is not None else None,
+                         device=device)
+    if trained is not None:
+        model.field.load_state_dict(trained.field.state_dict())
+        model.color.load_state_dict(trained.color.state_dict())
+        with torch.no_grad():
+            model.encoder.planes.zero_()
+    return model
 
 
 def residual_estimator(cfg: NJFConfig, waft_model: str | None) -> ResidualFlow:
