@@ -198,6 +198,7 @@ njf:
     lam: 5.0
     screen: normalized
     # Loss weights (the paper's supplementary table; mask and normal weights are ours, the paper leaves them unstated).
+    # Regularisers are means over entries (umbrella Laplacians), the residual flow in normalised image coordinates.
     w_rgb: 10.0
     w_ssim: 2.0
     w_lpips: 2.0
@@ -220,7 +221,7 @@ njf:
     checkpoint_every: 50
     log_every: 10
     seed: 0
-  # The fine stage (on canonical/fine.ply, with the coarse encoder's features).
+  # The fine stage (on canonical/fine.ply, with the coarse encoder's features; it starts from the coarse stage's networks).
   fine:
     # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-plane features).
     iterations: 300
@@ -237,6 +238,7 @@ njf:
     lam: 1.0
     screen: normalized
     # Loss weights (the paper's supplementary table; mask and normal weights are ours, the paper leaves them unstated).
+    # Regularisers are means over entries (umbrella Laplacians), the residual flow in normalised image coordinates.
     w_rgb: 10.0
     w_ssim: 2.0
     w_lpips: 2.0

@@ -541,14 +541,14 @@ properties:
           w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
           w_mask: {description: 'Mask L1 weight (unstated in the paper; chosen so the silhouette error weighs like the RGB L1).', type: number, minimum: 0, default: 10.0}
           w_normal: {description: 'Normal (1 - cos) weight times the labels'' normal_loss_weight (unstated in the paper; like D-SSIM).', type: number, minimum: 0, default: 2.0}
-          w_residual: {description: 'Residual flow weight (paper 10 coarse, 20 fine); pixels at the training resolution.', type: number, minimum: 0, default: 10.0}
+          w_residual: {description: 'Residual flow weight (paper 10 coarse, 20 fine); flows in normalised image coordinates ([-1, 1] across the image), so the weight means the same at any resolution.', type: number, minimum: 0, default: 10.0}
           w_sdf: {description: 'SDF normal prior weight (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
           sdf_face: {description: 'lambda_face inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
           sdf_vertex: {description: 'lambda_vertex inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
-          w_reg: {description: 'L1 weight on the pose-dependent deformation |Phi - V|_1 in metres (paper 1).', type: number, minimum: 0, default: 1.0}
-          w_laplacian: {description: 'Weight of the uniform-Laplacian smoothness of Phi - V (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 5000.0}
-          w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
-          w_color: {description: 'Dual-Laplacian weight on the colours C (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
+          w_reg: {description: 'Weight of L_reg, the mean over frames, vertices and coordinates of |Phi - V| in metres (paper 1).', type: number, minimum: 0, default: 1.0}
+          w_laplacian: {description: 'Weight of the Laplacian smoothness of Phi - V: the umbrella operator (a vertex minus its neighbours mean) squared, averaged over vertices, coordinates and frames (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 5000.0}
+          w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (face umbrella operator squared, averaged over faces and channels; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
+          w_color: {description: 'Dual-Laplacian weight on the colours C (face umbrella operator squared, averaged over faces, channels and frames; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
           sdf_resolution: {description: 'Samples along the largest axis of the SDF grid of the initial coarse mesh.', type: integer, minimum: 4, default: 64}
           residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
           resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
@@ -577,14 +577,14 @@ properties:
           w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
           w_mask: {description: 'Mask L1 weight (unstated in the paper; chosen so the silhouette error weighs like the RGB L1).', type: number, minimum: 0, default: 10.0}
           w_normal: {description: 'Normal (1 - cos) weight times the labels'' normal_loss_weight (unstated in the paper; like D-SSIM).', type: number, minimum: 0, default: 2.0}
-          w_residual: {description: 'Residual flow weight (paper 10 coarse, 20 fine); pixels at the training resolution.', type: number, minimum: 0, default: 20.0}
+          w_residual: {description: 'Residual flow weight (paper 10 coarse, 20 fine); flows in normalised image coordinates ([-1, 1] across the image), so the weight means the same at any resolution.', type: number, minimum: 0, default: 20.0}
           w_sdf: {description: 'SDF normal prior weight (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
           sdf_face: {description: 'lambda_face inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
           sdf_vertex: {description: 'lambda_vertex inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
-          w_reg: {description: 'L1 weight on the pose-dependent deformation |Phi - V|_1 in metres (paper 1).', type: number, minimum: 0, default: 1.0}
-          w_laplacian: {description: 'Weight of the uniform-Laplacian smoothness of Phi - V (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 30000.0}
-          w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
-          w_color: {description: 'Dual-Laplacian weight on the colours C (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
+          w_reg: {description: 'Weight of L_reg, the mean over frames, vertices and coordinates of |Phi - V| in metres (paper 1).', type: number, minimum: 0, default: 1.0}
+          w_laplacian: {description: 'Weight of the Laplacian smoothness of Phi - V: the umbrella operator (a vertex minus its neighbours mean) squared, averaged over vertices, coordinates and frames (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 30000.0}
+          w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (face umbrella operator squared, averaged over faces and channels; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
+          w_color: {description: 'Dual-Laplacian weight on the colours C (face umbrella operator squared, averaged over faces, channels and frames; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
           sdf_resolution: {description: 'Samples along the largest axis of the SDF grid of the initial coarse mesh.', type: integer, minimum: 4, default: 64}
           residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
           resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}

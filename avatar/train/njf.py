@@ -119,13 +119,14 @@ class NJFConfig:
     sdf_vertex: float = 1.0
     """lambda_vertex inside L_SDF (eq. 12)."""
     w_reg: float = 1.0
-    """L1 weight on the pose-dependent deformation |Phi - V|_1 in metres (paper 1)."""
+    """Weight of L_reg, the mean over frames, vertices and coordinates of |Phi - V| in metres (paper 1)."""
     w_laplacian: float = 5000.0
-    """Weight of the uniform-Laplacian smoothness of Phi - V (paper 5000 coarse, 30000 fine)."""
+    """Weight of the Laplacian smoothness of Phi - V: the umbrella operator (a vertex minus its neighbours'
+    mean) squared, averaged over vertices, coordinates and frames (paper 5000 coarse, 30000 fine)."""
     w_color_base: float = 1.0
-    """Dual-Laplacian weight on the base colours C_b (paper 1 coarse, 0.1 fine)."""
+    """Dual-Laplacian weight on the base colours C_b (face umbrella squared, averaged; paper 1 coarse, 0.1 fine)."""
     w_color: float = 1.0
-    """Dual-Laplacian weight on the colours C (paper 1 coarse, 0.1 fine)."""
+    """Dual-Laplacian weight on the colours C (face umbrella squared, averaged; paper 1 coarse, 0.1 fine)."""
     sdf_resolution: int = 64
     """Samples along the largest axis of the SDF grid of the initial coarse mesh."""
     residual_backend: str = "opencv_dis"
