@@ -136,9 +136,10 @@ def test_mesh_quality_matches_reference_on_messy_mesh():
 # ---------------------------------------------------------------- remeshing
 
 
-@pytest.mark.parametrize("target", [800, 4000])
-def test_isotropic_remesh_hits_target_and_stays_closed(target):
-    v, f = icosphere(3, scale=(1.0, 1.6, 0.7), noise=0.005)
+# (4, 800): 5120 faces > 3 x 800, decimated before the isotropic pass
+@pytest.mark.parametrize("level, target", [(3, 800), (3, 4000), (4, 800)])
+def test_isotropic_remesh_hits_target_and_stays_closed(level, target):
+    v, f = icosphere(level, scale=(1.0, 1.6, 0.7), noise=0.005)
     rv, rf = remesh(v, f, target, "isotropic")
     assert abs(len(rf) - target) <= 0.1 * target
     q = mesh_quality(rv, rf)

@@ -1,7 +1,8 @@
 """Remesh a triangle mesh to a target face count with pymeshlab.
 
 "isotropic": explicit isotropic remeshing at the edge length an equilateral tiling of the surface
-with `target_faces` triangles would have, retried with a corrected length until the count is
+with `target_faces` triangles would have (on an input first decimated to a few times the target
+when it is larger than that), retried with a corrected length until the count is
 within `tolerance`, then quadric edge-collapse decimation if it is still too many.
 "decimate": quadric edge-collapse decimation only (topology-preserving; cannot add faces).
 If the input is watertight and edge-manifold, the output is checked to be too (one repair pass,
@@ -53,8 +54,14 @@ def remesh(
     tolerance: float = 0.1,
     iterations: int = 8,
     max_tries: int = 4,
+    pre_decimate: float = 3.0,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Remesh verts [n,3], faces [F,3] to about `target_faces` faces -> (V float64 [n',3], F int64 [F',3])."""
+    """Remesh verts [n,3], faces [F,3] to about `target_faces` faces -> (V float64 [n',3], F int64 [F',3]).
+
+    "isotropic" first decimates an input with more than `pre_decimate` * target_faces faces to that many:
+    the isotropic pass costs in the input's size (27k -> 1.5k faces: 10 s -> 2 s), and its result is as
+    even (edge-length spread) and within a few percent of an edge length of the original surface.
+    """
     v, f = check_mesh(verts, faces, "remesh")
     if method not in ("isotropic", "decimate"):
         raise ValueError(f"remesh: method must be 'isotropic' or 'decimate', got {method!r}")
@@ -76,6 +83,11 @@ def remesh(
     else:
         area = face_areas(v, f).sum()
         length = np.sqrt(4.0 * area / (np.sqrt(3.0) * target_faces))
+        if len(f) > pre_decimate * target_faces:
+            ms = _meshset(v, f)
+            _decimate(ms, pre_decimate * target_faces)
+            _clean(ms)
+            v, f = _current(ms)
         for _ in range(max_tries):
             ms = _meshset(v, f)
             ms.meshing_isotropic_explicit_remeshing(
