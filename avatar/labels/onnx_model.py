@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import onnxruntime as ort
 
 _ORT_DTYPES = {
     "tensor(float)": "float32",
@@ -102,6 +101,8 @@ def sha256_file(path: str | os.PathLike, block: int = 1 << 20) -> str:
 
 def default_providers() -> list[str]:
     """CUDAExecutionProvider when this onnxruntime build has it, always CPU as the fallback."""
+    import onnxruntime as ort  # here: the classical label path never loads it (~1 s per stage start)
+
     have = ort.get_available_providers()
     return (["CUDAExecutionProvider"] if "CUDAExecutionProvider" in have else []) + ["CPUExecutionProvider"]
 
@@ -152,6 +153,8 @@ class OnnxModel:
             raise FileNotFoundError(f"{what}: ONNX file {self.path} does not exist")
         self.what = what
         self.sha256 = sha256_file(self.path)
+        import onnxruntime as ort
+
         try:
             self.session = ort.InferenceSession(str(self.path), providers=providers or default_providers())
         except Exception as err:  # onnxruntime raises its own exception types

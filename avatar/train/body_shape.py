@@ -33,9 +33,9 @@ from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply, write_ply
 from avatar.render.mesh import render_mesh
-from avatar.train.canonical import load_targets
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.losses import mask_loss, normal_loss
+from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
 
 log = logging.getLogger(__name__)
