@@ -12,7 +12,6 @@ from dataclasses import asdict, dataclass, field, fields
 
 import numpy as np
 import torch
-from scipy.ndimage import convolve1d
 
 import avatar
 from avatar.body import template as template_mod
@@ -199,6 +198,8 @@ def smooth_noise(white: np.ndarray, frames: int) -> np.ndarray:
     """
     if frames <= 1:
         return white
+    from scipy.ndimage import convolve1d  # here: importing avatar.synth (motions, the reader) skips scipy.ndimage
+
     w = np.hanning(frames + 2)[1:-1]  # [k] positive taps
     return convolve1d(white, w / np.sqrt((w**2).sum()), axis=0, mode="reflect")
 
