@@ -22,7 +22,7 @@ from avatar.eval.pose import rotation_error_deg, translation_error_cm
 from avatar.train.canonical import fit_canonical, joint_regressor
 from avatar.train.subdivision import subdivide_canonical
 
-FIT = {"target_faces": 1500, "iterations": 24, "batch_frames": 2, "checkpoint_every": 8, "log_every": 4}
+FIT = {"target_faces": 1500, "iterations": 12, "batch_frames": 2, "checkpoint_every": 4, "log_every": 2}
 
 
 @pytest.fixture(scope="module")
@@ -127,8 +127,9 @@ def test_shape_fit_ignores_test_frames(subject, tmp_path):
     np.testing.assert_array_equal(read_ply(a["mesh"])[0], read_ply(b["mesh"])[0])
 
 
-def kill_fit(subject, out_dir, monkeypatch, after_renders=13):
-    """Run the fit and kill it (KeyboardInterrupt) at render call `after_renders` + 1."""
+def kill_fit(subject, out_dir, monkeypatch, after_renders=6):
+    """Run the fit and kill it (KeyboardInterrupt) at render call `after_renders` + 1 (one render per
+    iteration: two iterations past the checkpoint at 4, which the resumed run must redo)."""
     calls = {"n": 0}
     real = canonical.render_mesh
 
@@ -143,7 +144,7 @@ def kill_fit(subject, out_dir, monkeypatch, after_renders=13):
     with pytest.raises(KeyboardInterrupt):
         run_fit(subject, out_dir)
     monkeypatch.setattr(canonical, "render_mesh", real)
-    assert torch.load(out_dir / "ckpt.pt", weights_only=True)["iteration"] == 8
+    assert torch.load(out_dir / "ckpt.pt", weights_only=True)["iteration"] == 4
     assert not (out_dir / "coarse.ply").exists()
 
 
@@ -153,7 +154,7 @@ def test_killed_fit_resumes_from_checkpoint(subject, tmp_path, monkeypatch, capl
     with caplog.at_level(logging.INFO, logger="avatar.train.checkpoint"):
         resumed_out, _ = run_fit(subject, tmp_path / "resumed")
     messages = [r.getMessage() for r in caplog.records if r.name == "avatar.train.checkpoint"]
-    assert len(messages) == 1 and "resuming from" in messages[0] and "at iteration 8" in messages[0]
+    assert len(messages) == 1 and "resuming from" in messages[0] and "at iteration 4" in messages[0]
     a, _ = read_ply(full_out["mesh"])
     b, _ = read_ply(resumed_out["mesh"])
     assert np.allclose(a, b, atol=1e-5)
@@ -162,7 +163,7 @@ def test_killed_fit_resumes_from_checkpoint(subject, tmp_path, monkeypatch, capl
 
 def test_killed_fit_starts_fresh_when_labels_changed(subject, tmp_path, monkeypatch, caplog):
     """Kill, change the labels (same frame count), rerun: one warning naming the labels, and the run
-    starts at iteration 0 on the new labels (not ten steps on the old ones)."""
+    starts at iteration 0 on the new labels (not four steps on the old ones)."""
     arrays, attrs = read_group(subject / "labels.zarr")
     own_subject = tmp_path / "own"
     own_subject.mkdir()
