@@ -26,7 +26,7 @@ def positive(x) -> bool:
 
 def test_render_benchmark_quick(tmp_path):
     out = tmp_path / "render.json"
-    run_script("render.py", "--quick", "--repeats", "2", "--json", str(out))
+    run_script("render.py", "--quick", "--repeats", "2", "--json", str(out), timeout=180)
     result = json.loads(out.read_text())
     assert {"cases", "device", "torch", "reference"} <= result.keys()
     cases = result["cases"]
@@ -43,32 +43,40 @@ def test_render_benchmark_quick(tmp_path):
         assert c["depth_max_abs_err"] < 1e-3
 
 
-def test_render_benchmark_no_ref(tmp_path):
-    out = tmp_path / "render.json"
-    run_script("render.py", "--quick", "--no-ref", "--repeats", "1", "--json", str(out))
-    for c in json.loads(out.read_text())["cases"]:
-        assert positive(c["fwd_ms"]) and positive(c["fwd_bwd_ms"])
-        assert "ref_ms" not in c
-
-
-def test_ray_cast_reference_misses_and_hits():
-    """Chunks without any hit (the sphere is behind the camera) give -1, a view of it gives hits."""
+@pytest.fixture(scope="module")
+def bench_render():
+    """benchmarks/render.py as a module, for its pieces."""
     import importlib.util
-
-    import numpy as np
-    import trimesh
 
     spec = importlib.util.spec_from_file_location("bench_render", ROOT / "benchmarks" / "render.py")
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
+    return bench
+
+
+def test_render_case_without_reference(bench_render):
+    """--no-ref (ref_stride None) times our renderer only: no reference keys. In process, on a small case:
+    the script's quick mode runs once, in test_render_benchmark_quick."""
+    import torch
+
+    c = bench_render.time_case(500, 32, 1, 1, torch.device("cpu"), ref_stride=None)
+    assert positive(c["fwd_ms"]) and positive(c["fwd_bwd_ms"])
+    assert "ref_ms" not in c and "face_id_agreement" not in c
+
+
+def test_ray_cast_reference_misses_and_hits(bench_render):
+    """Chunks without any hit (the sphere is behind the camera) give -1, a view of it gives hits."""
+    import numpy as np
+    import trimesh
+
     m = trimesh.creation.icosphere(subdivisions=2)
     K = np.array([[20.0, 0, 16], [0, 20.0, 16], [0, 0, 1]])
     w2c = np.eye(4)
     w2c[2, 3] = -3.0  # sphere at z = -3: behind the camera
-    miss = bench.ray_cast_reference(m.vertices, m.faces, K, w2c, 32, 32, chunk=100)
+    miss = bench_render.ray_cast_reference(m.vertices, m.faces, K, w2c, 32, 32, chunk=100)
     assert (miss["face_id"] == -1).all() and (miss["depth"] == 0).all()
     w2c[2, 3] = 3.0  # in front: the centre pixel sees the near pole at depth 2
-    hit = bench.ray_cast_reference(m.vertices, m.faces, K, w2c, 32, 32, chunk=100)
+    hit = bench_render.ray_cast_reference(m.vertices, m.faces, K, w2c, 32, 32, chunk=100)
     assert hit["face_id"][16, 16] >= 0 and abs(hit["depth"][16, 16] - 2.0) < 0.02
     assert (hit["face_id"][0] == -1).all()  # top row: outside the sphere's image (radius ~7 px)
 
