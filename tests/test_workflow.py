@@ -32,6 +32,14 @@ def workdir(tmp_path):
     return tmp_path
 
 
+@pytest.fixture(scope="module")
+def tiny_all_dry_run(tmp_path_factory):
+    """`snakemake all -n` with the tiny preset, run once for the tests that read its plan."""
+    root = tmp_path_factory.mktemp("dry_run")
+    shutil.copytree(REPO / "config", root / "config")
+    return snakemake(root, "all", "-n", "--configfile", "config/tiny.yaml")
+
+
 def test_dry_run_lists_every_stage(workdir):
     res = snakemake(workdir, TARGET, "-n", "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stderr
@@ -42,19 +50,19 @@ def test_dry_run_lists_every_stage(workdir):
 
 
 @pytest.mark.parametrize("preset", ["cpu", "tiny", "paper"])
-def test_presets_validate(workdir, preset):
-    res = snakemake(workdir, "all", "-n", "--configfile", f"config/{preset}.yaml")
+def test_presets_validate(workdir, tiny_all_dry_run, preset):
+    res = tiny_all_dry_run if preset == "tiny" else snakemake(workdir, "all", "-n", "--configfile", f"config/{preset}.yaml")
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
 
 
-def test_rule_all_includes_flow_and_fine_mesh(workdir):
-    res = snakemake(workdir, "all", "-n", "--configfile", "config/tiny.yaml")
+def test_rule_all_includes_flow_and_fine_mesh(tiny_all_dry_run):
+    res = tiny_all_dry_run
     assert res.returncode == 0, res.stderr
     out = res.stdout + res.stderr
     assert "infer_flow" in out and "subdivide_canonical" in out and "evaluate_fit" in out
 
 
-def test_ablation_target_is_off_the_main_path(workdir):
+def test_ablation_target_is_off_the_main_path(workdir, tiny_all_dry_run):
     ablation = TARGET.replace("metrics.csv", "ablation.csv")
     res = snakemake(workdir, ablation, "-n", "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
@@ -62,17 +70,17 @@ def test_ablation_target_is_off_the_main_path(workdir):
     assert "collect_ablation" in out and "collect_metrics" not in out
     for variant in ["njf_fine", "njf_no_sdf", "njf_no_residual", "njf_no_screening", "njf_no_c2f"]:
         assert f"{variant}/eval/geometry.csv" in out and f"{variant}/eval/poses.zarr" in out, variant
-    res = snakemake(workdir, "all", "-n", "--configfile", "config/tiny.yaml")
-    assert "collect_ablation" not in res.stdout + res.stderr
+    res = tiny_all_dry_run
+    assert res.returncode == 0 and "collect_ablation" not in res.stdout + res.stderr
 
 
 def _rules(out: str) -> set[str]:
     return set(re.findall(r"^(?:local)?rule (\w+):", out, re.M))
 
 
-def test_export_animation_report_are_own_targets(workdir):
+def test_export_animation_report_are_own_targets(workdir, tiny_all_dry_run):
     """`all` (the main command) does not pay for them; each target pulls in what it needs."""
-    res = snakemake(workdir, "all", "-n", "--configfile", "config/tiny.yaml")
+    res = tiny_all_dry_run
     assert res.returncode == 0, res.stderr
     assert not _rules(res.stdout) & {"export", "animate", "report", "summary"}
     base = "results/synwild/00000_random"
