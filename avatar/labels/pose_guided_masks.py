@@ -39,7 +39,8 @@ from avatar.labels.classical_masks import (
     MaskParams, _disk, background_model, foreground_score, grabcut_trimap, keep_components, sample_indices,
     static_camera_check,
 )
-from avatar.render.mesh import render_mesh
+from avatar.render.camera import world_to_camera
+from avatar.render.raster import rasterize
 from avatar.settings import settings_from_dict
 
 log = logging.getLogger(__name__)
@@ -100,9 +101,9 @@ def project_silhouettes(verts, faces, rig: Rig, rotations, translation, K, world
             zero = torch.zeros(b - a, 3, **f32)
             posed = scale * lbs(v, w, torch.as_tensor(rotations[a:b], **f32), zero, joints, rig.parents)
             posed = posed + torch.as_tensor(translation[a:b], **f32)[:, None]
-            r = render_mesh(posed, fcs, torch.as_tensor(K[a:b], **f32), torch.as_tensor(world_to_cam[a:b], **f32),
-                            H, W, antialias=False)
-            out[a:b] = (r["face_id"] >= 0).cpu().numpy()
+            # Coverage only: rasterise (render_mesh would also make normals, depth and their interpolation).
+            vc = world_to_camera(posed, torch.as_tensor(world_to_cam[a:b], **f32))
+            out[a:b] = (rasterize(vc, fcs, torch.as_tensor(K[a:b], **f32), H, W).face_id >= 0).cpu().numpy()
     return out
 
 
