@@ -52,6 +52,9 @@ synthetic:
   # Noise added to the true poses handed to the pipeline (the true ones go to gt/).
   pose_noise_deg: 3.0
   trans_noise_m: 0.01
+  # Correlation length of that noise in frames: 1 = independent per frame; k > 1 = a smooth random
+  # walk over about k frames (as a real pose estimator drifts), same RMS.
+  pose_noise_frames: 1
 
 # Body template exported by build_template.
 template:
@@ -129,12 +132,139 @@ subdivision:
   # "midpoint" (vertices stay on the coarse surface) or "loop".
   method: midpoint
 
-# Evaluation (evaluate_geometry, collect_metrics).
+# train_njf_coarse / train_njf_fine: neural Jacobian fields and colour fields (avatar/train/njf.py).
+njf:
+  # The coarse stage (on canonical/coarse.ply).
+  coarse:
+    # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-plane features).
+    iterations: 300
+    batch_pairs: 2
+    lr: 0.001
+    lr_triplane: 0.01
+    # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
+    resolution: 64
+    channels: 32
+    hidden: 128
+    color_hidden: 64
+    padding: 0.1
+    # Screened Poisson: lambda_Phi (0 = plain Poisson) and the screening matrix (normalized: same meaning at any face count).
+    lam: 5.0
+    screen: normalized
+    # Loss weights (the paper's supplementary table; mask and normal weights are ours, the paper leaves them unstated).
+    w_rgb: 10.0
+    w_ssim: 2.0
+    w_lpips: 2.0
+    w_mask: 10.0
+    w_normal: 2.0
+    w_residual: 10.0
+    w_sdf: 1.0
+    w_reg: 1.0
+    w_laplacian: 5000.0
+    w_color_base: 1.0
+    w_color: 1.0
+    # Inside the SDF prior (eq. 12): face and vertex terms; SDF grid samples along the largest axis.
+    sdf_face: 1.0
+    sdf_vertex: 1.0
+    sdf_resolution: 64
+    # Residual flow estimator without a WAFT model; render resolution as a fraction of the frames'.
+    residual_backend: opencv_dis
+    resolution_scale: 1.0
+    # Checkpoint and loss-curve intervals, pair-sampling seed.
+    checkpoint_every: 50
+    log_every: 10
+    seed: 0
+  # The fine stage (on canonical/fine.ply, with the coarse encoder's features).
+  fine:
+    # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-plane features).
+    iterations: 300
+    batch_pairs: 2
+    lr: 0.001
+    lr_triplane: 0.01
+    # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
+    resolution: 128
+    channels: 32
+    hidden: 128
+    color_hidden: 64
+    padding: 0.1
+    # Screened Poisson: lambda_Phi (0 = plain Poisson) and the screening matrix (normalized: same meaning at any face count).
+    lam: 1.0
+    screen: normalized
+    # Loss weights (the paper's supplementary table; mask and normal weights are ours, the paper leaves them unstated).
+    w_rgb: 10.0
+    w_ssim: 2.0
+    w_lpips: 2.0
+    w_mask: 10.0
+    w_normal: 2.0
+    w_residual: 20.0
+    w_sdf: 0.1
+    w_reg: 1.0
+    w_laplacian: 30000.0
+    w_color_base: 0.1
+    w_color: 0.1
+    # Inside the SDF prior (eq. 12): face and vertex terms; SDF grid samples along the largest axis.
+    sdf_face: 1.0
+    sdf_vertex: 1.0
+    sdf_resolution: 64
+    # Residual flow estimator without a WAFT model; render resolution as a fraction of the frames'.
+    residual_backend: opencv_dis
+    resolution_scale: 1.0
+    # Checkpoint and loss-curve intervals, pair-sampling seed.
+    checkpoint_every: 50
+    log_every: 10
+    seed: 0
+  # Variants: one trained model each, named here and by the results folder. A variant is a stage,
+  # the coarse variant a fine one builds on (null: none) and switches over the stage's settings.
+  # njf_coarse and njf_fine are the method; the rest are the paper's ablations (ablation.csv).
+  variants:
+    njf_coarse: {stage: coarse}
+    njf_fine: {stage: fine, coarse: njf_coarse}
+    # Without the SDF prior (both stages).
+    njf_no_sdf_coarse: {stage: coarse, switches: {w_sdf: 0.0}}
+    njf_no_sdf: {stage: fine, coarse: njf_no_sdf_coarse, switches: {w_sdf: 0.0}}
+    # Without the residual flow loss (both stages).
+    njf_no_residual_coarse: {stage: coarse, switches: {w_residual: 0.0}}
+    njf_no_residual: {stage: fine, coarse: njf_no_residual_coarse, switches: {w_residual: 0.0}}
+    # Plain Poisson (no screening; the translation null space pinned) in both stages.
+    njf_no_screening_coarse: {stage: coarse, switches: {lam: 0.0}}
+    njf_no_screening: {stage: fine, coarse: njf_no_screening_coarse, switches: {lam: 0.0}}
+    # The fine field alone on the fine mesh: no coarse stage, no coarse features.
+    njf_no_c2f: {stage: fine}
+
+# Test-time pose refinement (refine_test_poses): each variant, frozen, gets its test frames' poses
+# refined against those frames' own labels (masks, normals), starting from the input poses.
+refinement:
+  # Adam steps per chunk of frames, and frames refined together (vectorised) in one chunk.
+  iterations: 50
+  batch_frames: 10
+  # Adam learning rate of the pose corrections (radians, metres).
+  lr_pose: 0.003
+  # Loss weights: silhouette, normals (times the labels' recommended weight), pose priors.
+  w_mask: 1.0
+  w_normal: 0.5
+  w_pose: 1.0
+  w_trans: 10.0
+  # Temporal prior over consecutive refined frames (0 = every frame on its own).
+  w_smooth: 0.0
+  # Joints whose rotations are refined: root, major or all.
+  pose_joints: all
+  # Render and compare at this fraction of the frame resolution.
+  resolution_scale: 0.5
+
+# Evaluation (evaluate_fit, evaluate_geometry, collect_metrics, collect_ablation).
 evaluation:
   # Variants measured and listed in metrics.csv, one row per variant and split.
   variants:
     - template_lbs
     - canonical_lbs
+    - njf_coarse
+    - njf_fine
+  # Variants of results/{dataset}/{subject}/ablation.csv (its own target, off the main command's path).
+  ablation_variants:
+    - njf_fine
+    - njf_no_sdf
+    - njf_no_residual
+    - njf_no_screening
+    - njf_no_c2f
   # Evaluate every k-th frame of each split (1 = all frames).
   frame_stride: 1
   # Area-weighted surface samples per mesh for Chamfer and F1.

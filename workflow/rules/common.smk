@@ -14,6 +14,40 @@ SUBJECTS = [
     for subject in dcfg["subjects"]
 ]
 VARIANTS = list(config["evaluation"]["variants"])
+ABLATION_VARIANTS = list(config["evaluation"].get("ablation_variants", []))
+NJF_VARIANTS = dict(config["njf"]["variants"])
+
+# What each variant is made of (avatar.eval.variants.load_variant): its kind and files. "poses" are
+# the variant's train poses (the ones fitted with the canonical shape); without them a variant is
+# driven by the input poses (template_lbs: nothing was fitted). Test frames get poses refined per
+# variant by refine_test_poses.
+LBS_VARIANTS = {
+    "template_lbs": {
+        "mesh": "results/{dataset}/{subject}/template/mesh.ply",
+        "rig": "results/{dataset}/{subject}/template/rig.zarr",
+    },
+    "canonical_lbs": {
+        "mesh": "results/{dataset}/{subject}/canonical/coarse.ply",
+        "rig": "results/{dataset}/{subject}/canonical/rig_coarse.zarr",
+        "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
+    },
+}
+
+
+def _check_variants():
+    """Every fine NJF variant builds on a coarse one (or none); evaluated variants exist."""
+    for name, v in NJF_VARIANTS.items():
+        base = v.get("coarse")
+        if v["stage"] == "coarse" and base:
+            raise ValueError(f"config njf.variants.{name}: a coarse variant builds on nothing (coarse: {base!r})")
+        if base and NJF_VARIANTS.get(base, {}).get("stage") != "coarse":
+            raise ValueError(f"config njf.variants.{name}: coarse {base!r} is not a coarse-stage variant")
+    unknown = [v for v in VARIANTS + ABLATION_VARIANTS if v not in LBS_VARIANTS and v not in NJF_VARIANTS]
+    if unknown:
+        raise ValueError(f"config evaluation: variants {unknown} are neither {list(LBS_VARIANTS)} nor in njf.variants")
+
+
+_check_variants()
 
 
 def _alternation(names):
@@ -23,7 +57,7 @@ def _alternation(names):
 wildcard_constraints:
     dataset=_alternation(d for d, _ in SUBJECTS),
     subject=_alternation(s for _, s in SUBJECTS),
-    variant=_alternation(VARIANTS),
+    variant=_alternation([*LBS_VARIANTS, *VARIANTS, *ABLATION_VARIANTS, *NJF_VARIANTS]),
 
 
 def subject_source(wildcards):
@@ -50,26 +84,68 @@ def subject_folder(wildcards):
     return [str(folder)] if folder.exists() else []
 
 
-# What each variant is made of: its canonical mesh, rig and (optionally) refined poses.
-VARIANT_MODELS = {
-    "template_lbs": {
-        "mesh": "results/{dataset}/{subject}/template/mesh.ply",
-        "rig": "results/{dataset}/{subject}/template/rig.zarr",
-    },
-    "canonical_lbs": {
-        "mesh": "results/{dataset}/{subject}/canonical/coarse.ply",
-        "rig": "results/{dataset}/{subject}/canonical/rig_coarse.zarr",
-        "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
-    },
+def njf_variants(stage):
+    """Names of the NJF variants trained by one stage ("coarse" or "fine")."""
+    return [name for name, v in NJF_VARIANTS.items() if v["stage"] == stage]
+
+
+NJF_OUTPUTS = {
+    "model": "results/{dataset}/{subject}/{variant}/model.pt",
+    "mesh": "results/{dataset}/{subject}/{variant}/mesh.ply",
+    "curves_csv": "results/{dataset}/{subject}/{variant}/curves.csv",
+    "curves_png": "results/{dataset}/{subject}/{variant}/curves.png",
+    "report": "results/{dataset}/{subject}/{variant}/report.json",
 }
+NJF_CHECKPOINT = "results/{dataset}/{subject}/{variant}/checkpoint.pt"
 
 
-def variant_model(wildcards):
-    """Named inputs (mesh, rig, poses) of one variant."""
+def njf_options(wildcards):
+    """A variant's stage settings: njf.{stage} with the variant's switches over it."""
+    v = NJF_VARIANTS[wildcards.variant]
+    return {**config["njf"][v["stage"]], **v.get("switches", {})}
+
+
+def njf_coarse_inputs(wildcards):
+    """The coarse model (and its mesh and rig) a fine variant builds on; nothing for njf_no_c2f."""
+    base = NJF_VARIANTS[wildcards.variant].get("coarse")
+    if not base:
+        return {}
+    root = f"results/{wildcards.dataset}/{wildcards.subject}"
+    return {"coarse_model": f"{root}/{base}/model.pt", "coarse_mesh": f"{root}/canonical/coarse.ply",
+            "coarse_rig": f"{root}/canonical/rig_coarse.zarr"}
+
+
+def njf_variant_files(variant):
+    """An NJF variant's files: its model.pt (train_njf_*), the canonical mesh and rig of its stage's
+    level (the mesh the model was trained on), and the fitted train poses it was trained with."""
+    level = NJF_VARIANTS[variant]["stage"]  # "coarse" | "fine"
     return {
-        key: path.format(dataset=wildcards.dataset, subject=wildcards.subject)
-        for key, path in VARIANT_MODELS[wildcards.variant].items()
+        "model": NJF_OUTPUTS["model"].replace("{variant}", variant),
+        "mesh": f"results/{{dataset}}/{{subject}}/canonical/{level}.ply",
+        "rig": f"results/{{dataset}}/{{subject}}/canonical/rig_{level}.zarr",
+        "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
     }
+
+
+def variant_kind(variant):
+    """"lbs" for the LBS variants, "njf" for every neural Jacobian field variant."""
+    return "lbs" if variant in LBS_VARIANTS else "njf"
+
+
+def variant_files(wildcards, with_poses=True):
+    """Named inputs (mesh, rig, model, poses) of one variant."""
+    if wildcards.variant in LBS_VARIANTS:
+        files = dict(LBS_VARIANTS[wildcards.variant])
+    else:
+        files = njf_variant_files(wildcards.variant)
+    if not with_poses:
+        files.pop("poses", None)
+    return {k: p.format(dataset=wildcards.dataset, subject=wildcards.subject) for k, p in files.items()}
+
+
+def variant_model_files(wildcards):
+    """The files that make a variant's mesh (no poses): evaluate_geometry's inputs."""
+    return variant_files(wildcards, with_poses=False)
 
 
 def variant_geometry_csvs(wildcards):
@@ -80,12 +156,20 @@ def variant_geometry_csvs(wildcards):
     ]
 
 
+def ablation_geometry_csvs(wildcards):
+    """Per-variant geometry CSVs collected into ablation.csv."""
+    return [
+        f"results/{wildcards.dataset}/{wildcards.subject}/{variant}/eval/geometry.csv"
+        for variant in ABLATION_VARIANTS
+    ]
+
+
 def all_targets():
-    """Every configured subject's metrics.csv, fine canonical mesh and flow."""
+    """Every configured subject's metrics.csv, fine canonical mesh, flow and fit-quality report."""
     return [
         f"results/{d}/{s}/{name}"
         for d, s in SUBJECTS
-        for name in ("metrics.csv", "canonical/fine.ply", "flow.zarr")
+        for name in ("metrics.csv", "canonical/fine.ply", "flow.zarr", "canonical/eval/fit_quality.json")
     ]
 
 
