@@ -1,0 +1,160 @@
+"""Stage evaluate_rendering: PSNR, SSIM and LPIPS of a variant's images on the train and test frames.
+
+Protocol. Each variant is driven by the poses refine_test_poses wrote for it (train rows: its train
+poses; test rows: refined at test time with every network frozen). `ours` (the Gaussians) has
+njf_fine's geometry exactly (train_gaussians freezes it), so it is driven by njf_fine's refined poses.
+Images are compared over a declared background: the person composited onto the constant colour
+`background`, both in the prediction (colour + (1 - alpha) * background) and in the target
+(image * m + (1 - m) * background). m is the ground-truth mask where the source has one, else the
+label mask (labels.zarr); the CSV's `mask_source` column and the log say which. LPIPS is the `lpips`
+package's AlexNet when its weights are cached (avatar.eval.image.load_lpips), else the column is empty
+and the log says why. Kinds: "njf" (mesh colours from the colour fields, avatar.render.mesh) and
+"gaussians" (avatar.models.gaussians on the njf model, avatar.render.gaussians).
+
+For the gaussians kind, side-by-side PNGs of the test frames (input over the background, ours, and
+the absolute error x4) go to `images_dir`.
+"""
+
+import dataclasses
+import logging
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import torch
+
+from avatar.device import get_device
+from avatar.eval.image import load_lpips, lpips_unavailable_reason, psnr, ssim
+from avatar.eval.stage import evaluation_frames, variant_poses
+from avatar.eval.variants import load_variant
+from avatar.io.atomic import atomic_path
+from avatar.io.frames import read_frames
+from avatar.io.store import read_group
+from avatar.io.video import scale_intrinsics
+from avatar.models.gaussians import load_gaussians
+from avatar.render.mesh import render_mesh
+from avatar.train.gaussians import render_gaussians
+from avatar.train.njf import scaled_images
+
+log = logging.getLogger(__name__)
+
+KINDS = ("njf", "gaussians")
+COLUMNS = ["variant", "split", "frame", "psnr", "ssim", "lpips", "mask_source"]
+
+
+@dataclasses.dataclass
+class RenderingConfig:
+    """Settings of evaluate_rendering (config key `rendering`)."""
+
+    background: tuple = (1.0, 1.0, 1.0)
+    """Constant RGB (0..1) the person is composited onto in prediction and target alike."""
+    resolution_scale: float = 1.0
+    """Render and compare at this fraction of the frame resolution."""
+    frame_stride: int = 1
+    """Evaluate every k-th frame of each split."""
+    batch_frames: int = 4
+    """Frames rendered together."""
+    save_images: bool = True
+    """Write the side-by-side PNGs of the test frames (gaussians kind)."""
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "RenderingConfig":
+        d = dict(d or {})
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"rendering: unknown settings {unknown}; known: {sorted(names)}")
+        cfg = cls(**d)
+        if len(cfg.background) != 3:
+            raise ValueError(f"rendering.background must be 3 values in [0, 1], got {cfg.background}")
+        return cfg
+
+
+def composite(rgb: torch.Tensor, alpha: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
+    """Premultiplied colour [B,H,W,3] and coverage [B,H,W] over a constant background [3] -> [B,H,W,3] in [0,1]."""
+    return (rgb + (1.0 - alpha)[..., None] * background).clamp(0.0, 1.0)
+
+
+def evaluation_masks(frames, labels_path) -> tuple[np.ndarray, str]:
+    """uint8 masks [T,H,W]: the ground truth's when the frames carry it, else the labels'; and which ("gt" | "labels")."""
+    if frames.gt is not None and frames.gt.masks is not None:
+        return frames.gt.masks, "gt"
+    labels, _ = read_group(labels_path)
+    return labels["masks"], "labels"
+
+
+class _Renderer:
+    """The variant's image at given poses: rgb (premultiplied) [B,H,W,3] and coverage [B,H,W]."""
+
+    def __init__(self, kind: str, paths: dict, name: str, device):
+        self.variant = load_variant("njf", paths, name=name, device=device)
+        self.gaussians = load_gaussians(paths["gaussians"], self.variant.model).eval() if kind == "gaussians" else None
+
+    @torch.no_grad()
+    def __call__(self, rot, trans, K, w2c, H, W):
+        posed = self.variant.posed(rot, trans)
+        if self.gaussians is None:
+            out = render_mesh(posed, self.variant.faces, K, w2c, H, W, attrs={"rgb": self.variant.colors(posed)})
+            return out["rgb"], out["mask"]
+        out = render_gaussians(self.gaussians(rot, posed), K, w2c, H, W)
+        return out["color"], out["alpha"]
+
+
+def side_by_side(target: np.ndarray, pred: np.ndarray) -> np.ndarray:
+    """[H,W,3] float target and prediction in [0,1] -> uint8 [H,3W,3]: input | ours | |error| x 4."""
+    err = np.clip(4.0 * np.abs(pred - target), 0.0, 1.0)
+    return (np.concatenate([target, pred, err], 1) * 255.0 + 0.5).astype(np.uint8)
+
+
+def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict, variant: str, poses_path,
+                       out_csv, images_dir=None, options: dict | None = None) -> pd.DataFrame:
+    """One row per evaluated frame (variant, split, frame, psnr, ssim, lpips, mask_source) -> out_csv.
+
+    kind: "njf" or "gaussians"; variant_paths: model, mesh, rig (the NJF model; njf_fine's for the
+    gaussians kind) and, for the gaussians kind, gaussians (its model.pt); poses_path: the poses.zarr
+    the variant is driven by (refine_test_poses). images_dir: where the test frames' side-by-side PNGs go.
+    """
+    import cv2
+
+    if kind not in KINDS:
+        raise ValueError(f"evaluate_rendering ({variant}): kind must be one of {KINDS}, got {kind!r}")
+    cfg = RenderingConfig.from_dict(options)
+    device = get_device()
+    frames = read_frames(frames_path, gt=True)
+    masks_np, mask_source = evaluation_masks(frames, labels_path)
+    rotations, translation = variant_poses(frames, poses_path)
+    render = _Renderer(kind, variant_paths, variant, device)
+    lpips_model = load_lpips(device)
+    if lpips_model is None:
+        log.warning("%s: LPIPS column left empty: %s", variant, lpips_unavailable_reason())
+    H, W = int(round(frames.H * cfg.resolution_scale)), int(round(frames.W * cfg.resolution_scale))
+    bg = torch.as_tensor(cfg.background, dtype=torch.float32, device=device)
+    if images_dir is not None:
+        Path(images_dir).mkdir(parents=True, exist_ok=True)
+    f32 = dict(dtype=torch.float32, device=device)
+    rows = []
+    for split, ids in evaluation_frames(frames.split, cfg.frame_stride).items():
+        for a in range(0, len(ids), cfg.batch_frames):
+            b = np.asarray(ids[a : a + cfg.batch_frames], dtype=np.int64)
+            K = torch.as_tensor(scale_intrinsics(frames.K[b], (frames.H, frames.W), (H, W)), **f32)
+            rgb, alpha = render(torch.as_tensor(rotations[b], **f32), torch.as_tensor(translation[b], **f32), K,
+                                torch.as_tensor(frames.world_to_cam[b], **f32), H, W)
+            pred = composite(rgb, alpha, bg)
+            m = scaled_images(masks_np[b][..., None].repeat(3, -1), H, W, device)[..., 0]
+            target = composite(scaled_images(frames.images[b], H, W, device) * m[..., None], m, bg)
+            p, s = psnr(pred, target), ssim(pred, target)
+            lp = lpips_model(pred.permute(0, 3, 1, 2) * 2 - 1, target.permute(0, 3, 1, 2) * 2 - 1).flatten() \
+                if lpips_model is not None else torch.full_like(p, float("nan"))
+            for i, t in enumerate(b):
+                rows.append({"variant": variant, "split": split, "frame": int(t), "psnr": float(p[i]),
+                             "ssim": float(s[i]), "lpips": float(lp[i]), "mask_source": mask_source})
+                if images_dir is not None and cfg.save_images and split == "test" and kind == "gaussians":
+                    img = side_by_side(target[i].cpu().numpy(), pred[i].cpu().numpy())
+                    cv2.imwrite(str(Path(images_dir) / f"{int(t):04d}.png"), img[..., ::-1])
+    table = pd.DataFrame(rows, columns=COLUMNS)
+    for split, part in table.groupby("split", sort=False):
+        log.info("%s/%s (%d frames, masks: %s): psnr %.3f, ssim %.4f, lpips %s", variant, split, len(part), mask_source,
+                 part["psnr"].mean(), part["ssim"].mean(), f"{part['lpips'].mean():.4f}" if lpips_model else "n/a")
+    with atomic_path(out_csv) as tmp:
+        table.to_csv(tmp, index=False)
+    return table

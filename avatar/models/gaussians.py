@@ -1,0 +1,130 @@
+"""Face-anchored 3D Gaussians on the fine NJF mesh (paper Sec. 3.3, eq. 11), and their .pt file.
+
+One Gaussian per fine face f. For a frame with pose theta (posed fine mesh V_t from the frozen njf_fine
+model: Jacobian field, Poisson solve, LBS):
+
+    x_f, Fr_f      posed face centre [3] and frame [3,3] (columns tangent, bitangent, normal)
+    (o_f, s_f)     = psi_G(z_f, code(theta)), o_f the offset and s_f the log-scale change, both in the
+                     face frame; zero-initialised (last layer), so at step 0 every Gaussian sits at its
+                     face centre with the face's size (avatar.render.gaussians.face_scales)
+    mu_f           = x_f + Fr_f (o_f * a_f)         a_f: the canonical face size (mean in-plane std)
+    rotation       = Fr_f (as a quaternion): the Gaussian lies on the surface and follows LBS/deformation
+    scales         = face_scales(V_t)_f * exp(s_f)
+    opacity        = sigmoid(w_f), one free logit per Gaussian
+    colour         = c_b + c_r = ColorField(z_f, n_f): the colour fields (eq. 6) sampled at the face's
+                     own latent and posed face normal (the same field the mesh stage samples at vertices)
+
+delta mu = Fr_f (o_f * a_f) is the offset eq. 8 regularises; the losses see o_f and s_f (dimensionless:
+face sizes and log scales) so their weights mean the same at any mesh resolution.
+
+Geometry is FROZEN: the NJF model (tri-planes, Jacobian field) is njf_fine's, unchanged, so `ours`
+has exactly njf_fine's geometry and poses. The Gaussian stage trains its own copy of njf_fine's
+appearance: the latent z_f comes from copies of its tri-plane encoder(s) (initialised from njf_fine,
+trainable), the colour field is a trainable copy of njf_fine's, plus psi_G and the opacities.
+"""
+
+import copy
+import os
+
+import torch
+from torch import nn
+
+from avatar.io.atomic import atomic_path
+from avatar.models.jacobian_field import SplitMLP
+from avatar.models.njf import NJFModel, mesh_digest
+from avatar.render.gaussians import face_frames, face_scales
+from avatar.body.rotations import matrix_to_quaternion
+
+FORMAT = "avatar.gaussians/1"
+
+
+class GaussianModel(nn.Module):
+    """Gaussians on the faces of a frozen NJFModel `njf` (the fine level).
+
+    hidden: width of psi_G; opacity: initial opacity of every Gaussian; thickness: initial normal
+    scale as a fraction of the in-plane ones (face_scales).
+    """
+
+    def __init__(self, njf: NJFModel, hidden: int = 64, opacity: float = 0.95, thickness: float = 0.1):
+        super().__init__()
+        if not 0 < opacity < 1:
+            raise ValueError(f"GaussianModel: initial opacity must lie in (0, 1), got {opacity}")
+        self.config = dict(hidden=int(hidden), opacity=float(opacity), thickness=float(thickness),
+                           njf_mesh=njf.config["mesh"], n_faces=int(njf.faces.shape[0]))
+        self.njf = njf.requires_grad_(False).eval()
+        self.encoder = copy.deepcopy(njf.encoder).requires_grad_(True)
+        self.coarse_encoder = (copy.deepcopy(njf.coarse_encoder).requires_grad_(True)
+                               if njf.coarse_encoder is not None else None)
+        self.color = copy.deepcopy(njf.color).requires_grad_(True)
+        dev = njf.verts.device
+        self.head = SplitMLP(self.encoder.dim, njf.pose_code.dim, hidden, 6).to(dev)  # psi_G: (o, s)
+        F = njf.faces.shape[0]
+        logit = torch.logit(torch.tensor(float(opacity)))
+        self.opacity_logit = nn.Parameter(torch.full((F,), float(logit), device=dev))
+        sd = face_scales(njf.verts, njf.faces, thickness)  # [F,3]
+        self.register_buffer("face_size", sd[:, :2].mean(-1), persistent=False)  # [F]
+
+    @property
+    def faces(self) -> torch.Tensor:
+        return self.njf.faces
+
+    def latent(self) -> torch.Tensor:
+        """Appearance latent z [F,D] at the canonical face centres."""
+        x = self.njf.centroids
+        z = self.encoder(x)
+        if self.coarse_encoder is not None:
+            z = z + self.coarse_encoder(x)
+        return z
+
+    @torch.no_grad()
+    def posed_mesh(self, rotations: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+        """The frozen geometry: posed fine vertices [B,N,3] (world) for rotations [B,J,3], translation [B,3]."""
+        return self.njf.posed(rotations, translation)[0]
+
+    def forward(self, rotations: torch.Tensor, posed: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Gaussians of B frames: rotations [B,J,3] (the pose psi_G reads), posed [B,N,3] (posed_mesh).
+
+        Returns means [B,F,3], quats [B,F,4] (w, x, y, z), scales [B,F,3], opacities [F], colors [B,F,3],
+        offsets o [B,F,3] and log_scales s [B,F,3] (psi_G's outputs, for the regularisers).
+        """
+        z = self.latent()  # [F,D]
+        raw = self.head(z, self.njf.pose_code(rotations))  # [B,F,6]
+        o, s = raw[..., :3], raw[..., 3:]
+        centre, frame = face_frames(posed, self.faces)  # [B,F,3], [B,F,3,3]
+        means = centre + (frame @ (o * self.face_size[:, None])[..., None])[..., 0]
+        scales = face_scales(posed, self.faces, self.config["thickness"]) * torch.exp(s)
+        _, colors = self.color(z, frame[..., 2])
+        return {"means": means, "quats": matrix_to_quaternion(frame), "scales": scales,
+                "opacities": torch.sigmoid(self.opacity_logit), "colors": colors, "offsets": o, "log_scales": s}
+
+    def trainable_state(self) -> dict:
+        """The state dict without the frozen NJF model's entries (those live in njf_fine's model.pt)."""
+        return {k: v for k, v in self.state_dict().items() if not k.startswith("njf.")}
+
+
+def save_gaussians(path: str | os.PathLike, model: GaussianModel, meta: dict | None = None) -> None:
+    """Write the Gaussian model's own state, its config and `meta` (plain types) atomically."""
+    blob = {"format": FORMAT, "config": model.config, "meta": dict(meta or {}), "state_dict": model.trainable_state()}
+    with atomic_path(path) as tmp:
+        torch.save(blob, tmp)
+
+
+def load_gaussians(path: str | os.PathLike, njf: NJFModel) -> GaussianModel:
+    """Rebuild a GaussianModel saved by save_gaussians on the NJF model it was trained on (weights_only load).
+
+    Raises ValueError naming the file when it is not a Gaussian model or `njf` is on another mesh.
+    """
+    blob = torch.load(path, map_location=njf.verts.device, weights_only=True)
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a Gaussian model file (format {blob.get('format') if isinstance(blob, dict) else None!r})")
+    cfg = blob["config"]
+    digest = mesh_digest(njf.verts, njf.faces)
+    if cfg["njf_mesh"] != digest:
+        raise ValueError(f"{path}: trained on the NJF mesh {cfg['njf_mesh']} ({cfg['n_faces']} faces), "
+                         f"got {digest} ({njf.faces.shape[0]} faces)")
+    model = GaussianModel(njf, hidden=cfg["hidden"], opacity=cfg["opacity"], thickness=cfg["thickness"])
+    missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
+    missing = [k for k in missing if not k.startswith("njf.")]
+    if missing or unexpected:
+        raise ValueError(f"{path}: state dict mismatch (missing {missing}, unexpected {unexpected})")
+    return model

@@ -1,0 +1,292 @@
+"""Stage train_gaussians: face-anchored 3D Gaussians on the frozen njf_fine geometry (paper Sec. 3.3, eq. 8).
+
+Per train frame t (pose theta_t from canonical/poses.zarr, the poses njf_fine was trained with) the
+frozen njf_fine model poses the fine mesh once (precomputed: the geometry does not train here), the
+GaussianModel (avatar.models.gaussians) puts one Gaussian on each face and the rasteriser
+(avatar.render.gaussians) renders colour, alpha and the flow map. The loss L_GS (eq. 8, the paper's
+GS column) on pairs of consecutive train frames (t-1, t):
+
+    w_rgb L1 + w_ssim D-SSIM + w_lpips LPIPS                 images over a black background (label mask)
+    + w_scale |s|^2 + w_offset |o|^2                          psi_G's log-scale changes and face-frame offsets
+    + w_scale_lap |L_dual s|^2 + w_offset_lap |L_dual o|^2    over the face adjacency
+    + w_residual |W - stopgrad(W + dW)|_1                     W: each Gaussian's projected displacement
+                                                              t-1 -> t alpha-blended on frame t-1's grid,
+                                                              dW from ResidualFlow (as the mesh stage)
+
+Geometry frozen (documented choice): `ours` keeps njf_fine's geometry exactly, so its geometry
+rows are njf_fine's and only appearance is compared; the stage is also far cheaper (no Poisson solve
+per step). Only train frames are read (read_frames(gt=False), split["train"]); batches depend only on
+(seed, iteration), so a killed and resumed run equals an uninterrupted one.
+"""
+
+import dataclasses
+import json
+import logging
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from avatar.body.rig import read_rig
+from avatar.device import get_device
+from avatar.eval.image import dssim_loss, load_lpips, lpips_loss, lpips_unavailable_reason
+from avatar.eval.stage import variant_poses
+from avatar.geometry.operators import dual_laplacian, to_torch_sparse
+from avatar.io.atomic import atomic_path
+from avatar.io.frames import read_frames
+from avatar.io.gaussian_ply import write_gaussian_ply
+from avatar.io.ply import read_ply
+from avatar.labels.residual import ResidualFlow
+from avatar.models.gaussians import GaussianModel, save_gaussians
+from avatar.models.njf import load_njf
+from avatar.render.gaussians import rasterize_gaussians
+from avatar.train.checkpoint import Checkpoint, fingerprint
+from avatar.train.curves import write_curves
+from avatar.train.losses import laplacian_loss, masked_rgb, projected_flow, residual_flow_loss, rgb_l1_loss
+from avatar.train.njf import consecutive_pairs, sample_pairs, scaled_images
+from avatar.train.targets import load_targets
+
+log = logging.getLogger(__name__)
+
+TERMS = ("rgb", "ssim", "lpips", "scale", "offset", "scale_lap", "offset_lap", "residual")
+
+
+@dataclasses.dataclass
+class GaussianConfig:
+    """Settings of train_gaussians (config key `gaussians`). Loss weights: the paper's GS column."""
+
+    iterations: int = 300
+    """Optimisation steps (one mini-batch of consecutive train-frame pairs each)."""
+    batch_pairs: int = 1
+    """Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair)."""
+    lr: float = 1e-3
+    """Adam learning rate of psi_G and the colour field."""
+    lr_triplane: float = 1e-2
+    """Adam learning rate of the appearance tri-plane features."""
+    lr_opacity: float = 0.05
+    """Adam learning rate of the opacity logits."""
+    hidden: int = 64
+    """Hidden width of psi_G."""
+    opacity: float = 0.95
+    """Initial opacity of every Gaussian."""
+    thickness: float = 0.1
+    """Initial normal-direction scale as a fraction of the in-plane scales."""
+    w_rgb: float = 10.0
+    """RGB L1 weight (paper 10)."""
+    w_ssim: float = 2.0
+    """D-SSIM weight (paper 2)."""
+    w_lpips: float = 2.0
+    """LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine."""
+    w_scale: float = 10.0
+    """L2 weight on psi_G's log-scale changes s (paper 10)."""
+    w_offset: float = 1.0
+    """L2 weight on psi_G's offsets o, in face sizes (paper 1)."""
+    w_scale_lap: float = 5000.0
+    """Dual-Laplacian weight on s over the face adjacency (paper 5000)."""
+    w_offset_lap: float = 10.0
+    """Dual-Laplacian weight on o over the face adjacency (paper 10)."""
+    w_residual: float = 20.0
+    """Residual flow weight on the Gaussian flow map (paper 20); pixels at the training resolution."""
+    residual_backend: str = "opencv_dis"
+    """Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback"."""
+    resolution_scale: float = 1.0
+    """Render and compare at this fraction of the frame resolution."""
+    checkpoint_every: int = 50
+    """Save a resumable checkpoint every this many steps."""
+    log_every: int = 10
+    """Record the loss curve every this many steps."""
+    seed: int = 0
+    """Seed of the pair sampling."""
+
+    @classmethod
+    def from_dict(cls, d: dict | None) -> "GaussianConfig":
+        d = dict(d or {})
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"gaussians: unknown settings {unknown}; known: {sorted(names)}")
+        return cls(**d)
+
+
+def render_gaussians(gs: dict, K: torch.Tensor, w2c: torch.Tensor, H: int, W: int, attrs=None, background=None) -> dict:
+    """Rasterise a GaussianModel output `gs` (B frames) into cameras K [B,3,3], w2c [B,4,4]."""
+    return rasterize_gaussians(gs["means"], gs["quats"], gs["scales"], gs["opacities"], gs["colors"], K, w2c, H, W,
+                               attrs=attrs, background=background)
+
+
+def load_geometry(njf_model, mesh_path, rig_path, device):
+    """The frozen njf_fine model on its canonical fine mesh and rig."""
+    verts, faces = read_ply(mesh_path)
+    return load_njf(njf_model, verts, faces, read_rig(rig_path), device=device)
+
+
+class GaussianTrainer:
+    """Data and loss of the stage; `step(pairs)` is one differentiable evaluation of L_GS.
+
+    images [T',H,W,3] in [0,1], masks [T',H,W], K [T',3,3], w2c [T',4,4], rotations [T',J,3] and posed
+    [T',N,3] (the frozen posed fine meshes): the train frames' rows at the training resolution.
+    """
+
+    def __init__(self, model: GaussianModel, cfg: GaussianConfig, images, masks, K, w2c, rotations, posed,
+                 residual: ResidualFlow | None, lpips_model=None):
+        self.model, self.cfg = model, cfg
+        self.images, self.masks, self.K, self.w2c, self.rotations, self.posed = images, masks, K, w2c, rotations, posed
+        self.residual, self.lpips = residual, lpips_model
+        self.H, self.W = masks.shape[1:]
+        self.dual = to_torch_sparse(dual_laplacian(model.faces.cpu().numpy()), device=model.faces.device)
+        self.weights = {t: getattr(cfg, f"w_{t}") for t in TERMS}
+        if lpips_model is None:
+            self.weights["lpips"] = 0.0
+        if residual is None:
+            self.weights["residual"] = 0.0
+
+    def step(self, pairs: torch.Tensor) -> dict[str, torch.Tensor]:
+        """pairs [P,2] rows of the data tensors holding frames (t-1, t) -> weighted loss terms (scalars)."""
+        ids = torch.cat([pairs[:, 0], pairs[:, 1]])  # [2P]: all t-1 frames, then all t frames
+        P = len(pairs)
+        gs = self.model(self.rotations[ids], self.posed[ids])
+        du = projected_flow(gs["means"][:P], gs["means"][P:], self.K[pairs[:, 0]], self.K[pairs[:, 1]],
+                            self.w2c[pairs[:, 0]], self.w2c[pairs[:, 1]])  # [P,F,2]
+        flow_attr = torch.cat([du, torch.zeros_like(du)])  # rendered on the t-1 frames only
+        out = render_gaussians(gs, self.K[ids], self.w2c[ids], self.H, self.W, attrs=flow_attr)
+        rgb = out["color"].clamp(0.0, 1.0)
+        target = masked_rgb(self.images[ids], self.masks[ids])
+        s, o = gs["log_scales"], gs["offsets"]  # [2P,F,3]
+        per_face = lambda x: x.permute(1, 0, 2).reshape(x.shape[1], -1)  # noqa: E731  [F, 2P*3]
+        terms = {
+            "rgb": rgb_l1_loss(rgb, target),
+            "ssim": dssim_loss(rgb, target),
+            "lpips": lpips_loss(self.lpips, rgb, target) if self.weights["lpips"] > 0 else rgb.sum() * 0.0,
+            "scale": s.pow(2).sum(-1).mean(),
+            "offset": o.pow(2).sum(-1).mean(),
+            "scale_lap": laplacian_loss(self.dual, per_face(s)) / len(ids),
+            "offset_lap": laplacian_loss(self.dual, per_face(o)) / len(ids),
+        }
+        if self.weights["residual"] > 0:
+            W = out["attrs"][:P]  # [P,H,W,2] on frame t-1's grid
+            dW = self.residual.residual_batch(self.images[pairs[:, 0]], self.images[pairs[:, 1]], W.detach())
+            fg = (self.masks[pairs[:, 0]] > 0.5) & (out["alpha"][:P].detach() > 0.5)
+            terms["residual"] = residual_flow_loss(W, dW, fg)
+        else:
+            terms["residual"] = rgb.sum() * 0.0
+        return {k: self.weights[k] * terms[k] for k in TERMS}
+
+
+def canonical_gaussians(model: GaussianModel) -> dict:
+    """The Gaussians at the rest pose (zero rotations and translation), as numpy arrays for the PLY."""
+    dev = model.faces.device
+    J = model.njf.rest_joints.shape[0]
+    return posed_gaussians(model, torch.zeros(1, J, 3, device=dev), torch.zeros(1, 3, device=dev))
+
+
+@torch.no_grad()
+def posed_gaussians(model: GaussianModel, rotations: torch.Tensor, translation: torch.Tensor) -> dict:
+    """One frame's Gaussians (rotations [1,J,3], translation [1,3]) as numpy: means, quats, scales, opacities, colors."""
+    gs = model(rotations, model.posed_mesh(rotations, translation))
+    return {"means": gs["means"][0].cpu().numpy(), "quats": gs["quats"][0].cpu().numpy(),
+            "scales": gs["scales"][0].cpu().numpy(), "opacities": gs["opacities"].cpu().numpy(),
+            "colors": gs["colors"][0].clamp(0, 1).cpu().numpy()}
+
+
+def write_gaussians_ply(path, gaussians: dict) -> None:
+    """posed_gaussians' dict -> the reference 3DGS PLY (avatar.io.gaussian_ply)."""
+    write_gaussian_ply(path, gaussians["means"], gaussians["quats"], gaussians["scales"], gaussians["opacities"],
+                       gaussians["colors"])
+
+
+def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, poses_path, outputs: dict,
+                    options: dict | None = None, waft_model: str | None = None) -> dict:
+    """Train the Gaussians on the train frames; write every artifact named in `outputs`.
+
+    njf_model, mesh_path, rig_path: njf_fine's model.pt and its canonical fine mesh and rig;
+    poses_path: canonical/poses.zarr (the train poses). outputs keys: model (model.pt), ply (canonical
+    Gaussians, 3DGS PLY), curves_csv, curves_png, report (report.json), checkpoint (kept only while
+    unfinished).
+    """
+    cfg = GaussianConfig.from_dict(options)
+    device = get_device()
+    frames = read_frames(frames_path, gt=False)
+    train = np.asarray(sorted(int(t) for t in frames.split["train"]), dtype=np.int64)
+    masks, _, K, _ = load_targets(labels_path, frames, cfg.resolution_scale, device, train)
+    H, W = masks.shape[1:]
+    rot_np, trans_np = variant_poses(frames, poses_path)
+    pairs = np.searchsorted(train, consecutive_pairs(train))  # [P,2] positions of (t-1, t)
+    if len(pairs) == 0:
+        raise ValueError(f"{frames_path}: the train split {train[:10].tolist()} has no two consecutive frames")
+
+    njf = load_geometry(njf_model, mesh_path, rig_path, device)
+    rotations = torch.as_tensor(rot_np[train], dtype=torch.float32, device=device)
+    translation = torch.as_tensor(trans_np[train], dtype=torch.float32, device=device)
+    with torch.no_grad():  # the frozen geometry, posed once per train frame
+        posed = torch.cat([njf.posed(rotations[a : a + 8], translation[a : a + 8])[0] for a in range(0, len(train), 8)])
+    torch.manual_seed(cfg.seed)
+    model = GaussianModel(njf, hidden=cfg.hidden, opacity=cfg.opacity, thickness=cfg.thickness)
+    lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
+    residual = None
+    if cfg.w_residual > 0:
+        residual = ResidualFlow("onnx", model=waft_model) if waft_model else ResidualFlow(cfg.residual_backend)
+    trainer = GaussianTrainer(
+        model, cfg, scaled_images(frames.images[train], H, W, device), masks, K,
+        torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32, device=device), rotations, posed,
+        residual, lpips_model)
+
+    groups = {"planes": [], "opacity": [model.opacity_logit], "mlp": []}
+    for n, p in model.named_parameters():
+        if p.requires_grad and n != "opacity_logit":
+            groups["planes" if "encoder." in n else "mlp"].append(p)
+    opt = torch.optim.Adam([{"params": groups["planes"], "lr": cfg.lr_triplane},
+                            {"params": groups["mlp"], "lr": cfg.lr},
+                            {"params": groups["opacity"], "lr": cfg.lr_opacity}])
+    inputs = {"frames": frames_path, "labels": labels_path, "njf_model": njf_model, "mesh": mesh_path,
+              "rig": rig_path, "poses": poses_path}
+    if waft_model:
+        inputs["waft"] = waft_model
+    ckpt = Checkpoint(outputs["checkpoint"], fingerprint(inputs, dataclasses.asdict(cfg)), stage="train_gaussians")
+    start, curves = 0, []
+    state = ckpt.load()
+    if state is not None:
+        model.load_state_dict(state["model"], strict=False)
+        opt.load_state_dict(state["opt"])
+        start, curves = state["iteration"], state["curves"]
+
+    t0 = time.perf_counter()
+    bar = tqdm(range(start, cfg.iterations), desc="train_gaussians", initial=start, total=cfg.iterations)
+    for it in bar:
+        batch = torch.as_tensor(sample_pairs(pairs, cfg.batch_pairs, cfg.seed, it), device=device)
+        terms = trainer.step(batch)
+        loss = sum(terms.values())
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"train_gaussians: loss became {loss.item()} at iteration {it}: "
+                                     f"{ {k: v.item() for k, v in terms.items()} }")
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if it % cfg.log_every == 0 or it == cfg.iterations - 1:
+            curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
+            bar.set_postfix(loss=f"{loss.item():.4f}", rgb=f"{terms['rgb'].item():.4f}")
+        if (it + 1) % cfg.checkpoint_every == 0 and it + 1 < cfg.iterations:
+            ckpt.save({"iteration": it + 1, "curves": curves, "model": model.trainable_state(), "opt": opt.state_dict()})
+    seconds = time.perf_counter() - t0
+
+    canonical = canonical_gaussians(model)
+    lpips_reason = lpips_unavailable_reason() if cfg.w_lpips > 0 else "weight 0"
+    report = {
+        "stage": "train_gaussians", "geometry": "frozen njf_fine", "gaussians": int(model.faces.shape[0]),
+        "iterations": cfg.iterations, "train_frames": len(train), "pairs": int(len(pairs)), "resolution": [H, W],
+        "lpips": "used" if lpips_model is not None else f"off: {lpips_reason}",
+        "residual_flow": residual.provenance() if residual is not None else "off",
+        "seconds_per_step": seconds / max(cfg.iterations - start, 1),
+        "mean_opacity": float(canonical["opacities"].mean()),
+        "final_loss": curves[-1] if curves else None,
+    }
+    log.info("train_gaussians report: %s", json.dumps(report))
+    meta = {"config": dataclasses.asdict(cfg), "njf_model": str(njf_model), "mesh": str(mesh_path), "poses": str(poses_path)}
+    save_gaussians(outputs["model"], model, meta)
+    write_gaussians_ply(outputs["ply"], canonical)
+    write_curves(curves, outputs["curves_csv"], outputs["curves_png"], "train_gaussians")
+    with atomic_path(outputs["report"]) as tmp:
+        Path(tmp).write_text(json.dumps(report, indent=2))
+    ckpt.clear()
+    return report

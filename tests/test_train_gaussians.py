@@ -1,0 +1,177 @@
+"""Gaussians on a frozen NJF mesh: the model's anchoring, train_gaussians beating its start on the train
+frames, resume after a kill, the 3DGS PLY export, and evaluate_rendering's protocol."""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from plyfile import PlyData
+
+from avatar.body.rig import Rig, read_rig, write_rig
+from avatar.body.template import export_template
+from avatar.eval.image import psnr
+from avatar.eval.rendering import composite, evaluate_rendering
+from avatar.geometry.subdivide import subdivide
+from avatar.io.frames import read_frames, write_frames
+from avatar.io.gaussian_ply import read_gaussian_ply
+from avatar.io.ply import read_ply, write_ply
+from avatar.io.store import write_group
+from avatar.models.gaussians import GaussianModel, load_gaussians
+from avatar.models.njf import NJFModel, load_njf, save_njf
+from avatar.render.gaussians import face_scales
+from avatar.synth.subject import SynthConfig, generate_subject
+from avatar.train import gaussians as gtrain
+from avatar.train.canonical import prepare_mesh
+from avatar.train.gaussians import posed_gaussians, render_gaussians, train_gaussians
+
+FAST = {"iterations": 24, "hidden": 16, "w_lpips": 0.0, "checkpoint_every": 8, "log_every": 4, "lr": 0.01,
+        "lr_triplane": 0.05}
+
+
+@pytest.fixture(scope="module")
+def subject(tmp_path_factory):
+    """48x48 frames (0-7 train, 8-9 test), gt labels, an untrained NJF model (J = I: LBS) on a fine mesh."""
+    root = tmp_path_factory.mktemp("gs_subject")
+    frames = generate_subject(SynthConfig(n_frames=10, height=48, width=48, subdivide=0))
+    frames.split = {"train": list(range(8)), "test": [8, 9]}
+    write_frames(root / "frames.zarr", frames)
+    write_group(root / "labels.zarr", {"masks": frames.gt.masks, "normals": frames.gt.normals}, {"normal_loss_weight": 1.0})
+    export_template(root / "mesh.ply", root / "rig.zarr")
+    tv, tf = read_ply(root / "mesh.ply")
+    rig = read_rig(root / "rig.zarr")
+    V, F, W, _ = prepare_mesh(tv, tf, rig, 600)
+    fv, ff, fw = subdivide(V, F, levels=1, weights=W)
+    write_ply(root / "fine.ply", fv.astype(np.float32), ff)
+    fine_rig = Rig(rig.joint_names, rig.parents, rig.rest_joints, fw.astype(np.float32))
+    write_rig(root / "rig_fine.zarr", fine_rig)
+    torch.manual_seed(0)
+    njf = NJFModel(fv, ff, fine_rig, resolution=8, channels=4, hidden=8, color_hidden=8)
+    save_njf(root / "njf.pt", njf)
+    write_group(root / "poses.zarr", {"rotations": frames.rotations, "translation": frames.translation}, {})
+    return root
+
+
+def njf_of(subject):
+    v, f = read_ply(subject / "fine.ply")
+    return load_njf(subject / "njf.pt", v, f, read_rig(subject / "rig_fine.zarr"))
+
+
+def outputs(d):
+    d.mkdir(parents=True, exist_ok=True)
+    names = {"model": "model.pt", "ply": "canonical.ply", "curves_csv": "curves.csv", "curves_png": "curves.png",
+             "report": "report.json", "checkpoint": "checkpoint.pt"}
+    return {k: str(d / v) for k, v in names.items()}
+
+
+def run(subject, out_dir, **overrides):
+    out = outputs(out_dir)
+    report = train_gaussians(subject / "frames.zarr", subject / "labels.zarr", subject / "njf.pt", subject / "fine.ply",
+                             subject / "rig_fine.zarr", subject / "poses.zarr", out, {**FAST, **overrides})
+    return out, report
+
+
+def test_gaussians_start_on_the_faces_and_follow_the_pose(subject):
+    njf = njf_of(subject)
+    model = GaussianModel(njf, hidden=8, thickness=0.2)
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    rot, trans = torch.as_tensor(frames.rotations[:2]), torch.as_tensor(frames.translation[:2])
+    posed = model.posed_mesh(rot, trans)
+    gs = model(rot, posed)
+    tri = posed[:, njf.faces]  # [B,F,3,3]
+    assert torch.allclose(gs["means"], tri.mean(2), atol=1e-6)  # zero offsets: the posed face centres
+    assert torch.allclose(gs["scales"], face_scales(posed, njf.faces, 0.2), atol=1e-7)
+    # The Gaussian's local z (third rotation column) is the posed face normal, for every frame.
+    from avatar.body.rotations import quaternion_to_matrix
+
+    n = torch.nn.functional.normalize(torch.linalg.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :]), dim=-1)
+    assert torch.allclose(quaternion_to_matrix(gs["quats"])[..., 2], n, atol=1e-4)
+    # Offsets are expressed in the face frame, so they turn with the face.
+    with torch.no_grad():
+        model.head.out.bias[:3] = torch.tensor([0.0, 0.0, 1.0])
+    gs = model(rot, posed)
+    d = (gs["means"] - tri.mean(2)) / model.face_size[:, None]
+    assert torch.allclose(d, n, atol=1e-4)
+    # Colours are the colour field at the face latents, with the posed face normals.
+    _, c = model.color(model.latent(), n)
+    assert torch.allclose(gs["colors"], c, atol=1e-6)
+
+
+def test_train_gaussians_beats_its_start_and_exports(subject, tmp_path):
+    out, report = run(subject, tmp_path / "a")
+    assert report["lpips"].startswith("off") and report["gaussians"] == len(read_ply(subject / "fine.ply")[1])
+    njf = njf_of(subject)
+    trained = load_gaussians(out["model"], njf)
+    start = GaussianModel(njf, hidden=16)
+    frames = read_frames(subject / "frames.zarr", gt=True)
+    ids = frames.split["train"]
+    rot, trans = torch.as_tensor(frames.rotations[ids]), torch.as_tensor(frames.translation[ids])
+    K, w2c = torch.as_tensor(frames.K[ids]), torch.as_tensor(frames.world_to_cam[ids])
+    m = torch.as_tensor(frames.gt.masks[ids] / 255.0, dtype=torch.float32)
+    target = torch.as_tensor(frames.images[ids] / 255.0, dtype=torch.float32) * m[..., None]
+    scores = []
+    with torch.no_grad():
+        for model in (start, trained):
+            posed = model.posed_mesh(rot, trans)
+            o = render_gaussians(model(rot, posed), K, w2c, frames.H, frames.W)
+            scores.append(psnr(o["color"].clamp(0, 1), target).mean().item())
+    assert scores[1] > scores[0] + 1.0, scores
+    # The canonical PLY is the model at the rest pose, in the reference 3DGS layout.
+    ply = PlyData.read(out["ply"])
+    names = [p.name for p in ply["vertex"].properties]
+    assert names[:9] == ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"] and names[-8:] == [
+        "opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    back = read_gaussian_ply(out["ply"])
+    ref = posed_gaussians(trained, torch.zeros(1, njf.rest_joints.shape[0], 3), torch.zeros(1, 3))
+    for k in ("means", "scales", "opacities", "colors"):
+        assert np.allclose(back[k], ref[k], atol=1e-5, rtol=1e-4), k
+    sign = np.sign((back["quats"] * ref["quats"]).sum(1, keepdims=True))  # q and -q are the same rotation
+    assert np.allclose(back["quats"] * sign, ref["quats"] / np.linalg.norm(ref["quats"], axis=1, keepdims=True), atol=1e-5)
+    assert not (tmp_path / "a" / "checkpoint.pt").exists()
+    assert json.loads((tmp_path / "a" / "report.json").read_text())["geometry"] == "frozen njf_fine"
+
+
+def test_killed_training_resumes_from_checkpoint(subject, tmp_path, monkeypatch):
+    full, _ = run(subject, tmp_path / "full", iterations=12, w_residual=0.0)
+    calls = {"n": 0}
+    real = gtrain.render_gaussians
+
+    def dying(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > 10:
+            raise KeyboardInterrupt("killed")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(gtrain, "render_gaussians", dying)
+    with pytest.raises(KeyboardInterrupt):
+        run(subject, tmp_path / "resumed", iterations=12, w_residual=0.0)
+    assert torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["iteration"] == 8
+    assert not (tmp_path / "resumed" / "model.pt").exists()
+    monkeypatch.setattr(gtrain, "render_gaussians", real)
+    resumed, _ = run(subject, tmp_path / "resumed", iterations=12, w_residual=0.0)
+    a, b = read_gaussian_ply(full["ply"]), read_gaussian_ply(resumed["ply"])
+    for k in a:
+        assert np.allclose(a[k], b[k], atol=1e-5), k
+
+
+def test_composite_over_the_background():
+    rgb = torch.tensor([[[[0.5, 0.0, 0.0]]]])  # premultiplied by alpha 0.5
+    out = composite(rgb, torch.tensor([[[0.5]]]), torch.tensor([0.0, 1.0, 1.0]))
+    assert torch.allclose(out, torch.tensor([[[[0.5, 0.5, 0.5]]]]))
+
+
+def test_evaluate_rendering_rows_and_images(subject, tmp_path):
+    out, _ = run(subject, tmp_path / "gs", iterations=2)
+    paths = {"model": str(subject / "njf.pt"), "mesh": str(subject / "fine.ply"), "rig": str(subject / "rig_fine.zarr")}
+    mesh = evaluate_rendering(subject / "frames.zarr", subject / "labels.zarr", "njf", paths, "njf_fine",
+                              subject / "poses.zarr", tmp_path / "mesh.csv", options={"background": [1, 1, 1]})
+    ours = evaluate_rendering(subject / "frames.zarr", subject / "labels.zarr", "gaussians",
+                              {**paths, "gaussians": out["model"]}, "ours", subject / "poses.zarr",
+                              tmp_path / "ours.csv", tmp_path / "images", options={"background": [1, 1, 1]})
+    for table in (mesh, ours):
+        assert list(table["split"]) == ["train"] * 8 + ["test"] * 2
+        assert (table["mask_source"] == "gt").all() and table["lpips"].isna().all()
+        assert np.isfinite(table["psnr"]).all() and table["ssim"].between(-1, 1).all()
+    assert pd.read_csv(tmp_path / "ours.csv").shape == (10, 7)
+    assert sorted(p.name for p in (tmp_path / "images").iterdir()) == ["0008.png", "0009.png"]
