@@ -10,6 +10,7 @@ include: "workflow/rules/template.smk"
 include: "workflow/rules/labels.smk"
 include: "workflow/rules/canonical.smk"
 include: "workflow/rules/njf.smk"
+include: "workflow/rules/gaussians.smk"
 include: "workflow/rules/evaluate.smk"
 
 

@@ -230,6 +230,56 @@ njf:
     # The fine field alone on the fine mesh: no coarse stage, no coarse features.
     njf_no_c2f: {stage: fine}
 
+# Face-anchored 3D Gaussians on the frozen njf_fine geometry (train_gaussians, export_gaussians): the
+# variant `ours`. Artifacts in results/{dataset}/{subject}/gaussians/ and export/gaussians_*.ply.
+gaussians:
+  # The fine NJF variant whose frozen geometry carries the Gaussians (its refined poses drive `ours`).
+  geometry: njf_fine
+  # Frame at which export_gaussians writes the posed Gaussians (export/gaussians_frame_{t}.ply).
+  export_frame: 0
+  train:
+    # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-planes, opacities).
+    iterations: 300
+    batch_pairs: 1
+    lr: 0.001
+    lr_triplane: 0.01
+    lr_opacity: 0.05
+    # Width of psi_G; initial opacity; initial normal scale as a fraction of the in-plane ones.
+    hidden: 64
+    opacity: 0.95
+    thickness: 0.1
+    # Loss weights (the paper's GS column): L1, D-SSIM, LPIPS, L2 on s and o, dual Laplacians of s and o, residual flow.
+    w_rgb: 10.0
+    w_ssim: 2.0
+    w_lpips: 2.0
+    w_scale: 10.0
+    w_offset: 1.0
+    w_scale_lap: 5000.0
+    w_offset_lap: 10.0
+    w_residual: 20.0
+    # Residual flow estimator without a WAFT model; render resolution as a fraction of the frames'.
+    residual_backend: opencv_dis
+    resolution_scale: 1.0
+    # Checkpoint and loss-curve intervals, pair-sampling seed.
+    checkpoint_every: 50
+    log_every: 10
+    seed: 0
+
+# Rendering evaluation (evaluate_rendering): PSNR, SSIM, LPIPS of the variants that render colour, at
+# their refined poses, the person composited onto a constant background (gt masks, else label masks).
+rendering:
+  # Variants measured (metrics.csv psnr/ssim/lpips): NJF variants (mesh colours) and ours (Gaussians).
+  variants: [njf_coarse, njf_fine, ours]
+  # Background colour (RGB in [0, 1]) of prediction and target alike.
+  background: [1.0, 1.0, 1.0]
+  # Render and compare at this fraction of the frame resolution.
+  resolution_scale: 1.0
+  # Evaluate every k-th frame of each split; frames rendered together.
+  frame_stride: 1
+  batch_frames: 4
+  # Write side-by-side PNGs of the test frames (input, the variant, error) to {variant}/eval/images/.
+  save_images: true
+
 # Test-time pose refinement (refine_test_poses): each variant, frozen, gets its test frames' poses
 # refined against those frames' own labels (masks, normals), starting from the input poses.
 refinement:
@@ -258,6 +308,7 @@ evaluation:
     - canonical_lbs
     - njf_coarse
     - njf_fine
+    - ours
   # Variants of results/{dataset}/{subject}/ablation.csv (its own target, off the main command's path).
   ablation_variants:
     - njf_fine

@@ -26,3 +26,8 @@ njf:
     hidden: 64
     resolution_scale: 0.5
     checkpoint_every: 100
+# Gaussians at CPU size: one Gaussian per fine face (24k), full-resolution renders, 150 steps.
+gaussians:
+  train:
+    iterations: 150
+    checkpoint_every: 50

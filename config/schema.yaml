@@ -454,6 +454,60 @@ properties:
           njf_no_screening: {stage: fine, coarse: njf_no_screening_coarse, switches: {lam: 0.0}}
           njf_no_c2f: {stage: fine}
 
+  gaussians:
+    description: train_gaussians and export_gaussians (avatar.train.gaussians); the variant `ours`.
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      geometry: {description: 'The fine NJF variant whose frozen geometry carries the Gaussians (and whose refined poses drive `ours`).', type: string, default: njf_fine}
+      export_frame: {description: 'Frame at which export_gaussians writes the posed Gaussians (export/gaussians_frame_{t}.ply).', type: integer, minimum: 0, default: 0}
+      train:
+        description: train_gaussians (avatar.train.gaussians.GaussianConfig; loss weights the paper's GS column).
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 300}
+          batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 1}
+          lr: {description: 'Adam learning rate of psi_G and the colour field.', type: number, minimum: 0, default: 0.001}
+          lr_triplane: {description: 'Adam learning rate of the appearance tri-plane features.', type: number, minimum: 0, default: 0.01}
+          lr_opacity: {description: 'Adam learning rate of the opacity logits.', type: number, minimum: 0, default: 0.05}
+          hidden: {description: 'Hidden width of psi_G.', type: integer, minimum: 1, default: 64}
+          opacity: {description: 'Initial opacity of every Gaussian.', type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95}
+          thickness: {description: 'Initial normal-direction scale as a fraction of the in-plane scales.', type: number, minimum: 0, default: 0.1}
+          w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
+          w_ssim: {description: 'D-SSIM weight (paper 2).', type: number, minimum: 0, default: 2.0}
+          w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
+          w_scale: {description: 'L2 weight on psi_G''s log-scale changes s (paper 10).', type: number, minimum: 0, default: 10.0}
+          w_offset: {description: 'L2 weight on psi_G''s offsets o, in face sizes (paper 1).', type: number, minimum: 0, default: 1.0}
+          w_scale_lap: {description: 'Dual-Laplacian weight on s over the face adjacency (paper 5000).', type: number, minimum: 0, default: 5000.0}
+          w_offset_lap: {description: 'Dual-Laplacian weight on o over the face adjacency (paper 10).', type: number, minimum: 0, default: 10.0}
+          w_residual: {description: 'Residual flow weight on the Gaussian flow map (paper 20); pixels at the training resolution.', type: number, minimum: 0, default: 20.0}
+          residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
+          resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+          checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 50}
+          log_every: {description: 'Record the loss curve every this many steps.', type: integer, minimum: 1, default: 10}
+          seed: {description: 'Seed of the pair sampling.', type: integer, default: 0}
+
+  rendering:
+    description: evaluate_rendering (avatar.eval.rendering.RenderingConfig) for the variants that render colour.
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      variants:
+        description: Variants whose images are measured (psnr, ssim, lpips in metrics.csv); names in njf.variants or ours.
+        type: array
+        items:
+          type: string
+        default: [njf_coarse, njf_fine, ours]
+      background: {description: 'Constant RGB (0..1) the person is composited onto in prediction and target alike.', type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3, default: [1.0, 1.0, 1.0]}
+      resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+      frame_stride: {description: 'Evaluate every k-th frame of each split.', type: integer, minimum: 1, default: 1}
+      batch_frames: {description: 'Frames rendered together.', type: integer, minimum: 1, default: 4}
+      save_images: {description: 'Write the side-by-side PNGs of the test frames (input, the variant, error).', type: boolean, default: true}
+
   refinement:
     description: refine_test_poses, test-time pose refinement of every variant (avatar.eval.refine.RefineConfig).
     type: object
@@ -478,12 +532,12 @@ properties:
     additionalProperties: false
     properties:
       variants:
-        description: Variants measured and listed in metrics.csv (one row per variant and split), template_lbs, canonical_lbs or names in njf.variants.
+        description: Variants measured and listed in metrics.csv (one row per variant and split), template_lbs, canonical_lbs, names in njf.variants or ours (the Gaussians; geometry columns those of gaussians.geometry).
         type: array
         items:
           type: string
         minItems: 1
-        default: [template_lbs, canonical_lbs, njf_coarse, njf_fine]
+        default: [template_lbs, canonical_lbs, njf_coarse, njf_fine, ours]
       ablation_variants:
         description: Variants of results/{dataset}/{subject}/ablation.csv (one row per variant and split; not on the main command's path), template_lbs, canonical_lbs or names in njf.variants.
         type: array

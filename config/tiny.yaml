@@ -36,3 +36,8 @@ njf:
     channels: 8
     sdf_resolution: 24
     checkpoint_every: 10
+gaussians:
+  train:
+    iterations: 30
+    hidden: 16
+    checkpoint_every: 10

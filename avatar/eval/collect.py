@@ -17,14 +17,17 @@ METRIC_COLUMNS = [
     "rot_err_deg", "trans_err_cm",
     "chamfer_unaligned_mm", "rot_err_major_deg",
 ]
+RENDERING = ["psnr", "ssim", "lpips"]
 MEANS = ["chamfer_mm", "chamfer_sq_cm2", "f1_1cm", "f1_2cm", "normal_error", "rot_err_deg", "trans_err_cm",
          "chamfer_unaligned_mm", "rot_err_major_deg"]
 
 
-def collect_metrics(frames_path, geometry_csvs, variants, dataset, subject, out_csv) -> pd.DataFrame:
+def collect_metrics(frames_path, geometry_csvs, variants, dataset, subject, out_csv,
+                    rendering_csvs=(), rendering_variants=()) -> pd.DataFrame:
     """Average each variant's per-frame rows per split into `out_csv`.
 
-    Rendering columns (psnr, ssim, lpips) stay empty until a stage measures them. rot_err_deg and
+    Rendering columns (psnr, ssim, lpips) come from evaluate_rendering's CSVs (`rendering_csvs`, one
+    per name in `rendering_variants`) and stay empty for variants that render no colour. rot_err_deg and
     trans_err_cm are the pose errors of the poses the variant is driven by (mean geodesic angle over
     all joints in degrees, and root translation in cm) against ground truth; chamfer_unaligned_mm is
     chamfer_mm without ICP (pose errors show there); rot_err_major_deg is rot_err_deg over the
@@ -45,6 +48,14 @@ def collect_metrics(frames_path, geometry_csvs, variants, dataset, subject, out_
             row.update({c: part[c].mean() for c in MEANS if c in part})
             rows.append(row)
     table = pd.DataFrame(rows)
+    rendering_variants, rendering_csvs = list(rendering_variants), list(rendering_csvs)
+    if len(rendering_variants) != len(rendering_csvs):
+        raise ValueError(f"collect_metrics: {len(rendering_variants)} rendering variants {rendering_variants} "
+                         f"but {len(rendering_csvs)} rendering CSVs")
+    if rendering_csvs:
+        parts = [pd.read_csv(path).assign(variant=variant) for variant, path in zip(rendering_variants, rendering_csvs)]
+        means = pd.concat(parts).groupby(["variant", "split"], sort=False)[RENDERING].mean().reset_index()
+        table = table.merge(means, on=["variant", "split"], how="left")
     table["dataset"], table["subject"], table["data_source"] = dataset, subject, data_source
     table = table.reindex(columns=METRIC_COLUMNS)
     log.info("metrics:\n%s", table.to_string(index=False))

@@ -11,8 +11,8 @@ package's AlexNet when its weights are cached (avatar.eval.image.load_lpips), el
 and the log says why. Kinds: "njf" (mesh colours from the colour fields, avatar.render.mesh) and
 "gaussians" (avatar.models.gaussians on the njf model, avatar.render.gaussians).
 
-For the gaussians kind, side-by-side PNGs of the test frames (input over the background, ours, and
-the absolute error x4) go to `images_dir`.
+Side-by-side PNGs of the test frames (input over the background, the variant's image, and the absolute
+error x4) go to `images_dir`.
 """
 
 import dataclasses
@@ -55,7 +55,7 @@ class RenderingConfig:
     batch_frames: int = 4
     """Frames rendered together."""
     save_images: bool = True
-    """Write the side-by-side PNGs of the test frames (gaussians kind)."""
+    """Write the side-by-side PNGs of the test frames (input, the variant, error)."""
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "RenderingConfig":
@@ -101,7 +101,7 @@ class _Renderer:
 
 
 def side_by_side(target: np.ndarray, pred: np.ndarray) -> np.ndarray:
-    """[H,W,3] float target and prediction in [0,1] -> uint8 [H,3W,3]: input | ours | |error| x 4."""
+    """[H,W,3] float target and prediction in [0,1] -> uint8 [H,3W,3]: input | prediction | |error| x 4."""
     err = np.clip(4.0 * np.abs(pred - target), 0.0, 1.0)
     return (np.concatenate([target, pred, err], 1) * 255.0 + 0.5).astype(np.uint8)
 
@@ -148,7 +148,7 @@ def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict,
             for i, t in enumerate(b):
                 rows.append({"variant": variant, "split": split, "frame": int(t), "psnr": float(p[i]),
                              "ssim": float(s[i]), "lpips": float(lp[i]), "mask_source": mask_source})
-                if images_dir is not None and cfg.save_images and split == "test" and kind == "gaussians":
+                if images_dir is not None and cfg.save_images and split == "test":
                     img = side_by_side(target[i].cpu().numpy(), pred[i].cpu().numpy())
                     cv2.imwrite(str(Path(images_dir) / f"{int(t):04d}.png"), img[..., ::-1])
     table = pd.DataFrame(rows, columns=COLUMNS)

@@ -39,7 +39,7 @@ from avatar.io.frames import read_frames
 from avatar.io.gaussian_ply import write_gaussian_ply
 from avatar.io.ply import read_ply
 from avatar.labels.residual import ResidualFlow
-from avatar.models.gaussians import GaussianModel, save_gaussians
+from avatar.models.gaussians import GaussianModel, load_gaussians, save_gaussians
 from avatar.models.njf import load_njf
 from avatar.render.gaussians import rasterize_gaussians
 from avatar.train.checkpoint import Checkpoint, fingerprint
@@ -290,3 +290,21 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
         Path(tmp).write_text(json.dumps(report, indent=2))
     ckpt.clear()
     return report
+
+
+def export_gaussians(gaussians_model, njf_model, mesh_path, rig_path, frames_path, poses_path, frame: int,
+                     out_canonical, out_posed) -> dict:
+    """The trained Gaussians as reference 3DGS PLYs: at the rest pose (out_canonical) and posed at `frame`
+    (out_posed) with the poses of poses_path (the geometry variant's refined poses). Returns a summary."""
+    device = get_device()
+    frames = read_frames(frames_path, gt=False)
+    if not 0 <= frame < frames.T:
+        raise ValueError(f"gaussians.export_frame: frame {frame} is outside {frames_path}'s {frames.T} frames")
+    model = load_gaussians(gaussians_model, load_geometry(njf_model, mesh_path, rig_path, device)).eval()
+    rot, trans = variant_poses(frames, poses_path)
+    f32 = dict(dtype=torch.float32, device=device)
+    posed = posed_gaussians(model, torch.as_tensor(rot[frame : frame + 1], **f32), torch.as_tensor(trans[frame : frame + 1], **f32))
+    write_gaussians_ply(out_canonical, canonical_gaussians(model))
+    write_gaussians_ply(out_posed, posed)
+    log.info("exported %d Gaussians: canonical %s, frame %d %s", len(posed["means"]), out_canonical, frame, out_posed)
+    return {"gaussians": len(posed["means"]), "frame": frame}

@@ -16,6 +16,11 @@ SUBJECTS = [
 VARIANTS = list(config["evaluation"]["variants"])
 ABLATION_VARIANTS = list(config["evaluation"].get("ablation_variants", []))
 NJF_VARIANTS = dict(config["njf"]["variants"])
+RENDERING_VARIANTS = list(config["rendering"]["variants"])
+# `ours`: Gaussians (train_gaussians) on the frozen geometry of the fine NJF variant GS_GEOMETRY; its
+# geometry rows and refined poses are that variant's.
+GAUSSIAN_VARIANT = "ours"
+GS_GEOMETRY = config["gaussians"]["geometry"]
 
 # What each variant is made of (avatar.eval.variants.load_variant): its kind and files. "poses" are
 # the variant's train poses (the ones fitted with the canonical shape); without them a variant is
@@ -42,9 +47,16 @@ def _check_variants():
             raise ValueError(f"config njf.variants.{name}: a coarse variant builds on nothing (coarse: {base!r})")
         if base and NJF_VARIANTS.get(base, {}).get("stage") != "coarse":
             raise ValueError(f"config njf.variants.{name}: coarse {base!r} is not a coarse-stage variant")
-    unknown = [v for v in VARIANTS + ABLATION_VARIANTS if v not in LBS_VARIANTS and v not in NJF_VARIANTS]
+    unknown = [v for v in VARIANTS + ABLATION_VARIANTS
+               if v not in LBS_VARIANTS and v not in NJF_VARIANTS and v != GAUSSIAN_VARIANT]
     if unknown:
-        raise ValueError(f"config evaluation: variants {unknown} are neither {list(LBS_VARIANTS)} nor in njf.variants")
+        raise ValueError(f"config evaluation: variants {unknown} are neither {list(LBS_VARIANTS)}, "
+                         f"{GAUSSIAN_VARIANT} nor in njf.variants")
+    if NJF_VARIANTS.get(GS_GEOMETRY, {}).get("stage") != "fine":
+        raise ValueError(f"config gaussians.geometry: {GS_GEOMETRY!r} is not a fine-stage variant of njf.variants")
+    bad = [v for v in RENDERING_VARIANTS if v not in NJF_VARIANTS and v != GAUSSIAN_VARIANT]
+    if bad:
+        raise ValueError(f"config rendering.variants: {bad} render no colour (NJF variants or {GAUSSIAN_VARIANT} only)")
 
 
 _check_variants()
@@ -148,11 +160,53 @@ def variant_model_files(wildcards):
     return variant_files(wildcards, with_poses=False)
 
 
+def geometry_variant(variant):
+    """The variant whose mesh and poses a variant has: itself, or GS_GEOMETRY for the Gaussians."""
+    return GS_GEOMETRY if variant == GAUSSIAN_VARIANT else variant
+
+
 def variant_geometry_csvs(wildcards):
-    """Per-variant geometry CSVs collected into metrics.csv."""
+    """Per-variant geometry CSVs collected into metrics.csv (`ours`: its geometry variant's)."""
     return [
-        f"results/{wildcards.dataset}/{wildcards.subject}/{variant}/eval/geometry.csv"
+        f"results/{wildcards.dataset}/{wildcards.subject}/{geometry_variant(variant)}/eval/geometry.csv"
         for variant in VARIANTS
+    ]
+
+
+GAUSSIAN_OUTPUTS = {
+    "model": "results/{dataset}/{subject}/gaussians/model.pt",
+    "ply": "results/{dataset}/{subject}/gaussians/canonical.ply",
+    "curves_csv": "results/{dataset}/{subject}/gaussians/curves.csv",
+    "curves_png": "results/{dataset}/{subject}/gaussians/curves.png",
+    "report": "results/{dataset}/{subject}/gaussians/report.json",
+}
+
+
+def gaussian_geometry_files(wildcards):
+    """The frozen NJF model (GS_GEOMETRY) the Gaussians sit on: model, fine mesh and rig."""
+    files = njf_variant_files(GS_GEOMETRY)
+    files.pop("poses")
+    return {k: p.format(dataset=wildcards.dataset, subject=wildcards.subject) for k, p in files.items()}
+
+
+def rendering_files(wildcards):
+    """evaluate_rendering's variant inputs: the NJF model files, the Gaussians for `ours`, and the
+    refined poses of the variant's geometry."""
+    root = f"results/{wildcards.dataset}/{wildcards.subject}"
+    base = geometry_variant(wildcards.variant)
+    files = {k: p.format(dataset=wildcards.dataset, subject=wildcards.subject)
+             for k, p in njf_variant_files(base).items() if k != "poses"}
+    files["poses"] = f"{root}/{base}/eval/poses.zarr"
+    if wildcards.variant == GAUSSIAN_VARIANT:
+        files["gaussians"] = GAUSSIAN_OUTPUTS["model"].format(dataset=wildcards.dataset, subject=wildcards.subject)
+    return files
+
+
+def variant_rendering_csvs(wildcards):
+    """Per-variant rendering CSVs collected into metrics.csv (the RENDERING_VARIANTS that metrics.csv lists)."""
+    return [
+        f"results/{wildcards.dataset}/{wildcards.subject}/{variant}/eval/rendering.csv"
+        for variant in RENDERING_VARIANTS if variant in VARIANTS
     ]
 
 
@@ -165,11 +219,12 @@ def ablation_geometry_csvs(wildcards):
 
 
 def all_targets():
-    """Every configured subject's metrics.csv, fine canonical mesh, flow and fit-quality report."""
+    """Every configured subject's metrics.csv, fine canonical mesh, flow, fit-quality report and Gaussian export."""
     return [
         f"results/{d}/{s}/{name}"
         for d, s in SUBJECTS
-        for name in ("metrics.csv", "canonical/fine.ply", "flow.zarr", "canonical/eval/fit_quality.json")
+        for name in ("metrics.csv", "canonical/fine.ply", "flow.zarr", "canonical/eval/fit_quality.json",
+                     "export/gaussians_canonical.ply", f"export/gaussians_frame_{config['gaussians']['export_frame']}.ply")
     ]
 
 

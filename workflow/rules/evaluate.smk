@@ -1,5 +1,5 @@
 # Evaluation against ground truth: the canonical fit's quality, test-time pose refinement of each
-# variant, its geometry, and the per-subject tables (metrics.csv; ablation.csv on request).
+# variant, its geometry and images, and the per-subject tables (metrics.csv; ablation.csv on request).
 
 
 rule evaluate_fit:
@@ -68,15 +68,43 @@ rule evaluate_geometry:
         "../scripts/evaluate_geometry.py"
 
 
+rule evaluate_rendering:
+    threads: 2
+    resources:
+        gpu=1,
+    wildcard_constraints:
+        variant=_alternation(RENDERING_VARIANTS),
+    input:
+        unpack(rendering_files),
+        frames=rules.ingest_subject.output.frames,
+        labels=rules.infer_labels.output.labels,
+    output:
+        csv="results/{dataset}/{subject}/{variant}/eval/rendering.csv",
+        images=directory("results/{dataset}/{subject}/{variant}/eval/images"),
+    params:
+        kind=lambda wildcards: "gaussians" if wildcards.variant == GAUSSIAN_VARIANT else "njf",
+        options={k: v for k, v in config["rendering"].items() if k != "variants"},
+    log:
+        "results/{dataset}/{subject}/logs/evaluate_rendering_{variant}.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/evaluate_rendering_{variant}.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/evaluate_rendering.py"
+
+
 rule collect_metrics:
     threads: 1
     input:
         frames=rules.ingest_subject.output.frames,
         geometry=variant_geometry_csvs,
+        rendering=variant_rendering_csvs,
     output:
         csv="results/{dataset}/{subject}/metrics.csv",
     params:
         variants=VARIANTS,
+        rendering_variants=[v for v in RENDERING_VARIANTS if v in VARIANTS],
     log:
         "results/{dataset}/{subject}/logs/collect_metrics.log",
     benchmark:

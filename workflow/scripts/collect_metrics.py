@@ -1,4 +1,4 @@
-"""Rule collect_metrics: per-variant evaluation CSVs -> metrics.csv (one row per variant and split)."""
+"""Rule collect_metrics: per-variant geometry and rendering CSVs -> metrics.csv (one row per variant and split)."""
 
 from typing import TYPE_CHECKING
 
@@ -16,4 +16,6 @@ with stage_logging(snakemake.log[0], "collect_metrics", snakemake.threads):
         dataset=snakemake.wildcards.dataset,
         subject=snakemake.wildcards.subject,
         out_csv=snakemake.output.csv,
+        rendering_csvs=list(snakemake.input.rendering) if "rendering" in snakemake.input.keys() else [],
+        rendering_variants=list(snakemake.params.get("rendering_variants", [])),
     )

@@ -1,0 +1,50 @@
+# Face-anchored 3D Gaussians (the variant `ours`) on the frozen fine NJF geometry, and their export
+# as reference-layout 3DGS PLY files.
+
+
+rule train_gaussians:
+    threads: 2
+    resources:
+        gpu=1,
+    input:
+        unpack(gaussian_geometry_files),
+        frames=rules.ingest_subject.output.frames,
+        labels=rules.infer_labels.output.labels,
+        poses=rules.fit_canonical.output.poses,
+        models=flow_model_files,
+    output:
+        **GAUSSIAN_OUTPUTS,
+    params:
+        options=config["gaussians"]["train"],
+        waft=lambda wildcards: label_models(wildcards).get("waft", ""),
+        checkpoint="results/{dataset}/{subject}/gaussians/checkpoint.pt",
+    log:
+        "results/{dataset}/{subject}/logs/train_gaussians.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/train_gaussians.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/train_gaussians.py"
+
+
+rule export_gaussians:
+    threads: 1
+    input:
+        unpack(gaussian_geometry_files),
+        gaussians=rules.train_gaussians.output.model,
+        frames=rules.ingest_subject.output.frames,
+        poses=f"results/{{dataset}}/{{subject}}/{GS_GEOMETRY}/eval/poses.zarr",
+    output:
+        canonical="results/{dataset}/{subject}/export/gaussians_canonical.ply",
+        posed=f"results/{{dataset}}/{{subject}}/export/gaussians_frame_{config['gaussians']['export_frame']}.ply",
+    params:
+        frame=config["gaussians"]["export_frame"],
+    log:
+        "results/{dataset}/{subject}/logs/export_gaussians.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/export_gaussians.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/export_gaussians.py"
