@@ -277,6 +277,11 @@ rendering:
   # Evaluate every k-th frame of each split; frames rendered together.
   frame_stride: 1
   batch_frames: 4
+  # Test-time refinement of the test poses against RGB and label mask (Adam steps per chunk of frames,
+  # 0 = off; learning rate, chunks and priors from `refinement`) and its two loss weights.
+  rgb_iterations: 20
+  refine_w_rgb: 1.0
+  refine_w_mask: 1.0
   # Write side-by-side PNGs of the test frames (input, the variant, error) to {variant}/eval/images/.
   save_images: true
 

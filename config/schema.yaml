@@ -506,6 +506,9 @@ properties:
       resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
       frame_stride: {description: 'Evaluate every k-th frame of each split.', type: integer, minimum: 1, default: 1}
       batch_frames: {description: 'Frames rendered together.', type: integer, minimum: 1, default: 4}
+      rgb_iterations: {description: 'Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames, from the variant''s refined poses (0 = measure at those poses).', type: integer, minimum: 0, default: 20}
+      refine_w_rgb: {description: 'Weight of the composited-RGB L1 in that refinement.', type: number, minimum: 0, default: 1.0}
+      refine_w_mask: {description: 'Weight of the mask L1 in that refinement.', type: number, minimum: 0, default: 1.0}
       save_images: {description: 'Write the side-by-side PNGs of the test frames (input, the variant, error).', type: boolean, default: true}
 
   refinement:

@@ -41,3 +41,5 @@ gaussians:
     iterations: 30
     hidden: 16
     checkpoint_every: 10
+rendering:
+  rgb_iterations: 5

@@ -12,7 +12,7 @@ from plyfile import PlyData
 from avatar.body.rig import Rig, read_rig, write_rig
 from avatar.body.template import export_template
 from avatar.eval.image import psnr
-from avatar.eval.rendering import composite, evaluate_rendering
+from avatar.eval.rendering import RenderingConfig, _Renderer, composite, evaluate_rendering, refine_rgb
 from avatar.geometry.subdivide import subdivide
 from avatar.io.frames import read_frames, write_frames
 from avatar.io.gaussian_ply import read_gaussian_ply
@@ -165,13 +165,31 @@ def test_evaluate_rendering_rows_and_images(subject, tmp_path):
     out, _ = run(subject, tmp_path / "gs", iterations=2)
     paths = {"model": str(subject / "njf.pt"), "mesh": str(subject / "fine.ply"), "rig": str(subject / "rig_fine.zarr")}
     mesh = evaluate_rendering(subject / "frames.zarr", subject / "labels.zarr", "njf", paths, "njf_fine",
-                              subject / "poses.zarr", tmp_path / "mesh.csv", options={"background": [1, 1, 1]})
+                              subject / "poses.zarr", tmp_path / "mesh.csv", options={"rgb_iterations": 2})
     ours = evaluate_rendering(subject / "frames.zarr", subject / "labels.zarr", "gaussians",
                               {**paths, "gaussians": out["model"]}, "ours", subject / "poses.zarr",
-                              tmp_path / "ours.csv", tmp_path / "images", options={"background": [1, 1, 1]})
+                              tmp_path / "ours.csv", tmp_path / "images", options={"rgb_iterations": 2})
     for table in (mesh, ours):
         assert list(table["split"]) == ["train"] * 8 + ["test"] * 2
         assert (table["mask_source"] == "gt").all() and table["lpips"].isna().all()
         assert np.isfinite(table["psnr"]).all() and table["ssim"].between(-1, 1).all()
     assert pd.read_csv(tmp_path / "ours.csv").shape == (10, 7)
     assert sorted(p.name for p in (tmp_path / "images").iterdir()) == ["0008.png", "0009.png"]
+
+
+def test_rgb_refinement_recovers_a_shifted_pose(subject, tmp_path):
+    out, _ = run(subject, tmp_path / "gs", iterations=2)
+    paths = {"model": str(subject / "njf.pt"), "mesh": str(subject / "fine.ply"), "rig": str(subject / "rig_fine.zarr"),
+             "gaussians": out["model"]}
+    render = _Renderer("gaussians", paths, "ours", "cpu")
+    frames = read_frames(subject / "frames.zarr", gt=True)
+    ids = np.array([8, 9])
+    masks = torch.as_tensor(frames.gt.masks[ids] / 255.0, dtype=torch.float32)
+    shifted = frames.translation[ids] + np.array([0.04, 0.0, 0.0], np.float32)
+    cfg = RenderingConfig(rgb_iterations=25)
+    rot, trans, info = refine_rgb(render, frames, ids, frames.rotations[ids], shifted, masks, frames.H, frames.W,
+                                  torch.ones(3), cfg, {"lr_pose": 0.003, "pose_joints": "root"})
+    assert np.all(np.array(info["loss_after"]) < 0.7 * np.array(info["loss_before"])), info
+    err_before = np.abs(shifted - frames.translation[ids])[:, 0]
+    err_after = np.abs(trans - frames.translation[ids])[:, 0]
+    assert np.all(err_after < 0.5 * err_before), (err_before, err_after)

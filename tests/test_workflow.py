@@ -36,7 +36,8 @@ def test_dry_run_lists_every_stage(workdir):
     assert res.returncode == 0, res.stderr
     out = res.stdout + res.stderr
     for rule in ["ingest_subject", "build_template", "infer_labels", "fit_canonical",
-                 "refine_test_poses", "evaluate_geometry", "collect_metrics"]:
+                 "refine_test_poses", "evaluate_geometry", "train_gaussians", "evaluate_rendering",
+                 "collect_metrics"]:
         assert rule in out, f"{rule} missing from the dry run"
 
 
@@ -116,25 +117,42 @@ def test_tiny_end_to_end(workdir):
     assert metrics[["f1_1cm", "f1_2cm"]].apply(lambda c: c.between(0, 1)).all().all()
     assert (metrics["f1_2cm"] >= metrics["f1_1cm"]).all()
     assert (metrics["chamfer_unaligned_mm"] >= metrics["chamfer_mm"] - 0.05).all()  # ICP only helps
+    assert variants[-1] == "ours"  # the Gaussians on njf_fine's frozen geometry: its geometry rows
+    by = metrics.set_index(["variant", "split"])
+    geometry = ["chamfer_mm", "f1_1cm", "normal_error", "rot_err_deg"]
+    assert by.loc["ours", geometry].equals(by.loc["njf_fine", geometry])
     # Every learned variant beats the template on the held-out frames, each with its own refined poses.
     test = metrics[metrics["split"] == "test"].set_index("variant")
     for variant in variants[1:]:
         for column in ("chamfer_mm", "chamfer_unaligned_mm"):
             assert test.loc[variant, column] < test.loc["template_lbs", column], (variant, column, test)
         assert test.loc[variant, "f1_1cm"] > test.loc["template_lbs", "f1_1cm"], (variant, test)
-    assert metrics["psnr"].isna().all()
+    # Images: the variants that render colour have PSNR and SSIM, the LBS ones none; the Gaussians beat
+    # the coarse mesh colours on the train frames.
+    rendered = ["njf_coarse", "njf_fine", "ours"]
+    assert metrics.set_index("variant").loc[rendered, ["psnr", "ssim"]].notna().all().all()
+    assert metrics.set_index("variant").loc[["template_lbs", "canonical_lbs"], "psnr"].isna().all()
+    train = metrics[metrics["split"] == "train"].set_index("variant")
+    assert train.loc["ours", "psnr"] > train.loc["njf_coarse", "psnr"], train[["psnr", "ssim"]]
     base = workdir / "results/synwild/00000_random"
     for name in ["frames.zarr", "labels.zarr", "flow.zarr", "canonical/coarse.ply", "canonical/poses.zarr",
                  "canonical/fine.ply", "canonical/rig_fine.zarr", "canonical/fit_report.json",
                  "canonical/fit_curves.png", "canonical/eval/fit_quality.json",
-                 *(f"{v}/eval/poses.zarr" for v in variants)]:
+                 *(f"{v}/eval/poses.zarr" for v in variants if v != "ours"),
+                 *(f"{v}/eval/rendering.csv" for v in rendered), "ours/eval/images",
+                 "gaussians/model.pt", "gaussians/canonical.ply", "gaussians/curves.png", "gaussians/report.json",
+                 "export/gaussians_canonical.ply", "export/gaussians_frame_0.ply"]:
         assert (base / name).exists(), name
     assert not (base / "canonical/fit_checkpoint.pt").exists()
+    assert not (base / "gaussians/checkpoint.pt").exists()
+    assert len(list((base / "ours/eval/images").glob("*.png"))) == len(pd.read_csv(base / "ours/eval/rendering.csv")
+                                                                       .query("split == 'test'"))
     quality = json.loads((base / "canonical/eval/fit_quality.json").read_text())
     assert quality["chamfer_fitted_mm"] < quality["chamfer_template_mm"]
     for rule in ["ingest_subject", "build_template", "infer_labels", "infer_flow", "fit_canonical",
                  "subdivide_canonical", "evaluate_fit", "collect_metrics",
-                 *(f"{r}_{v}" for v in variants for r in ("refine_test_poses", "evaluate_geometry"))]:
+                 "train_gaussians", "export_gaussians", *(f"evaluate_rendering_{v}" for v in rendered),
+                 *(f"{r}_{v}" for v in variants[:-1] for r in ("refine_test_poses", "evaluate_geometry"))]:
         assert (base / "benchmarks" / f"{rule}.tsv").exists()
         assert (base / "logs" / f"{rule}.log").stat().st_size > 0
     assert "SYNTHETIC" in (base / "logs/ingest_subject.log").read_text()

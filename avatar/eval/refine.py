@@ -89,8 +89,8 @@ def frame_losses(out: dict, masks: torch.Tensor, normals: torch.Tensor) -> tuple
 
 
 def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, masks, normals,
-                 normal_weight: float = 1.0, options: dict | None = None, progress: str | None = None
-                 ) -> tuple[np.ndarray, np.ndarray, dict]:
+                 normal_weight: float = 1.0, options: dict | None = None, progress: str | None = None,
+                 frame_loss=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Refine the poses of B frames against their labels with the variant frozen.
 
     rotations [B,J,3] and translation [B,3]: the initial poses; K [B,3,3] (at the labels'
@@ -98,6 +98,9 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
     Frames are refined in chunks of `batch_frames`, each chunk in one vectorised loop.
     Returns (rotations [B,J,3], translation [B,3] float32 numpy, info) with info["loss_before"],
     info["loss_after"]: the per-frame image loss (mask + weighted normal terms) [B] lists.
+    frame_loss (optional): callable (rotations [b,J,3], translation [b,3], rows [b] into the B frames) ->
+    per-frame image loss [b], used instead of the mask and normal terms (e.g. RGB and mask for the
+    rendering evaluation); the pose priors and chunking stay as they are.
     """
     cfg = RefineConfig.from_dict(options)
     dev = variant.device
@@ -126,6 +129,8 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
         opt = torch.optim.Adam([d_rot, d_trans], lr=cfg.lr_pose)
 
         def image_loss(rot, trans):  # per frame [b]
+            if frame_loss is not None:
+                return frame_loss(rot, trans, idx_t)
             out = render_mesh(variant.posed(rot, trans), variant.faces, K[idx_t], w2c[idx_t], H, W)
             m, n = frame_losses(out, masks[idx_t], normals[idx_t])
             return cfg.w_mask * m + w_normal * n

@@ -1,8 +1,11 @@
 """Stage evaluate_rendering: PSNR, SSIM and LPIPS of a variant's images on the train and test frames.
 
 Protocol. Each variant is driven by the poses refine_test_poses wrote for it (train rows: its train
-poses; test rows: refined at test time with every network frozen). `ours` (the Gaussians) has
-njf_fine's geometry exactly (train_gaussians freezes it), so it is driven by njf_fine's refined poses.
+poses; test rows: refined at test time against the labels' masks and normals, every network frozen).
+`ours` (the Gaussians) has njf_fine's geometry exactly (train_gaussians freezes it), so it starts from
+njf_fine's refined poses. The test rows are then refined once more, per frame, against the frame's RGB
+and label mask with the variant's own renderer (refine_rgb; networks frozen), as the paper's protocol
+refines against the image.
 Images are compared over a declared background: the person composited onto the constant colour
 `background`, both in the prediction (colour + (1 - alpha) * background) and in the target
 (image * m + (1 - m) * background). m is the ground-truth mask where the source has one, else the
@@ -25,6 +28,7 @@ import torch
 
 from avatar.device import get_device
 from avatar.eval.image import load_lpips, lpips_unavailable_reason, psnr, ssim
+from avatar.eval.refine import refine_poses
 from avatar.eval.stage import evaluation_frames, variant_poses
 from avatar.eval.variants import load_variant
 from avatar.io.atomic import atomic_path
@@ -54,6 +58,13 @@ class RenderingConfig:
     """Evaluate every k-th frame of each split."""
     batch_frames: int = 4
     """Frames rendered together."""
+    rgb_iterations: int = 20
+    """Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames,
+    from the variant's refined poses (0 = measure at those poses)."""
+    refine_w_rgb: float = 1.0
+    """Weight of the composited-RGB L1 in that refinement."""
+    refine_w_mask: float = 1.0
+    """Weight of the mask L1 in that refinement."""
     save_images: bool = True
     """Write the side-by-side PNGs of the test frames (input, the variant, error)."""
 
@@ -84,13 +95,15 @@ def evaluation_masks(frames, labels_path) -> tuple[np.ndarray, str]:
 
 
 class _Renderer:
-    """The variant's image at given poses: rgb (premultiplied) [B,H,W,3] and coverage [B,H,W]."""
+    """The frozen variant's image at given poses: rgb (premultiplied) [B,H,W,3] and coverage [B,H,W],
+    differentiable in the poses."""
 
     def __init__(self, kind: str, paths: dict, name: str, device):
         self.variant = load_variant("njf", paths, name=name, device=device)
-        self.gaussians = load_gaussians(paths["gaussians"], self.variant.model).eval() if kind == "gaussians" else None
+        self.gaussians = None
+        if kind == "gaussians":
+            self.gaussians = load_gaussians(paths["gaussians"], self.variant.model).eval().requires_grad_(False)
 
-    @torch.no_grad()
     def __call__(self, rot, trans, K, w2c, H, W):
         posed = self.variant.posed(rot, trans)
         if self.gaussians is None:
@@ -100,6 +113,34 @@ class _Renderer:
         return out["color"], out["alpha"]
 
 
+def refine_rgb(render: _Renderer, frames, ids, rotations, translation, masks, H, W, background, cfg, refinement):
+    """Test-time refinement of frames `ids`' poses against their RGB and label mask, the variant frozen.
+
+    Starts from rotations [B,J,3] and translation [B,3] (the variant's refined poses); per frame the loss is
+    w_rgb |composite(render) - composite(image, label mask)|_1 + w_mask |alpha - mask|_1 (means over
+    pixels), through avatar.eval.refine.refine_poses (its pose priors, chunks and learning rate,
+    `refinement` settings, with `rgb_iterations` steps). masks [B,H,W] in [0,1] (labels).
+    Returns refined (rotations, translation) numpy and the per-frame loss before and after.
+    """
+    dev = masks.device
+    f32 = dict(dtype=torch.float32, device=dev)
+    K = torch.as_tensor(scale_intrinsics(frames.K[ids], (frames.H, frames.W), (H, W)), **f32)
+    w2c = torch.as_tensor(frames.world_to_cam[ids], **f32)
+    target = composite(scaled_images(frames.images[ids], H, W, dev) * masks[..., None], masks, background)
+
+    def frame_loss(rot, trans, rows):
+        rgb, alpha = render(rot, trans, K[rows], w2c[rows], H, W)
+        pred = composite(rgb, alpha, background)
+        return (cfg.refine_w_rgb * (pred - target[rows]).abs().mean((1, 2, 3))
+                + cfg.refine_w_mask * (alpha - masks[rows]).abs().mean((1, 2)))
+
+    options = {**dict(refinement or {}), "iterations": cfg.rgb_iterations}
+    normals = torch.zeros(*masks.shape, 3, **f32)  # unused: frame_loss replaces the mask and normal terms
+    rot, trans, info = refine_poses(render.variant, rotations, translation, K, w2c, masks, normals, options=options,
+                                    progress=f"refine rgb {render.variant.name}", frame_loss=frame_loss)
+    return rot, trans, info
+
+
 def side_by_side(target: np.ndarray, pred: np.ndarray) -> np.ndarray:
     """[H,W,3] float target and prediction in [0,1] -> uint8 [H,3W,3]: input | prediction | |error| x 4."""
     err = np.clip(4.0 * np.abs(pred - target), 0.0, 1.0)
@@ -107,12 +148,15 @@ def side_by_side(target: np.ndarray, pred: np.ndarray) -> np.ndarray:
 
 
 def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict, variant: str, poses_path,
-                       out_csv, images_dir=None, options: dict | None = None) -> pd.DataFrame:
+                       out_csv, images_dir=None, options: dict | None = None,
+                       refinement: dict | None = None) -> pd.DataFrame:
     """One row per evaluated frame (variant, split, frame, psnr, ssim, lpips, mask_source) -> out_csv.
 
     kind: "njf" or "gaussians"; variant_paths: model, mesh, rig (the NJF model; njf_fine's for the
     gaussians kind) and, for the gaussians kind, gaussians (its model.pt); poses_path: the poses.zarr
-    the variant is driven by (refine_test_poses). images_dir: where the test frames' side-by-side PNGs go.
+    the variant is driven by (refine_test_poses); its test rows are refined further against the test
+    frames' RGB and label masks (refine_rgb, `refinement`: the config's test-time refinement settings).
+    images_dir: where the test frames' side-by-side PNGs go.
     """
     import cv2
 
@@ -123,6 +167,7 @@ def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict,
     frames = read_frames(frames_path, gt=True)
     masks_np, mask_source = evaluation_masks(frames, labels_path)
     rotations, translation = variant_poses(frames, poses_path)
+    rotations, translation = rotations.copy(), translation.copy()
     render = _Renderer(kind, variant_paths, variant, device)
     lpips_model = load_lpips(device)
     if lpips_model is None:
@@ -132,13 +177,24 @@ def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict,
     if images_dir is not None:
         Path(images_dir).mkdir(parents=True, exist_ok=True)
     f32 = dict(dtype=torch.float32, device=device)
+    splits = evaluation_frames(frames.split, cfg.frame_stride)
+    test = np.asarray(splits.get("test", []), dtype=np.int64)
+    if cfg.rgb_iterations > 0 and len(test):
+        labels, _ = read_group(labels_path)
+        label_masks = scaled_images(labels["masks"][test][..., None].repeat(3, -1), H, W, device)[..., 0]
+        rot, trans, info = refine_rgb(render, frames, test, rotations[test], translation[test], label_masks, H, W, bg,
+                                      cfg, refinement)
+        rotations[test], translation[test] = rot, trans
+        log.info("%s: test poses refined against RGB and label masks: loss %.4g -> %.4g", variant,
+                 np.mean(info["loss_before"]), np.mean(info["loss_after"]))
     rows = []
-    for split, ids in evaluation_frames(frames.split, cfg.frame_stride).items():
+    for split, ids in splits.items():
         for a in range(0, len(ids), cfg.batch_frames):
             b = np.asarray(ids[a : a + cfg.batch_frames], dtype=np.int64)
             K = torch.as_tensor(scale_intrinsics(frames.K[b], (frames.H, frames.W), (H, W)), **f32)
-            rgb, alpha = render(torch.as_tensor(rotations[b], **f32), torch.as_tensor(translation[b], **f32), K,
-                                torch.as_tensor(frames.world_to_cam[b], **f32), H, W)
+            with torch.no_grad():
+                rgb, alpha = render(torch.as_tensor(rotations[b], **f32), torch.as_tensor(translation[b], **f32), K,
+                                    torch.as_tensor(frames.world_to_cam[b], **f32), H, W)
             pred = composite(rgb, alpha, bg)
             m = scaled_images(masks_np[b][..., None].repeat(3, -1), H, W, device)[..., 0]
             target = composite(scaled_images(frames.images[b], H, W, device) * m[..., None], m, bg)

@@ -84,6 +84,7 @@ rule evaluate_rendering:
     params:
         kind=lambda wildcards: "gaussians" if wildcards.variant == GAUSSIAN_VARIANT else "njf",
         options={k: v for k, v in config["rendering"].items() if k != "variants"},
+        refinement=config["refinement"],
     log:
         "results/{dataset}/{subject}/logs/evaluate_rendering_{variant}.log",
     benchmark:

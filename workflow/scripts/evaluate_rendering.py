@@ -19,4 +19,5 @@ with stage_logging(snakemake.log[0], "evaluate_rendering", snakemake.threads):
         out_csv=snakemake.output.csv,
         images_dir=snakemake.output.images,
         options=snakemake.params.options,
+        refinement=snakemake.params.refinement,
     )
