@@ -73,3 +73,24 @@ def test_collect_metrics_means_per_variant_and_split(tmp_path):
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".tmp-")]
     with pytest.raises(ValueError, match=r"2 variants \['a', 'b'\] but 1 geometry CSVs"):
         collect_metrics(tmp_path / "frames.zarr", [tmp_path / "a.csv"], ["a", "b"], "ds", "subj", out)
+
+
+def test_collect_metrics_adds_rendering_means(tmp_path):
+    fr.write_frames(tmp_path / "frames.zarr", _frames())
+    geometry = pd.DataFrame({"variant": "a", "split": ["train", "test"], "frame": [0, 4], "chamfer_mm": [1.0, 2.0]})
+    geometry.to_csv(tmp_path / "a.csv", index=False)
+    pd.DataFrame(columns=geometry.columns).to_csv(tmp_path / "b.csv", index=False)  # no gt: no geometry rows
+    for name in ("a", "b"):
+        pd.DataFrame({"variant": name, "split": ["train", "train", "test"], "frame": [0, 2, 4], "psnr": [20.0, 22.0, 18.0],
+                      "ssim": [0.8, 0.9, 0.7], "lpips": np.nan, "mask_source": "gt"}).to_csv(tmp_path / f"r{name}.csv", index=False)
+    out = tmp_path / "metrics.csv"
+    collect_metrics(tmp_path / "frames.zarr", [tmp_path / "a.csv", tmp_path / "b.csv"], ["a", "b"], "ds", "subj", out,
+                    rendering_csvs=[tmp_path / "ra.csv", tmp_path / "rb.csv"], rendering_variants=["a", "b"])
+    m = pd.read_csv(out).set_index(["variant", "split"])
+    assert m.loc[("a", "train"), "psnr"] == pytest.approx(21.0) and m.loc[("a", "train"), "ssim"] == pytest.approx(0.85)
+    assert m.loc[("a", "train"), "n_frames"] == 1 and m.loc[("a", "test"), "psnr"] == pytest.approx(18.0)
+    assert m.loc[("b", "train"), "n_frames"] == 2 and np.isnan(m.loc[("b", "all"), "psnr"])
+    assert m["lpips"].isna().all()
+    with pytest.raises(ValueError, match=r"1 rendering variants \['a'\] but 2 rendering CSVs"):
+        collect_metrics(tmp_path / "frames.zarr", [tmp_path / "a.csv"], ["a"], "ds", "subj", out,
+                        rendering_csvs=[tmp_path / "ra.csv", tmp_path / "rb.csv"], rendering_variants=["a"])

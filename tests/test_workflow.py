@@ -182,8 +182,14 @@ def test_tiny_end_to_end_on_real_format_data(workdir):
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     metrics = pd.read_csv(workdir / TARGET)
     assert metrics["data_source"].str.startswith("video:").all()
-    assert metrics["chamfer_mm"].isna().all() and (metrics["n_frames"] == 0).all()
+    assert metrics["chamfer_mm"].isna().all()
+    geometry_rows = metrics[metrics["split"] == "all"]  # no ground truth: no geometry per split
+    assert (geometry_rows["n_frames"] == 0).all() and geometry_rows["psnr"].isna().all()
+    # The images are still measured, against the label masks.
+    images = metrics[metrics["split"] != "all"]
+    assert set(images["variant"]) == {"njf_coarse", "njf_fine", "ours"} and images["psnr"].notna().all()
     base = workdir / "results/synwild/00000_random"
+    assert (pd.read_csv(base / "ours/eval/rendering.csv")["mask_source"] == "labels").all()
     assert (base / "canonical/coarse.ply").exists()
     report = (base / "canonical/fit_report.json").read_text()
     assert "chamfer_fitted_mm" not in report  # nothing to measure against without ground truth

@@ -54,8 +54,11 @@ def collect_metrics(frames_path, geometry_csvs, variants, dataset, subject, out_
                          f"but {len(rendering_csvs)} rendering CSVs")
     if rendering_csvs:
         parts = [pd.read_csv(path).assign(variant=variant) for variant, path in zip(rendering_variants, rendering_csvs)]
-        means = pd.concat(parts).groupby(["variant", "split"], sort=False)[RENDERING].mean().reset_index()
-        table = table.merge(means, on=["variant", "split"], how="left")
+        groups = pd.concat(parts).groupby(["variant", "split"], sort=False)
+        means = groups[RENDERING].mean().join(groups.size().rename("n_rendered")).reset_index()
+        # Outer: without ground truth (no geometry rows per split) the images are still measured (label masks).
+        table = table.merge(means, on=["variant", "split"], how="outer", sort=False)
+        table["n_frames"] = table["n_frames"].fillna(table.pop("n_rendered"))
     table["dataset"], table["subject"], table["data_source"] = dataset, subject, data_source
     table = table.reindex(columns=METRIC_COLUMNS)
     log.info("metrics:\n%s", table.to_string(index=False))

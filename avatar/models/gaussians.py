@@ -63,6 +63,13 @@ class GaussianModel(nn.Module):
         self.opacity_logit = nn.Parameter(torch.full((F,), float(logit), device=dev))
         sd = face_scales(njf.verts, njf.faces, thickness)  # [F,3]
         self.register_buffer("face_size", sd[:, :2].mean(-1), persistent=False)  # [F]
+        self._build_interpolation()
+        self.register_load_state_dict_post_hook(lambda module, _keys: module._build_interpolation())
+
+    def _build_interpolation(self) -> None:
+        """Tri-plane sampling at the fixed canonical face centres, built once (TriPlane.interpolation)."""
+        encoders = [self.encoder] + ([self.coarse_encoder] if self.coarse_encoder is not None else [])
+        self._interp = [enc.interpolation(self.njf.centroids) for enc in encoders]
 
     @property
     def faces(self) -> torch.Tensor:
@@ -70,11 +77,8 @@ class GaussianModel(nn.Module):
 
     def latent(self) -> torch.Tensor:
         """Appearance latent z [F,D] at the canonical face centres."""
-        x = self.njf.centroids
-        z = self.encoder(x)
-        if self.coarse_encoder is not None:
-            z = z + self.coarse_encoder(x)
-        return z
+        encoders = [self.encoder] + ([self.coarse_encoder] if self.coarse_encoder is not None else [])
+        return sum(enc.features(op) for enc, op in zip(encoders, self._interp))
 
     @torch.no_grad()
     def posed_mesh(self, rotations: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
