@@ -30,3 +30,9 @@ njf:
     batch_pairs: 4
     hidden: 128
     resolution_scale: 1.0
+# Gaussians at GPU size: longer training, two pairs of frames per step (gsplat renders them on CUDA).
+gaussians:
+  train:
+    iterations: 3000
+    batch_pairs: 2
+    checkpoint_every: 500

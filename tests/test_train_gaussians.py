@@ -193,3 +193,25 @@ def test_rgb_refinement_recovers_a_shifted_pose(subject, tmp_path):
     err_after = np.abs(trans - frames.translation[ids])[:, 0]
     assert np.all(np.array(info["loss_after"]) < np.array(info["loss_before"])), info
     assert np.all(err_after < 0.6 * err_before), (err_before, err_after)
+
+
+def test_config_schema_and_dataclass_defaults_agree():
+    import dataclasses
+    from pathlib import Path
+
+    import yaml
+
+    from avatar.eval.rendering import RenderingConfig
+    from avatar.train.gaussians import GaussianConfig
+
+    root = Path(__file__).resolve().parents[1] / "config"
+    schema = yaml.safe_load((root / "schema.yaml").read_text())["properties"]
+    config = yaml.safe_load((root / "config.yaml").read_text())
+    pairs = [(GaussianConfig, schema["gaussians"]["properties"]["train"]["properties"], config["gaussians"]["train"]),
+             (RenderingConfig, schema["rendering"]["properties"], config["rendering"])]
+    for cls, props, values in pairs:
+        for f in dataclasses.fields(cls):
+            default = list(f.default) if isinstance(f.default, tuple) else f.default
+            assert props[f.name]["default"] == default and values[f.name] == default, (cls.__name__, f.name)
+    with pytest.raises(ValueError, match=r"unknown settings \['w_rbg'\]"):
+        GaussianConfig.from_dict({"w_rbg": 1.0})
