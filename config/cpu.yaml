@@ -41,3 +41,6 @@ gaussians:
   train:
     iterations: 150
     checkpoint_every: 50
+# Test-time RGB refinement of the rendering evaluation: 10 steps per chunk of test frames.
+rendering:
+  rgb_iterations: 10
