@@ -16,6 +16,18 @@ canonical:
   checkpoint_every: 20
 subdivision:
   levels: 1
+export:
+  ply_stride: 4
+animation:
+  motions:
+    turn_and_bend:
+      n_frames: 8
+  height: 64
+  width: 64
+report:
+  test_frames: 2
+  turntable_views: 4
+  image_size: 64
 refinement:
   iterations: 15
 # NJF: the cpu preset's residual weight and learning rates (see cpu.yaml), at toy sizes.

@@ -5,6 +5,7 @@ Real runs go through a subprocess with one temporary working directory per test.
 
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -64,6 +65,33 @@ def test_ablation_target_is_off_the_main_path(workdir):
         assert f"{variant}/eval/geometry.csv" in out and f"{variant}/eval/poses.zarr" in out, variant
     res = snakemake(workdir, "all", "-n", "--configfile", "config/tiny.yaml")
     assert "collect_ablation" not in res.stdout + res.stderr
+
+
+def _rules(out: str) -> set[str]:
+    return set(re.findall(r"^(?:local)?rule (\w+):", out, re.M))
+
+
+def test_export_animation_report_are_own_targets(workdir):
+    """`all` (the main command) does not pay for them; each target pulls in what it needs."""
+    res = snakemake(workdir, "all", "-n", "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stderr
+    assert not _rules(res.stdout) & {"export", "animate", "report", "summary"}
+    base = "results/synwild/00000_random"
+    res = snakemake(workdir, f"{base}/report.html", "summary", "-n", "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert {"export", "animate", "report", "summary", "collect_metrics"} <= _rules(res.stdout)
+    assert f"{base}/animation/turn_and_bend.mp4" in res.stdout
+
+
+def test_summary_covers_every_subject(workdir):
+    (workdir / "config" / "two.yaml").write_text(
+        "datasets:\n  synwild:\n    root: data/synwild\n    synthetic_fallback: true\n"
+        "    subjects:\n      00000_random: {}\n      00001_other: {}\n"
+    )
+    res = snakemake(workdir, "summary", "-n", "--configfile", "config/tiny.yaml", "config/two.yaml")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    for s in ("00000_random", "00001_other"):
+        assert f"results/synwild/{s}/metrics.csv" in res.stdout
 
 
 def test_dag_is_dot(workdir):
@@ -159,6 +187,19 @@ def test_tiny_end_to_end(workdir):
     # Nothing left to do: a rerun is a no-op.
     res = snakemake(workdir, TARGET, "all", "-n", "--configfile", "config/tiny.yaml")
     assert "Nothing to be done" in res.stdout + res.stderr
+    # Using the avatar: export, animation, report and summary are their own targets, run after it.
+    res = snakemake(workdir, "results/synwild/00000_random/report.html", "summary", "--cores", "2",
+                    "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    for name in ["export/avatar.glb", "export/mesh_canonical.ply", "export/mesh_frame_0004.ply",
+                 "animation/turn_and_bend.mp4", "animation/turn_and_bend_normals.mp4", "report.html"]:
+        assert (base / name).stat().st_size > 0, name
+    import cv2
+
+    assert int(cv2.VideoCapture(str(base / "animation/turn_and_bend.mp4")).get(cv2.CAP_PROP_FRAME_COUNT)) == 8
+    assert "SYNTHETIC" in (base / "report.html").read_text()
+    summary = pd.read_csv(workdir / "results/summary.csv")
+    assert set(summary["statistic"]) == {"mean", "std", "value"}
 
 
 @pytest.mark.slow

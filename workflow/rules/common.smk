@@ -14,6 +14,7 @@ SUBJECTS = [
     for subject in dcfg["subjects"]
 ]
 VARIANTS = list(config["evaluation"]["variants"])
+MOTIONS = list(config["animation"]["motions"])
 ABLATION_VARIANTS = list(config["evaluation"].get("ablation_variants", []))
 NJF_VARIANTS = dict(config["njf"]["variants"])
 RENDERING_VARIANTS = list(config["rendering"]["variants"])
@@ -69,6 +70,7 @@ def _alternation(names):
 wildcard_constraints:
     dataset=_alternation(d for d, _ in SUBJECTS),
     subject=_alternation(s for _, s in SUBJECTS),
+    motion=_alternation(MOTIONS) if MOTIONS else "(?!)",
     variant=_alternation([*LBS_VARIANTS, *VARIANTS, *ABLATION_VARIANTS, *NJF_VARIANTS]),
 
 
@@ -283,3 +285,44 @@ def label_model_files(wildcards):
 def flow_model_files(wildcards):
     """The WAFT model file when it exists."""
     return _existing([label_models(wildcards).get("waft")])
+
+
+# The avatar that export, animate and report use (config avatar.variant): its kind (avatar.export.avatar)
+# and files. njf_fine joins once its training stage lands: kind "njf", files mesh (the fine canonical
+# mesh it was trained on), rig, poses and model (its model.pt).
+AVATAR_MODELS = {
+    "canonical_lbs": {
+        "kind": "lbs",
+        "mesh": "results/{dataset}/{subject}/canonical/fine.ply",
+        "rig": "results/{dataset}/{subject}/canonical/rig_fine.zarr",
+        "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
+    },
+}
+
+
+def avatar_files(wildcards):
+    """Named input files (mesh, rig, poses) of the configured avatar."""
+    spec = AVATAR_MODELS[config["avatar"]["variant"]]
+    return {
+        key: path.format(dataset=wildcards.dataset, subject=wildcards.subject)
+        for key, path in spec.items()
+        if key != "kind"
+    }
+
+
+def avatar_kind(wildcards):
+    """Kind of the configured avatar (the loader in avatar.export.avatar)."""
+    return AVATAR_MODELS[config["avatar"]["variant"]]["kind"]
+
+
+def subject_animations(wildcards):
+    """Every configured motion's video of one subject."""
+    return [
+        f"results/{wildcards.dataset}/{wildcards.subject}/animation/{m}.mp4"
+        for m in MOTIONS
+    ]
+
+
+def all_metrics():
+    """metrics.csv of every configured subject (the batch summary's input)."""
+    return [f"results/{d}/{s}/metrics.csv" for d, s in SUBJECTS]

@@ -102,7 +102,11 @@ rule collect_metrics:
         geometry=variant_geometry_csvs,
         rendering=variant_rendering_csvs,
     output:
-        csv="results/{dataset}/{subject}/metrics.csv",
+        csv=report(
+            "results/{dataset}/{subject}/metrics.csv",
+            caption="../report/metrics.rst",
+            category="Metrics",
+        ),
     params:
         variants=VARIANTS,
         rendering_variants=[v for v in RENDERING_VARIANTS if v in VARIANTS],
