@@ -55,7 +55,8 @@ synthetic:
   garment_legs_mm: 8.0
   # Pose-dependent wrinkle amplitude in millimetres at full joint bend.
   wrinkle_amplitude_mm: 10.0
-  # Procedural motion: "turn_and_bend" = a full turn while elbows and knees bend.
+  # Procedural motion: "turn_and_bend" = a full turn while elbows and knees bend,
+  # "stand_still" = almost no motion, "fast_turn" = two turns with four bend cycles.
   motion: turn_and_bend
   # Noise added to the true poses handed to the pipeline (the true ones go to gt/).
   pose_noise_deg: 3.0
@@ -85,13 +86,23 @@ models:
 labels:
   # Frames per ONNX call.
   batch_size: 1
-  # Overrides of the classical mask parameters (avatar/labels/classical_masks.py MaskParams), e.g. threshold: 4.0.
+  # Overrides of the classical mask parameters (avatar/labels/classical_masks.py MaskParams), e.g. threshold: 4.0;
+  # every key, its range and default: config/schema.yaml (a typo or an out-of-range value fails validation).
   masks: {}
   # Use the masks shipped with the dataset (vid2avatar mask/, instant_avatar masks/) instead of inferring
   # them; recorded in labels.zarr provenance. An error when the subject's reader shipped none.
   dataset_masks: false
   # Overrides of the silhouette-inflation normal prior (avatar/labels/classical_normals.py).
   normals: {}
+  # Classical masks guided by the template posed with the input poses and projected with the cameras
+  # (avatar/labels/pose_guided_masks.py): a trimap from its eroded and dilated silhouette (margins
+  # relative to its height), a colour model, the background model where it is confident, GrabCut.
+  pose_guided:
+    enabled: true
+    erode_fraction: 0.06
+    dilate_fraction: 0.12
+  # Seed of OpenCV's random state (GrabCut) for the classical masks: the same masks in any process.
+  seed: 0
 
 # infer_flow options.
 flow:
@@ -99,11 +110,36 @@ flow:
   method: dis
   # DIS preset: "ultrafast", "fast" or "medium".
   dis_preset: medium
-  # DIS overrides; finest_scale 0 = refine up to full resolution.
+  # DIS overrides (keys and ranges: config/schema.yaml); finest_scale 0 = refine up to full resolution.
   dis:
     finest_scale: 0
   # Frames per ONNX call.
   batch_size: 1
+
+# fit_body_shape: the template's Anny phenotype, a global scale and the root translations fitted to the
+# train frames' masks and normals (before fit_canonical, which starts from the shaped template).
+body_shape:
+  # Adam steps after the global-scale grid search, each on a mini-batch of train frames (0 = grid only).
+  iterations: 100
+  # Train frames rendered per step.
+  batch_frames: 4
+  # Adam learning rates: phenotype logits and log scale; root translation corrections (metres).
+  lr_shape: 0.03
+  lr_trans: 0.003
+  # Loss weights: silhouette, normals (times the labels' recommended weight), translation prior, phenotype prior.
+  w_mask: 1.0
+  w_normal: 0.5
+  w_trans: 10.0
+  w_phenotype: 0.01
+  # Grid search of the global scale: range, number of candidates, train frames scored.
+  scale_min: 0.6
+  scale_max: 1.4
+  scale_candidates: 33
+  grid_frames: 8
+  # Render and compare at this fraction of the frame resolution.
+  resolution_scale: 0.5
+  # Save a resumable checkpoint every this many steps.
+  checkpoint_every: 25
 
 # fit_canonical: template remeshed, vertices and per-frame poses fitted to masks and normals.
 canonical:

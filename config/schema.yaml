@@ -9,13 +9,20 @@ required: [datasets]
 
 properties:
   datasets:
-    description: Datasets by name. Results land in results/{dataset}/{subject}/.
+    description: >
+      Datasets by name. Results land in results/{dataset}/{subject}/. Dataset and subject names are
+      letters, digits, "_" and "-", with single dots between them (no leading or trailing dot, no "..",
+      no "/"), so that no result can land outside results/ or in another dataset's folder.
     type: object
     minProperties: 1
+    propertyNames: {pattern: "^[A-Za-z0-9_-]+(\\.[A-Za-z0-9_-]+)*$"}
     additionalProperties:
       type: object
       additionalProperties: false
       required: [root, subjects]
+      # The "video" reader (the default) accepts only the reader_options listed below: a typo fails here.
+      if: {properties: {reader: {enum: [video, folder]}}}
+      then: {properties: {reader_options: {propertyNames: {enum: [stride, max_frames, resize, train_fraction, source]}}}}
       properties:
         root:
           description: Folder holding one sub-folder per subject, {root}/{subject}/ (docs/data-format.md).
@@ -102,9 +109,10 @@ properties:
           type: boolean
           default: false
         subjects:
-          description: Subjects by name (the folder name under root), each with optional overrides.
+          description: Subjects by name (the folder name under root; a safe name as for datasets), each with optional overrides.
           type: object
           minProperties: 1
+          propertyNames: {pattern: "^[A-Za-z0-9_-]+(\\.[A-Za-z0-9_-]+)*$"}
           additionalProperties:
             type: [object, "null"]
             additionalProperties: false
@@ -187,8 +195,9 @@ properties:
         minimum: 0
         default: 10.0
       motion:
-        description: Procedural motion ("turn_and_bend" = a full turn while elbows and knees bend).
+        description: Procedural motion ("turn_and_bend" = a full turn while elbows and knees bend; "stand_still" = almost no motion; "fast_turn" = two turns with four bend cycles).
         type: string
+        enum: [turn_and_bend, stand_still, fast_turn]
         default: turn_and_bend
       pose_noise_deg:
         description: Standard deviation of the rotation noise added to each joint of the poses handed to the pipeline, in degrees.
@@ -331,13 +340,58 @@ properties:
         type: boolean
         default: false
       masks:
-        description: Overrides of the classical mask parameters (avatar.labels.classical_masks.MaskParams field -> value).
+        description: Overrides of the classical mask parameters (avatar.labels.classical_masks.MaskParams); a key left out keeps the default named in its description.
         type: object
         default: {}
+        additionalProperties: false
+        properties:
+          max_background_frames: {description: Frames sampled (evenly spaced) for the background model (default 25)., type: integer, minimum: 1}
+          threshold: {description: Robust colour z-score above which a pixel is foreground (default 4.0)., type: number, exclusiveMinimum: 0}
+          low_threshold: {description: Z-score below which a pixel of GrabCut's band is sure background (default 1.5)., type: number, minimum: 0}
+          luminance_weight: {description: Weight of the luminance difference relative to the chroma channels (default 0.5)., type: number, minimum: 0}
+          noise_floor: {description: 'Smallest per-pixel noise sigma, Lab 0-255 units (default 2.0).', type: number, exclusiveMinimum: 0}
+          cluster_radius: {description: Lab distance (luminance weighted) of one background colour cluster (default 10.0)., type: number, exclusiveMinimum: 0}
+          min_reliability: {description: Enclosed holes whose background was seen less often than this share are filled (default 0.4)., type: number, minimum: 0, maximum: 1}
+          open_px: {description: 'Opening radius in pixels, removes speckle (default 1).', type: integer, minimum: 0}
+          close_px: {description: 'Closing radius in pixels, bridges small gaps (default 3).', type: integer, minimum: 0}
+          keep_fraction: {description: Keep components of at least this share of the largest (default 0.1)., type: number, minimum: 0, maximum: 1}
+          max_hole_fraction: {description: Fill enclosed holes smaller than this share of the mask area (default 0.01)., type: number, minimum: 0, maximum: 1}
+          grabcut_iters: {description: GrabCut iterations; 0 disables GrabCut (default 2)., type: integer, minimum: 0}
+          band_px: {description: Width in pixels of GrabCut's probable zone on each side of the boundary (default 6)., type: integer, minimum: 1}
+          moving_fraction: {description: 'Static-camera check, median foreground share above which the camera counts as moving (default 0.5).', type: number, minimum: 0, maximum: 1}
+          moving_shift_px: {description: 'Static-camera check, median global shift between frames in pixels above which the camera counts as moving (default 1.0).', type: number, minimum: 0}
       normals:
-        description: Overrides of the silhouette-inflation normal prior parameters (avatar.labels.classical_normals).
+        description: Overrides of the silhouette-inflation normal prior (avatar.labels.classical_normals.InflationParams); a key left out keeps the default named in its description.
         type: object
         default: {}
+        additionalProperties: false
+        properties:
+          smooth_sigma: {description: Gaussian sigma in pixels on the height field; 0 = no smoothing (default 1.5)., type: number, minimum: 0}
+          max_radius_px: {description: 'Largest disk tried for the local tube radius, in pixels (default 512).', type: integer, minimum: 1}
+      seed:
+        description: Seed of OpenCV's random state (GrabCut) for the classical masks; 0 is the state of a fresh process.
+        type: integer
+        minimum: 0
+        default: 0
+      pose_guided:
+        description: Pose-guided classical masks (avatar.labels.pose_guided_masks.GuideParams), used when there is no segmentation model.
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          enabled: {description: Guide the classical masks with the template projected by the input poses and cameras (false = the unguided background model)., type: boolean, default: true}
+          erode_fraction: {description: Sure-foreground erosion of the projected silhouette times its bounding-box height., type: number, minimum: 0, default: 0.06}
+          dilate_fraction: {description: Extent of the uncertain zone around the projected silhouette times its bounding-box height., type: number, minimum: 0, default: 0.12}
+          grabcut_iters: {description: GrabCut iterations per frame., type: integer, minimum: 1, default: 3}
+          warn_min_fraction: {description: A mask covering less than this fraction of the image is warned as implausible., type: number, minimum: 0, default: 0.002}
+          warn_min_iou: {description: A mask whose IoU with the projected body is below this is warned as implausible (a child against the default template is about 0.38)., type: number, minimum: 0, maximum: 1, default: 0.25}
+          batch_frames: {description: Frames projected at once., type: integer, minimum: 1, default: 8}
+          rescale_passes: {description: Times the template's global scale is re-estimated from the masks and the masks made again (0 = never)., type: integer, minimum: 0, default: 2}
+          rescale_tolerance: {description: A re-estimated scale within this of the current one ends the re-estimation., type: number, minimum: 0, default: 0.03}
+          scale_min: {description: Smallest template scale tried., type: number, exclusiveMinimum: 0, default: 0.6}
+          scale_max: {description: Largest template scale tried., type: number, exclusiveMinimum: 0, default: 1.4}
+          scale_candidates: {description: Number of evenly spaced template scales tried., type: integer, minimum: 1, default: 17}
+          scale_frames: {description: Frames (evenly spaced) the template scale is estimated on., type: integer, minimum: 1, default: 6}
       progress:
         description: Show progress bars.
         type: boolean
@@ -360,13 +414,33 @@ properties:
         enum: [ultrafast, fast, medium]
         default: medium
       dis:
-        description: Overrides of DIS parameters (avatar.labels.flow_cv.DisFlow, e.g. finest_scale, patch_size, var_refine_iterations); finest_scale 0 runs the finest level at full resolution (about 3x the time of the preset, clearly more accurate on fine texture).
+        description: Overrides of DIS parameters (avatar.labels.flow_cv.DisFlow); a key left out keeps the preset's value. finest_scale 0 runs the finest level at full resolution (about 3x the time of the preset, clearly more accurate on fine texture).
         type: object
         default: {finest_scale: 0}
+        additionalProperties: false
+        properties:
+          finest_scale: {description: Finest pyramid level processed (0 = full resolution)., type: integer, minimum: 0}
+          patch_size: {description: Patch side in pixels., type: integer, minimum: 1}
+          patch_stride: {description: Stride between patches in pixels (at most patch_size)., type: integer, minimum: 1}
+          gradient_descent_iterations: {description: Gradient-descent iterations per patch., type: integer, minimum: 1}
+          var_refine_iterations: {description: Variational refinement iterations (0 = none)., type: integer, minimum: 0}
+          var_refine_alpha: {description: Variational refinement smoothness weight., type: number, minimum: 0}
+          var_refine_delta: {description: Variational refinement colour-constancy weight., type: number, minimum: 0}
+          var_refine_gamma: {description: Variational refinement gradient-constancy weight., type: number, minimum: 0}
+          use_mean_normalization: {description: Normalise patch means (robust to illumination changes)., type: boolean}
+          use_spatial_propagation: {description: Propagate good patch matches to neighbours., type: boolean}
       farneback:
-        description: Overrides of the Farneback parameters (avatar.labels.flow_cv.FarnebackParams).
+        description: Overrides of the Farneback parameters (avatar.labels.flow_cv.FarnebackParams); a key left out keeps the default named in its description.
         type: object
         default: {}
+        additionalProperties: false
+        properties:
+          pyr_scale: {description: Scale between pyramid levels (default 0.5)., type: number, exclusiveMinimum: 0, exclusiveMaximum: 1}
+          levels: {description: Pyramid levels (default 3)., type: integer, minimum: 1}
+          winsize: {description: Averaging window in pixels (default 15)., type: integer, minimum: 1}
+          iterations: {description: Iterations per level (default 3)., type: integer, minimum: 1}
+          poly_n: {description: Neighbourhood of the polynomial expansion in pixels (default 5)., type: integer, minimum: 1}
+          poly_sigma: {description: Gaussian sigma of the polynomial expansion (default 1.2)., type: number, exclusiveMinimum: 0}
       waft_stride:
         description: Pad WAFT inputs to a multiple of this many pixels.
         type: integer
@@ -381,6 +455,29 @@ properties:
         description: Show progress bars.
         type: boolean
         default: true
+
+  body_shape:
+    description: fit_body_shape (avatar.train.body_shape.ShapeConfig).
+    type: object
+    default: {}
+    additionalProperties: false
+    properties:
+      iterations: {description: Adam steps after the global-scale grid search (one mini-batch of train frames each; 0 keeps the grid's scale)., type: integer, minimum: 0, default: 100}
+      batch_frames: {description: Train frames rendered per step., type: integer, minimum: 1, default: 4}
+      lr_shape: {description: Adam learning rate of the phenotype logits and the log global scale., type: number, minimum: 0, default: 0.03}
+      lr_trans: {description: Adam learning rate of the root translation corrections (metres)., type: number, minimum: 0, default: 0.003}
+      w_mask: {description: Weight of the L1 silhouette loss., type: number, minimum: 0, default: 1.0}
+      w_normal: {description: Weight of the normal loss (1 - cos) times the labels' recommended weight., type: number, minimum: 0, default: 0.5}
+      w_trans: {description: Weight of the L2 prior on the translation corrections (metres squared)., type: number, minimum: 0, default: 10.0}
+      w_phenotype: {description: Weight of the L2 prior keeping the phenotype near the template's., type: number, minimum: 0, default: 0.01}
+      scale_min: {description: Smallest global scale of the grid search., type: number, exclusiveMinimum: 0, default: 0.6}
+      scale_max: {description: Largest global scale of the grid search., type: number, exclusiveMinimum: 0, default: 1.4}
+      scale_candidates: {description: Number of evenly spaced scales the grid search tries., type: integer, minimum: 1, default: 33}
+      grid_frames: {description: Train frames (evenly spaced) the grid search scores., type: integer, minimum: 1, default: 8}
+      resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+      checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 25}
+      log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
+      seed: {description: Seed of the mini-batch sampling., type: integer, default: 0}
 
   canonical:
     description: fit_canonical (avatar.train.canonical.FitConfig).

@@ -2,6 +2,9 @@
 
 import json
 from pathlib import Path
+import logging
+
+import cv2
 
 import numpy as np
 import pytest
@@ -117,29 +120,65 @@ def test_shape_fit_ignores_test_frames(subject, tmp_path):
     np.testing.assert_array_equal(read_ply(a["mesh"])[0], read_ply(b["mesh"])[0])
 
 
-def test_killed_fit_resumes_from_checkpoint(subject, tmp_path, monkeypatch):
-    full_out, _ = run_fit(subject, tmp_path / "full")
+def kill_fit(subject, out_dir, monkeypatch, after_renders=13):
+    """Run the fit and kill it (KeyboardInterrupt) at render call `after_renders` + 1."""
     calls = {"n": 0}
     real = canonical.render_mesh
 
     def dying_render(*args, **kwargs):
         calls["n"] += 1
-        if calls["n"] > 13:
+        if calls["n"] > after_renders:
             raise KeyboardInterrupt("killed")
         return real(*args, **kwargs)
 
-    (tmp_path / "resumed").mkdir()
+    out_dir.mkdir(exist_ok=True)
     monkeypatch.setattr(canonical, "render_mesh", dying_render)
     with pytest.raises(KeyboardInterrupt):
-        run_fit(subject, tmp_path / "resumed")
-    ckpt = torch.load(tmp_path / "resumed" / "ckpt.pt", weights_only=True)
-    assert ckpt["iteration"] == 8
-    assert not (tmp_path / "resumed" / "coarse.ply").exists()
+        run_fit(subject, out_dir)
     monkeypatch.setattr(canonical, "render_mesh", real)
-    resumed_out, _ = run_fit(subject, tmp_path / "resumed")
+    assert torch.load(out_dir / "ckpt.pt", weights_only=True)["iteration"] == 8
+    assert not (out_dir / "coarse.ply").exists()
+
+
+def test_killed_fit_resumes_from_checkpoint(subject, tmp_path, monkeypatch, caplog):
+    full_out, _ = run_fit(subject, tmp_path / "full")
+    kill_fit(subject, tmp_path / "resumed", monkeypatch)
+    with caplog.at_level(logging.INFO, logger="avatar.train.checkpoint"):
+        resumed_out, _ = run_fit(subject, tmp_path / "resumed")
+    messages = [r.getMessage() for r in caplog.records if r.name == "avatar.train.checkpoint"]
+    assert len(messages) == 1 and "resuming from" in messages[0] and "at iteration 8" in messages[0]
     a, _ = read_ply(full_out["mesh"])
     b, _ = read_ply(resumed_out["mesh"])
     assert np.allclose(a, b, atol=1e-5)
+    assert open(full_out["curves_csv"]).read() == open(resumed_out["curves_csv"]).read()
+
+
+def test_killed_fit_starts_fresh_when_labels_changed(subject, tmp_path, monkeypatch, caplog):
+    """Kill, change the labels (same frame count), rerun: one warning naming the labels, and the run
+    starts at iteration 0 on the new labels (not ten steps on the old ones)."""
+    arrays, attrs = read_group(subject / "labels.zarr")
+    own_subject = tmp_path / "own"
+    own_subject.mkdir()
+    for name in ("frames.zarr", "mesh.ply", "rig.zarr"):
+        (own_subject / name).symlink_to(subject / name)
+    write_group(own_subject / "labels.zarr", arrays, attrs)
+    kill_fit(own_subject, tmp_path / "killed", monkeypatch)
+    old_first = torch.load(tmp_path / "killed" / "ckpt.pt", weights_only=True)["curves"][0]
+    arrays["masks"] = np.stack([cv2.erode(m, np.ones((5, 5), np.uint8)) for m in arrays["masks"]])
+    write_group(own_subject / "labels.zarr", arrays, attrs)  # e.g. another mask threshold
+    with caplog.at_level(logging.INFO, logger="avatar.train.checkpoint"):
+        rerun_out, _ = run_fit(own_subject, tmp_path / "killed")
+    messages = [(r.levelno, r.getMessage()) for r in caplog.records if r.name == "avatar.train.checkpoint"]
+    assert len(messages) == 1 and messages[0][0] == logging.WARNING
+    assert "not resuming" in messages[0][1] and "input 'labels' changed" in messages[0][1]
+    assert "starting fresh" in messages[0][1]
+    # The first recorded loss is that of a fresh run on the new labels, not the killed run's.
+    first_out, _ = run_fit(own_subject, tmp_path / "first", iterations=1)
+    rerun_first = np.genfromtxt(rerun_out["curves_csv"], delimiter=",", names=True)[0]
+    fresh_first = np.genfromtxt(first_out["curves_csv"], delimiter=",", names=True)
+    assert rerun_first["iteration"] == 0 and rerun_first["mask"] == pytest.approx(float(fresh_first["mask"]), rel=1e-6)
+    assert abs(old_first["mask"] - float(fresh_first["mask"])) > 1e-3
+    assert not (tmp_path / "killed" / "ckpt.pt").exists()
 
 
 def test_fit_rejects_empty_masks(subject, tmp_path):

@@ -20,7 +20,7 @@ from avatar.eval.geometry import METRIC_COLUMNS as GEOMETRY_COLUMNS
 from avatar.eval.geometry import evaluate_sequence
 from avatar.eval.pose import rotation_errors_deg, translation_errors_cm
 from avatar.io.atomic import atomic_path
-from avatar.eval.variants import Variant, load_variant
+from avatar.eval.variants import LBSVariant, Variant, load_variant
 from avatar.io.frames import read_frames
 from avatar.io.store import read_array
 
@@ -43,6 +43,13 @@ def pose_frames(variant: Variant, rotations, translation, batch: int = 8) -> np.
             tr = torch.as_tensor(translation[start : start + batch], dtype=torch.float32, device=variant.device)
             out.append(variant.posed(rot, tr).cpu().numpy())
     return np.concatenate(out, 0)
+
+
+def pose_mesh(verts, rig, rotations, translation, batch: int = 8) -> np.ndarray:
+    """LBS-pose canonical `verts` [N,3] with `rig` on every frame: rotations [T,J,3],
+    translation [T,3] -> [T,N,3] float32 numpy."""
+    variant = LBSVariant("lbs", verts, np.zeros((0, 3), np.int64), rig, get_device())
+    return pose_frames(variant, rotations, translation, batch)
 
 
 def variant_poses(frames, poses_path=None) -> tuple[np.ndarray, np.ndarray]:

@@ -21,7 +21,7 @@ import torch
 from tqdm import tqdm
 
 from avatar.body.lbs import lbs
-from avatar.body.rig import Rig, read_rig, write_rig
+from avatar.body.rig import Rig, check_pose_joints, read_rig, write_rig
 from avatar.body.rotations import axis_angle_to_matrix
 from avatar.body.skin_transfer import transfer_skin_weights
 from avatar.device import get_device
@@ -38,6 +38,7 @@ from avatar.train.curves import write_curves
 from avatar.train.losses import laplacian_loss, mask_loss, normal_loss
 from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen, temporal_second_difference
 from avatar.train.targets import load_targets
+from avatar.settings import settings_from_dict
 
 log = logging.getLogger(__name__)
 
@@ -88,12 +89,7 @@ class FitConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "FitConfig":
-        d = dict(d or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"canonical: unknown settings {unknown}; known: {sorted(names)}")
-        return cls(**d)
+        return settings_from_dict(cls, d, "canonical")
 
 
 def prepare_mesh(template_verts, template_faces, rig: Rig, target_faces: int):
@@ -142,8 +138,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
 
     t_verts, t_faces = read_ply(mesh_path)
     rig = read_rig(rig_path)
-    if frames.J != rig.num_joints:
-        raise ValueError(f"{frames_path}: poses have {frames.J} joints but {rig_path} has {rig.num_joints}")
+    check_pose_joints(frames.J, frames.provenance.get("joint_names"), rig, f"{frames_path} (poses)", str(rig_path))
     V0, F, W, matched = prepare_mesh(t_verts, t_faces, rig, cfg.target_faces)
 
     # Everything below is indexed by position in `train`, not by frame id.
