@@ -6,7 +6,8 @@ GaussianModel (avatar.models.gaussians) puts one Gaussian on each face and the r
 (avatar.render.gaussians) renders colour, alpha and the flow map. The loss L_GS (eq. 8, the paper's
 GS column) on pairs of consecutive train frames (t-1, t):
 
-    w_rgb L1 + w_ssim D-SSIM + w_lpips LPIPS                 images over a black background (label mask)
+    w_rgb L1 + w_ssim D-SSIM + w_lpips LPIPS                 images over a random background colour per
+                                                              frame and step (label mask)
     + w_scale |s|^2 + w_offset |o|^2                          psi_G's log-scale changes and face-frame offsets
     + w_scale_lap |L_dual s|^2 + w_offset_lap |L_dual o|^2    over the face adjacency
     + w_residual |W - stopgrad(W + dW)|_1                     W: each Gaussian's projected displacement
@@ -142,8 +143,9 @@ class GaussianTrainer:
         if residual is None:
             self.weights["residual"] = 0.0
 
-    def step(self, pairs: torch.Tensor) -> dict[str, torch.Tensor]:
-        """pairs [P,2] rows of the data tensors holding frames (t-1, t) -> weighted loss terms (scalars)."""
+    def step(self, pairs: torch.Tensor, background: torch.Tensor) -> dict[str, torch.Tensor]:
+        """pairs [P,2] rows of the data tensors holding frames (t-1, t), background [2P,3] one colour per
+        rendered frame (t-1 frames first) -> weighted loss terms (scalars)."""
         ids = torch.cat([pairs[:, 0], pairs[:, 1]])  # [2P]: all t-1 frames, then all t frames
         P = len(pairs)
         gs = self.model(self.rotations[ids], self.posed[ids])
@@ -151,8 +153,10 @@ class GaussianTrainer:
                             self.w2c[pairs[:, 0]], self.w2c[pairs[:, 1]])  # [P,F,2]
         flow_attr = torch.cat([du, torch.zeros_like(du)])  # rendered on the t-1 frames only
         out = render_gaussians(gs, self.K[ids], self.w2c[ids], self.H, self.W, attrs=flow_attr)
-        rgb = out["color"].clamp(0.0, 1.0)
-        target = masked_rgb(self.images[ids], self.masks[ids])
+        bg = background[:, None, None, :]  # [2P,1,1,3]
+        rgb = (out["color"] + (1.0 - out["alpha"])[..., None] * bg).clamp(0.0, 1.0)
+        m = self.masks[ids][..., None]
+        target = masked_rgb(self.images[ids], self.masks[ids]) + (1.0 - m) * bg
         s, o = gs["log_scales"], gs["offsets"]  # [2P,F,3]
         per_face = lambda x: x.permute(1, 0, 2).reshape(x.shape[1], -1)  # noqa: E731  [F, 2P*3]
         terms = {
@@ -172,6 +176,14 @@ class GaussianTrainer:
         else:
             terms["residual"] = rgb.sum() * 0.0
         return {k: self.weights[k] * terms[k] for k in TERMS}
+
+
+def step_backgrounds(n: int, seed: int, iteration: int, device) -> torch.Tensor:
+    """n random background colours [n,3] in [0,1] drawn from (seed, iteration) alone. A new colour behind
+    every rendered frame makes the coverage match the mask (a fixed black one would let dark regions
+    stay half transparent, which shows over any other background)."""
+    rng = np.random.default_rng([seed, iteration, 1])
+    return torch.as_tensor(rng.random((n, 3)), dtype=torch.float32, device=device)
 
 
 def canonical_gaussians(model: GaussianModel) -> dict:
@@ -255,7 +267,7 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
     bar = tqdm(range(start, cfg.iterations), desc="train_gaussians", initial=start, total=cfg.iterations)
     for it in bar:
         batch = torch.as_tensor(sample_pairs(pairs, cfg.batch_pairs, cfg.seed, it), device=device)
-        terms = trainer.step(batch)
+        terms = trainer.step(batch, step_backgrounds(2 * len(batch), cfg.seed, it, device))
         loss = sum(terms.values())
         if not torch.isfinite(loss):
             raise FloatingPointError(f"train_gaussians: loss became {loss.item()} at iteration {it}: "
