@@ -638,6 +638,7 @@ properties:
           hidden: {description: 'Hidden width of psi_G.', type: integer, minimum: 1, default: 64}
           opacity: {description: 'Initial opacity of every Gaussian.', type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95}
           thickness: {description: 'Initial normal-direction scale as a fraction of the in-plane scales.', type: number, minimum: 0, default: 0.1}
+          upsample: {description: 'Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution).', type: integer, minimum: 1, default: 1}
           w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
           w_ssim: {description: 'D-SSIM weight (paper 2).', type: number, minimum: 0, default: 2.0}
           w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}

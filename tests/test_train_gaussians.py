@@ -27,7 +27,7 @@ from avatar.train.canonical import prepare_mesh
 from avatar.train.gaussians import posed_gaussians, render_gaussians, train_gaussians
 
 FAST = {"iterations": 24, "hidden": 16, "w_lpips": 0.0, "checkpoint_every": 8, "log_every": 4, "lr": 0.01,
-        "lr_triplane": 0.05}
+        "lr_triplane": 0.05, "upsample": 2}
 
 
 @pytest.fixture(scope="module")
@@ -96,6 +96,10 @@ def test_gaussians_start_on_the_faces_and_follow_the_pose(subject):
     # Colours are the colour field at the face latents, with the posed face normals.
     _, c = model.color(model.latent(), n)
     assert torch.allclose(gs["colors"], c, atol=1e-6)
+    # Refined appearance tri-planes (3x the texels a side) hold the same features: the same colours at step 0.
+    finer = GaussianModel(njf, hidden=8, thickness=0.2, upsample=3)
+    assert finer.encoder.planes.shape[-1] == 3 * (njf.encoder.resolution - 1) + 1
+    assert torch.allclose(finer(rot, posed)["colors"], model.color(model.latent(), n)[1], atol=1e-5)
 
 
 def test_train_gaussians_beats_its_start_and_exports(subject, tmp_path):

@@ -21,6 +21,10 @@ Geometry is FROZEN: the NJF model (tri-planes, Jacobian field) is njf_fine's, un
 has exactly njf_fine's geometry and poses. The Gaussian stage trains its own copy of njf_fine's
 appearance: the latent z_f comes from copies of its tri-plane encoder(s) (initialised from njf_fine,
 trainable), the colour field is a trainable copy of njf_fine's, plus psi_G and the opacities.
+`upsample` k > 1 refines the copied tri-planes from R to (R - 1) k + 1 texels a side by bilinear
+interpolation (align_corners: the same features at every point, so step 0 still equals njf_fine's
+colours): finer appearance than the mesh stage's planes hold, which the Gaussians (one per fine face,
+trained at the full frame resolution) can show.
 """
 
 import copy
@@ -28,10 +32,12 @@ import os
 
 import torch
 from torch import nn
+from torch.nn import functional as F
 
 from avatar.io.atomic import atomic_path
 from avatar.models.jacobian_field import SplitMLP
 from avatar.models.njf import NJFModel, mesh_digest
+from avatar.models.triplane import TriPlane
 from avatar.render.gaussians import face_frames, face_scales
 from avatar.body.rotations import matrix_to_quaternion
 
@@ -42,18 +48,22 @@ class GaussianModel(nn.Module):
     """Gaussians on the faces of a frozen NJFModel `njf` (the fine level).
 
     hidden: width of psi_G; opacity: initial opacity of every Gaussian; thickness: initial normal
-    scale as a fraction of the in-plane ones (face_scales).
+    scale as a fraction of the in-plane ones (face_scales); upsample: refinement factor of the copied
+    appearance tri-planes (1 = njf_fine's resolution).
     """
 
-    def __init__(self, njf: NJFModel, hidden: int = 64, opacity: float = 0.95, thickness: float = 0.1):
+    def __init__(self, njf: NJFModel, hidden: int = 64, opacity: float = 0.95, thickness: float = 0.1,
+                 upsample: int = 1):
         super().__init__()
         if not 0 < opacity < 1:
             raise ValueError(f"GaussianModel: initial opacity must lie in (0, 1), got {opacity}")
-        self.config = dict(hidden=int(hidden), opacity=float(opacity), thickness=float(thickness),
+        if int(upsample) != upsample or upsample < 1:
+            raise ValueError(f"GaussianModel: upsample must be an integer >= 1, got {upsample}")
+        self.config = dict(hidden=int(hidden), opacity=float(opacity), thickness=float(thickness), upsample=int(upsample),
                            njf_mesh=njf.config["mesh"], n_faces=int(njf.faces.shape[0]))
         self.njf = njf.requires_grad_(False).eval()
-        self.encoder = copy.deepcopy(njf.encoder).requires_grad_(True)
-        self.coarse_encoder = (copy.deepcopy(njf.coarse_encoder).requires_grad_(True)
+        self.encoder = refined_triplane(njf.encoder, int(upsample))
+        self.coarse_encoder = (refined_triplane(njf.coarse_encoder, int(upsample))
                                if njf.coarse_encoder is not None else None)
         self.color = copy.deepcopy(njf.color).requires_grad_(True)
         dev = njf.verts.device
@@ -106,6 +116,19 @@ class GaussianModel(nn.Module):
         return {k: v for k, v in self.state_dict().items() if not k.startswith("njf.")}
 
 
+def refined_triplane(plane: TriPlane, k: int) -> TriPlane:
+    """A trainable copy of `plane` with (R - 1) k + 1 texels a side, bilinearly refined (align_corners, so
+    it holds the same piecewise-bilinear features: equal at every point)."""
+    out = copy.deepcopy(plane).requires_grad_(True)
+    if k > 1:
+        r = (plane.resolution - 1) * k + 1
+        with torch.no_grad():
+            planes = F.interpolate(plane.planes.detach(), size=(r, r), mode="bilinear", align_corners=True)
+        out.planes = nn.Parameter(planes.contiguous())
+        out.resolution = r
+    return out
+
+
 def save_gaussians(path: str | os.PathLike, model: GaussianModel, meta: dict | None = None) -> None:
     """Write the Gaussian model's own state, its config and `meta` (plain types) atomically."""
     blob = {"format": FORMAT, "config": model.config, "meta": dict(meta or {}), "state_dict": model.trainable_state()}
@@ -126,7 +149,8 @@ def load_gaussians(path: str | os.PathLike, njf: NJFModel) -> GaussianModel:
     if cfg["njf_mesh"] != digest:
         raise ValueError(f"{path}: trained on the NJF mesh {cfg['njf_mesh']} ({cfg['n_faces']} faces), "
                          f"got {digest} ({njf.faces.shape[0]} faces)")
-    model = GaussianModel(njf, hidden=cfg["hidden"], opacity=cfg["opacity"], thickness=cfg["thickness"])
+    model = GaussianModel(njf, hidden=cfg["hidden"], opacity=cfg["opacity"], thickness=cfg["thickness"],
+                          upsample=cfg.get("upsample", 1))
     missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
     missing = [k for k in missing if not k.startswith("njf.")]
     if missing or unexpected:

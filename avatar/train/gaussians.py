@@ -74,6 +74,8 @@ class GaussianConfig:
     """Initial opacity of every Gaussian."""
     thickness: float = 0.1
     """Initial normal-direction scale as a fraction of the in-plane scales."""
+    upsample: int = 1
+    """Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution)."""
     w_rgb: float = 10.0
     """RGB L1 weight (paper 10)."""
     w_ssim: float = 2.0
@@ -234,7 +236,7 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
     with torch.no_grad():  # the frozen geometry, posed once per train frame
         posed = torch.cat([njf.posed(rotations[a : a + 8], translation[a : a + 8])[0] for a in range(0, len(train), 8)])
     torch.manual_seed(cfg.seed)
-    model = GaussianModel(njf, hidden=cfg.hidden, opacity=cfg.opacity, thickness=cfg.thickness)
+    model = GaussianModel(njf, hidden=cfg.hidden, opacity=cfg.opacity, thickness=cfg.thickness, upsample=cfg.upsample)
     lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
     residual = None
     if cfg.w_residual > 0:
