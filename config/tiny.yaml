@@ -61,10 +61,16 @@ njf:
     lr_triplane: 0.03
     w_residual: 2.0
     checkpoint_every: 10
+# Gaussians: the cpu preset's learning rates, refinement and residual weight (see cpu.yaml), at toy sizes.
 gaussians:
   train:
-    iterations: 30
+    iterations: 60
     hidden: 16
-    checkpoint_every: 10
+    lr: 0.005
+    lr_triplane: 0.05
+    lr_opacity: 0.1
+    upsample: 2
+    w_residual: 2.0
+    checkpoint_every: 20
 rendering:
   rgb_iterations: 5
