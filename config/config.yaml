@@ -385,7 +385,8 @@ evaluation:
 # The avatar that `export`, `animate` and `report` use (their own targets: `all` does not build them).
 avatar:
   # Which variant: "canonical_lbs" = the fine canonical mesh (canonical/fine.ply, rig_fine.zarr, poses.zarr)
-  # posed by LBS. The pose-dependent variants (njf_fine) join this list when they land.
+  # posed by LBS; "ours" = the full method: the njf_fine mesh with its pose-dependent deformation (exports,
+  # normal maps) and the trained Gaussians (animation RGB).
   variant: canonical_lbs
   # Train frames (evenly spread) whose pixels are baked into the vertex colours (0 = no colours).
   color_frames: 16

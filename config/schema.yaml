@@ -744,9 +744,10 @@ properties:
       variant:
         description: >
           Which variant: canonical_lbs = the fine canonical mesh (canonical/fine.ply, rig_fine.zarr,
-          poses.zarr) posed by LBS. Pose-dependent variants (njf_fine) join the list when they land.
+          poses.zarr) posed by LBS; ours = the full method, the njf_fine mesh (pose-dependent deformation;
+          exports, normal maps) with the trained Gaussians (animation RGB).
         type: string
-        enum: [canonical_lbs]
+        enum: [canonical_lbs, ours]
         default: canonical_lbs
       color_frames:
         description: Train frames (evenly spread) baked into the vertex colours (0 = no colours).

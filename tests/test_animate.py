@@ -184,6 +184,33 @@ def test_animate_writes_videos_and_flags_out_of_range(stick, tmp_path, caplog):
     assert not list(out.glob(".tmp-*"))
 
 
+def test_animate_rgb_comes_from_the_gaussians_when_the_avatar_has_them(stick, tmp_path):
+    """An avatar with Gaussians (here: one pure-red, opaque splat per vertex) is filmed through them; the
+    normal video stays the mesh's."""
+    def red_splats(rotations, posed):  # [B,N,3] -> isotropic 3 cm splats at the posed vertices
+        B, N = posed.shape[:2]
+        return {"means": posed, "quats": torch.tensor([1.0, 0, 0, 0]).expand(B, N, 4),
+                "scales": torch.full((B, N, 3), 0.03), "opacities": torch.full((B, N), 0.99),
+                "colors": torch.tensor([1.0, 0.0, 0.0]).expand(B, N, 3)}
+
+    splatted = Avatar(stick.verts, stick.faces, stick.rig, stick.posed, stick.colors, "gaussians", red_splats)
+    clip = load_motion("turn_and_bend", {"n_frames": 3}, stick.rig, fps=30)
+    summaries, videos = [], []
+    for name, avatar in (("mesh", stick), ("gs", splatted)):
+        out = tmp_path / name
+        summaries.append(animate(avatar, clip, out / "m.mp4", out / "m_n.mp4", out / "m.json", ANIM))
+        videos.append([cv2.VideoCapture(str(out / f)).read()[1].astype(int) for f in ("m.mp4", "m_n.mp4")])
+    assert [s["rgb"] for s in summaries] == ["mesh colours", "gaussians"]
+    (mesh_rgb, mesh_n), (gs_rgb, gs_n) = videos
+    def redness(img):  # mean R - max(G, B) over the pixels that are not background (BGR frames)
+        body = img.min(-1) < 200
+        assert body.mean() > 0.01
+        return (img[body][:, 2] - img[body][:, :2].max(-1)).mean()
+
+    assert redness(gs_rgb) > 100 and redness(mesh_rgb) < 50, (redness(gs_rgb), redness(mesh_rgb))
+    assert not np.allclose(gs_rgb, mesh_rgb, atol=30) and np.abs(gs_n - mesh_n).mean() < 1.0
+
+
 def test_camera_orbit_keeps_the_motion_in_view(stick):
     from avatar.animate.camera import motion_cameras
     from avatar.render.camera import project, world_to_camera

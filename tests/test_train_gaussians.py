@@ -179,6 +179,17 @@ def test_evaluate_rendering_rows_and_images(subject, tmp_path):
         assert np.isfinite(table["psnr"]).all() and table["ssim"].between(-1, 1).all()
     assert pd.read_csv(tmp_path / "ours.csv").shape == (10, 7)
     assert sorted(p.name for p in (tmp_path / "images").iterdir()) == ["0008.png", "0009.png"]
+    # The same model as the animation avatar `ours`: njf_fine's posing, these Gaussians.
+    from avatar.export.avatar import load_avatar
+
+    avatar = load_avatar("gaussians", **paths, gaussians=out["model"])
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    rot, trans = frames.rotations[:2], frames.translation[:2]
+    splats = avatar.splats(rot, torch.as_tensor(avatar.posed(rot, trans)))
+    ref = posed_gaussians(load_gaussians(out["model"], njf_of(subject)), torch.as_tensor(rot[1:2]), torch.as_tensor(trans[1:2]))
+    assert avatar.kind == "gaussians" and splats["means"].shape == (2, len(avatar.faces), 3)
+    for k in ("means", "scales", "opacities"):
+        assert np.allclose(splats[k][1].numpy() if k != "opacities" else splats[k].numpy(), ref[k], atol=1e-5), k
 
 
 def test_rgb_refinement_recovers_a_shifted_pose(subject, tmp_path):

@@ -3,6 +3,7 @@
 import numpy as np
 import torch
 
+from avatar.render.gaussians import rasterize_gaussians
 from avatar.render.mesh import render_mesh
 
 
@@ -27,12 +28,17 @@ def render_views(
     W: int,
     background=(1.0, 1.0, 1.0),
     antialias: bool = True,
+    splats: dict | None = None,  # the frames' Gaussians (means [B,G,3], quats, scales, opacities, colors)
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(rgb uint8 [B,H,W,3], normal map uint8 [B,H,W,3], coverage float32 [B,H,W]) over `background`."""
+    """(rgb uint8 [B,H,W,3], normal map uint8 [B,H,W,3], mesh coverage float32 [B,H,W]) over `background`.
+    RGB is the mesh with `colors`, or the Gaussians `splats` when given; normals are always the mesh's."""
     bg = torch.as_tensor(background, dtype=verts.dtype, device=verts.device)
     with torch.no_grad():
         out = render_mesh(verts, faces, K, world_to_cam, H, W, attrs={"color": colors}, antialias=antialias)
+        if splats is not None:
+            gs = rasterize_gaussians(splats["means"], splats["quats"], splats["scales"], splats["opacities"],
+                                     splats["colors"].clamp(0, 1), K, world_to_cam, H, W, background=bg)
     m = out["mask"][..., None]
-    rgb = out["color"] + (1 - m) * bg  # the attribute is premultiplied by coverage
+    rgb = out["color"] + (1 - m) * bg if splats is None else gs["color"]  # the attribute is premultiplied by coverage
     nrm = normal_colors(out["normals"]) * m + (1 - m) * bg
     return to_uint8(rgb), to_uint8(nrm), out["mask"].cpu().numpy().astype(np.float32)

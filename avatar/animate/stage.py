@@ -1,7 +1,7 @@
 """Stage animate: drive an avatar with a motion and write an RGB video and a normal-map video.
 
-RGB is the avatar's vertex colours (baked from the train frames for the LBS avatars; the Gaussians of
-issue 10 replace it when they land), normals are the posed mesh's camera-frame normals as colours
+RGB is the avatar's Gaussians when it has them (`ours`: njf_fine's mesh with the trained Gaussians),
+else its vertex colours (baked from the train frames for the LBS avatars), normals are the posed mesh's camera-frame normals as colours
 ((x, -y, -z) / 2 + 1/2: facing the camera is blue). Poses further from rest than any train pose (per
 joint, plus a margin) still render; the log names those frames and joints.
 """
@@ -90,8 +90,9 @@ def animate(
             v = avatar.posed(clip.rotations[s : s + batch], clip.translation[s : s + batch])
             v = torch.as_tensor(v, dtype=torch.float32, device=device)
             B = len(v)
+            splats = avatar.splats(clip.rotations[s : s + B], v) if avatar.splats is not None else None
             rgb, nrm, _ = render_views(v, faces, colors, K[s : s + B].to(device), w2c[s : s + B].to(device), H, W,
-                                       options["background"], bool(options["antialias"]))
+                                       options["background"], bool(options["antialias"]), splats)
             for frames, video in ((rgb, rgb_video), (nrm, n_video)):
                 for f in frames:
                     video.write(f)
@@ -100,6 +101,7 @@ def animate(
         "motion": clip.source, "frames": T, "fps": clip.fps, "height": H, "width": W,
         "camera": options["camera"], "seconds": round(seconds, 3), "seconds_per_frame": round(seconds / T, 4),
         "device": str(device), "avatar": avatar.kind, "n_verts": int(len(avatar.verts)),
+        "rgb": "gaussians" if avatar.splats is not None else "mesh colours",
         "out_of_range_frames": {str(t): names for t, names in outside.items()},
     }
     log.info("%s: %d frames, %.3f s per frame on %s", clip.source, T, seconds / T, device)

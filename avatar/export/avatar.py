@@ -4,7 +4,9 @@ Exports and animation only need `Avatar.posed(rotations, translation)`; each kin
 "lbs" (template_lbs, canonical_lbs) poses the canonical mesh by linear blend skinning. "njf" (njf_fine,
 avatar.models.njf) applies the pose-dependent deformation (the screened Poisson solve of the Jacobian
 field) before skinning; its bind mesh is the deformed mesh at the rest pose and its colours the colour
-field's base colour c_b.
+field's base colour c_b. "gaussians" (`ours`) is the njf avatar of njf_fine plus its trained Gaussians
+(avatar.models.gaussians): `splats` gives the Gaussians of posed frames, so RGB renders come from them,
+while the mesh (exports, normal maps) stays njf_fine's.
 """
 
 from collections.abc import Callable
@@ -29,6 +31,9 @@ class Avatar:
     posed: Callable[[np.ndarray, np.ndarray], np.ndarray]  # rotations [T,J,3], translation [T,3] -> [T,N,3]
     colors: np.ndarray | None = None  # float32 [N,3] in [0,1], when the mesh file has vertex colours
     kind: str = "lbs"
+    # rotations [B,J,3] numpy and posed vertices [B,N,3] torch (from `posed`) -> the frames' Gaussians
+    # (means, quats, scales, opacities, colors; avatar.render.gaussians), for avatars that have them
+    splats: Callable[[np.ndarray, torch.Tensor], dict] | None = None
 
 
 def ply_colors(path) -> np.ndarray | None:
@@ -66,7 +71,11 @@ def load_njf_avatar(model, mesh, rig) -> Avatar:
 
     verts, faces = read_ply(mesh)
     r = read_rig(rig)
-    net = load_njf(model, verts, faces, r, device=get_device()).eval()
+    return njf_avatar(load_njf(model, verts, faces, r, device=get_device()).eval(), faces, r)
+
+
+def njf_avatar(net, faces, r: Rig) -> Avatar:
+    """The avatar of a loaded NJF model `net` on faces [F,3] with rig `r`."""
     J = r.num_joints
     bind = _njf_posed(net, np.zeros((1, J, 3), np.float32), np.zeros((1, 3), np.float32))[0]  # [N,3]
     with torch.no_grad():
@@ -74,11 +83,34 @@ def load_njf_avatar(model, mesh, rig) -> Avatar:
     return Avatar(bind.astype(np.float32), faces, r, partial(_njf_posed, net), base.astype(np.float32), "njf")
 
 
-AVATAR_KINDS = {"lbs": load_lbs_avatar, "njf": load_njf_avatar}
+def _splats(model, rotations, posed) -> dict:
+    """The Gaussians of frames posed [B,N,3] at rotations [B,J,3] (no gradients)."""
+    rot = torch.as_tensor(np.asarray(rotations), dtype=torch.float32, device=posed.device)
+    with torch.no_grad():
+        gs = model(rot, posed.to(model.faces.device))
+    return {k: gs[k] for k in ("means", "quats", "scales", "opacities", "colors")}
+
+
+def load_gaussian_avatar(model, mesh, rig, gaussians) -> Avatar:
+    """njf_fine's avatar (model.pt, its canonical fine mesh and rig) with the Gaussians trained on it (gaussians: model.pt)."""
+    from avatar.models.gaussians import load_gaussians
+    from avatar.models.njf import load_njf
+
+    verts, faces = read_ply(mesh)
+    r = read_rig(rig)
+    net = load_njf(model, verts, faces, r, device=get_device()).eval()
+    avatar = njf_avatar(net, faces, r)
+    splat_model = load_gaussians(gaussians, net).eval().requires_grad_(False)
+    avatar.splats, avatar.kind = partial(_splats, splat_model), "gaussians"
+    return avatar
+
+
+AVATAR_KINDS = {"lbs": load_lbs_avatar, "njf": load_njf_avatar, "gaussians": load_gaussian_avatar}
 
 
 def load_avatar(kind: str, colors_path=None, **paths) -> Avatar:
-    """The avatar of kind `kind` from its files ("lbs": mesh=, rig=; "njf": model=, mesh=, rig=). An avatar
+    """The avatar of kind `kind` from its files ("lbs": mesh=, rig=; "njf": model=, mesh=, rig=; "gaussians":
+    model=, mesh=, rig=, gaussians=). An avatar
     without colours of its own takes those of `colors_path` (the export's mesh_canonical.ply) when given."""
     if kind not in AVATAR_KINDS:
         raise ValueError(f"avatar kind {kind!r} is not one of {sorted(AVATAR_KINDS)}")

@@ -299,6 +299,12 @@ AVATAR_MODELS = {
         "rig": "results/{dataset}/{subject}/canonical/rig_fine.zarr",
         "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
     },
+    # The full method: GS_GEOMETRY's NJF mesh (exports, normal maps) with the trained Gaussians (RGB).
+    GAUSSIAN_VARIANT: {
+        "kind": "gaussians",
+        **njf_variant_files(GS_GEOMETRY),
+        "gaussians": GAUSSIAN_OUTPUTS["model"],
+    },
 }
 
 

@@ -11,7 +11,7 @@ if TYPE_CHECKING:
 with stage_logging(snakemake.log[0], f"animate_{snakemake.wildcards.motion}", snakemake.threads):
     run_animate(
         kind=snakemake.params.kind,
-        files={k: snakemake.input[k] for k in ("mesh", "rig", "poses", "model") if k in snakemake.input.keys()},
+        files={k: snakemake.input[k] for k in ("mesh", "rig", "poses", "model", "gaussians") if k in snakemake.input.keys()},
         frames_path=snakemake.input.frames,
         colors_path=snakemake.input.colors,
         motion=snakemake.wildcards.motion,

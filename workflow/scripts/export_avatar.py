@@ -12,7 +12,7 @@ if TYPE_CHECKING:
 with stage_logging(snakemake.log[0], "export", snakemake.threads):
     run_export(
         kind=snakemake.params.kind,
-        files={k: snakemake.input[k] for k in ("mesh", "rig", "poses", "model") if k in snakemake.input.keys()},
+        files={k: snakemake.input[k] for k in ("mesh", "rig", "poses", "model", "gaussians") if k in snakemake.input.keys()},
         frames_path=snakemake.input.frames,
         out_dir=Path(snakemake.output.glb).parent,
         avatar_options=dict(snakemake.params.avatar),
