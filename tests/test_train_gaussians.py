@@ -83,7 +83,7 @@ def test_gaussians_start_on_the_faces_and_follow_the_pose(subject):
     assert torch.allclose(gs["means"], tri.mean(2), atol=1e-6)  # zero offsets: the posed face centres
     assert torch.allclose(gs["scales"], face_scales(posed, njf.faces, 0.2), atol=1e-7)
     # The Gaussian's local z (third rotation column) is the posed face normal, for every frame.
-    from avatar.body.rotations import quaternion_to_matrix
+    from avatar.geometry.rotations import quaternion_to_matrix
 
     n = torch.nn.functional.normalize(torch.linalg.cross(tri[..., 1, :] - tri[..., 0, :], tri[..., 2, :] - tri[..., 0, :]), dim=-1)
     assert torch.allclose(quaternion_to_matrix(gs["quats"])[..., 2], n, atol=1e-4)

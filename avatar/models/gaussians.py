@@ -39,7 +39,7 @@ from avatar.models.jacobian_field import SplitMLP
 from avatar.models.njf import NJFModel, mesh_digest
 from avatar.models.triplane import TriPlane
 from avatar.render.gaussians import face_frames, face_scales
-from avatar.body.rotations import matrix_to_quaternion
+from avatar.geometry.rotations import matrix_to_quaternion
 
 FORMAT = "avatar.gaussians/1"
 
