@@ -58,6 +58,8 @@ def collect_metrics(frames_path, geometry_csvs, variants, dataset, subject, out_
         means = groups[RENDERING].mean().join(groups.size().rename("n_rendered")).reset_index()
         # Outer: without ground truth (no geometry rows per split) the images are still measured (label masks).
         table = table.merge(means, on=["variant", "split"], how="outer", sort=False)
+        rank = {v: i for i, v in enumerate(list(variants) + rendering_variants)}  # an outer merge sorts the keys
+        table = table.sort_values("variant", key=lambda c: c.map(rank), kind="stable").reset_index(drop=True)
         table["n_frames"] = table["n_frames"].fillna(table.pop("n_rendered"))
     table["dataset"], table["subject"], table["data_source"] = dataset, subject, data_source
     table = table.reindex(columns=METRIC_COLUMNS)
