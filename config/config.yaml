@@ -279,6 +279,64 @@ njf:
     # The fine field alone on the fine mesh: no coarse stage, no coarse features.
     njf_no_c2f: {stage: fine}
 
+# Face-anchored 3D Gaussians on the frozen njf_fine geometry (train_gaussians, export_gaussians): the
+# variant `ours`. Artifacts in results/{dataset}/{subject}/gaussians/ and export/gaussians_*.ply.
+gaussians:
+  # The fine NJF variant whose frozen geometry carries the Gaussians (its refined poses drive `ours`).
+  geometry: njf_fine
+  # Frame at which export_gaussians writes the posed Gaussians (export/gaussians_frame_{t}.ply).
+  export_frame: 0
+  train:
+    # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-planes, opacities).
+    iterations: 300
+    batch_pairs: 1
+    lr: 0.001
+    lr_triplane: 0.01
+    lr_opacity: 0.05
+    # Width of psi_G; initial opacity; initial normal scale as a fraction of the in-plane ones; refinement
+    # factor k of the appearance tri-planes copied from njf_fine (R -> (R - 1) k + 1 texels a side, same
+    # features at step 0; 1 = njf_fine's resolution).
+    hidden: 64
+    opacity: 0.95
+    thickness: 0.1
+    upsample: 1
+    # Loss weights (the paper's GS column): L1, D-SSIM, LPIPS, L2 on s and o, dual Laplacians of s and o, residual flow.
+    w_rgb: 10.0
+    w_ssim: 2.0
+    w_lpips: 2.0
+    w_scale: 10.0
+    w_offset: 1.0
+    w_scale_lap: 5000.0
+    w_offset_lap: 10.0
+    w_residual: 20.0
+    # Residual flow estimator without a WAFT model; render resolution as a fraction of the frames'.
+    residual_backend: opencv_dis
+    resolution_scale: 1.0
+    # Checkpoint and loss-curve intervals, pair-sampling seed.
+    checkpoint_every: 50
+    log_every: 10
+    seed: 0
+
+# Rendering evaluation (evaluate_rendering): PSNR, SSIM, LPIPS of the variants that render colour, at
+# their refined poses, the person composited onto a constant background (gt masks, else label masks).
+rendering:
+  # Variants measured (metrics.csv psnr/ssim/lpips): NJF variants (mesh colours) and ours (Gaussians).
+  variants: [njf_coarse, njf_fine, ours]
+  # Background colour (RGB in [0, 1]) of prediction and target alike.
+  background: [1.0, 1.0, 1.0]
+  # Render and compare at this fraction of the frame resolution.
+  resolution_scale: 1.0
+  # Evaluate every k-th frame of each split; frames rendered together.
+  frame_stride: 1
+  batch_frames: 4
+  # Test-time refinement of the test poses against RGB and label mask (Adam steps per chunk of frames,
+  # 0 = off; learning rate, chunks and priors from `refinement`) and its two loss weights.
+  rgb_iterations: 20
+  refine_w_rgb: 1.0
+  refine_w_mask: 1.0
+  # Write side-by-side PNGs of the test frames (input, the variant, error) to {variant}/eval/images/.
+  save_images: true
+
 # Test-time pose refinement (refine_test_poses): each variant, frozen, gets its test frames' poses
 # refined against those frames' own labels (masks, normals), starting from the input poses.
 refinement:
@@ -307,6 +365,7 @@ evaluation:
     - canonical_lbs
     - njf_coarse
     - njf_fine
+    - ours
   # Variants of results/{dataset}/{subject}/ablation.csv (its own target, off the main command's path).
   ablation_variants:
     - njf_fine
@@ -328,7 +387,8 @@ evaluation:
 # The avatar that `export`, `animate` and `report` use (their own targets: `all` does not build them).
 avatar:
   # Which variant: "canonical_lbs" = the fine canonical mesh (canonical/fine.ply, rig_fine.zarr, poses.zarr)
-  # posed by LBS. The pose-dependent variants (njf_fine) join this list when they land.
+  # posed by LBS; "ours" = the full method: the njf_fine mesh with its pose-dependent deformation (exports,
+  # normal maps) and the trained Gaussians (animation RGB).
   variant: canonical_lbs
   # Train frames (evenly spread) whose pixels are baked into the vertex colours (0 = no colours).
   color_frames: 16
