@@ -9,6 +9,11 @@ differentiable mesh renderer; rendered masks and normals are compared with the p
 Vertices use the Large Steps parameterisation u = (I + lambda L) x, optimised by AdamUniform;
 pose corrections (joint rotations and root translation, per frame) use Adam. Rest joints follow the
 mesh: each moves with the skin-weighted mean displacement of its vertices.
+
+The template is normally fit_body_shape's shaped body, which was fitted together with per-frame root
+translation corrections; given its shape_report.json, the fit starts from those translations too (the
+shaped body with the input translations is misplaced by them, and the first, shape-only phase would
+bend the vertices to absorb the per-frame offsets).
 """
 
 import dataclasses
@@ -122,8 +127,27 @@ class CanonicalModel(torch.nn.Module):
         return self.steps.from_differential(self.u)
 
 
-def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, options: dict | None = None) -> dict:
+def shape_translations(report_path, train: np.ndarray) -> np.ndarray:
+    """fit_body_shape's root translation corrections (shape_report.json key translation_correction_m,
+    metres, by frame id) of the train frames [n] -> [n,3] float32."""
+    corrections = json.loads(Path(report_path).read_text()).get("translation_correction_m")
+    if not isinstance(corrections, dict):
+        raise ValueError(f"{report_path}: no 'translation_correction_m' (per-frame root translation corrections)")
+    missing = [int(t) for t in train if str(int(t)) not in corrections]
+    if missing:
+        raise ValueError(f"{report_path}: 'translation_correction_m' lacks train frames {missing}")
+    d = np.asarray([corrections[str(int(t))] for t in train], dtype=np.float32).reshape(len(train), 3)
+    if not np.isfinite(d).all():
+        raise ValueError(f"{report_path}: 'translation_correction_m' is not finite")
+    return d
+
+
+def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, options: dict | None = None,
+                  shape_report=None) -> dict:
     """Fit the canonical mesh and poses; write every artifact named in `outputs`.
+
+    shape_report: fit_body_shape's shape_report.json when mesh/rig are its shaped body (the fit then
+    starts from its translation corrections), or None.
 
     outputs keys: mesh (coarse.ply), rig (rig_coarse.zarr), poses (poses.zarr), report (fit_report.json),
     curves_csv, curves_png, checkpoint (.pt, kept for resuming).
@@ -144,7 +168,10 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     # Everything below is indexed by position in `train`, not by frame id.
     w2c = torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32, device=device)
     rot0 = torch.as_tensor(frames.rotations[train], dtype=torch.float32, device=device)
-    trans0 = torch.as_tensor(frames.translation[train], dtype=torch.float32, device=device)
+    trans_start = frames.translation[train].astype(np.float32)  # [n,3]
+    if shape_report is not None:
+        trans_start = trans_start + shape_translations(shape_report, train)
+    trans0 = torch.as_tensor(trans_start, device=device)
 
     model = CanonicalModel(V0, F, n, frames.J, cfg.smooth_lambda).to(device)
     faces_t = torch.as_tensor(F, device=device)
@@ -160,7 +187,8 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     opt_pose = torch.optim.Adam([model.d_rot, model.d_trans], lr=cfg.lr_pose)
 
     ckpt = Checkpoint(outputs["checkpoint"], fingerprint(
-        {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path},
+        {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path,
+         **({"shape_report": shape_report} if shape_report is not None else {})},
         dataclasses.asdict(cfg)), stage="fit_canonical")
     start, curves = 0, []
     state = ckpt.load()
@@ -230,7 +258,8 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
               "final_loss": curves[-1] if curves else None}
     log.info("fit report: %s", json.dumps(report))
 
-    provenance = {"stage": "fit_canonical", "config": dataclasses.asdict(cfg), "template": str(mesh_path)}
+    provenance = {"stage": "fit_canonical", "config": dataclasses.asdict(cfg), "template": str(mesh_path),
+                  "shape_report": None if shape_report is None else str(shape_report)}
     write_ply(outputs["mesh"], verts, F)
     write_rig(outputs["rig"], fitted_rig, attrs={"provenance": provenance})
     write_group(outputs["poses"], {"rotations": rotations, "translation": translation},

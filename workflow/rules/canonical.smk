@@ -10,6 +10,7 @@ rule fit_canonical:
         labels=rules.infer_labels.output.labels,
         mesh=rules.fit_body_shape.output.mesh,
         rig=rules.fit_body_shape.output.rig,
+        shape_report=rules.fit_body_shape.output.report,
     output:
         mesh="results/{dataset}/{subject}/canonical/coarse.ply",
         rig=directory("results/{dataset}/{subject}/canonical/rig_coarse.zarr"),

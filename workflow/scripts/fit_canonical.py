@@ -1,4 +1,5 @@
-"""Rule fit_canonical: template + labels + poses -> fitted coarse mesh, its rig and refined poses."""
+"""Rule fit_canonical: shaped template (+ its translation corrections) + labels + poses -> fitted coarse
+mesh, its rig and refined poses."""
 
 from typing import TYPE_CHECKING
 
@@ -13,5 +14,5 @@ with stage_logging(snakemake.log[0], "fit_canonical", snakemake.threads):
     outputs["checkpoint"] = snakemake.params.checkpoint
     fit_canonical(
         snakemake.input.frames, snakemake.input.labels, snakemake.input.mesh, snakemake.input.rig,
-        outputs, snakemake.params.options,
+        outputs, snakemake.params.options, shape_report=snakemake.input.shape_report,
     )
