@@ -12,12 +12,12 @@ from plyfile import PlyData
 from avatar.body.rig import Rig, read_rig, write_rig
 from avatar.body.template import export_template
 from avatar.eval.image import psnr
-from avatar.eval.rendering import RenderingConfig, _Renderer, composite, evaluate_rendering, refine_rgb
+from avatar.eval.rendering import RenderingConfig, _Renderer, composite, evaluate_rendering, evaluation_masks, refine_rgb
 from avatar.geometry.subdivide import subdivide
 from avatar.io.frames import read_frames, write_frames
 from avatar.io.gaussian_ply import read_gaussian_ply
 from avatar.io.ply import read_ply, write_ply
-from avatar.io.store import write_group
+from avatar.io.store import read_group, write_group
 from avatar.models.gaussians import GaussianModel, load_gaussians
 from avatar.models.njf import NJFModel, load_njf, save_njf
 from avatar.render.gaussians import face_scales
@@ -163,6 +163,16 @@ def test_composite_over_the_background():
     rgb = torch.tensor([[[[0.5, 0.0, 0.0]]]])  # premultiplied by alpha 0.5
     out = composite(rgb, torch.tensor([[[0.5]]]), torch.tensor([0.0, 1.0, 1.0]))
     assert torch.allclose(out, torch.tensor([[[[0.5, 0.5, 0.5]]]]))
+
+
+def test_rendering_masks_fall_back_to_the_labels(subject):
+    """Without ground truth (a real video) images are measured inside the label masks, and the table says so."""
+    gt_masks, source = evaluation_masks(read_frames(subject / "frames.zarr", gt=True), subject / "labels.zarr")
+    assert source == "gt"
+    masks, source = evaluation_masks(read_frames(subject / "frames.zarr", gt=False), subject / "labels.zarr")
+    labels, _ = read_group(subject / "labels.zarr")
+    assert source == "labels" and np.array_equal(masks, labels["masks"])
+    assert masks.shape == gt_masks.shape
 
 
 def test_evaluate_rendering_rows_and_images(subject, tmp_path):

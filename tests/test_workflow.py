@@ -296,11 +296,9 @@ def test_tiny_end_to_end_on_real_format_data(workdir):
     assert metrics["chamfer_mm"].isna().all()
     geometry_rows = metrics[metrics["split"] == "all"]  # no ground truth: no geometry per split
     assert (geometry_rows["n_frames"] == 0).all() and geometry_rows["psnr"].isna().all()
-    # The images are still measured, against the label masks.
-    images = metrics[metrics["split"] != "all"]
-    assert set(images["variant"]) == {"njf_coarse", "njf_fine", "ours"} and images["psnr"].notna().all()
+    # Rendering metrics (NJF and Gaussian variants, not run here) use the label masks without ground
+    # truth: tests/test_train_gaussians.py::test_rendering_masks_fall_back_to_the_labels.
     base = workdir / "results/synwild/00000_random"
-    assert (pd.read_csv(base / "ours/eval/rendering.csv")["mask_source"] == "labels").all()
     assert (base / "canonical/coarse.ply").exists()
     report = (base / "canonical/fit_report.json").read_text()
     assert "chamfer_fitted_mm" not in report  # nothing to measure against without ground truth
