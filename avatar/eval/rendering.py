@@ -37,6 +37,7 @@ from avatar.io.store import read_group
 from avatar.io.video import scale_intrinsics
 from avatar.models.gaussians import load_gaussians
 from avatar.render.mesh import render_mesh
+from avatar.settings import settings_from_dict
 from avatar.train.gaussians import render_gaussians
 from avatar.train.njf import scaled_images
 
@@ -70,12 +71,7 @@ class RenderingConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "RenderingConfig":
-        d = dict(d or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"rendering: unknown settings {unknown}; known: {sorted(names)}")
-        cfg = cls(**d)
+        cfg = settings_from_dict(cls, d, "rendering")
         if len(cfg.background) != 3:
             raise ValueError(f"rendering.background must be 3 values in [0, 1], got {cfg.background}")
         return cfg

@@ -43,6 +43,7 @@ from avatar.labels.residual import ResidualFlow
 from avatar.models.gaussians import GaussianModel, load_gaussians, save_gaussians
 from avatar.models.njf import load_njf
 from avatar.render.gaussians import rasterize_gaussians
+from avatar.settings import settings_from_dict
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
 from avatar.train.losses import laplacian_loss, masked_rgb, projected_flow, residual_flow_loss, rgb_l1_loss
@@ -105,12 +106,7 @@ class GaussianConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "GaussianConfig":
-        d = dict(d or {})
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ValueError(f"gaussians: unknown settings {unknown}; known: {sorted(names)}")
-        return cls(**d)
+        return settings_from_dict(cls, d, "gaussians")
 
 
 def render_gaussians(gs: dict, K: torch.Tensor, w2c: torch.Tensor, H: int, W: int, attrs=None, background=None) -> dict:
