@@ -13,12 +13,13 @@ import scipy.sparse as sp
 import torch
 
 from avatar.geometry import operators
+from avatar.geometry.validate import check_mesh
 from avatar.geometry.poisson import CholeskyFactor, cholesky_solve
 
 
 def large_steps_matrix(verts, faces, lam: float = 10.0, alpha: float | None = None, cotan: bool = False) -> sp.csr_matrix:
     """M (n x n) SPD: I + lam L, or (1 - alpha) I + alpha L when alpha is given."""
-    v, f = operators.check_mesh(verts, faces, "large_steps_matrix")
+    v, f = check_mesh(verts, faces, "large_steps_matrix")
     lap = operators.cotan_laplacian(v, f) if cotan else operators.uniform_laplacian(f, len(v))
     eye = sp.identity(len(v), format="csr")
     if alpha is not None:

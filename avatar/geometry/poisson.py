@@ -37,6 +37,7 @@ from cholespy import CholeskySolverD, MatrixType
 from scipy.sparse.csgraph import connected_components
 
 from avatar.geometry import operators
+from avatar.geometry.validate import check_mesh
 
 # cholespy's CUDA solver handles at most this many right-hand sides per call.
 CUDA_MAX_RHS = 128
@@ -149,7 +150,7 @@ class ScreenedPoisson:
         screen: str = "normalized",
         device: torch.device | str | None = None,
     ):
-        v, f = operators.check_mesh(verts, faces, "ScreenedPoisson")
+        v, f = check_mesh(verts, faces, "ScreenedPoisson")
         if not (np.isfinite(lam) and lam >= 0):
             raise ValueError(f"ScreenedPoisson: lam must be >= 0 (0 = plain Poisson), got {lam}")
         if screen not in SCREENS:
