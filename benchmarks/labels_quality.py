@@ -129,7 +129,8 @@ def main():
     cos = np.clip((normals * gt.normals).sum(-1), -1, 1)
     out["normal_err_deg"] = float(np.degrees(np.arccos(cos[both])).mean())
 
-    vis = covisible(torch.as_tensor(gt.verts), torch.as_tensor(gt.faces), torch.as_tensor(frames.K),
+    gt_verts, gt_faces = gt.sequence()  # [T,N,3], [F,3]: the synthetic subject's fixed topology
+    vis = covisible(torch.as_tensor(gt_verts), torch.as_tensor(gt_faces), torch.as_tensor(frames.K),
                     torch.as_tensor(frames.world_to_cam), frames.H, frames.W).numpy()  # fmt: skip
     pairs = range(1, len(images))
     out["flow_covisible_fraction"] = float(sum(vis[t].sum() for t in pairs) / sum(truth[t - 1].sum() for t in pairs))

@@ -297,9 +297,9 @@ def test_renderer_normal_error_matches_raycast_reference():
 def test_evaluate_sequence_and_summarise():
     gv, gf = icosphere(0.4, subdiv=3)
     scales = [1.0, 1.02, 1.05]
-    gt = np.stack([gv] * 3)
+    gt = [(gv, gf)] * 3
     pred = torch.from_numpy(np.stack([gv * s for s in scales])).float()
-    df = geo.evaluate_sequence(pred, torch.from_numpy(gf), gt, gf, [10, 12, 14], n_samples=3000,
+    df = geo.evaluate_sequence(pred, torch.from_numpy(gf), gt, [10, 12, 14], n_samples=3000,
                                align=False, ne_res=32, render=raycast_render)
     assert isinstance(df, pd.DataFrame)
     assert list(df.columns) == ["frame", *geo.METRIC_COLUMNS]
@@ -307,16 +307,16 @@ def test_evaluate_sequence_and_summarise():
     np.testing.assert_allclose(df["chamfer_mm"], [(s - 1) * 400 for s in scales], atol=0.2)
     assert df["chamfer_mm"].is_monotonic_increasing
     # each row equals the single-frame call
-    one = geo.geometry_metrics(pred[1], gf, gt[1], gf, n_samples=3000, align=False, ne_res=32, render=raycast_render)
+    one = geo.geometry_metrics(pred[1], gf, gv, gf, n_samples=3000, align=False, ne_res=32, render=raycast_render)
     assert df.loc[1, "chamfer_mm"] == pytest.approx(one["chamfer_mm"])
     s = geo.summarise(df)
     assert s["n_frames"] == 3
     for c in geo.METRIC_COLUMNS:
         assert s[c] == pytest.approx(df[c].mean())
     with pytest.raises(ValueError, match="frames"):
-        geo.evaluate_sequence(pred, gf, gt[:2], gf, [0, 1])
+        geo.evaluate_sequence(pred, gf, gt[:2], [0, 1])
     with pytest.raises(ValueError, match="frame_ids"):
-        geo.evaluate_sequence(pred, gf, gt, gf, [0, 1])
+        geo.evaluate_sequence(pred, gf, gt, [0, 1])
     with pytest.raises(ValueError, match="lacks columns"):
         geo.summarise(df.drop(columns=["f1_1cm"]))
 

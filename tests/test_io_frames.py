@@ -24,10 +24,12 @@ def make_frames(T=6, H=12, W=16, J=5, N=8, gt=True, seed=0) -> Frames:
         n[masks == 0] = 0
         flow = rng.normal(size=(T, H, W, 2)).astype(np.float32)
         flow[0] = 0
-        truth = GroundTruth(
-            verts=rng.normal(size=(T, N, 3)).astype(np.float32),
-            faces=rng.integers(0, N, (10, 3)).astype(np.int64),
+        counts = [N + t % 3 for t in range(T)]  # the vertex and face counts change per frame (scanned meshes)
+        truth = GroundTruth.from_meshes(
+            [rng.normal(size=(n, 3)).astype(np.float32) for n in counts],
+            [rng.integers(0, n, (10 + t, 3)).astype(np.int64) for t, n in enumerate(counts)],
             canonical_verts=rng.normal(size=(N, 3)).astype(np.float32),
+            canonical_faces=rng.integers(0, N, (10, 3)).astype(np.int64),
             masks=masks, normals=n, flow=flow,
             rotations=rng.normal(size=(T, J, 3)).astype(np.float32),
             translation=rng.normal(size=(T, 3)).astype(np.float32),
@@ -52,8 +54,11 @@ def _assert_same(a: Frames, b: Frames):
     assert (a.gt is None) == (b.gt is None)
     if a.gt is not None:
         for name in fr.GT_ARRAYS:
-            np.testing.assert_array_equal(getattr(a.gt, name), getattr(b.gt, name), err_msg=name)
-            assert getattr(a.gt, name).dtype == getattr(b.gt, name).dtype
+            x, y = getattr(a.gt, name), getattr(b.gt, name)
+            assert (x is None) == (y is None), name
+            if x is not None:
+                np.testing.assert_array_equal(x, y, err_msg=name)
+                assert x.dtype == y.dtype, name
 
 
 def test_default_split():
@@ -87,9 +92,10 @@ def test_round_trip(tmp_path, gt):
 def test_float64_inputs_are_stored_float32(tmp_path):
     f = make_frames(gt=True)
     f.K = f.K.astype(np.float64)
-    f.gt.faces = f.gt.faces.astype(np.int32)
+    f.gt.mesh_faces = f.gt.mesh_faces.astype(np.int32)
+    f.gt.mesh_verts = f.gt.mesh_verts.astype(np.float64)
     g = fr.read_frames(fr.write_frames(tmp_path / "frames.zarr", f))
-    assert g.K.dtype == np.float32 and g.gt.faces.dtype == np.int64
+    assert g.K.dtype == np.float32 and g.gt.mesh_faces.dtype == np.int64 and g.gt.mesh_verts.dtype == np.float32
 
 
 def test_open_frames_lazy(tmp_path):
@@ -105,6 +111,21 @@ def test_open_frames_lazy(tmp_path):
     np.testing.assert_array_equal(r.gt_array("masks")[1], f.gt.masks[1])
     with pytest.raises(IndexError, match="frame 7 out of range"):
         r.image(7)
+
+
+def _empty_mesh_4(f):
+    gt = f.gt
+    meshes = [gt.mesh(t) for t in range(gt.T)]
+    meshes[4] = (np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int64))
+    f.gt = GroundTruth.from_meshes([m[0] for m in meshes], [m[1] for m in meshes], masks=gt.masks)
+
+
+def _nan_vertex_5(f):
+    f.gt.mesh_verts[f.gt.mesh_vert_offsets[5] + 1, 2] = np.nan
+
+
+def _bad_face_3(f):  # frame 3 has 8 vertices (0..7)
+    f.gt.mesh_faces[f.gt.mesh_face_offsets[3]] = [0, 8, 1]
 
 
 def _nan_rotations(f):
@@ -136,12 +157,21 @@ def _nan_rotations(f):
         (lambda f: setattr(f, "split", {"train": [], "test": [1]}), r"split\['train'\] is empty"),
         (lambda f: setattr(f, "provenance", {"loss": float("nan")}), r"provenance\['loss'\]: non-finite"),
         (lambda f: setattr(f.gt, "masks", f.gt.masks.astype(np.float32)), r"gt/masks has dtype float32, expected uint8"),
-        (lambda f: setattr(f.gt, "verts", f.gt.verts[:-1]), r"gt/verts has 11 frames but images has 12"),
+        (lambda f: setattr(f.gt, "mesh_face_set", f.gt.mesh_face_set[:-1]), r"gt/ holds 12 meshes .* and 11 face-set entries .* but images has 12 frames"),
+        (lambda f: setattr(f.gt, "mesh_vert_offsets", f.gt.mesh_vert_offsets[:-1]), r"gt/ holds 11 meshes .* but images has 12 frames"),
+        (lambda f: f.gt.mesh_vert_offsets.__setitem__(-1, f.gt.mesh_vert_offsets[-1] + 1), r"gt/mesh_vert_offsets must rise from 0 to \d+"),
+        (_empty_mesh_4, r"gt/ has no mesh \(no vertices or no faces\) at frames \[4\]"),
+        (_nan_vertex_5, r"gt/mesh_verts has 1 vertices with NaN or infinite values at frames \[5\]"),
+        (_bad_face_3, r"gt/mesh_faces has vertex indices outside the frame's vertices at frames \[3\] \(1 frame\); frame 3 has indices 0\.\.8 for 8 vertices"),
+        (lambda f: setattr(f.gt, "mesh_face_set", f.gt.mesh_face_set + 1), r"gt/mesh_face_set has face sets outside \[0,12\)"),
+        (lambda f: setattr(f.gt, "mesh_verts", f.gt.mesh_verts[:, :2]), r"gt/mesh_verts has shape \[\d+, 2\], expected \[\*,3\]"),
+        (lambda f: setattr(f.gt, "mesh_faces", None), r"gt/mesh_faces is missing"),
         (lambda f: setattr(f.gt, "normals", f.gt.normals[:, :, :-1]), r"gt/normals has shape \[12, 12, 15, 3\], expected \[\*,12,16,3\]"),
         (lambda f: f.gt.normals.__setitem__((9, 5, 6), [0.5, 0, 0]), r"gt/normals are not unit on foreground .* at 1 pixels in frames \[9\]"),
         (lambda f: f.gt.normals.__setitem__((2, 0, 0), [0.2, 0, 0]), r"gt/normals .* frames \[2\]"),  # background not 0/unit
-        (lambda f: f.gt.faces.__setitem__((0, 0), 8), r"gt/faces has vertex indices outside \[0,8\)"),
-        (lambda f: setattr(f.gt, "canonical_verts", f.gt.canonical_verts[:7]), r"gt/verts has 8 vertices but gt/canonical_verts has 7"),
+        (lambda f: f.gt.canonical_faces.__setitem__((0, 0), 8), r"gt/canonical_faces has vertex indices outside \[0,8\)"),
+        (lambda f: setattr(f.gt, "canonical_faces", None), r"gt/canonical_verts and gt/canonical_faces come together"),
+        (lambda f: setattr(f.gt, "masks", f.gt.masks[:7]), r"gt/masks has 7 frames but images has 12"),
         (lambda f: f.gt.flow.__setitem__((0, 0, 0, 0), 1.0), r"gt/flow\[0\] must be 0"),
         (lambda f: setattr(f.gt, "rotations", f.gt.rotations[:, :4]), r"gt/rotations has shape \[12, 4, 3\], expected \[\*,5,3\]"),
         (lambda f: f.gt.rotations.__setitem__((11, 0, 0), np.nan), r"gt/rotations has 1 NaN values at frames \[11\]"),
@@ -224,5 +254,71 @@ def test_frames_fields_match_contract():
     assert [f.name for f in dataclasses.fields(Frames)] == [
         "images", "K", "world_to_cam", "rotations", "translation", "split", "provenance", "gt", "masks"]
     assert [f.name for f in dataclasses.fields(GroundTruth)] == [
-        "verts", "faces", "canonical_verts", "masks", "normals", "flow", "rotations", "translation"]
+        "mesh_verts", "mesh_vert_offsets", "mesh_faces", "mesh_face_offsets", "mesh_face_set",
+        "canonical_verts", "canonical_faces", "masks", "normals", "flow", "rotations", "translation"]
     assert issubclass(SubjectError, ValueError)
+
+
+def test_meshes_of_changing_size_read_back_exactly(tmp_path):
+    f = make_frames(T=7)
+    p = fr.write_frames(tmp_path / "frames.zarr", f)
+    g = fr.read_frames(p).gt
+    assert g.vertex_counts().tolist() == [8, 9, 10, 8, 9, 10, 8]
+    for t in range(7):
+        (v0, f0), (v1, f1) = f.gt.mesh(t), g.mesh(t)
+        assert v1.shape == (8 + t % 3, 3) and f1.shape == (10 + t, 3)
+        np.testing.assert_array_equal(v0, v1)
+        np.testing.assert_array_equal(f0, f1)
+    with pytest.raises(IndexError, match="frame 7 out of range"):
+        g.mesh(7)
+    with pytest.raises(SubjectError, match="faces change from frame to frame"):
+        g.sequence()
+
+
+def test_fixed_topology_is_one_shared_face_set(tmp_path):
+    rng = np.random.default_rng(1)
+    verts, faces = rng.normal(size=(6, 8, 3)).astype(np.float32), rng.integers(0, 8, (10, 3))
+    f = make_frames(gt=False)
+    f.gt = GroundTruth.from_sequence(verts, faces)
+    g = fr.read_frames(fr.write_frames(tmp_path / "frames.zarr", f)).gt
+    assert g.mesh_face_set.tolist() == [0] * 6 and len(g.mesh_faces) == 10  # stored once
+    v, fc = g.sequence()
+    np.testing.assert_array_equal(v, verts)
+    np.testing.assert_array_equal(fc, faces)
+    np.testing.assert_array_equal(g.mesh(4)[0], verts[4])
+
+
+def test_meshes_alone_are_enough(tmp_path):
+    """A scanned dataset has posed meshes and nothing else: the optional fields stay absent."""
+    f = make_frames()
+    full = f.gt
+    f.gt = GroundTruth(**{n: getattr(full, n) for n in fr.GT_MESH_ARRAYS})
+    p = fr.write_frames(tmp_path / "frames.zarr", f)
+    g = fr.read_frames(p).gt
+    assert all(getattr(g, n) is None for n in fr.GT_OPTIONAL)
+    assert sorted(store.open_group(p)["gt"].array_names()) == sorted(fr.GT_MESH_ARRAYS)
+    np.testing.assert_array_equal(g.mesh(2)[1], full.mesh(2)[1])
+
+
+def test_schema_1_stores_are_read_as_one_face_set(tmp_path):
+    """frames.zarr written before ragged meshes (gt/verts [T,N,3], gt/faces [F,3]) still reads."""
+    f = make_frames(gt=False)
+    p = fr.write_frames(tmp_path / "frames.zarr", f)
+    arrays, attrs = store.read_group(p)
+    rng = np.random.default_rng(2)
+    verts, faces = rng.normal(size=(6, 8, 3)).astype(np.float32), rng.integers(0, 8, (10, 3)).astype(np.int64)
+    canonical = rng.normal(size=(8, 3)).astype(np.float32)
+    arrays["gt"] = {"verts": verts, "faces": faces, "canonical_verts": canonical,
+                    "rotations": rng.normal(size=(6, 5, 3)).astype(np.float32)}
+    store.write_group(p, arrays, {**attrs, "schema_version": 1, "has_gt": True})
+    g = fr.read_frames(p).gt
+    v, fc = g.sequence()
+    np.testing.assert_array_equal(v, verts)
+    np.testing.assert_array_equal(fc, faces)
+    np.testing.assert_array_equal(g.canonical_faces, faces)
+    np.testing.assert_array_equal(g.canonical_verts, canonical)
+    assert g.masks is None and g.rotations.shape == (6, 5, 3)
+    del arrays["gt"]["faces"]
+    store.write_group(p, arrays, {**attrs, "schema_version": 1, "has_gt": True})
+    with pytest.raises(SubjectError, match=r"frames\.zarr: gt arrays \['faces'\] are missing"):
+        fr.read_frames(p)

@@ -53,7 +53,9 @@ def test_shapes_validate_and_split(tiny):
     f = validate_frames(tiny, cast=False)
     T, H, W = 6, 64, 48
     assert f.images.shape == (T, H, W, 3) and f.images.dtype == np.uint8
-    assert f.gt.verts.shape[0] == T and f.gt.verts.shape[1] == f.gt.canonical_verts.shape[0]
+    verts, faces = f.gt.sequence()  # fixed topology: one face set shared by every frame
+    assert verts.shape[0] == T and verts.shape[1] == f.gt.canonical_verts.shape[0]
+    assert np.array_equal(faces, f.gt.canonical_faces) and f.gt.mesh_face_offsets.tolist() == [0, len(faces)]
     assert f.split == {"train": [0, 1, 2, 3, 4], "test": [5]}
     assert (f.K == f.K[0]).all() and (f.world_to_cam == f.world_to_cam[0]).all()  # static camera
     np.testing.assert_allclose(f.K[0, :2, 2], [(W - 1) / 2, (H - 1) / 2])  # OpenCV image centre
@@ -66,13 +68,13 @@ def test_same_seed_identical_other_seed_differs(tiny):
     again = read_subject("synthetic", "/ignored/folder", dict(TINY))  # the reader, from options
     assert again.provenance["source"] == "synthetic"
     assert np.array_equal(again.images, tiny.images)
-    assert np.array_equal(again.gt.verts, tiny.gt.verts)
+    assert np.array_equal(again.gt.sequence()[0], tiny.gt.sequence()[0])
     assert np.array_equal(again.rotations, tiny.rotations)
     assert np.array_equal(again.gt.flow, tiny.gt.flow)
     other = generate_subject(SynthConfig(**TINY, seed=1))
     assert not np.array_equal(other.images, tiny.images)
     assert np.abs(other.rotations - tiny.rotations).max() > 1e-3
-    assert np.abs(other.gt.verts - tiny.gt.verts).max() > 1e-3
+    assert np.abs(other.gt.sequence()[0] - tiny.gt.sequence()[0]).max() > 1e-3
 
 
 def test_phenotype_differs_from_default():
@@ -85,7 +87,7 @@ def test_body_in_frame(tiny):
     # frame margin: the silhouette never touches the image border
     assert not (m[:, 0].any() or m[:, -1].any() or m[:, :, 0].any() or m[:, :, -1].any())
     uv = camera_mod.project(
-        camera_mod.world_to_camera(torch.as_tensor(tiny.gt.verts), torch.as_tensor(tiny.world_to_cam)),
+        camera_mod.world_to_camera(torch.as_tensor(tiny.gt.sequence()[0]), torch.as_tensor(tiny.world_to_cam)),
         torch.as_tensor(tiny.K),
     )
     assert float(uv[..., 0].min()) > 0 and float(uv[..., 0].max()) < 48
@@ -103,7 +105,7 @@ def test_masks_match_normals(tiny):
 
 def test_masks_match_gt_mesh_render(tiny):
     out = render_mesh(
-        torch.as_tensor(tiny.gt.verts), torch.as_tensor(tiny.gt.faces), torch.as_tensor(tiny.K),
+        torch.as_tensor(tiny.gt.sequence()[0]), torch.as_tensor(tiny.gt.sequence()[1]), torch.as_tensor(tiny.K),
         torch.as_tensor(tiny.world_to_cam), 64, 48, antialias=False,
     )
     assert np.array_equal((out["face_id"] >= 0).numpy(), tiny.gt.masks > 0)
@@ -111,8 +113,8 @@ def test_masks_match_gt_mesh_render(tiny):
 
 def test_flow_matches_slow_reference(tiny):
     """flow[t] at a pixel = projection in frame t of the surface point seen there in frame t-1, minus the pixel."""
-    V = torch.as_tensor(tiny.gt.verts, dtype=torch.float64)
-    F = torch.as_tensor(tiny.gt.faces)
+    V = torch.as_tensor(tiny.gt.sequence()[0], dtype=torch.float64)
+    F = torch.as_tensor(tiny.gt.sequence()[1])
     K = torch.as_tensor(tiny.K, dtype=torch.float64)
     M = torch.as_tensor(tiny.world_to_cam, dtype=torch.float64)
     assert np.abs(tiny.gt.flow[0]).max() == 0
@@ -147,7 +149,7 @@ def test_flow_warps_canonical_positions():
     H, W = f.H, f.W
     canon = torch.as_tensor(f.gt.canonical_verts)
     out = render_mesh(
-        torch.as_tensor(f.gt.verts), torch.as_tensor(f.gt.faces), torch.as_tensor(f.K),
+        torch.as_tensor(f.gt.sequence()[0]), torch.as_tensor(f.gt.sequence()[1]), torch.as_tensor(f.K),
         torch.as_tensor(f.world_to_cam), H, W, attrs={"c": canon}, antialias=False,
     )
     C = out["c"].numpy()  # [T,H,W,3]

@@ -243,24 +243,25 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
 # ----------------------------------------------------------------------------- sequences
 
 
-def evaluate_sequence(pred_verts, pred_faces, gt_verts, gt_faces, frame_ids: Sequence[int] | None = None,
+def evaluate_sequence(pred_verts, pred_faces, gt_meshes: Sequence, frame_ids: Sequence[int] | None = None,
                       progress: str | None = None, **options) -> pd.DataFrame:
     """One row per frame: frame and METRIC_COLUMNS.
 
-    pred_verts [T,N,3] and gt_verts [T,M,3] (torch or numpy), shared pred_faces [F,3] and
-    gt_faces [G,3]; frame_ids [T] labels the rows (default 0..T-1). `options` go to
-    `geometry_metrics` (n_samples, seed, align, ne_res, icp_options, icp_samples, device, render).
-    `progress`: a tqdm description to show a progress bar over frames (None: no bar).
+    pred_verts [T,N,3] (torch or numpy) sharing pred_faces [F,3]; gt_meshes: T pairs (verts [M_t,3],
+    faces [G_t,3]), whose sizes may change per frame (GroundTruth.mesh(t)); frame_ids [T] labels the rows
+    (default 0..T-1). `options` go to `geometry_metrics` (n_samples, seed, align, ne_res, icp_options,
+    icp_samples, device, render). `progress`: a tqdm description to show a progress bar over frames (None: no bar).
     """
     n_t = len(pred_verts)
-    if len(gt_verts) != n_t:
-        raise ValueError(f"evaluate_sequence: pred_verts has {n_t} frames but gt_verts has {len(gt_verts)}")
+    if len(gt_meshes) != n_t:
+        raise ValueError(f"evaluate_sequence: pred_verts has {n_t} frames but gt_meshes has {len(gt_meshes)}")
     ids = list(range(n_t)) if frame_ids is None else [int(i) for i in frame_ids]
     if len(ids) != n_t:
         raise ValueError(f"evaluate_sequence: {len(ids)} frame_ids for {n_t} frames")
     rows = []
     for t in tqdm(range(n_t), desc=progress, unit="frame", disable=progress is None):  # one mesh pair per frame
-        m = geometry_metrics(pred_verts[t], pred_faces, gt_verts[t], gt_faces, **options)
+        gt_verts, gt_faces = gt_meshes[t]
+        m = geometry_metrics(pred_verts[t], pred_faces, gt_verts, gt_faces, **options)
         rows.append({"frame": ids[t], **{k: m[k] for k in METRIC_COLUMNS}})
     return pd.DataFrame(rows, columns=["frame", *METRIC_COLUMNS])
 

@@ -5,7 +5,9 @@ poses: the poses.zarr refine_test_poses wrote for it (train rows: the variant's 
 rows: refined at test time against the test frames' labels), so all variants are measured alike.
 Pose errors against gt: rot_err_deg (mean geodesic angle over all joints), rot_err_major_deg (over
 the major joints, avatar.body.template.major_joints: root, spine, neck, head, limbs; fingers and
-face would otherwise dominate) and trans_err_cm (root translation).
+face would otherwise dominate) and trans_err_cm (root translation). The ground-truth mesh of frame t is
+frames.gt.mesh(t) (its size may change per frame, e.g. SynWild's scans); without true poses
+(gt.rotations / gt.translation absent) the pose-error columns are NaN.
 """
 
 import logging
@@ -89,20 +91,26 @@ def evaluate_geometry(frames_path, kind: str, variant_paths: dict, variant: str,
         table = pd.DataFrame(columns=columns)
     else:
         rotations, translation = variant_poses(frames, poses_path)
+        gt = frames.gt
         major = major_joints(model.rig)
+        if gt.rotations is None or gt.translation is None:
+            log.warning("%s: ground truth has no true poses: the pose-error columns are NaN", frames_path)
         parts = []
         for split, ids in evaluation_frames(frames.split, options["frame_stride"]).items():
             posed = pose_frames(model, rotations[ids], translation[ids])
             df = evaluate_sequence(
-                posed, faces, frames.gt.verts[ids], frames.gt.faces, ids,
+                posed, faces, [gt.mesh(t) for t in ids], ids,
                 n_samples=options["n_samples"], seed=options["seed"],
                 align=options["icp"], ne_res=options["ne_resolution"], progress=f"{variant}/{split}",
             )
             df.insert(0, "split", split)
-            df["rot_err_deg"] = rotation_errors_deg(rotations[ids], frames.gt.rotations[ids])
-            df["trans_err_cm"] = translation_errors_cm(translation[ids], frames.gt.translation[ids])
-            df["rot_err_major_deg"] = (rotation_errors_deg(rotations[ids], frames.gt.rotations[ids], major)
-                                       if major.any() else np.nan)
+            df[POSE_COLUMNS] = np.nan
+            if gt.rotations is not None:
+                df["rot_err_deg"] = rotation_errors_deg(rotations[ids], gt.rotations[ids])
+                if major.any():
+                    df["rot_err_major_deg"] = rotation_errors_deg(rotations[ids], gt.rotations[ids], major)
+            if gt.translation is not None:
+                df["trans_err_cm"] = translation_errors_cm(translation[ids], gt.translation[ids])
             parts.append(df)
             log.info("%s/%s: %d frames, %s", variant, split, len(ids),
                      ", ".join(f"{c}={df[c].mean():.4g}" for c in GEOMETRY_COLUMNS + POSE_COLUMNS))

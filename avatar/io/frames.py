@@ -1,11 +1,17 @@
 """The subject schema `frames.zarr`: images, cameras, initial poses, split, provenance, optional gt/.
 
-Layout (schema_version 1, see docs/data-format.md):
+Layout (schema_version 2, see docs/data-format.md):
   images uint8 [T,H,W,3], K float32 [T,3,3], world_to_cam float32 [T,4,4],
   rotations float32 [T,J,3], translation float32 [T,3]; optional masks uint8 [T,H,W] (shipped with a dataset);
-  gt/ verts [T,N,3], faces int64 [F,3], canonical_verts [N,3], masks uint8 [T,H,W],
-      normals [T,H,W,3], flow [T,H,W,2], rotations [T,J,3], translation [T,3];
+  gt/ the posed meshes, one per frame, ragged (their counts may change per frame):
+        mesh_verts float32 [V,3], mesh_vert_offsets int64 [T+1] (frame t: rows off[t]:off[t+1]),
+        mesh_faces int64 [G,3] (face sets one after another, indices local to a frame),
+        mesh_face_offsets int64 [S+1], mesh_face_set int64 [T] (frame t's face set; fixed topology: S = 1);
+      optional: canonical_verts [N,3] + canonical_faces [F,3], masks uint8 [T,H,W], normals [T,H,W,3],
+        flow [T,H,W,2], rotations [T,J,3], translation [T,3];
   attrs: schema_version, kind="frames", T, H, W, J, has_gt, split, provenance.
+Schema-1 stores (fixed-topology gt/verts [T,N,3] + gt/faces [F,3]) are still read, as one shared face set.
+Consumers take frame t's mesh with GroundTruth.mesh(t) -> (verts [N_t,3], faces [F_t,3]).
 Validation runs on write and on read; every error names the file, the array and the problem.
 """
 
@@ -17,11 +23,14 @@ import numpy as np
 
 from avatar.io import store
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)  # schema 1: fixed-topology gt/verts [T,N,3], read as one face set
 KIND = "frames"
 
 FRAME_ARRAYS = ("images", "K", "world_to_cam", "rotations", "translation")
-GT_ARRAYS = ("verts", "faces", "canonical_verts", "masks", "normals", "flow", "rotations", "translation")
+GT_MESH_ARRAYS = ("mesh_verts", "mesh_vert_offsets", "mesh_faces", "mesh_face_offsets", "mesh_face_set")
+GT_OPTIONAL = ("canonical_verts", "canonical_faces", "masks", "normals", "flow", "rotations", "translation")
+GT_ARRAYS = GT_MESH_ARRAYS + GT_OPTIONAL
 
 # Tolerances for float32 data.
 _ORTHO_TOL = 1e-4  # |R^T R - I| for world_to_cam rotations
@@ -35,16 +44,89 @@ class SubjectError(store.StoreError):
 
 @dataclass
 class GroundTruth:
-    """Ground truth of a synthetic or captured subject (all arrays share the frame count T)."""
+    """Ground truth of a synthetic or captured subject: posed meshes per frame, the rest optional.
 
-    verts: np.ndarray  # float32 [T,N,3] posed world-space meshes
-    faces: np.ndarray  # int64 [F,3]
-    canonical_verts: np.ndarray  # float32 [N,3] clothed rest-pose mesh, same topology
-    masks: np.ndarray  # uint8 [T,H,W] 0/255
-    normals: np.ndarray  # float32 [T,H,W,3] camera frame, unit, 0 on background
-    flow: np.ndarray  # float32 [T,H,W,2] flow[t]: t-1 -> t on frame t-1's grid; flow[0] = 0
-    rotations: np.ndarray  # float32 [T,J,3] true axis-angle local rotations
-    translation: np.ndarray  # float32 [T,3] true root translation
+    The meshes are stored ragged, so their vertex and face counts may change from frame to frame
+    (scanned sequences such as SynWild): frame t's vertices are
+    mesh_verts[mesh_vert_offsets[t]:mesh_vert_offsets[t+1]] and its faces are face set s = mesh_face_set[t],
+    mesh_faces[mesh_face_offsets[s]:mesh_face_offsets[s+1]], with indices local to the frame's vertices.
+    A fixed topology (the synthetic subject) is one face set shared by every frame. Build with
+    `from_meshes` (one face set per frame) or `from_sequence` (shared faces); read with `mesh(t)`.
+    Every other field may be None (a dataset without it); consumers check.
+    """
+
+    mesh_verts: np.ndarray  # float32 [V,3] posed world-space vertices of every frame, frame after frame
+    mesh_vert_offsets: np.ndarray  # int64 [T+1] frame t's vertex range; [0] = 0, [T] = V
+    mesh_faces: np.ndarray  # int64 [G,3] the face sets one after another, indices local to a frame
+    mesh_face_offsets: np.ndarray  # int64 [S+1] face set s's row range; [0] = 0, [S] = G
+    mesh_face_set: np.ndarray  # int64 [T] face set of frame t, in [0,S)
+    canonical_verts: np.ndarray | None = None  # float32 [N,3] clothed rest-pose mesh
+    canonical_faces: np.ndarray | None = None  # int64 [F,3] its faces (given with canonical_verts)
+    masks: np.ndarray | None = None  # uint8 [T,H,W] 0/255
+    normals: np.ndarray | None = None  # float32 [T,H,W,3] camera frame, unit, 0 on background
+    flow: np.ndarray | None = None  # float32 [T,H,W,2] flow[t]: t-1 -> t on frame t-1's grid; flow[0] = 0
+    rotations: np.ndarray | None = None  # float32 [T,J,3] true axis-angle local rotations
+    translation: np.ndarray | None = None  # float32 [T,3] true root translation
+
+    @classmethod
+    def from_meshes(cls, verts: list, faces: list, **optional) -> "GroundTruth":
+        """One mesh per frame, verts[t] [N_t,3] and faces[t] [F_t,3] (counts may differ); `optional`: the other fields."""
+        if len(verts) != len(faces):
+            raise SubjectError(f"GroundTruth.from_meshes: {len(verts)} vertex arrays but {len(faces)} face arrays")
+        return cls(
+            mesh_verts=np.concatenate([np.asarray(v).reshape(-1, 3) for v in verts]) if verts else np.zeros((0, 3)),
+            mesh_vert_offsets=_offsets([len(v) for v in verts]),
+            mesh_faces=np.concatenate([np.asarray(f).reshape(-1, 3) for f in faces]) if faces else np.zeros((0, 3)),
+            mesh_face_offsets=_offsets([len(f) for f in faces]),
+            mesh_face_set=np.arange(len(faces), dtype=np.int64),
+            **optional,
+        )
+
+    @classmethod
+    def from_sequence(cls, verts: np.ndarray, faces: np.ndarray, **optional) -> "GroundTruth":
+        """A fixed-topology sequence: verts [T,N,3] sharing faces [F,3]; `optional`: the other fields."""
+        verts = np.asarray(verts)
+        if verts.ndim != 3 or verts.shape[2] != 3:
+            raise SubjectError(f"GroundTruth.from_sequence: verts has shape {list(verts.shape)}, expected [T,N,3]")
+        T, N = verts.shape[:2]
+        return cls(
+            mesh_verts=verts.reshape(T * N, 3),
+            mesh_vert_offsets=np.arange(T + 1, dtype=np.int64) * N,
+            mesh_faces=np.asarray(faces),
+            mesh_face_offsets=np.array([0, len(faces)], np.int64),
+            mesh_face_set=np.zeros(T, np.int64),
+            **optional,
+        )
+
+    @property
+    def T(self) -> int:
+        return int(len(self.mesh_vert_offsets) - 1)
+
+    def vertex_counts(self) -> np.ndarray:
+        """int64 [T] vertices per frame."""
+        return np.diff(self.mesh_vert_offsets)
+
+    def mesh(self, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """Frame t's posed mesh: verts [N_t,3] float32 and faces [F_t,3] int64 (views, not copies)."""
+        if not 0 <= t < self.T:
+            raise IndexError(f"gt: frame {t} out of range [0,{self.T})")
+        s = int(self.mesh_face_set[t])
+        v = self.mesh_verts[self.mesh_vert_offsets[t] : self.mesh_vert_offsets[t + 1]]
+        return v, self.mesh_faces[self.mesh_face_offsets[s] : self.mesh_face_offsets[s + 1]]
+
+    def sequence(self) -> tuple[np.ndarray, np.ndarray]:
+        """The fixed-topology view: verts [T,N,3] and the shared faces [F,3]; SubjectError when the topology varies."""
+        if len(np.unique(self.mesh_face_set)) != 1:
+            raise SubjectError("gt: the meshes' faces change from frame to frame (no fixed-topology sequence)")
+        counts = self.vertex_counts()
+        if (counts != counts[0]).any():
+            raise SubjectError(f"gt: vertex counts change from frame to frame ({counts.min()}..{counts.max()})")
+        return self.mesh_verts.reshape(self.T, int(counts[0]), 3), self.mesh(0)[1]
+
+
+def _offsets(counts) -> np.ndarray:
+    """Ragged offsets int64 [n+1] of `counts` [n]."""
+    return np.concatenate([[0], np.cumsum(np.asarray(counts, np.int64))]).astype(np.int64)
 
 
 @dataclass
@@ -222,48 +304,105 @@ def _split_as_lists(split: dict) -> dict:
     return {str(k): [int(i) for i in np.asarray(v).reshape(-1)] for k, v in split.items()}
 
 
+def _check_offsets(where: str, name: str, off: np.ndarray, n: int, total: int, total_name: str, errors: list) -> bool:
+    """Ragged offsets [n+1]: start 0, end `total`, non-decreasing. Returns True when they fit."""
+    if off.shape != (n + 1,):
+        errors.append(f"{where}: gt/{name} has shape {list(off.shape)}, expected [{n + 1}]")
+        return False
+    if off[0] != 0 or off[-1] != total or (np.diff(off) < 0).any():
+        errors.append(f"{where}: gt/{name} must rise from 0 to {total} (the rows of gt/{total_name}), "
+                      f"got {off[0]}..{off[-1]}")
+        return False
+    return True
+
+
+def _check_meshes(where: str, v: dict, T: int, errors: list) -> None:
+    """The ragged posed meshes: one per image frame, finite, non-empty, face indices inside their frame."""
+    verts, faces = v["mesh_verts"], v["mesh_faces"]
+    ok = _check_shape(where, "gt/mesh_verts", verts, (None, 3), errors)
+    ok &= _check_shape(where, "gt/mesh_faces", faces, (None, 3), errors)
+    for name in ("mesh_vert_offsets", "mesh_face_offsets", "mesh_face_set"):
+        ok &= _check_shape(where, f"gt/{name}", v[name], (None,), errors)
+    if not ok:
+        return
+    if len(v["mesh_face_set"]) != T or len(v["mesh_vert_offsets"]) != T + 1:
+        errors.append(f"{where}: gt/ holds {len(v['mesh_vert_offsets']) - 1} meshes (gt/mesh_vert_offsets) and "
+                      f"{len(v['mesh_face_set'])} face-set entries (gt/mesh_face_set) but images has {T} frames")
+        return
+    S = len(v["mesh_face_offsets"]) - 1
+    if not (_check_offsets(where, "mesh_vert_offsets", v["mesh_vert_offsets"], T, len(verts), "mesh_verts", errors)
+            & _check_offsets(where, "mesh_face_offsets", v["mesh_face_offsets"], S, len(faces), "mesh_faces", errors)):
+        return
+    face_set = v["mesh_face_set"]
+    if S < 1 or face_set.min() < 0 or face_set.max() >= S:
+        errors.append(f"{where}: gt/mesh_face_set has face sets outside [0,{S})")
+        return
+    n_verts = np.diff(v["mesh_vert_offsets"])  # [T]
+    n_faces = np.diff(v["mesh_face_offsets"])[face_set]  # [T]
+    if (n_verts == 0).any() or (n_faces == 0).any():
+        errors.append(f"{where}: gt/ has no mesh (no vertices or no faces) at frames "
+                      f"{frame_list((n_verts == 0) | (n_faces == 0))}")
+        return
+    bad_v = ~np.isfinite(verts).all(1)  # [V]
+    if bad_v.any():
+        frame_of = np.repeat(np.arange(T), n_verts)  # [V]
+        errors.append(f"{where}: gt/mesh_verts has {int(bad_v.sum())} vertices with NaN or infinite values at "
+                      f"frames {frame_list(np.bincount(frame_of[bad_v], minlength=T) > 0)}")
+    starts = v["mesh_face_offsets"][:-1]
+    used = np.diff(v["mesh_face_offsets"]) > 0
+    lo, hi = np.full(S, -1, np.int64), np.zeros(S, np.int64)
+    lo[used] = np.minimum.reduceat(faces.min(1), starts[used])  # [S] smallest index per face set
+    hi[used] = np.maximum.reduceat(faces.max(1), starts[used])  # [S] largest
+    bad_f = (lo[face_set] < 0) | (hi[face_set] >= n_verts)
+    if bad_f.any():
+        t = int(np.flatnonzero(bad_f)[0])
+        errors.append(f"{where}: gt/mesh_faces has vertex indices outside the frame's vertices at frames "
+                      f"{frame_list(bad_f)}; frame {t} has indices {lo[face_set[t]]}..{hi[face_set[t]]} "
+                      f"for {n_verts[t]} vertices")
+
+
 def validate_ground_truth(where: str, gt: GroundTruth, T: int, H: int, W: int, J: int | None, cast: bool = True):
-    """Validate (and on write cast) a GroundTruth; returns (gt, errors)."""
+    """Validate (and on write cast) a GroundTruth; returns (gt, errors). Absent optional fields are not checked."""
     errors: list[str] = []
     if not isinstance(gt, GroundTruth):
         return gt, [f"{where}: gt must be a GroundTruth, got {type(gt).__name__}"]
-    kinds = {"faces": "i64", "masks": "u8"}
-    vals = {}
+    kinds = {"mesh_vert_offsets": "i64", "mesh_faces": "i64", "mesh_face_offsets": "i64", "mesh_face_set": "i64",
+             "canonical_faces": "i64", "masks": "u8"}
+    v = {}
     for name in GT_ARRAYS:
-        vals[name] = _check_dtype(where, f"gt/{name}", getattr(gt, name), kinds.get(name, "f"), errors, cast)
+        arr = getattr(gt, name)
+        if arr is None and name in GT_OPTIONAL:
+            v[name] = None
+        elif arr is None:
+            errors.append(f"{where}: gt/{name} is missing (the posed meshes are required)")
+        else:
+            v[name] = _check_dtype(where, f"gt/{name}", arr, kinds.get(name, "f"), errors, cast)
     if errors:
         return gt, errors
-    v = vals
-    shapes = {
-        "verts": (None, None, 3),
-        "faces": (None, 3),
-        "canonical_verts": (None, 3),
-        "masks": (None, H, W),
-        "normals": (None, H, W, 3),
-        "flow": (None, H, W, 2),
-        "rotations": (None, J, 3),
-        "translation": (None, 3),
-    }
-    shape_ok = {n: _check_shape(where, f"gt/{n}", v[n], s, errors) for n, s in shapes.items()}
-    for n in ("verts", "masks", "normals", "flow", "rotations", "translation"):
-        if shape_ok[n] and not _check_frame_count(where, f"gt/{n}", v[n], T, "images", errors):
-            shape_ok[n] = False
-    for n in ("verts", "canonical_verts", "normals", "flow", "rotations", "translation"):
-        if shape_ok[n]:
-            errors += check_finite(where, f"gt/{n}", v[n], per_frame=(n != "canonical_verts"))
-    if shape_ok["verts"] and shape_ok["canonical_verts"] and v["verts"].shape[1] != v["canonical_verts"].shape[0]:
-        errors.append(
-            f"{where}: gt/verts has {v['verts'].shape[1]} vertices but "
-            f"gt/canonical_verts has {v['canonical_verts'].shape[0]}"
-        )
-    if shape_ok["faces"] and shape_ok["canonical_verts"] and v["faces"].size:
-        N = v["canonical_verts"].shape[0]
-        if v["faces"].min() < 0 or v["faces"].max() >= N:
-            errors.append(f"{where}: gt/faces has vertex indices outside [0,{N})")
-    if shape_ok["normals"] and shape_ok["masks"] and not errors:
+    _check_meshes(where, v, T, errors)
+    if (v["canonical_verts"] is None) != (v["canonical_faces"] is None):
+        errors.append(f"{where}: gt/canonical_verts and gt/canonical_faces come together (one is missing)")
+    elif v["canonical_verts"] is not None:
+        cv, cf = v["canonical_verts"], v["canonical_faces"]
+        if _check_shape(where, "gt/canonical_verts", cv, (None, 3), errors):
+            errors += check_finite(where, "gt/canonical_verts", cv, per_frame=False)
+        if _check_shape(where, "gt/canonical_faces", cf, (None, 3), errors) and cf.size:
+            if cf.min() < 0 or cf.max() >= len(cv):
+                errors.append(f"{where}: gt/canonical_faces has vertex indices outside [0,{len(cv)})")
+    shapes = {"masks": (None, H, W), "normals": (None, H, W, 3), "flow": (None, H, W, 2), "rotations": (None, J, 3),
+              "translation": (None, 3)}
+    shape_ok = {}
+    for n, s in shapes.items():
+        shape_ok[n] = (v[n] is not None and _check_shape(where, f"gt/{n}", v[n], s, errors)
+                       and _check_frame_count(where, f"gt/{n}", v[n], T, "images", errors))
+        if shape_ok[n] and n != "masks":
+            errors += check_finite(where, f"gt/{n}", v[n])
+    if shape_ok["normals"] and not errors:
         norm = np.linalg.norm(v["normals"], axis=-1)  # [T,H,W]
-        fg = v["masks"] >= 128
-        bad = (fg & (np.abs(norm - 1) > _UNIT_TOL)) | (~fg & (norm > _UNIT_TOL) & (np.abs(norm - 1) > _UNIT_TOL))
+        zero_or_unit = (norm <= _UNIT_TOL) | (np.abs(norm - 1) <= _UNIT_TOL)
+        bad = ~zero_or_unit
+        if shape_ok["masks"]:
+            bad |= (v["masks"] >= 128) & (np.abs(norm - 1) > _UNIT_TOL)
         if bad.any():
             errors.append(
                 f"{where}: gt/normals are not unit on foreground (or 0/unit on background) at "
@@ -345,7 +484,7 @@ def write_frames(path: str | os.PathLike, frames: Frames) -> Path:
         arrays["masks"] = f.masks
         chunks["masks"] = (1, f.H, f.W)
     if f.gt is not None:
-        arrays["gt"] = {n: getattr(f.gt, n) for n in GT_ARRAYS}
+        arrays["gt"] = {n: getattr(f.gt, n) for n in GT_ARRAYS if getattr(f.gt, n) is not None}
         chunks.update({"gt/masks": (1, f.H, f.W), "gt/normals": (1, f.H, f.W, 3), "gt/flow": (1, f.H, f.W, 2)})
     attrs = {
         "schema_version": SCHEMA_VERSION,
@@ -373,14 +512,32 @@ def _open_checked(path: Path) -> store.LazyGroup:
     where = path.name
     if attrs.get("kind") != KIND:
         raise SubjectError(f"{where}: attrs kind is {attrs.get('kind')!r}, expected {KIND!r} (not a frames store)")
-    if attrs.get("schema_version") != SCHEMA_VERSION:
+    if attrs.get("schema_version") not in READABLE_VERSIONS:
         raise SubjectError(
-            f"{where}: schema_version is {attrs.get('schema_version')!r}, this code reads {SCHEMA_VERSION}"
+            f"{where}: schema_version is {attrs.get('schema_version')!r}, this code reads {list(READABLE_VERSIONS)}"
         )
     missing = [n for n in FRAME_ARRAYS if n not in g.array_names()]
     if missing:
         raise SubjectError(f"{where}: arrays {missing} are missing")
     return g
+
+
+def _read_ground_truth(sub: store.LazyGroup, where: str, version: int) -> GroundTruth:
+    """gt/ as stored; a schema-1 store's fixed-topology gt/verts [T,N,3] + gt/faces become one shared face set."""
+    names = set(sub.array_names())
+    optional = {n: sub.read(n) for n in GT_OPTIONAL if n in names}
+    if version == 1:
+        missing = [n for n in ("verts", "faces") if n not in names]
+        if missing:
+            raise SubjectError(f"{where}: gt arrays {missing} are missing")
+        faces = sub.read("faces")
+        if "canonical_verts" in optional:
+            optional["canonical_faces"] = faces
+        return GroundTruth.from_sequence(sub.read("verts"), faces, **optional)
+    missing = [n for n in GT_MESH_ARRAYS if n not in names]
+    if missing:
+        raise SubjectError(f"{where}: gt arrays {missing} are missing")
+    return GroundTruth(**{n: sub.read(n) for n in GT_MESH_ARRAYS}, **optional)
 
 
 def read_frames(path: str | os.PathLike, gt: bool = True) -> Frames:
@@ -391,11 +548,7 @@ def read_frames(path: str | os.PathLike, gt: bool = True) -> Frames:
     arrays = {n: g.read(n) for n in FRAME_ARRAYS}
     truth = None
     if gt and "gt" in g.group_names():
-        sub = g["gt"]
-        missing = [n for n in GT_ARRAYS if n not in sub.array_names()]
-        if missing:
-            raise SubjectError(f"{path.name}: gt arrays {missing} are missing")
-        truth = GroundTruth(**{n: sub.read(n) for n in GT_ARRAYS})
+        truth = _read_ground_truth(g["gt"], path.name, attrs["schema_version"])
     masks = g.read("masks") if "masks" in g.array_names() else None
     frames = Frames(**arrays, split=attrs.get("split"), provenance=attrs.get("provenance"), gt=truth, masks=masks)
     return validate_frames(frames, where=path.name, cast=False)

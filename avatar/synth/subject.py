@@ -301,10 +301,12 @@ def generate_subject(cfg: SynthConfig | None = None) -> Frames:
 
     rot_noisy, trans_noisy = add_pose_noise(mot.rotations, mot.translation, cfg.pose_noise_deg, cfg.trans_noise_m,
                                             cfg.seed, cfg.pose_noise_frames)
-    gt = GroundTruth(
-        verts=posed.cpu().numpy().astype(np.float32),
-        faces=faces.cpu().numpy().astype(np.int64),
+    faces_np = faces.cpu().numpy().astype(np.int64)
+    gt = GroundTruth.from_sequence(
+        posed.cpu().numpy().astype(np.float32),
+        faces_np,
         canonical_verts=canonical.cpu().numpy().astype(np.float32),
+        canonical_faces=faces_np,
         masks=masks,
         normals=normals,
         flow=flow,
