@@ -17,7 +17,8 @@ datasets:
     # no resize (0 = native; otherwise the target long side in pixels, or [H, W]).
     # Also accepted: train_fraction (default split without split.json) and source (see the schema);
     # the SMPL-family readers add pose_file, model, pose_axes, smpl_model (your own SMPL-X .npz for the
-    # exact pelvis), pelvis, split_frames (instant_avatar), seed, cameras, camera_group (dna_rendering).
+    # exact pelvis), pelvis, split_frames (instant_avatar), seed, cameras, camera_group (dna_rendering),
+    # mesh_frame_offset (vid2avatar: image frame i takes ground-truth mesh number i + offset).
     reader_options:
       stride: 1
       max_frames: 0

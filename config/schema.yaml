@@ -102,6 +102,9 @@ properties:
             camera_group:
               description: "dna_rendering: the .smc camera group (Camera_5mp or Camera_12mp)."
               type: string
+            mesh_frame_offset:
+              description: "vid2avatar: image frame i takes the ground-truth mesh numbered i + this offset (meshes/*.npz, the number is the last digits of the file name; docs/data-format.md). Check the pairing per sequence: SynWild's baseline scripts use +2 on some."
+              type: integer
         synthetic_fallback:
           description: >
             Dataset-wide default: when a subject's folder is missing, generate the synthetic

@@ -94,3 +94,61 @@ def test_collect_metrics_adds_rendering_means(tmp_path):
     with pytest.raises(ValueError, match=r"1 rendering variants \['a'\] but 2 rendering CSVs"):
         collect_metrics(tmp_path / "frames.zarr", [tmp_path / "a.csv"], ["a"], "ds", "subj", out,
                         rendering_csvs=[tmp_path / "ra.csv", tmp_path / "rb.csv"], rendering_variants=["a"])
+
+
+# --- evaluate_geometry on scanned ground truth (meshes whose size changes per frame) -------------------------
+
+
+def _split_faces(verts, faces):
+    """Each triangle cut into 4 at its edge midpoints (new vertices per face, not shared): the same surface
+    with more vertices and faces -> verts [N+3F,3], faces [4F,3]."""
+    a, b, c = (verts[faces[:, i]] for i in range(3))  # [F,3] each
+    mids = np.stack([(a + b) / 2, (b + c) / 2, (c + a) / 2], 1).reshape(-1, 3)  # [3F,3]
+    m = len(verts) + 3 * np.arange(len(faces))[:, None] + np.arange(3)  # [F,3] indices of ab, bc, ca
+    i, j, k = faces.T
+    new = np.stack([np.stack([i, m[:, 0], m[:, 2]], 1), np.stack([m[:, 0], j, m[:, 1]], 1),
+                    np.stack([m[:, 2], m[:, 1], k], 1), m], 1).reshape(-1, 3)
+    return np.concatenate([verts, mids]), new
+
+
+def _scanned_subject(tmp_path, scale: float, true_poses: bool):
+    """A one-joint sphere subject: the variant (mesh.ply + rig.zarr) translated per frame, and gt meshes of the
+    same sphere scaled by `scale` about its centre, with a different vertex count in every frame."""
+    import trimesh
+
+    from avatar.body.rig import Rig, write_rig
+    from avatar.io.ply import write_ply
+
+    r = 0.3
+    m = trimesh.creation.icosphere(subdivisions=3, radius=r)
+    v, f = np.asarray(m.vertices), np.asarray(m.faces, np.int64)
+    write_ply(tmp_path / "mesh.ply", v, f)
+    write_rig(tmp_path / "rig.zarr", Rig(["root"], np.array([-1]), np.zeros((1, 3), np.float32),
+                                         np.ones((len(v), 1), np.float32)))
+    T = 4
+    frames = _frames(T=T, J=1)
+    frames.rotations[:] = 0
+    meshes = [(v, f), _split_faces(v, f), (np.concatenate([v, np.ones((5, 3))]), f), _split_faces(*_split_faces(v, f))]
+    gv = [mv * scale + frames.translation[t] for t, (mv, _) in enumerate(meshes)]  # about the sphere's centre
+    extra = dict(rotations=frames.rotations.copy(), translation=frames.translation.copy()) if true_poses else {}
+    frames.gt = fr.GroundTruth.from_meshes(gv, [mf for _, mf in meshes], **extra)
+    fr.write_frames(tmp_path / "frames.zarr", frames)
+    return {"mesh": tmp_path / "mesh.ply", "rig": tmp_path / "rig.zarr"}, [len(x) for x in gv]
+
+
+@pytest.mark.parametrize("scale, true_poses", [(1.0, True), (1.05, False)])
+def test_evaluate_geometry_on_meshes_of_changing_size(tmp_path, scale, true_poses):
+    from avatar.eval.stage import evaluate_geometry
+
+    paths, counts = _scanned_subject(tmp_path, scale, true_poses)
+    assert len(set(counts)) == 4  # every frame's gt mesh has its own vertex count
+    options = {"frame_stride": 1, "n_samples": 4000, "seed": 0, "icp": False, "ne_resolution": 32}
+    table = evaluate_geometry(tmp_path / "frames.zarr", "lbs", paths, "v", tmp_path / "g.csv", options)
+    assert table["frame"].tolist() == [0, 1, 2, 3] and table["split"].tolist() == ["train"] * 3 + ["test"]
+    # identical surfaces -> 0; the sphere scaled by 1.05 -> 0.05 r = 15 mm (within the icosphere's facets)
+    np.testing.assert_allclose(table["chamfer_mm"], (scale - 1) * 300, atol=0.4)
+    if true_poses:  # the variant is driven by the true poses
+        assert (table["rot_err_deg"] < 1e-3).all() and (table["trans_err_cm"] < 1e-4).all()
+    else:
+        assert table[["rot_err_deg", "trans_err_cm", "rot_err_major_deg"]].isna().all().all()
+    assert pd.read_csv(tmp_path / "g.csv")["chamfer_mm"].tolist() == pytest.approx(table["chamfer_mm"].tolist())
