@@ -245,6 +245,58 @@ def test_vid2avatar_round_trip(tmp_path, subject, rig, rt):
         read_subject("vid2avatar", folder, {"template_rig": rig})
 
 
+def test_vid2avatar_ground_truth_meshes(tmp_path, subject, rig, rt):
+    """SynWild's meshes/*.npz (a different vertex count per frame) -> gt/, matched by frame number, exactly."""
+    pose, transl = smpl_world(subject, rt)
+    folder = tmp_path / "v2a"
+    write_images(folder / "image", subject.images)
+    T = len(pose)
+    np.save(folder / "poses.npy", pose.reshape(T, 72))
+    np.save(folder / "mean_shape.npy", np.zeros(10))
+    np.save(folder / "normalize_trans.npy", transl)
+    np.savez(folder / "cameras_normalize.npz",
+             **{f"world_mat_{t}": np.vstack([subject.K[t] @ subject.world_to_cam[t, :3], [0, 0, 0, 1]]) for t in range(T)})
+    (folder / "meshes").mkdir()
+    rng = np.random.default_rng(0)
+    meshes = {}
+    for t in range(T + 1):  # mesh numbers 2..T+2 (a SynWild-style offset of 2), one more than needed
+        n = 30 + 7 * t
+        meshes[t + 2] = (rng.normal(size=(n, 3)), rng.integers(0, n, (2 * n, 3), dtype=np.int32))
+        v, f = meshes[t + 2]
+        np.savez(folder / "meshes" / f"mesh-f{t + 2:05d}.npz", vertices=v, faces=f, uvs=rng.random((n, 2)))
+    opts = {"template_rig": rig, "stride": 2, "mesh_frame_offset": 2}
+    frames = read_subject("vid2avatar", folder, opts)
+    idx = frames.provenance["frame_indices"]
+    assert idx == [0, 2, 4]
+    write_frames(tmp_path / "frames.zarr", frames)
+    gt = read_frames(tmp_path / "frames.zarr").gt
+    assert gt.vertex_counts().tolist() == [30 + 7 * i for i in idx]
+    for k, i in enumerate(idx):
+        v, f = gt.mesh(k)
+        assert v.dtype == np.float32 and f.dtype == np.int64
+        assert np.array_equal(v, meshes[i + 2][0].astype(np.float32)) and np.array_equal(f, meshes[i + 2][1])
+    assert gt.masks is None and gt.rotations is None and gt.canonical_verts is None  # SynWild has no other gt
+    assert "mesh number i + 2" in frames.provenance["gt"]
+
+    def fails(match, **extra):
+        with pytest.raises(SubjectError, match=match):
+            read_subject("vid2avatar", folder, {**opts, **extra})
+
+    fails(r"meshes: no mesh for image frames \[5\] .*mesh_frame_offset 4, present: 2\.\.8", mesh_frame_offset=4, stride=1)
+    bad = folder / "meshes" / "mesh-f00004.npz"
+    v, f = meshes[4]
+    np.savez(bad, vertices=np.where(np.arange(len(v))[:, None] == 3, np.nan, v), faces=f)
+    fails(r"mesh-f00004\.npz: vertices has 1 rows with NaN or infinite values \(first: vertex 3\)")
+    np.savez(bad, vertices=v, faces=np.where(f == f.max(), len(v), f))
+    fails(rf"mesh-f00004\.npz: faces has vertex indices 0\.\.{len(v)} outside \[0,{len(v)}\)")
+    np.savez(bad, vertices=v)
+    fails(r"mesh-f00004\.npz: missing keys \['faces'\]")
+    np.savez(bad, vertices=v, faces=np.array([f], dtype=object))
+    fails(r"mesh-f00004\.npz: cannot read npz without pickle")
+    np.savez(folder / "meshes" / "copy-0004.npz", vertices=v, faces=f)
+    fails(r"mesh-f00004\.npz and copy-0004\.npz both hold frame number 4|copy-0004\.npz and mesh-f00004\.npz both")
+
+
 def test_instant_avatar_round_trip(tmp_path, subject, rig, rt):
     pose, transl = smpl_world(subject, rt)
     S = retarget.AXES["opencv"]
