@@ -86,7 +86,8 @@ def read_gt_meshes(folder: Path, frames: np.ndarray, offset: int) -> GroundTruth
         have = f"{min(files)}..{max(files)}" if files else "none"
         raise SubjectError(
             f"{folder}: no mesh for image frames {missing[:10]}{' ...' if len(missing) > 10 else ''} "
-            f"({len(missing)} frames; mesh numbers wanted = frame + mesh_frame_offset {offset}, present: {have})"
+            f"({len(missing)} frame{'s' if len(missing) != 1 else ''}; mesh numbers wanted = frame + "
+            f"mesh_frame_offset {offset}, present: {have})"
         )
     meshes = [_mesh(files[int(n)]) for n in wanted]  # one file per kept frame
     return GroundTruth.from_meshes([m[0] for m in meshes], [m[1] for m in meshes])
