@@ -152,3 +152,37 @@ def test_evaluate_geometry_on_meshes_of_changing_size(tmp_path, scale, true_pose
     else:
         assert table[["rot_err_deg", "trans_err_cm", "rot_err_major_deg"]].isna().all().all()
     assert pd.read_csv(tmp_path / "g.csv")["chamfer_mm"].tolist() == pytest.approx(table["chamfer_mm"].tolist())
+
+
+def test_fit_quality_reports_only_what_the_ground_truth_holds(tmp_path):
+    """Shape part needs gt/canonical_*, pose part the true poses; a scanned subject (meshes only) gets {}."""
+    import json
+
+    from avatar.eval.fit_quality import fit_quality
+    from avatar.io.ply import read_ply
+
+    paths, _ = _scanned_subject(tmp_path, 1.0, true_poses=True)
+    full = fr.read_frames(tmp_path / "frames.zarr")
+    write_group(tmp_path / "fitted_poses.zarr", {"rotations": full.rotations, "translation": full.translation + 0.01},
+                {"fitted_frames": [0, 1, 2]})
+    v, f = read_ply(paths["mesh"])
+    mesh_only = {n: getattr(full.gt, n) for n in fr.GT_MESH_ARRAYS}
+    cases = {
+        "shape": dict(canonical_verts=v, canonical_faces=f),
+        "poses": dict(rotations=full.gt.rotations, translation=full.gt.translation),
+        "none": {},
+    }
+    reports = {}
+    for name, extra in cases.items():
+        frames = fr.read_frames(tmp_path / "frames.zarr")
+        frames.gt = fr.GroundTruth(**mesh_only, **extra)
+        fr.write_frames(tmp_path / f"frames_{name}.zarr", frames)
+        reports[name] = fit_quality(tmp_path / f"frames_{name}.zarr", paths["mesh"], paths["mesh"], paths["rig"],
+                                    tmp_path / "fitted_poses.zarr", tmp_path / f"{name}.json")
+        assert json.loads((tmp_path / f"{name}.json").read_text()) == pytest.approx(reports[name])
+    assert set(reports["shape"]) == {"chamfer_template_mm", "chamfer_fitted_mm", "normal_error_template",
+                                     "normal_error_fitted"}
+    assert reports["shape"]["chamfer_fitted_mm"] < 0.1  # the same sphere
+    assert reports["poses"]["fitted_frames"] == 3 and "chamfer_fitted_mm" not in reports["poses"]
+    assert reports["poses"]["trans_err_cm_after"] == pytest.approx(np.sqrt(3), rel=1e-4)  # 1 cm on each axis
+    assert reports["none"] == {}
