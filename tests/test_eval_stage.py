@@ -186,3 +186,19 @@ def test_fit_quality_reports_only_what_the_ground_truth_holds(tmp_path):
     assert reports["poses"]["fitted_frames"] == 3 and "chamfer_fitted_mm" not in reports["poses"]
     assert reports["poses"]["trans_err_cm_after"] == pytest.approx(np.sqrt(3), rel=1e-4)  # 1 cm on each axis
     assert reports["none"] == {}
+
+
+def test_rendering_masks_without_gt_masks_are_the_labels(tmp_path):
+    """A scanned subject's gt/ holds meshes but no masks: the rendering metrics composite with the label masks."""
+    from avatar.eval.rendering import evaluation_masks
+
+    _scanned_subject(tmp_path, 1.0, true_poses=False)
+    labels = np.random.default_rng(0).integers(0, 256, (4, 8, 8), dtype=np.uint8)
+    write_group(tmp_path / "labels.zarr", {"masks": labels})
+    frames = fr.read_frames(tmp_path / "frames.zarr")
+    assert frames.gt is not None and frames.gt.masks is None
+    masks, source = evaluation_masks(frames, tmp_path / "labels.zarr")
+    assert source == "labels" and np.array_equal(masks, labels)
+    frames.gt.masks = 255 - labels
+    masks, source = evaluation_masks(frames, tmp_path / "labels.zarr")
+    assert source == "gt" and np.array_equal(masks, 255 - labels)
