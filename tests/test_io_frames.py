@@ -322,3 +322,7 @@ def test_schema_1_stores_are_read_as_one_face_set(tmp_path):
     store.write_group(p, arrays, {**attrs, "schema_version": 1, "has_gt": True})
     with pytest.raises(SubjectError, match=r"frames\.zarr: gt arrays \['faces'\] are missing"):
         fr.read_frames(p)
+    arrays["gt"].update(faces=faces, verts=verts[:, :, :2])
+    store.write_group(p, arrays, {**attrs, "schema_version": 1, "has_gt": True})
+    with pytest.raises(SubjectError, match=r"frames\.zarr: GroundTruth\.from_sequence: verts has shape \[6, 8, 2\]"):
+        fr.read_frames(p)

@@ -533,7 +533,10 @@ def _read_ground_truth(sub: store.LazyGroup, where: str, version: int) -> Ground
         faces = sub.read("faces")
         if "canonical_verts" in optional:
             optional["canonical_faces"] = faces
-        return GroundTruth.from_sequence(sub.read("verts"), faces, **optional)
+        try:
+            return GroundTruth.from_sequence(sub.read("verts"), faces, **optional)
+        except SubjectError as err:
+            raise SubjectError(f"{where}: {err}") from err
     missing = [n for n in GT_MESH_ARRAYS if n not in names]
     if missing:
         raise SubjectError(f"{where}: gt arrays {missing} are missing")
