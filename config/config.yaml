@@ -375,6 +375,8 @@ evaluation:
     - njf_no_c2f
   # Evaluate every k-th frame of each split (1 = all frames).
   frame_stride: 1
+  # Of those, every k-th train frame (train rows are for reference; every kept test frame is measured).
+  train_stride: 1
   # Area-weighted surface samples per mesh for Chamfer and F1.
   n_samples: 10000
   # Resolution (pixels, square) of the four orthogonal normal renders for NE.

@@ -1,5 +1,5 @@
 # cpu preset: the default size for a 2-core machine (same as config.yaml's defaults, spelled out).
-# Use: snakemake --cores 2 --configfile config/cpu.yaml results/synwild/00000_random/metrics.csv
+# Use: snakemake --cores 2 results/synwild/00000_random/metrics.csv --configfile config/cpu.yaml
 synthetic:
   n_frames: 48
   height: 256

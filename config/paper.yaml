@@ -1,5 +1,5 @@
 # paper preset: the paper's settings, for a GPU workstation.
-# Use: snakemake --cores 8 --resources gpu=1 --configfile config/paper.yaml all
+# Use: snakemake --cores 8 --resources gpu=1 all --configfile config/paper.yaml
 # The canonical mesh is remeshed to roughly the size of MHR's LoD 3 (the paper's template) and
 # subdivided twice; set canonical.target_faces to your template's face count if you use MHR.
 synthetic:

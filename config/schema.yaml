@@ -716,6 +716,11 @@ properties:
         type: integer
         minimum: 1
         default: 1
+      train_stride:
+        description: Of the frames frame_stride keeps, evaluate every k-th train frame (the train rows are for reference; the protocol's numbers are the test split's, always all of them).
+        type: integer
+        minimum: 1
+        default: 1
       n_samples:
         description: Area-weighted surface samples per mesh for Chamfer and F1.
         type: integer

@@ -1,5 +1,5 @@
 # tiny preset: minutes-scale end-to-end runs for tests and CI.
-# Use: snakemake --cores 2 --configfile config/tiny.yaml results/synwild/00000_random/metrics.csv
+# Use: snakemake --cores 2 results/synwild/00000_random/metrics.csv --configfile config/tiny.yaml
 synthetic:
   n_frames: 10
   height: 96

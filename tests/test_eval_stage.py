@@ -27,6 +27,9 @@ def test_evaluation_frames_stride_and_empty_splits():
     split = {"train": [0, 1, 2, 3, 4, 5, 6], "test": [7, 8, 9], "val": []}
     assert evaluation_frames(split, 1) == {"train": [0, 1, 2, 3, 4, 5, 6], "test": [7, 8, 9]}
     assert evaluation_frames(split, 3) == {"train": [0, 3, 6], "test": [7]}
+    # train_stride thins the train split only, after frame_stride
+    assert evaluation_frames(split, 1, 2) == {"train": [0, 2, 4, 6], "test": [7, 8, 9]}
+    assert evaluation_frames(split, 3, 2) == {"train": [0, 6], "test": [7]}
 
 
 def test_variant_poses_input_refined_and_bad(tmp_path):

@@ -29,9 +29,10 @@ log = logging.getLogger(__name__)
 POSE_COLUMNS = ["rot_err_deg", "trans_err_cm", "rot_err_major_deg"]
 
 
-def evaluation_frames(split: dict, stride: int) -> dict[str, list[int]]:
-    """Frame ids per split, every `stride`-th frame."""
-    return {name: list(ids)[::stride] for name, ids in split.items() if len(ids)}
+def evaluation_frames(split: dict, stride: int, train_stride: int = 1) -> dict[str, list[int]]:
+    """Frame ids per split, every `stride`-th frame; of the train split every `train_stride`-th of those."""
+    return {name: list(ids)[::stride][:: train_stride if name == "train" else 1]
+            for name, ids in split.items() if len(ids)}
 
 
 def pose_frames(variant: Variant, rotations, translation, batch: int = 8) -> np.ndarray:
@@ -91,7 +92,7 @@ def evaluate_geometry(frames_path, kind: str, variant_paths: dict, variant: str,
         rotations, translation = variant_poses(frames, poses_path)
         major = major_joints(model.rig)
         parts = []
-        for split, ids in evaluation_frames(frames.split, options["frame_stride"]).items():
+        for split, ids in evaluation_frames(frames.split, options["frame_stride"], options["train_stride"]).items():
             posed = pose_frames(model, rotations[ids], translation[ids])
             df = evaluate_sequence(
                 posed, faces, frames.gt.verts[ids], frames.gt.faces, ids,
