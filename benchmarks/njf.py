@@ -15,6 +15,8 @@ normals and flow have the sizes of the real run. Per stage, median over repeats 
   backward_ms       loss.backward() through all of the above
   optimizer_ms      Adam step
   step_ms           the whole step
+  step_cpu_ms       the whole step's process CPU time (all threads): with 1 thread, about the wall time
+                    the step takes on an idle core, even when the machine is shared
 """
 
 import argparse
@@ -98,6 +100,7 @@ def bench_stage(trainer: Trainer, cfg: NJFConfig, repeats: int) -> dict:
     for r in range(repeats + 1):  # the first is a warm-up
         pairs = torch.as_tensor(pairs_all[np.random.default_rng(r).choice(len(pairs_all), cfg.batch_pairs, replace=False)])
         timer: dict = {}
+        c0 = time.process_time()
         t0 = time.perf_counter()
         terms = trainer.step(pairs, timer)
         loss = sum(terms.values())
@@ -107,12 +110,12 @@ def bench_stage(trainer: Trainer, cfg: NJFConfig, repeats: int) -> dict:
         t2 = time.perf_counter()
         opt.step()
         t3 = time.perf_counter()
-        timer.update(backward=t2 - t1, optimizer=t3 - t2, step=t3 - t0)
+        timer.update(backward=t2 - t1, optimizer=t3 - t2, step=t3 - t0, step_cpu=time.process_time() - c0)
         if r:
             records.append(timer)
     out = {"faces": int(model.faces.shape[0]), "vertices": int(model.verts.shape[0]), "frames_per_step": 2 * cfg.batch_pairs,
            "resolution": list(trainer.masks.shape[1:]), "triplane": cfg.resolution, "hidden": cfg.hidden}
-    for key in (*PARTS, "backward", "optimizer", "step"):
+    for key in (*PARTS, "backward", "optimizer", "step", "step_cpu"):
         vals = [1e3 * rec.get(key, 0.0) for rec in records]
         out[f"{key}_ms"] = round(statistics.median(vals), 2)
         out[f"{key}_min_ms"] = round(min(vals), 2)
