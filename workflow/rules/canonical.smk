@@ -2,7 +2,7 @@
 
 
 rule fit_canonical:
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     input:

@@ -3,7 +3,7 @@
 
 
 rule evaluate_fit:
-    threads: 2
+    threads: 1
     input:
         frames=rules.ingest_subject.output.frames,
         template=rules.build_template.output.mesh,
@@ -23,7 +23,7 @@ rule evaluate_fit:
 
 
 rule refine_test_poses:
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     input:
@@ -46,7 +46,7 @@ rule refine_test_poses:
 
 
 rule evaluate_geometry:
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     input:
@@ -69,7 +69,7 @@ rule evaluate_geometry:
 
 
 rule evaluate_rendering:
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     wildcard_constraints:

@@ -2,7 +2,7 @@
 
 
 rule export:
-    threads: 2
+    threads: 1
     input:
         unpack(avatar_files),
         frames=rules.ingest_subject.output.frames,
@@ -30,7 +30,7 @@ rule export:
 
 
 rule animate:
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     input:

@@ -2,7 +2,7 @@
 
 
 rule ingest_subject:
-    threads: 2
+    threads: 1
     input:
         folder=subject_folder,
         rig=subject_rig,

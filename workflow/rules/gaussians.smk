@@ -3,7 +3,7 @@
 
 
 rule train_gaussians:
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     input:

@@ -3,7 +3,7 @@
 
 
 rule infer_labels:
-    threads: 2
+    threads: 1
     input:
         frames=rules.ingest_subject.output.frames,
         rig=rules.build_template.output.rig,

@@ -4,7 +4,7 @@
 
 
 rule train_njf_coarse:
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     wildcard_constraints:
@@ -34,7 +34,7 @@ rule train_njf_coarse:
 
 
 rule train_njf_fine:
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     wildcard_constraints:

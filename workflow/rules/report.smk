@@ -2,7 +2,7 @@
 
 
 rule report:
-    threads: 2
+    threads: 1
     input:
         unpack(avatar_files),
         colors=rules.export.output.mesh,

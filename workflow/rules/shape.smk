@@ -2,7 +2,7 @@
 
 
 rule fit_body_shape:
-    threads: 2
+    threads: 1
     resources:
         gpu=1,
     input:
