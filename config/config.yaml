@@ -391,7 +391,7 @@ avatar:
   # Which variant: "canonical_lbs" = the fine canonical mesh (canonical/fine.ply, rig_fine.zarr, poses.zarr)
   # posed by LBS; "ours" = the full method: the njf_fine mesh with its pose-dependent deformation (exports,
   # normal maps) and the trained Gaussians (animation RGB).
-  variant: canonical_lbs
+  variant: ours
   # Train frames (evenly spread) whose pixels are baked into the vertex colours (0 = no colours).
   color_frames: 16
 

@@ -753,7 +753,7 @@ properties:
           exports, normal maps) with the trained Gaussians (animation RGB).
         type: string
         enum: [canonical_lbs, ours]
-        default: canonical_lbs
+        default: ours
       color_frames:
         description: Train frames (evenly spread) baked into the vertex colours (0 = no colours).
         type: integer

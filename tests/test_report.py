@@ -1,6 +1,7 @@
 """The subject report (parses, images decode, tables match metrics.csv, warnings) and the batch summary."""
 
 import base64
+import re
 from functools import partial
 from html.parser import HTMLParser
 
@@ -13,7 +14,7 @@ import torch
 from avatar.body.rig import Rig
 from avatar.eval.stage import pose_mesh
 from avatar.export.avatar import Avatar
-from avatar.io.frames import Frames, write_frames
+from avatar.io.frames import Frames, open_frames, write_frames
 from avatar.io.store import write_group
 from avatar.render.camera import intrinsics, look_at
 from avatar.report.html import fmt
@@ -192,3 +193,28 @@ def test_summary_mean_std_and_subject_rows(tmp_path):
         summarize([])
     with pytest.raises(ValueError, match="s1 is also in"):
         summarize([paths[0], paths[0]])
+
+
+def test_test_renders_show_the_gaussians_of_an_avatar_that_has_them(subject_dir, avatar_and_frames):
+    """With splats, the "ours" panel is the Gaussians composited by their own alpha over the input, not
+    the mesh colours: pure red Gaussians on the grid's face centres, mesh colours random."""
+    from avatar.report.subject import test_renders
+
+    avatar, frames_path = avatar_and_frames
+    f = torch.as_tensor(avatar.faces)
+
+    def splats(rotations, posed):  # one opaque red Gaussian per face, 3 cm wide, at the posed centroids
+        means = posed[:, f].mean(2)
+        B, G = means.shape[:2]
+        return {"means": means, "quats": torch.tensor([1.0, 0, 0, 0]).expand(B, G, 4),
+                "scales": torch.full((B, G, 3), 0.03), "opacities": torch.ones(B, G),
+                "colors": torch.tensor([1.0, 0.0, 0.0]).expand(B, G, 3)}
+
+    avatar.splats, avatar.kind = splats, "gaussians"
+    html = test_renders(avatar, frames_path, None, 1)
+    ours = decode(re.findall(r'src="([^"]+)"', html)[1])[..., ::-1]  # BGR -> RGB
+    centre = ours[12, 10].astype(int)
+    assert centre[0] > 240 and centre[1] < 15 and centre[2] < 15, centre
+    corner = ours[0, 0].astype(int)  # no Gaussian reaches the corner: the input shows through
+    image = open_frames(frames_path).image(2)[0, 0].astype(int)
+    assert np.abs(corner - image).max() <= 1

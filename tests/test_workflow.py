@@ -260,7 +260,8 @@ def test_tiny_end_to_end(workdir):
     import cv2
 
     assert int(cv2.VideoCapture(str(base / "animation/turn_and_bend.mp4")).get(cv2.CAP_PROP_FRAME_COUNT)) == 8
-    assert "SYNTHETIC" in (base / "report.html").read_text()
+    html = (base / "report.html").read_text()
+    assert "SYNTHETIC" in html and "Test renders (gaussians avatar)" in html  # the full method, by default
     summary = pd.read_csv(workdir / "results/summary.csv")
     assert set(summary["statistic"]) == {"mean", "std", "value"}
 

@@ -30,8 +30,9 @@ def render_views(
     antialias: bool = True,
     splats: dict | None = None,  # the frames' Gaussians (means [B,G,3], quats, scales, opacities, colors)
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(rgb uint8 [B,H,W,3], normal map uint8 [B,H,W,3], mesh coverage float32 [B,H,W]) over `background`.
-    RGB is the mesh with `colors`, or the Gaussians `splats` when given; normals are always the mesh's."""
+    """(rgb uint8 [B,H,W,3], normal map uint8 [B,H,W,3], the RGB's coverage float32 [B,H,W]) over `background`.
+    RGB is the mesh with `colors` (coverage: the mesh's), or the Gaussians `splats` when given (coverage:
+    their alpha); normals are always the mesh's."""
     bg = torch.as_tensor(background, dtype=verts.dtype, device=verts.device)
     with torch.no_grad():
         out = render_mesh(verts, faces, K, world_to_cam, H, W, attrs={"color": colors}, antialias=antialias)
@@ -41,4 +42,5 @@ def render_views(
     m = out["mask"][..., None]
     rgb = out["color"] + (1 - m) * bg if splats is None else gs["color"]  # the attribute is premultiplied by coverage
     nrm = normal_colors(out["normals"]) * m + (1 - m) * bg
-    return to_uint8(rgb), to_uint8(nrm), out["mask"].cpu().numpy().astype(np.float32)
+    cover = out["mask"] if splats is None else gs["alpha"]
+    return to_uint8(rgb), to_uint8(nrm), cover.cpu().numpy().astype(np.float32)

@@ -138,7 +138,8 @@ def _colors(avatar: Avatar, device) -> torch.Tensor:
 
 def test_renders(avatar: Avatar, frames_path, poses_path, n: int, labels_path=None) -> str:
     """Rows of (input, ours over the input's background, normals, |ours - input|) for n test frames spread
-    over the test split. The error covers our silhouette and the label mask (when labels_path exists)."""
+    over the test split, at the variant's refined test poses. RGB is the Gaussians' for an avatar that has
+    them, else the mesh colours. The error covers our silhouette and the label mask (when labels_path exists)."""
     frames = open_frames(frames_path)
     test = list(frames.split.get("test", []))
     if not test or n <= 0:
@@ -150,7 +151,9 @@ def test_renders(avatar: Avatar, frames_path, poses_path, n: int, labels_path=No
     posed = torch.as_tensor(avatar.posed(rotations[ids], translation[ids]), dtype=torch.float32, device=device)
     K = torch.as_tensor(frames.K[ids], dtype=torch.float32, device=device)
     w2c = torch.as_tensor(frames.world_to_cam[ids], dtype=torch.float32, device=device)
-    rgb, nrm, cover = render_views(posed, faces, _colors(avatar, device), K, w2c, frames.H, frames.W, (0.0, 0.0, 0.0))
+    splats = avatar.splats(rotations[ids], posed) if avatar.splats is not None else None
+    rgb, nrm, cover = render_views(posed, faces, _colors(avatar, device), K, w2c, frames.H, frames.W, (0.0, 0.0, 0.0),
+                                   splats=splats)
     masks = open_group(labels_path)["masks"] if labels_path and Path(labels_path).exists() else None
     rows = []
     for k, t in enumerate(ids):
@@ -257,10 +260,9 @@ def write_report(subject_dir, out_html, dataset: str, subject: str, options: dic
 
 
 def run_report(subject_dir, out_html, dataset: str, subject: str, options: dict, kind: str | None = None,
-               files: dict | None = None, frames_path=None, colors_path=None) -> Path:
-    """The report stage: load the configured avatar (kind, files: mesh, rig, poses, ...; colours from
-    `colors_path` when it has none) and write report.html."""
-    files = dict(files or {})
-    poses = files.pop("poses", None)
-    avatar = load_avatar(kind, colors_path, **files) if kind else None
-    return write_report(subject_dir, out_html, dataset, subject, options, avatar, frames_path, poses)
+               files: dict | None = None, frames_path=None, colors_path=None, poses_path=None) -> Path:
+    """The report stage: load the configured avatar (kind, files: mesh, rig, model, gaussians as it has them;
+    colours from `colors_path` when it has none) and write report.html, with the test renders at
+    `poses_path` (the variant's refined test poses, poses.zarr)."""
+    avatar = load_avatar(kind, colors_path, **dict(files or {})) if kind else None
+    return write_report(subject_dir, out_html, dataset, subject, options, avatar, frames_path, poses_path)

@@ -318,6 +318,12 @@ def avatar_files(wildcards):
     }
 
 
+def avatar_test_poses(wildcards):
+    """The configured avatar's refined test poses (refine_test_poses of its geometry variant)."""
+    variant = geometry_variant(config["avatar"]["variant"])
+    return f"results/{wildcards.dataset}/{wildcards.subject}/{variant}/eval/poses.zarr"
+
+
 def avatar_kind(wildcards):
     """Kind of the configured avatar (the loader in avatar.export.avatar)."""
     return AVATAR_MODELS[config["avatar"]["variant"]]["kind"]

@@ -5,6 +5,7 @@ rule report:
     threads: 1
     input:
         unpack(avatar_files),
+        test_poses=avatar_test_poses,
         colors=rules.export.output.mesh,
         export=rules.export.output.summary,
         frames=rules.ingest_subject.output.frames,

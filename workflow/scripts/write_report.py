@@ -17,7 +17,8 @@ with stage_logging(snakemake.log[0], "report", snakemake.threads):
         subject=snakemake.wildcards.subject,
         options=dict(snakemake.params.options),
         kind=snakemake.params.kind,
-        files={k: snakemake.input[k] for k in ("mesh", "rig", "poses", "model", "gaussians") if k in snakemake.input.keys()},
+        files={k: snakemake.input[k] for k in ("mesh", "rig", "model", "gaussians") if k in snakemake.input.keys()},
         frames_path=snakemake.input.frames,
         colors_path=snakemake.input.colors,
+        poses_path=snakemake.input.test_poses,
     )
