@@ -376,6 +376,8 @@ evaluation:
     - njf_no_c2f
   # Evaluate every k-th frame of each split (1 = all frames).
   frame_stride: 1
+  # Of those, every k-th train frame (train rows are for reference; every kept test frame is measured).
+  train_stride: 1
   # Area-weighted surface samples per mesh for Chamfer and F1.
   n_samples: 10000
   # Resolution (pixels, square) of the four orthogonal normal renders for NE.
@@ -390,7 +392,7 @@ avatar:
   # Which variant: "canonical_lbs" = the fine canonical mesh (canonical/fine.ply, rig_fine.zarr, poses.zarr)
   # posed by LBS; "ours" = the full method: the njf_fine mesh with its pose-dependent deformation (exports,
   # normal maps) and the trained Gaussians (animation RGB).
-  variant: canonical_lbs
+  variant: ours
   # Train frames (evenly spread) whose pixels are baked into the vertex colours (0 = no colours).
   color_frames: 16
 
