@@ -97,7 +97,7 @@ def evaluate_geometry(frames_path, kind: str, variant_paths: dict, variant: str,
         if gt.rotations is None or gt.translation is None:
             log.warning("%s: ground truth has no true poses: the pose-error columns are NaN", frames_path)
         parts = []
-        for split, ids in evaluation_frames(frames.split, options["frame_stride"], options["train_stride"]).items():
+        for split, ids in evaluation_frames(frames.split, options["frame_stride"], options.get("train_stride", 1)).items():
             posed = pose_frames(model, rotations[ids], translation[ids])
             df = evaluate_sequence(
                 posed, faces, [gt.mesh(t) for t in ids], ids,
