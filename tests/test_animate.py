@@ -9,11 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from avatar.animate.motions import (
-    MotionError, joint_angles, load_motion, out_of_range_frames, read_aist, read_amass, read_gvhmr, resample,
-)
+from avatar.animate.pose_range import joint_angles, out_of_range_frames
 from avatar.animate.stage import animate, frame_ranges
 from avatar.body.rig import Rig
+from avatar.datasets.motions import MotionError, load_motion, read_aist, read_amass, read_gvhmr, resample
 from avatar.eval.stage import pose_mesh
 from avatar.export.avatar import Avatar
 

@@ -1,12 +1,13 @@
-"""Evaluation stage helpers and the metrics table: frame selection, variant poses, per-split means."""
+"""Evaluation stage helpers and the metrics table: frame selection, the driving poses (avatar.io.poses), per-split means."""
 
 import numpy as np
 import pandas as pd
 import pytest
 
 from avatar.eval.collect import METRIC_COLUMNS, collect_metrics
-from avatar.eval.stage import evaluation_frames, variant_poses
+from avatar.eval.stage import evaluation_frames
 from avatar.io import frames as fr
+from avatar.io.poses import variant_poses
 from avatar.io.store import MissingArtifactError, write_group
 
 

@@ -6,8 +6,8 @@ from functools import partial
 import numpy as np
 import torch
 
-from avatar.animate.motions import Clip
 from avatar.body.rig import Rig
+from avatar.datasets.motions import Clip
 from avatar.eval.stage import pose_mesh
 from avatar.export.avatar import Avatar, load_avatar, ply_colors
 from avatar.export.colors import bake_vertex_colors, fill_unseen

@@ -11,7 +11,7 @@ from plyfile import PlyData
 
 from avatar.body.rig import Rig, read_rig, write_rig
 from avatar.body.template import export_template
-from avatar.eval.image import psnr
+from avatar.render.image import psnr
 from avatar.eval.rendering import RenderingConfig, _Renderer, composite, evaluate_rendering, evaluation_masks, refine_rgb
 from avatar.geometry.subdivide import subdivide
 from avatar.io.frames import read_frames, write_frames

@@ -15,14 +15,14 @@ import torch
 from tqdm import tqdm
 
 from avatar.animate.camera import motion_cameras
-from avatar.animate.motions import Clip, out_of_range_frames
+from avatar.animate.pose_range import out_of_range_frames
 from avatar.animate.render import render_views
+from avatar.datasets.motions import Clip, clip_for
 from avatar.device import get_device
-from avatar.eval.stage import variant_poses
 from avatar.export.avatar import Avatar, load_avatar
-from avatar.export.stage import clip_for
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import open_frames
+from avatar.io.poses import variant_poses
 from avatar.io.video import VideoWriter
 
 log = logging.getLogger(__name__)

@@ -2,7 +2,8 @@
 
 Importing this package registers the readers in avatar.io.readers. Each retargets the dataset's SMPL,
 SMPL-H or SMPL-X poses to the template (avatar.body.retarget), so it needs the subject's template rig,
-passed by ingest_subject as option `template_rig`. Sits above avatar.io and avatar.body.
+passed by ingest_subject as option `template_rig`. Sits above avatar.io, avatar.body and avatar.synth
+(the built-in motions of avatar.datasets.motions, which export and animate drive avatars with).
 
 - smpl_video: a video or image folder + GVHMR's hmr4d_results.pt, or an SMPL npz / AMASS-style npz.
 - vid2avatar: the Vid2Avatar preprocessed layout (SynWild, NeuMan, MonoPerfCap).

@@ -10,7 +10,7 @@ Images are compared over a declared background: the person composited onto the c
 `background`, both in the prediction (colour + (1 - alpha) * background) and in the target
 (image * m + (1 - m) * background). m is the ground-truth mask where the source has one, else the
 label mask (labels.zarr); the CSV's `mask_source` column and the log say which. LPIPS is the `lpips`
-package's AlexNet when its weights are cached (avatar.eval.image.load_lpips), else the column is empty
+package's AlexNet when its weights are cached (avatar.render.image.load_lpips), else the column is empty
 and the log says why. Kinds: "njf" (mesh colours from the colour fields, avatar.render.mesh) and
 "gaussians" (avatar.models.gaussians on the njf model, avatar.render.gaussians).
 
@@ -27,15 +27,16 @@ import pandas as pd
 import torch
 
 from avatar.device import get_device
-from avatar.eval.image import load_lpips, lpips_unavailable_reason, psnr, ssim
 from avatar.eval.refine import refine_poses
-from avatar.eval.stage import evaluation_frames, variant_poses
+from avatar.eval.stage import evaluation_frames
 from avatar.eval.variants import load_variant
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
+from avatar.io.poses import variant_poses
 from avatar.io.store import read_group
 from avatar.io.video import scale_intrinsics
 from avatar.models.gaussians import load_gaussians
+from avatar.render.image import load_lpips, lpips_unavailable_reason, psnr, ssim
 from avatar.render.mesh import render_mesh
 from avatar.settings import settings_from_dict
 from avatar.train.gaussians import render_gaussians

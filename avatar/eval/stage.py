@@ -24,7 +24,7 @@ from avatar.eval.pose import rotation_errors_deg, translation_errors_cm
 from avatar.io.atomic import atomic_path
 from avatar.eval.variants import LBSVariant, Variant, load_variant
 from avatar.io.frames import read_frames
-from avatar.io.store import read_array
+from avatar.io.poses import variant_poses
 
 log = logging.getLogger(__name__)
 
@@ -53,22 +53,6 @@ def pose_mesh(verts, rig, rotations, translation, batch: int = 8) -> np.ndarray:
     translation [T,3] -> [T,N,3] float32 numpy."""
     variant = LBSVariant("lbs", verts, np.zeros((0, 3), np.int64), rig, get_device())
     return pose_frames(variant, rotations, translation, batch)
-
-
-def variant_poses(frames, poses_path=None) -> tuple[np.ndarray, np.ndarray]:
-    """The poses a variant is driven by: the input poses, or refined ones from poses.zarr.
-
-    Returns rotations [T,J,3] and translation [T,3].
-    """
-    if poses_path is None:
-        return frames.rotations, frames.translation
-    rot, trans = read_array(poses_path, "rotations"), read_array(poses_path, "translation")
-    if rot.shape != frames.rotations.shape or trans.shape != frames.translation.shape:
-        raise ValueError(
-            f"{poses_path}: rotations {list(rot.shape)} / translation {list(trans.shape)} do not match "
-            f"the frames' {list(frames.rotations.shape)} / {list(frames.translation.shape)}"
-        )
-    return rot, trans
 
 
 def evaluate_geometry(frames_path, kind: str, variant_paths: dict, variant: str, out_csv, options: dict,

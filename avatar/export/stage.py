@@ -19,14 +19,15 @@ from pathlib import Path
 
 import numpy as np
 
-from avatar.animate.motions import Clip, load_motion
 from avatar.body.rig import Rig
-from avatar.eval.stage import pose_mesh, variant_poses
+from avatar.datasets.motions import Clip, clip_for
+from avatar.eval.stage import pose_mesh
 from avatar.export.avatar import Avatar, load_avatar
 from avatar.export.colors import bake_vertex_colors
 from avatar.export.glb import dense_weights, top_k_weights, write_glb
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
+from avatar.io.poses import variant_poses
 from avatar.io.ply import write_ply
 
 log = logging.getLogger(__name__)
@@ -94,14 +95,6 @@ def export_avatar(avatar: Avatar, out_dir, colors: np.ndarray | None, clip: Clip
     with atomic_path(out / "export.json") as tmp:
         tmp.write_text(json.dumps(report, indent=2))
     return report
-
-
-def clip_for(name: str, animation: dict, rig) -> Clip:
-    """The configured motion `name` (animation.motions) on `rig` at the animation's frame rate."""
-    motions = animation.get("motions", {})
-    if name not in motions:
-        raise ValueError(f"motion {name!r} is not configured in animation.motions (has {sorted(motions)})")
-    return load_motion(name, motions[name], rig, float(animation["fps"]))
 
 
 def run_export(kind: str, files: dict, frames_path, out_dir, avatar_options: dict, export_options: dict,

@@ -32,17 +32,17 @@ from tqdm import tqdm
 
 from avatar.body.rig import read_rig
 from avatar.device import get_device
-from avatar.eval.image import dssim_loss, load_lpips, lpips_loss, lpips_unavailable_reason
-from avatar.eval.stage import variant_poses
 from avatar.geometry.operators import dual_laplacian, to_torch_sparse
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.gaussian_ply import write_gaussian_ply
 from avatar.io.ply import read_ply
+from avatar.io.poses import variant_poses
 from avatar.labels.residual import ResidualFlow
 from avatar.models.gaussians import GaussianModel, load_gaussians, save_gaussians
 from avatar.models.njf import load_njf
 from avatar.render.gaussians import rasterize_gaussians
+from avatar.render.image import dssim_loss, load_lpips, lpips_loss, lpips_unavailable_reason
 from avatar.settings import settings_from_dict
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves

@@ -1,6 +1,6 @@
 """Image and mesh losses shared by the training stages (the paper's L_mesh, eq. 7, term by term).
 
-D-SSIM and LPIPS live in avatar.eval.image (they double as metrics).
+D-SSIM and LPIPS live in avatar.render.image (they double as metrics).
 """
 
 import torch

@@ -45,16 +45,16 @@ from tqdm import tqdm
 from avatar.body.lbs import lbs
 from avatar.body.rig import read_rig
 from avatar.device import get_device
-from avatar.eval.image import dssim_loss, load_lpips, lpips_loss, lpips_unavailable_reason
 from avatar.geometry.operators import dual_laplacian, to_torch_sparse, umbrella, uniform_laplacian
 from avatar.geometry.sdf import SDFGrid
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply, write_ply
+from avatar.io.poses import variant_poses
 from avatar.labels.residual import ResidualFlow
 from avatar.models.njf import NJFModel, load_njf, save_njf
+from avatar.render.image import dssim_loss, load_lpips, lpips_loss, lpips_unavailable_reason
 from avatar.render.mesh import render_mesh
-from avatar.eval.stage import variant_poses
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
 from avatar.train.losses import (deformation_l1_loss, laplacian_loss, mask_loss, masked_rgb, normal_loss,

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from avatar.eval import image
-from avatar.eval.image import dssim_loss, load_lpips, psnr, ssim, ssim_map
+from avatar.render import image
+from avatar.render.image import dssim_loss, load_lpips, psnr, ssim, ssim_map
 
 
 def slow_ssim(x: np.ndarray, y: np.ndarray, window: int = 11, sigma: float = 1.5, L: float = 1.0) -> float:
@@ -78,7 +78,7 @@ def test_ssim_rejects_small_or_mismatched_images():
 def test_lpips_without_weights_is_none_with_one_warning(monkeypatch, tmp_path, caplog):
     monkeypatch.setattr(torch.hub, "get_dir", lambda: str(tmp_path / "hub"))
     monkeypatch.setattr(image, "_warned", set())
-    with caplog.at_level(logging.WARNING, logger="avatar.eval.image"):
+    with caplog.at_level(logging.WARNING, logger="avatar.render.image"):
         assert load_lpips() is None
         assert load_lpips() is None
     warnings = [r for r in caplog.records if "LPIPS unavailable" in r.getMessage()]
