@@ -158,6 +158,35 @@ def test_evaluate_geometry_on_meshes_of_changing_size(tmp_path, scale, true_pose
     assert pd.read_csv(tmp_path / "g.csv")["chamfer_mm"].tolist() == pytest.approx(table["chamfer_mm"].tolist())
 
 
+def test_evaluate_geometry_reads_one_gt_mesh_at_a_time(tmp_path, monkeypatch):
+    """The gt meshes stay on disk: each evaluated frame's rows are read once, alone, and the metrics
+    equal those of the same meshes held in memory."""
+    from avatar.eval import stage
+    from avatar.io import store
+
+    paths, _ = _scanned_subject(tmp_path, 1.05, true_poses=False)
+    options = {"frame_stride": 1, "n_samples": 2000, "seed": 0, "icp": False, "ne_resolution": 16}
+    eager = fr.read_frames(tmp_path / "frames.zarr")
+    eager.gt.mesh_verts, eager.gt.mesh_faces = np.asarray(eager.gt.mesh_verts), np.asarray(eager.gt.mesh_faces)
+    reads = []
+    real = store.LazyRows.__getitem__
+
+    def recording(self, rows):
+        reads.append((self.name, rows))
+        return real(self, rows)
+
+    monkeypatch.setattr(store.LazyRows, "__getitem__", recording)
+    lazy = stage.evaluate_geometry(tmp_path / "frames.zarr", "lbs", paths, "v", tmp_path / "lazy.csv", options)
+    vo, fo = eager.gt.mesh_vert_offsets, eager.gt.mesh_face_offsets
+    assert [r for n, r in reads if n == "gt/mesh_verts"] == [slice(vo[t], vo[t + 1]) for t in range(4)]
+    assert [r for n, r in reads if n == "gt/mesh_faces"] == [slice(fo[t], fo[t + 1]) for t in range(4)]
+    monkeypatch.setattr(stage, "read_frames", lambda path, gt=True: eager)
+    table = stage.evaluate_geometry(tmp_path / "frames.zarr", "lbs", paths, "v", tmp_path / "eager.csv", options)
+    assert len(reads) == 8  # the in-memory meshes read nothing from disk
+    pd.testing.assert_frame_equal(lazy, table)
+    assert (lazy["chamfer_mm"] > 5).all()  # the scaled sphere: a real difference measured alike
+
+
 def test_fit_quality_reports_only_what_the_ground_truth_holds(tmp_path):
     """Shape part needs gt/canonical_*, pose part the true poses; a scanned subject (meshes only) gets {}."""
     import json

@@ -326,3 +326,73 @@ def test_schema_1_stores_are_read_as_one_face_set(tmp_path):
     store.write_group(p, arrays, {**attrs, "schema_version": 1, "has_gt": True})
     with pytest.raises(SubjectError, match=r"frames\.zarr: GroundTruth\.from_sequence: verts has shape \[6, 8, 2\]"):
         fr.read_frames(p)
+
+
+class _Recording:
+    """A zarr array that records the keys it is read with."""
+
+    def __init__(self, array):
+        self.array, self.keys = array, []
+
+    def __getattr__(self, name):
+        return getattr(self.array, name)
+
+    def __getitem__(self, key):
+        self.keys.append(key)
+        return self.array[key]
+
+
+def test_gt_meshes_are_read_one_frame_at_a_time(tmp_path):
+    """read_frames leaves the meshes on disk; mesh(t) reads frame t's rows only, which lie in at most two
+    chunks (chunks of about one mesh), so a frame's read volume is bounded by two meshes whatever T is."""
+    f = make_frames(T=7)  # 8..10 vertices and 10..16 faces per frame
+    p = fr.write_frames(tmp_path / "frames.zarr", f)
+    stored = store.open_group(p)["gt"]
+    assert stored["mesh_verts"].chunks == (10, 3) and stored["mesh_faces"].chunks == (16, 3)
+    for name, off in (("mesh_verts", f.gt.mesh_vert_offsets), ("mesh_faces", f.gt.mesh_face_offsets)):
+        rows = stored[name].chunks[0]
+        assert all(off[t + 1] - 1 - off[t] < rows and (off[t + 1] - 1) // rows - off[t] // rows <= 1
+                   for t in range(7)), name
+    g = fr.read_frames(p).gt
+    assert isinstance(g.mesh_verts, store.LazyRows) and isinstance(g.mesh_faces, store.LazyRows)
+    g.mesh_verts.array, g.mesh_faces.array = _Recording(g.mesh_verts.array), _Recording(g.mesh_faces.array)
+    for t in (4, 1):
+        v, fc = g.mesh(t)
+        np.testing.assert_array_equal(v, f.gt.mesh(t)[0])
+        np.testing.assert_array_equal(fc, f.gt.mesh(t)[1])
+    vo, fo = f.gt.mesh_vert_offsets, f.gt.mesh_face_offsets
+    assert g.mesh_verts.array.keys == [slice(vo[4], vo[5]), slice(vo[1], vo[2])]
+    assert g.mesh_faces.array.keys == [slice(fo[4], fo[5]), slice(fo[1], fo[2])]
+    seq = g.meshes([6, 0])
+    assert len(seq) == 2 and g.mesh_verts.array.keys[2:] == []  # nothing read before indexing
+    np.testing.assert_array_equal(seq[0][0], f.gt.mesh(6)[0])
+    assert g.mesh_verts.array.keys[2:] == [slice(vo[6], vo[7])]
+
+
+def test_stored_meshes_checked_up_front_and_per_frame(tmp_path):
+    """Offsets, counts and dtypes of a stored gt/ fail read_frames; a frame's bad values fail when that
+    frame is read, naming the file, the array and the frame."""
+    f = make_frames(T=7)
+    p = fr.write_frames(tmp_path / "frames.zarr", f)
+    arrays, attrs = store.read_group(p)
+    good = {k: v.copy() for k, v in arrays["gt"].items()}
+    arrays["gt"]["mesh_verts"][good["mesh_vert_offsets"][5] + 1, 2] = np.nan
+    arrays["gt"]["mesh_faces"][good["mesh_face_offsets"][3]] = [0, 8, 1]  # frame 3 has 8 vertices
+    store.write_group(p, arrays, attrs)
+    g = fr.read_frames(p).gt
+    np.testing.assert_array_equal(g.mesh(2)[0], f.gt.mesh(2)[0])
+    with pytest.raises(SubjectError, match=r"frames\.zarr: gt/mesh_verts has 1 vertices with NaN or infinite values at frame 5"):
+        g.mesh(5)
+    with pytest.raises(SubjectError, match=r"frames\.zarr: gt/mesh_faces has vertex indices outside the frame's "
+                                           r"vertices at frame 3: indices 0\.\.8 for 8 vertices"):
+        g.meshes([3])[0]
+    for name, value, msg in [
+        ("mesh_vert_offsets", good["mesh_vert_offsets"] + np.eye(8, dtype=np.int64)[-1],
+         r"gt/mesh_vert_offsets must rise from 0 to \d+ \(the rows of gt/mesh_verts\)"),
+        ("mesh_face_set", good["mesh_face_set"][:6], r"gt/ holds 7 meshes .* and 6 face-set entries"),
+        ("mesh_verts", good["mesh_verts"].astype(np.float64), r"gt/mesh_verts has dtype float64, expected float32"),
+    ]:
+        arrays["gt"] = {**good, name: value}
+        store.write_group(p, arrays, attrs)
+        with pytest.raises(SubjectError, match=r"frames\.zarr: " + msg):
+            fr.read_frames(p)

@@ -6,7 +6,8 @@ rows: refined at test time against the test frames' labels), so all variants are
 Pose errors against gt: rot_err_deg (mean geodesic angle over all joints), rot_err_major_deg (over
 the major joints, avatar.body.template.major_joints: root, spine, neck, head, limbs; fingers and
 face would otherwise dominate) and trans_err_cm (root translation). The ground-truth mesh of frame t is
-frames.gt.mesh(t) (its size may change per frame, e.g. SynWild's scans); without true poses
+frames.gt.mesh(t) (its size may change per frame, e.g. SynWild's scans), read from frames.zarr one frame
+at a time (GroundTruth.meshes), so dense scans are never all in memory; without true poses
 (gt.rotations / gt.translation absent) the pose-error columns are NaN.
 """
 
@@ -84,7 +85,7 @@ def evaluate_geometry(frames_path, kind: str, variant_paths: dict, variant: str,
         for split, ids in evaluation_frames(frames.split, options["frame_stride"], options.get("train_stride", 1)).items():
             posed = pose_frames(model, rotations[ids], translation[ids])
             df = evaluate_sequence(
-                posed, faces, [gt.mesh(t) for t in ids], ids,
+                posed, faces, gt.meshes(ids), ids,
                 n_samples=options["n_samples"], seed=options["seed"],
                 align=options["icp"], ne_res=options["ne_resolution"], progress=f"{variant}/{split}",
             )

@@ -13,9 +13,14 @@ Layout (schema_version 2, see docs/data-format.md):
 Schema-1 stores (fixed-topology gt/verts [T,N,3] + gt/faces [F,3]) are still read, as one shared face set.
 Consumers take frame t's mesh with GroundTruth.mesh(t) -> (verts [N_t,3], faces [F_t,3]).
 Validation runs on write and on read; every error names the file, the array and the problem.
+read_frames keeps a schema-2 store's gt/mesh_verts and gt/mesh_faces on disk (store.LazyRows, chunked
+about one frame's mesh each) and mesh(t) reads only frame t's rows, so a subject of dense scans is never
+loaded whole: the offsets, counts and face sets are checked on read, each frame's values (finite
+vertices, face indices inside the frame) when that frame is read.
 """
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -55,6 +60,7 @@ class GroundTruth:
     Every other field may be None (a dataset without it); consumers check.
     """
 
+    # mesh_verts and mesh_faces are numpy, or store.LazyRows read per frame (read_frames)
     mesh_verts: np.ndarray  # float32 [V,3] posed world-space vertices of every frame, frame after frame
     mesh_vert_offsets: np.ndarray  # int64 [T+1] frame t's vertex range; [0] = 0, [T] = V
     mesh_faces: np.ndarray  # int64 [G,3] the face sets one after another, indices local to a frame
@@ -107,12 +113,21 @@ class GroundTruth:
         return np.diff(self.mesh_vert_offsets)
 
     def mesh(self, t: int) -> tuple[np.ndarray, np.ndarray]:
-        """Frame t's posed mesh: verts [N_t,3] float32 and faces [F_t,3] int64 (views, not copies)."""
+        """Frame t's posed mesh: verts [N_t,3] float32 and faces [F_t,3] int64 (views of numpy arrays;
+        read from the store, and checked, when the arrays are store.LazyRows)."""
         if not 0 <= t < self.T:
             raise IndexError(f"gt: frame {t} out of range [0,{self.T})")
         s = int(self.mesh_face_set[t])
         v = self.mesh_verts[self.mesh_vert_offsets[t] : self.mesh_vert_offsets[t + 1]]
-        return v, self.mesh_faces[self.mesh_face_offsets[s] : self.mesh_face_offsets[s + 1]]
+        f = self.mesh_faces[self.mesh_face_offsets[s] : self.mesh_face_offsets[s + 1]]
+        lazy = [a for a in (self.mesh_verts, self.mesh_faces) if isinstance(a, store.LazyRows)]
+        if lazy:
+            _check_frame_mesh(lazy[0].path.name, t, v, f)
+        return v, f
+
+    def meshes(self, frames) -> "FrameMeshes":
+        """The meshes of `frames` [n] as a sequence read one frame at a time (item i: mesh(frames[i]))."""
+        return FrameMeshes(self, frames)
 
     def sequence(self) -> tuple[np.ndarray, np.ndarray]:
         """The fixed-topology view: verts [T,N,3] and the shared faces [F,3]; SubjectError when the topology varies."""
@@ -121,7 +136,30 @@ class GroundTruth:
         counts = self.vertex_counts()
         if (counts != counts[0]).any():
             raise SubjectError(f"gt: vertex counts change from frame to frame ({counts.min()}..{counts.max()})")
-        return self.mesh_verts.reshape(self.T, int(counts[0]), 3), self.mesh(0)[1]
+        return np.asarray(self.mesh_verts).reshape(self.T, int(counts[0]), 3), self.mesh(0)[1]
+
+
+class FrameMeshes(Sequence):
+    """Frames of a GroundTruth as a sequence of (verts [N_t,3], faces [F_t,3]); each read when indexed."""
+
+    def __init__(self, gt: GroundTruth, frames):
+        self.gt, self.frames = gt, [int(t) for t in frames]
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def __getitem__(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        return self.gt.mesh(self.frames[i])
+
+
+def _check_frame_mesh(where: str, t: int, verts: np.ndarray, faces: np.ndarray) -> None:
+    """One frame's stored mesh, as read: finite vertices, face indices inside its vertices."""
+    bad = int((~np.isfinite(verts).all(1)).sum())
+    if bad:
+        raise SubjectError(f"{where}: gt/mesh_verts has {bad} vertices with NaN or infinite values at frame {t}")
+    if faces.min() < 0 or faces.max() >= len(verts):
+        raise SubjectError(f"{where}: gt/mesh_faces has vertex indices outside the frame's vertices at frame {t}: "
+                           f"indices {faces.min()}..{faces.max()} for {len(verts)} vertices")
 
 
 def _offsets(counts) -> np.ndarray:
@@ -195,7 +233,17 @@ def check_finite(where: str, name: str, arr: np.ndarray, per_frame: bool = True)
 
 
 def _check_dtype(where: str, name: str, arr, kind: str, errors: list, cast: bool) -> np.ndarray | None:
-    """kind "f": any float accepted on write (stored float32); "u8"/"i64": exact integer kinds."""
+    """kind "f": any float accepted on write (stored float32); "u8"/"i64": exact integer kinds.
+    A store.LazyRows stays on disk on read (its dtype checked) and is read whole on write."""
+    if isinstance(arr, store.LazyRows):
+        want = np.dtype({"f": np.float32, "u8": np.uint8, "i64": np.int64}[kind])
+        if cast:
+            arr = np.asarray(arr)
+        elif arr.dtype == want:
+            return arr
+        else:
+            errors.append(f"{where}: {name} has dtype {arr.dtype}, expected {want}")
+            return None
     if not isinstance(arr, np.ndarray):
         errors.append(f"{where}: {name} must be a numpy array, got {type(arr).__name__}")
         return None
@@ -343,6 +391,8 @@ def _check_meshes(where: str, v: dict, T: int, errors: list) -> None:
         errors.append(f"{where}: gt/ has no mesh (no vertices or no faces) at frames "
                       f"{frame_list((n_verts == 0) | (n_faces == 0))}")
         return
+    if isinstance(verts, store.LazyRows) or isinstance(faces, store.LazyRows):
+        return  # values on disk: GroundTruth.mesh checks each frame as it reads it
     bad_v = ~np.isfinite(verts).all(1)  # [V]
     if bad_v.any():
         frame_of = np.repeat(np.arange(T), n_verts)  # [V]
@@ -486,6 +536,9 @@ def write_frames(path: str | os.PathLike, frames: Frames) -> Path:
     if f.gt is not None:
         arrays["gt"] = {n: getattr(f.gt, n) for n in GT_ARRAYS if getattr(f.gt, n) is not None}
         chunks.update({"gt/masks": (1, f.H, f.W), "gt/normals": (1, f.H, f.W, 3), "gt/flow": (1, f.H, f.W, 2)})
+        # about one mesh per chunk, so reading one frame's rows touches at most two chunks
+        chunks["gt/mesh_verts"] = (max(1, int(f.gt.vertex_counts().max())), 3)
+        chunks["gt/mesh_faces"] = (max(1, int(np.diff(f.gt.mesh_face_offsets).max())), 3)
     attrs = {
         "schema_version": SCHEMA_VERSION,
         "kind": KIND,
@@ -540,11 +593,14 @@ def _read_ground_truth(sub: store.LazyGroup, where: str, version: int) -> Ground
     missing = [n for n in GT_MESH_ARRAYS if n not in names]
     if missing:
         raise SubjectError(f"{where}: gt arrays {missing} are missing")
-    return GroundTruth(**{n: sub.read(n) for n in GT_MESH_ARRAYS}, **optional)
+    lazy = ("mesh_verts", "mesh_faces")  # read per frame by GroundTruth.mesh
+    return GroundTruth(**{n: sub.rows(n) if n in lazy else sub.read(n) for n in GT_MESH_ARRAYS}, **optional)
 
 
 def read_frames(path: str | os.PathLike, gt: bool = True) -> Frames:
-    """Load and validate `frames.zarr`. gt=False skips the gt/ subgroup (faster)."""
+    """Load and validate `frames.zarr`. gt=False skips the gt/ subgroup (faster).
+
+    gt/mesh_verts and gt/mesh_faces stay on disk (store.LazyRows): gt.mesh(t) reads frame t's mesh."""
     path = Path(path)
     g = _open_checked(path)
     attrs = g.attrs

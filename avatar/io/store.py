@@ -145,6 +145,41 @@ def _open_root(path: Path):
         raise StoreError(f"{path}: not a readable zarr v3 group ({err})") from err
 
 
+class LazyRows:
+    """A stored array read by ranges of rows (axis 0) on demand: `rows[a:b]` reads only the chunks
+    holding rows a..b-1, `np.asarray(rows)` reads it all. Errors name the file and the array."""
+
+    def __init__(self, array, path: Path, name: str):
+        self.array = array  # zarr array
+        self.path = path
+        self.name = name  # "gt/mesh_verts"
+
+    @property
+    def shape(self) -> tuple:
+        return tuple(self.array.shape)
+
+    @property
+    def dtype(self) -> np.dtype:
+        return np.dtype(self.array.dtype)
+
+    @property
+    def ndim(self) -> int:
+        return len(self.shape)
+
+    def __len__(self) -> int:
+        return self.shape[0]
+
+    def __getitem__(self, rows) -> np.ndarray:
+        try:
+            return np.asarray(self.array[rows])
+        except Exception as err:  # corrupt chunk: zarr/codecs raise many kinds
+            raise StoreError(f"{self.path.name}: array {self.name!r} cannot be read ({err})") from err
+
+    def __array__(self, dtype=None, copy=None) -> np.ndarray:
+        out = self[...]
+        return out if dtype is None else out.astype(dtype, copy=False)
+
+
 class LazyGroup:
     """Read-only lazy view of a store group: `g["images"]` is a zarr array (slice it to read),
     `g["gt"]` a LazyGroup; missing names raise MissingArtifactError naming the file and array."""
@@ -179,6 +214,10 @@ class LazyGroup:
                 f"{self.path.name}: array {(self.prefix + name)!r} is missing (has: {have})"
             )
         return self._group[name]
+
+    def rows(self, name: str) -> LazyRows:
+        """One array, read by row ranges on demand."""
+        return LazyRows(self[name], self.path, self.prefix + name)
 
     def read(self, name: str) -> np.ndarray:
         """Load one array fully into numpy."""
