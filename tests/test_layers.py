@@ -6,6 +6,7 @@ dependency). The graph must be acyclic, and every edge must point to a strictly 
 """
 
 import ast
+from functools import cache
 from pathlib import Path
 
 import pytest
@@ -42,6 +43,7 @@ def nodes() -> list[str]:
                   + [p.stem for p in AVATAR.glob("*.py") if p.name != "__init__.py"])
 
 
+@cache
 def imported_packages(package: str) -> dict[str, set[str]]:
     """Other avatar packages imported anywhere in avatar/<package> (module level or inside functions) -> importing files."""
     root = AVATAR / package
