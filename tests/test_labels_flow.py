@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from avatar.labels.flow_cv import DisFlow, FarnebackFlow, compose, make_estimator, sample
+from avatar.labels.flow_cv import DisFlow, FarnebackFlow, make_estimator, sample
 from avatar.labels.residual import ResidualFlow, residual
 
 
@@ -51,17 +51,13 @@ def bilinear_ref(img, x, y):
             + img[y1, x0] * (1 - fx) * fy + img[y1, x1] * fx * fy)  # fmt: skip
 
 
-def test_sample_and_compose_match_reference():
+def test_sample_matches_reference():
     rng = np.random.default_rng(1)
     img = rng.random((12, 10, 2)).astype(np.float32)
     flow = rng.uniform(-3, 3, (12, 10, 2)).astype(np.float32)
     got = sample(img, flow)
     ref = np.array([[bilinear_ref(img, x + flow[y, x, 0], y + flow[y, x, 1]) for x in range(10)] for y in range(12)])
     np.testing.assert_allclose(got, ref, atol=2e-2)  # remap quantises weights to 1/32 px; values in [0,1]
-    r = rng.uniform(-1, 1, (12, 10, 2)).astype(np.float32)
-    comp = compose(r, img)  # img as a second flow field, values in [0,1]
-    ref_c = np.array([[r[y, x] + bilinear_ref(img, x + r[y, x, 0], y + r[y, x, 1]) for x in range(10)] for y in range(12)])
-    np.testing.assert_allclose(comp, ref_c, atol=2e-2)
 
 
 def test_synthetic_pair_is_consistent():
@@ -150,6 +146,29 @@ def test_residual_on_synthetic_subject(synth_frames, backend):
     assert max(at_truth) < 0.5, at_truth
     np.testing.assert_allclose(np.median(moved, 0), [-2.0, 2.0], atol=0.5)
     assert np.mean(corrected) < 0.6 * np.hypot(2.0, 2.0), corrected
+
+
+@pytest.mark.parametrize("backend", ["opencv_dis", "opencv_farneback"])
+def test_residual_corrections_are_symmetric_on_the_body(synth_frames, backend):
+    """W = s F with F the true flow, 0 off the body (as a rendered W is): over all the body's pixels,
+    silhouette included, W + dW should move back towards F by about the same amount for s = 0.8 and
+    1.2, and dW should average ~0 along F at s = 1. Composing r with W (the former residual) pulled
+    towards smaller flow: along F +0.81 / -1.47 px for s = 0.8 / 1.2 (DIS; ideal +-1.38), -0.12 at s = 1,
+    which shrank the NJF mesh; dW = r gives +1.31 / -1.05 and +0.07."""
+    gt = synth_frames.gt
+    rf = ResidualFlow(backend)
+    along = {s: [] for s in (0.8, 1.0, 1.2)}
+    for t in range(2, len(gt.flow)):
+        body = gt.masks[t - 1] > 127
+        F = gt.flow[t]
+        unit = F / np.linalg.norm(F, axis=-1, keepdims=True).clip(1e-6)
+        for s in along:
+            dw = rf.residual(synth_frames.images[t - 1], synth_frames.images[t], (s * F).astype(np.float32))
+            along[s].append(((dw * unit).sum(-1))[body].mean())
+    up, truth, down = (float(np.mean(along[s])) for s in (0.8, 1.0, 1.2))
+    assert up > 0.5 and down < -0.5, (up, down)  # both corrections point back to the truth
+    assert abs(up + down) < 0.2 * (up - down), (up, truth, down)  # and are about equally large
+    assert abs(truth) < 0.1, truth
 
 
 @pytest.fixture(scope="module")

@@ -133,10 +133,3 @@ def sample(image: np.ndarray, flow: np.ndarray) -> np.ndarray:
     For an image b and flow a -> b this warps b back onto a's grid."""
     gx, gy = _grid(flow.shape[:2])
     return cv2.remap(image, gx + flow[..., 0], gy + flow[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-
-
-def compose(r: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """Flow of x -> (x + r(x)) -> (x + r(x)) + w(x + r(x)): r + w∘(id + r), [H,W,2].
-
-    If the warped frame b∘(id + w) matches a after a remaining flow r, then a -> b is this."""
-    return r + sample(np.ascontiguousarray(w, np.float32), r)

@@ -3,8 +3,8 @@ estimator for dW such that W + dW is the corrected flow prev -> next; the loss i
 |W - stopgrad(W + dW)| on foreground pixels.
 
 Backends:
-- "opencv_dis" / "opencv_farneback": I_next is warped back onto I_prev's grid by W, the estimator
-  finds the remaining flow r from zero, and W + dW = r + W∘(id + r) (flow_cv.compose). Seeding the
+- "opencv_dis" / "opencv_farneback": I_next is warped back onto I_prev's grid by W and the estimator
+  finds the remaining flow r from zero; dW = r, so W + dW = W + r on prev's grid. Seeding the
   estimator with W instead loses W's detail: OpenCV's DIS resamples an initial flow to its coarsest
   level, so on the synthetic subject DIS "fast" seeded with the exact flow returns it with 3.4 px
   EPE. The defaults (DIS "fast" at finest scale 1 ~3.5 ms; Farneback with 1 level, a 7 px window,
@@ -13,13 +13,22 @@ Backends:
 - "onnx": a WaftFlow (or a path to a WAFT-like ONNX model); seeded through its initial-flow input,
   or by warping next back by W and estimating the remaining flow (see avatar.labels.waft).
 
+Why not the exact composition r + W∘(id + r): it is exact only where r is, and a rendered W drops
+to 0 across the silhouette (background), so where the estimate r errs outward by a pixel the
+composed flow loses W, while an inward error costs nothing: r's symmetric errors become a one-sided
+pull towards smaller flow. On the synthetic subject (256 px, W = the true flow, 0 off the body) the
+composed dW along W averaged -0.12 px (DIS; Farneback -0.24) and corrected W = 0.8 F by +0.81 px and
+W = 1.2 F by -1.47 px (ideal +-1.38); with dW = r: +0.07, +1.31 and -1.05 px. In training the bias
+pulled the mesh inwards (a turning body's points move less nearer the axis): about 4 mm along the
+normal in 20 coarse steps. W + r is first-order exact where W is smooth, i.e. inside the body.
+
 Images are uint8 RGB [H,W,3] (float arrays are read as [0,1] and converted); W is float [H,W,2].
 numpy or torch in; torch inputs give torch dW on W's device and dtype.
 """
 
 import numpy as np
 
-from avatar.labels.flow_cv import DisFlow, FarnebackFlow, compose, sample
+from avatar.labels.flow_cv import DisFlow, FarnebackFlow, sample
 from avatar.labels.waft import WaftFlow
 
 BACKENDS = ("opencv_dis", "opencv_farneback", "onnx")
@@ -88,9 +97,8 @@ class ResidualFlow:
         return dw
 
     def _opencv_residual(self, prev: np.ndarray, nxt: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """prev, nxt uint8 [H,W,3], w [H,W,2] -> dW [H,W,2]: estimate what remains after warping by w."""
-        r = self.estimator(prev, sample(nxt, w))  # prev -> nxt∘(id + w)
-        return compose(r, w) - w
+        """prev, nxt uint8 [H,W,3], w [H,W,2] -> dW [H,W,2]: the flow that remains after warping by w."""
+        return self.estimator(prev, sample(nxt, w))  # prev -> nxt∘(id + w)
 
     def provenance(self) -> dict:
         prov = {**self.estimator.provenance(), "use": "residual", "backend": self.backend}

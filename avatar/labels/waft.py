@@ -11,14 +11,14 @@ iteration last; the 4-channel uncertainty `info` never matches). A flow at anoth
 than the padded input is resized bilinearly and its vectors scaled to match.
 
 Residual for a seed W (flow prev -> next): with an initial-flow input, the model is seeded with W
-and dW = flow - W. Without one, next is warped back by W (cv2.remap), the remaining flow r is
-estimated, and dW = r + W∘(id + r) - W (the exact composition, ~ r for smooth W).
+and dW = flow - W. Without one, next is warped back by W (cv2.remap) and dW = r, the remaining
+flow (not composed with W: see avatar.labels.residual for why).
 """
 
 import cv2
 import numpy as np
 
-from avatar.labels.flow_cv import compose, sample
+from avatar.labels.flow_cv import sample
 from avatar.labels.onnx_model import OnnxModel, TensorSpec
 
 DEFAULT_STRIDE = 112
@@ -95,8 +95,7 @@ class WaftFlow:
         if self.has_init:
             return self.flow(prev, nxt, init=w) - w
         warped = np.stack([sample(nxt[i], w[i]) for i in range(len(w))])  # next on prev's grid
-        r = self.flow(prev, warped)
-        return np.stack([compose(r[i], w[i]) for i in range(len(w))]) - w
+        return self.flow(prev, warped)
 
     def provenance(self) -> dict:
         return {**self.model.provenance(), "method": "waft", "stride": self.stride,
