@@ -7,8 +7,9 @@ import trimesh
 
 from avatar.geometry.operators import dual_laplacian, face_normals_areas, to_torch_sparse
 from avatar.geometry.sdf import SDFGrid
+from avatar.render.mesh import render_mesh
 from avatar.train.losses import (deformation_l1_loss, face_normals, laplacian_loss, masked_rgb, projected_flow,
-                                 residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
+                                 rendered_flow, residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
 
 
 @pytest.fixture(scope="module")
@@ -47,6 +48,29 @@ def test_residual_flow_loss_value_and_gradient():
     expect = -torch.sign(dW) * fg[..., None] / fg.sum()  # pulls W towards W + dW, nothing off the foreground
     assert torch.allclose(W.grad, expect)
     assert residual_flow_loss(W, dW, torch.zeros_like(fg)).item() == 0.0
+
+
+def test_rendered_flow_moves_vertices_only_through_their_flow(sphere):
+    """W at fixed surface points depends on the vertices only through delta u = u_next - u_prev, so
+    d/d(next) = -d/d(prev) vertex by vertex up to the projection's change over the motion (a far,
+    nearly affine camera: 0.1%). A differentiably rendered, antialiased W also moves the prev frame's
+    silhouette and which point each pixel sees: 31% off here."""
+    v, f = sphere
+    K, w2c = camera(f=600.0, c=24.0)
+    base = torch.as_tensor(v, dtype=torch.float32) + torch.tensor([0.0, 0.0, 20.0])  # radius ~9 px
+    faces = torch.as_tensor(f)
+    prev = base[None].clone().requires_grad_(True)
+    nxt = (base + torch.tensor([0.033, 0.0, 0.0]))[None].clone().requires_grad_(True)  # ~1 px to the right
+    W = rendered_flow(prev, nxt, faces, K, K, w2c, w2c, 48, 48)
+    depth = render_mesh(base[None], faces, K, w2c, 48, 48, antialias=False)["depth"][0]
+    on = depth > 0
+    assert W.shape == (1, 48, 48, 2) and on.sum() > 100 and W[0][~on].abs().max() == 0
+    assert torch.allclose(W[0][on][:, 0], 600 * 0.033 / depth[on], rtol=2e-3) and W[0][on][:, 1].abs().max() < 1e-5
+    fg = torch.zeros(1, 48, 48, dtype=torch.bool)
+    fg[0, 8:40, 8:40] = True  # the disc and some background around it
+    residual_flow_loss(W, torch.tensor([0.7, -0.4]).expand(1, 48, 48, 2), fg).backward()
+    assert prev.grad.abs().sum() > 0
+    assert (nxt.grad + prev.grad).norm() < 0.01 * prev.grad.norm()
 
 
 def test_face_normals_match_numpy(sphere):

@@ -6,7 +6,7 @@ D-SSIM and LPIPS live in avatar.render.image (they double as metrics).
 import torch
 
 from avatar.render.camera import project, world_to_camera
-from avatar.render.mesh import vertex_normals
+from avatar.render.mesh import render_mesh, vertex_normals
 
 
 def mask_loss(rendered: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -65,6 +65,24 @@ def projected_flow(prev_world: torch.Tensor, next_world: torch.Tensor, K_prev: t
     u_prev = project(world_to_camera(prev_world, w2c_prev), K_prev)
     u_next = project(world_to_camera(next_world, w2c_next), K_next)
     return u_next - u_prev
+
+
+def rendered_flow(prev_world: torch.Tensor, next_world: torch.Tensor, faces: torch.Tensor, K_prev: torch.Tensor,
+                  K_next: torch.Tensor, w2c_prev: torch.Tensor, w2c_next: torch.Tensor, H: int, W: int) -> torch.Tensor:
+    """W [B,H,W,2]: the projected vertex flow delta u (prev -> next, pixels) rendered on frame prev's grid,
+    0 off the mesh (the flow.zarr convention).
+
+    prev_world, next_world [B,N,3] the same vertices posed at both frames; K [B,3,3], world_to_cam [B,4,4].
+    Each pixel keeps the surface point it sees at prev: the mesh is rasterised from the detached prev
+    vertices without antialiasing, so gradients reach the vertices only through delta u, never through
+    which point a pixel sees or through silhouette coverage. With those paths (W rendered by the
+    differentiable, antialiased renderer) the flow residual at silhouette pixels, where the estimator
+    is least reliable, moved the silhouettes: on the tiny synthetic subject 10 fine-stage steps raised the
+    ICP Chamfer from the warm start's 14.15 / 10.71 mm (train / test) to 14.89 / 11.20; at fixed points
+    14.20 / 10.56. Silhouettes are the mask loss's to fit.
+    """
+    du = projected_flow(prev_world, next_world, K_prev, K_next, w2c_prev, w2c_next)  # [B,N,2]
+    return render_mesh(prev_world.detach(), faces, K_prev, w2c_prev, H, W, attrs={"flow": du}, antialias=False)["flow"]
 
 
 def residual_flow_loss(flow: torch.Tensor, residual: torch.Tensor, foreground: torch.Tensor) -> torch.Tensor:

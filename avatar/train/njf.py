@@ -10,7 +10,9 @@ and the loss L_mesh (eq. 7) on pairs of consecutive train frames (t-1, t):
     w_rgb L1 + w_ssim D-SSIM + w_lpips LPIPS             images over a black background (label mask)
     + w_mask |A^ - A|_1 + w_normal (1 - cos) * labels' normal_loss_weight
     + w_residual |W - stopgrad(W + dW)|_1                 W: projected vertex flow t-1 -> t rendered
-                                                           on frame t-1's grid, dW from ResidualFlow
+                                                           on frame t-1's grid (each pixel's surface
+                                                           point held fixed: losses.rendered_flow),
+                                                           dW from ResidualFlow
     + w_sdf L_SDF(Phi)                                     eq. 12 against the initial coarse mesh's SDF
     + w_reg mean|Phi - V| + w_lap mean|U (Phi - V)|^2     pose-dependent deformation, its smoothness
     + w_color_base mean|U_dual C_b|^2 + w_color mean|U_dual C|^2   colours averaged to faces
@@ -58,7 +60,7 @@ from avatar.render.mesh import render_mesh
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
 from avatar.train.losses import (deformation_l1_loss, laplacian_loss, mask_loss, masked_rgb, normal_loss,
-                                 projected_flow, residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
+                                 rendered_flow, residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
 
@@ -232,13 +234,8 @@ class Trainer:
             posed = lbs(phi, m.weights, self.rotations[ids], self.translation[ids], m.rest_joints, m.parents)
         with _timed(timer, "field", dev):
             c_b, c = m.colors(posed)
-        with _timed(timer, "residual_flow", dev):
-            du = projected_flow(posed[:P], posed[P:], self.K[pairs[:, 0]], self.K[pairs[:, 1]],
-                                self.w2c[pairs[:, 0]], self.w2c[pairs[:, 1]])  # [P,N,2]
-            flow_attr = torch.cat([du, torch.zeros_like(du)])  # rendered on the t-1 frames only
         with _timed(timer, "render", dev):
-            out = render_mesh(posed, m.faces, self.K[ids], self.w2c[ids], self.H, self.W,
-                              attrs={"rgb": c, "flow": flow_attr})
+            out = render_mesh(posed, m.faces, self.K[ids], self.w2c[ids], self.H, self.W, attrs={"rgb": c})
         with _timed(timer, "losses", dev):
             target_mask = self.masks[ids]
             rgb = out["rgb"].clamp(0.0, 1.0)
@@ -259,8 +256,10 @@ class Trainer:
             }
         with _timed(timer, "residual_flow", dev):
             if self.weights["residual"] > 0 and self.residual is not None:
-                W = out["flow"][:P]  # [P,H,W,2] on frame t-1's grid
-                dW = self.residual.residual_batch(self.images[pairs[:, 0]], self.images[pairs[:, 1]], W.detach())
+                prev, nxt = pairs[:, 0], pairs[:, 1]
+                W = rendered_flow(posed[:P], posed[P:], m.faces, self.K[prev], self.K[nxt], self.w2c[prev], self.w2c[nxt],
+                                  self.H, self.W)  # [P,H,W,2] on frame t-1's grid, surface points held fixed
+                dW = self.residual.residual_batch(self.images[prev], self.images[nxt], W.detach())
                 fg = valid[:P]
                 unit = self.flow_unit.to(W)  # pixels -> normalised image coordinates
                 terms["residual"] = residual_flow_loss(W * unit, dW * unit, fg)
