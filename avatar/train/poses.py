@@ -55,14 +55,22 @@ def corrected_rotations(rot0: torch.Tensor, d_rot: torch.Tensor, mask: torch.Ten
     return torch.cat([rot0[:, :1] + mask[:1] * d_rot[:, :1], out[:, 1:]], dim=1)
 
 
-def temporal_second_difference(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-    """Mean squared second difference over frames of rotations R [T,J,3,3] (Frobenius; no angle
-    wrap-around) and translations t [T,3] (metres). 0 for fewer than 3 frames."""
-    if R.shape[0] < 3:
-        return R.sum() * 0.0
-    dR = R[2:] - 2 * R[1:-1] + R[:-2]
-    dt = t[2:] - 2 * t[1:-1] + t[:-2]
-    return dR.pow(2).sum((-1, -2)).mean() + dt.pow(2).sum(-1).mean()
+def correction_second_difference(d_rot: torch.Tensor, d_trans: torch.Tensor) -> torch.Tensor:
+    """Temporal prior on per-frame pose corrections: the mean squared second difference over frames
+    of d_rot [T,J,3] (radians; summed over components, averaged over frames and joints) plus that
+    of d_trans [T,3] (metres; summed over axes). 0 for fewer than 3 frames.
+
+    On the corrections, not the corrected poses: a perfectly tracked motion (zero corrections) costs
+    nothing however fast it is, while a correction that jumps between neighbouring frames is
+    penalised. Estimator errors drift over frames, so a frame borrows its neighbours' corrections.
+    A prior on the absolute poses would instead pull every frame toward a smoothed trajectory and
+    fight real fast motion (a turn of 15 degrees per frame, bends with a 12-frame period).
+    """
+    if d_rot.shape[0] < 3:
+        return d_rot.sum() * 0.0
+    ddr = d_rot[2:] - 2 * d_rot[1:-1] + d_rot[:-2]  # [T-2,J,3]
+    ddt = d_trans[2:] - 2 * d_trans[1:-1] + d_trans[:-2]  # [T-2,3]
+    return ddr.pow(2).sum(-1).mean() + ddt.pow(2).sum(-1).mean()
 
 
 def step_frozen(optimizer, params: list[torch.Tensor], frozen: np.ndarray | None) -> None:
