@@ -13,6 +13,9 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
+import yaml
+
+from avatar.synth.subject import SynthConfig
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET = "results/synwild/00000_random/metrics.csv"
@@ -100,6 +103,23 @@ def test_summary_covers_every_subject(workdir):
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     for s in ("00000_random", "00001_other"):
         assert f"results/synwild/{s}/metrics.csv" in res.stdout
+
+
+def test_second_subject_overlay_is_a_config_only_subject(workdir):
+    """config/second_subject.yaml adds 00007_fast beside the demo subject: its own target plans every
+    stage for it alone, and its synthetic settings are valid and differ from the demo's where issue 9 asks."""
+    target = "results/synwild/00007_fast/metrics.csv"
+    res = snakemake(workdir, target, "-n", "--cores", "2", "--configfile", "config/cpu.yaml", "config/second_subject.yaml")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert {"ingest_subject", "fit_body_shape", "fit_canonical", "train_njf_fine", "collect_metrics"} <= _rules(res.stdout)
+    assert "results/synwild/00007_fast/frames.zarr" in res.stdout and "00000_random" not in res.stdout
+    base = yaml.safe_load((REPO / "config/config.yaml").read_text())["synthetic"]
+    overlay = yaml.safe_load((REPO / "config/second_subject.yaml").read_text())
+    subject = overlay["datasets"]["synwild"]["subjects"]["00007_fast"]
+    assert subject["synthetic_fallback"] is True
+    demo, other = SynthConfig.from_options(base), SynthConfig.from_options({**base, **subject["synthetic"]})
+    for key in ("seed", "phenotype", "texture_scale_m", "wrinkle_amplitude_mm", "motion", "pose_noise_frames"):
+        assert getattr(other, key) != getattr(demo, key), key
 
 
 def test_dag_is_dot(workdir):
