@@ -162,8 +162,11 @@ canonical:
   w_laplacian: 10.0
   w_pose: 1.0
   w_trans: 10.0
-  # Temporal prior on the refined poses (second differences over consecutive frames).
+  # Temporal jitter prior on the corrected poses: second differences over consecutive frames of their
+  # high-frequency part (the poses minus their Gaussian smoothing over smooth_frames frames), so real
+  # motion slower than about 1/(2 pi smooth_frames) cycles per frame is not penalised however fast.
   w_smooth: 10.0
+  smooth_frames: 1.0
   # Poses stay fixed for this fraction of the steps, so the shape absorbs the template-subject gap first.
   pose_start: 0.5
   # Joints whose rotations are corrected: root, major (root, spine, neck, head, limbs) or all.
@@ -351,8 +354,9 @@ refinement:
   w_normal: 0.5
   w_pose: 1.0
   w_trans: 10.0
-  # Temporal prior over consecutive refined frames (0 = every frame on its own).
+  # Temporal jitter prior over consecutive refined frames (0 = every frame on its own), as canonical's.
   w_smooth: 0.0
+  smooth_frames: 1.0
   # Joints whose rotations are refined: root, major or all.
   pose_joints: all
   # Render and compare at this fraction of the frame resolution.

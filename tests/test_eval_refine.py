@@ -132,23 +132,23 @@ def test_frames_refine_independently_of_their_chunk():
 
 
 def test_temporal_prior_keeps_a_perfectly_tracked_fast_motion():
-    """Frames that start at their true poses stay there with the temporal prior on: it ties the
-    corrections, not the poses, so a fast motion (a 15-degree turn per frame, elbow bends with a
-    4-frame period, 4 cm steps) is not pulled toward a smoothed trajectory."""
+    """Frames that start at their true poses stay there with the temporal prior on: it penalises only
+    the trajectory's high-frequency part, so a fast motion (a 15-degree turn per frame, elbow bends
+    over 12 frames, 4 cm steps) is not pulled toward a smoothed trajectory."""
     verts, faces, rig = two_bone_mesh()
     v = LBSVariant("arm", verts, faces, rig, "cpu")
-    B = 8
+    B = 12
     t = np.arange(B)
     rot = np.zeros((B, 2, 3), np.float32)
-    rot[:, 0, 2] = np.deg2rad(15.0 * t - 50.0)  # root turning in the image plane
-    rot[:, 1, 2] = np.deg2rad(40.0 + 30.0 * np.sin(np.pi * t / 2))  # elbow
-    trans = np.stack([0.04 * t - 0.15, np.zeros(B), np.zeros(B)], 1).astype(np.float32)
+    rot[:, 0, 2] = np.deg2rad(15.0 * t - 80.0)  # root turning in the image plane
+    rot[:, 1, 2] = np.deg2rad(40.0 + 30.0 * np.sin(2 * np.pi * t / 12))  # elbow
+    trans = np.stack([0.04 * t - 0.2, np.zeros(B), np.zeros(B)], 1).astype(np.float32)
     K, w2c = cameras(B)
     masks, normals = labels_of(v, rot, trans, K, w2c)
     opts = {"iterations": 30, "lr_pose": 0.003, "w_pose": 0.0, "w_trans": 0.0, "w_smooth": 10.0, "batch_frames": B}
     r, tr, _ = refine_poses(v, rot, trans, K, w2c, masks, normals, options=opts)
-    # Adam's first steps are about lr whatever the (here ~0) image gradient: a few mm of wander; a prior
-    # on the absolute poses moved them by up to 2.4 cm
+    # Adam's first steps are about lr whatever the (here ~0) image gradient: a few mm of wander; the plain
+    # second difference of the poses as the prior moved them by up to 1.8 cm
     assert vertex_error(v, r, tr, rot, trans).max() < 0.01
 
 

@@ -14,8 +14,8 @@ turned by their swing (twist about the bone removed). Per frame t the loss is
 
 summed over the frames of a chunk, so each frame's gradient is its own (the frames of a chunk are
 rendered in one batch, vectorised). With w_smooth > 0 the chunk's frames (taken in the given order,
-consecutive ids) are also tied by the squared second difference of their corrections d_rot and
-d_trans (avatar.train.poses.correction_second_difference: zero for a perfectly tracked motion).
+consecutive ids) are also tied by fit_canonical's jitter prior (avatar.train.poses.temporal_prior:
+the second differences of the poses' high-frequency part, so real fast motion is not smoothed away).
 
 The refined poses of one variant are an artifact: refine_test_poses writes
 results/{dataset}/{subject}/{variant}/poses.zarr (every frame; the test rows refined).
@@ -29,11 +29,12 @@ import torch
 from tqdm import tqdm
 
 from avatar.device import get_device
+from avatar.geometry.rotations import axis_angle_to_matrix
 from avatar.eval.variants import Variant, load_variant
 from avatar.io.frames import read_frames
 from avatar.io.store import read_group, write_group
 from avatar.render.mesh import render_mesh
-from avatar.train.poses import bone_axes, correction_second_difference, corrected_joints, corrected_rotations
+from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, temporal_prior
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
 
@@ -59,7 +60,9 @@ class RefineConfig:
     w_trans: float = 10.0
     """Weight of the L2 prior keeping translation corrections small (metres squared)."""
     w_smooth: float = 0.0
-    """Weight of the temporal prior on the corrections of a chunk's consecutive frames (0 = each frame alone)."""
+    """Weight of the temporal jitter prior over a chunk's consecutive frames (0 = each frame alone)."""
+    smooth_frames: float = 1.0
+    """Gaussian sigma (frames) of that prior's smoothing (avatar.train.poses.temporal_prior)."""
     pose_joints: str = "all"
     """Joints whose rotations are refined: "root", "major" or "all" (avatar.train.poses.corrected_joints)."""
     resolution_scale: float = 0.5
@@ -136,7 +139,7 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
             per_frame = image_loss(rot, trans) + cfg.w_pose * d_rot.pow(2).sum((1, 2)) + cfg.w_trans * d_trans.pow(2).sum(1)
             loss = per_frame.sum()
             if cfg.w_smooth > 0:
-                loss = loss + cfg.w_smooth * correction_second_difference(d_rot, d_trans)
+                loss = loss + cfg.w_smooth * temporal_prior(axis_angle_to_matrix(rot), trans, cfg.smooth_frames)
             if not torch.isfinite(loss):
                 raise FloatingPointError(f"refine_poses ({variant.name}): loss became {loss.item()}")
             opt.zero_grad()

@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from avatar.body.lbs import lbs
 from avatar.body.rig import Rig, check_pose_joints, read_rig, write_rig
+from avatar.geometry.rotations import axis_angle_to_matrix
 from avatar.body.skin_transfer import transfer_skin_weights
 from avatar.device import get_device
 from avatar.geometry.large_steps import AdamUniform, LargeSteps
@@ -40,7 +41,7 @@ from avatar.render.mesh import render_mesh
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
 from avatar.train.losses import laplacian_loss, mask_loss, normal_loss
-from avatar.train.poses import bone_axes, correction_second_difference, corrected_joints, corrected_rotations, step_frozen
+from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen, temporal_prior
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
 
@@ -80,9 +81,12 @@ class FitConfig:
     """Joints whose rotations are corrected: "root" (global orientation), "major" (root, spine, neck,
     head, limbs) or "all" (joints the images barely see get no image gradient and keep their input poses)."""
     w_smooth: float = 10.0
-    """Weight of the temporal prior on the pose corrections: squared second differences over
-    consecutive frames of d_rot (radians) and d_trans (metres), avatar.train.poses.correction_second_difference
-    (0 = off). Zero for a perfectly tracked motion however fast."""
+    """Weight of the temporal jitter prior on the corrected poses (avatar.train.poses.temporal_prior:
+    squared second differences over consecutive frames of the rotation matrices' and the root
+    translation's high-frequency part; 0 = off)."""
+    smooth_frames: float = 1.0
+    """Gaussian sigma (frames) of that prior's smoothing: motion slower than about 1/(2 pi sigma)
+    cycles per frame counts as real and is not penalised; faster changes count as jitter."""
     resolution_scale: float = 1.0
     """Render and compare at this fraction of the frame resolution."""
     checkpoint_every: int = 50
@@ -205,9 +209,13 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         ids = torch.as_tensor(ids, device=device)
         x = model.verts()
         joints = rest_joints0 + regressor @ (x - x0)
-        rot = corrected_rotations(rot0[ids], model.d_rot[ids], pose_mask, axes)
-        # The prior ties the corrections of every train frame (consecutive train frames), not only the batch's.
-        smooth = correction_second_difference(model.d_rot, model.d_trans) if cfg.w_smooth > 0 else x.sum() * 0.0
+        if cfg.w_smooth > 0:  # the prior needs every train frame's pose (consecutive train frames); the batch takes its rows
+            rot_all = corrected_rotations(rot0, model.d_rot, pose_mask, axes)
+            smooth = temporal_prior(axis_angle_to_matrix(rot_all), trans0 + model.d_trans, cfg.smooth_frames)
+            rot = rot_all[ids]
+        else:
+            rot = corrected_rotations(rot0[ids], model.d_rot[ids], pose_mask, axes)
+            smooth = x.sum() * 0.0
         posed = lbs(x, weights_t, rot, trans0[ids] + model.d_trans[ids], joints, parents)
         out = render_mesh(posed, faces_t, K[ids], w2c[ids], H, Wd)
         valid = (masks[ids] > 0.5) & (out["face_id"] >= 0)

@@ -55,22 +55,41 @@ def corrected_rotations(rot0: torch.Tensor, d_rot: torch.Tensor, mask: torch.Ten
     return torch.cat([rot0[:, :1] + mask[:1] * d_rot[:, :1], out[:, 1:]], dim=1)
 
 
-def correction_second_difference(d_rot: torch.Tensor, d_trans: torch.Tensor) -> torch.Tensor:
-    """Temporal prior on per-frame pose corrections: the mean squared second difference over frames
-    of d_rot [T,J,3] (radians; summed over components, averaged over frames and joints) plus that
-    of d_trans [T,3] (metres; summed over axes). 0 for fewer than 3 frames.
+def smooth_over_frames(x: torch.Tensor, sigma: float) -> torch.Tensor:
+    """x [T,...] smoothed along frames by a Gaussian of `sigma` frames -> [T,...] (sigma 0: x).
 
-    On the corrections, not the corrected poses: a perfectly tracked motion (zero corrections) costs
-    nothing however fast it is, while a correction that jumps between neighbouring frames is
-    penalised. Estimator errors drift over frames, so a frame borrows its neighbours' corrections.
-    A prior on the absolute poses would instead pull every frame toward a smoothed trajectory and
-    fight real fast motion (a turn of 15 degrees per frame, bends with a 12-frame period).
+    The ends are padded by odd reflection (2 x_0 - x_k), so a trajectory linear in time is unchanged.
     """
-    if d_rot.shape[0] < 3:
-        return d_rot.sum() * 0.0
-    ddr = d_rot[2:] - 2 * d_rot[1:-1] + d_rot[:-2]  # [T-2,J,3]
-    ddt = d_trans[2:] - 2 * d_trans[1:-1] + d_trans[:-2]  # [T-2,3]
-    return ddr.pow(2).sum(-1).mean() + ddt.pow(2).sum(-1).mean()
+    T = x.shape[0]
+    r = min(int(np.ceil(3 * sigma)), T - 1)
+    if sigma <= 0 or r < 1:
+        return x
+    flat = x.reshape(T, -1)  # [T,C]
+    k = torch.arange(-r, r + 1, dtype=x.dtype, device=x.device)
+    kernel = torch.exp(-0.5 * (k / sigma) ** 2)
+    kernel = kernel / kernel.sum()
+    padded = torch.cat([2 * flat[:1] - flat[1:r + 1].flip(0), flat, 2 * flat[-1:] - flat[-r - 1:-1].flip(0)])  # [T+2r,C]
+    out = torch.nn.functional.conv1d(padded.T[:, None], kernel[None, None])[:, 0].T  # [T,C]
+    return out.reshape(x.shape)
+
+
+def temporal_prior(R: torch.Tensor, t: torch.Tensor, sigma: float) -> torch.Tensor:
+    """Jitter prior on a pose trajectory: the mean squared second difference over frames of its
+    high-frequency part, R - smooth(R) for rotation matrices R [T,J,3,3] (Frobenius) and t - smooth(t)
+    for translations t [T,3] (metres), smooth = smooth_over_frames with `sigma` frames. 0 for fewer
+    than 3 frames.
+
+    Motion slower than about 1/(2 pi sigma) cycles per frame passes the smoothing and costs almost
+    nothing however large it is (a steady turn, bends over 12 frames), while frame-to-frame jitter
+    (an estimator's, or the corrections') is penalised in full. The plain second difference of the
+    poses (sigma -> infinity) pulled real fast motion toward a smoothed trajectory.
+    """
+    if R.shape[0] < 3:
+        return R.sum() * 0.0
+    hR, ht = R - smooth_over_frames(R, sigma), t - smooth_over_frames(t, sigma)
+    dR = hR[2:] - 2 * hR[1:-1] + hR[:-2]  # [T-2,J,3,3]
+    dt = ht[2:] - 2 * ht[1:-1] + ht[:-2]  # [T-2,3]
+    return dR.pow(2).sum((-1, -2)).mean() + dt.pow(2).sum(-1).mean()
 
 
 def step_frozen(optimizer, params: list[torch.Tensor], frozen: np.ndarray | None) -> None:
