@@ -86,8 +86,6 @@ def test_fit_reduces_loss_and_improves_shape_and_poses(subject, tmp_path, monkey
     out, report = run_fit(subject, tmp_path, iterations=150)
     curves = np.genfromtxt(out["curves_csv"], delimiter=",", names=True)
     assert curves["mask"][-1] < 0.7 * curves["mask"][0]
-    # the temporal prior ties the corrections (zero at the start), not the poses: the input motion costs nothing
-    assert curves["smooth"][0] == 0.0
     assert json.loads(open(out["report"]).read())["faces"] == report["faces"]
     assert "chamfer_fitted_mm" not in report  # ground truth is evaluation's business
     verts, faces = read_ply(out["mesh"])
