@@ -165,7 +165,7 @@ canonical:
   # Temporal jitter prior on the corrected poses: second differences over consecutive frames of their
   # high-frequency part (the poses minus their Gaussian smoothing over smooth_frames frames), so real
   # motion slower than about 1/(2 pi smooth_frames) cycles per frame is not penalised however fast.
-  w_smooth: 10.0
+  w_smooth: 30.0
   smooth_frames: 1.0
   # Poses stay fixed for this fraction of the steps, so the shape absorbs the template-subject gap first.
   pose_start: 0.5

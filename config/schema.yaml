@@ -501,7 +501,7 @@ properties:
       w_trans: {description: Weight of the L2 prior keeping translation corrections small., type: number, minimum: 0, default: 10.0}
       pose_start: {description: Fraction of the iterations during which poses stay fixed so the shape absorbs the template-subject difference first., type: number, minimum: 0, maximum: 1, default: 0.5}
       pose_joints: {description: 'Joints whose rotations are corrected: "root" (global orientation), "major" (root, spine, neck, head, limbs) or "all".', type: string, enum: [root, major, all], default: all}
-      w_smooth: {description: Weight of the temporal jitter prior on the corrected poses (squared second differences over consecutive frames of the high-frequency part of the joint rotation matrices and root translation; 0 = off)., type: number, minimum: 0, default: 10.0}
+      w_smooth: {description: Weight of the temporal jitter prior on the corrected poses (squared second differences over consecutive frames of the high-frequency part of the joint rotation matrices and root translation; 0 = off)., type: number, minimum: 0, default: 30.0}
       smooth_frames: {description: Gaussian sigma in frames of the jitter prior's smoothing (motion slower than about 1/(2 pi sigma) cycles per frame is not penalised)., type: number, minimum: 0, default: 1.0}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
       checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 50}
@@ -691,7 +691,7 @@ properties:
       w_normal: {description: Weight of the normal loss (1 - cos) times the labels' recommended weight., type: number, minimum: 0, default: 0.5}
       w_pose: {description: Weight of the L2 prior keeping rotation corrections small., type: number, minimum: 0, default: 1.0}
       w_trans: {description: Weight of the L2 prior keeping translation corrections small., type: number, minimum: 0, default: 10.0}
-      w_smooth: {description: Weight of the temporal prior over the consecutive frames of a chunk (0 = off)., type: number, minimum: 0, default: 0.0}
+      w_smooth: {description: Weight of the temporal jitter prior (as canonical.w_smooth) over the consecutive frames of a chunk (0 = off)., type: number, minimum: 0, default: 0.0}
       smooth_frames: {description: Gaussian sigma in frames of the jitter prior's smoothing (as canonical.smooth_frames)., type: number, minimum: 0, default: 1.0}
       pose_joints: {description: 'Joints whose rotations are refined: "root", "major" or "all".', type: string, enum: [root, major, all], default: all}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}

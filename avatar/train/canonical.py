@@ -80,7 +80,7 @@ class FitConfig:
     pose_joints: str = "all"
     """Joints whose rotations are corrected: "root" (global orientation), "major" (root, spine, neck,
     head, limbs) or "all" (joints the images barely see get no image gradient and keep their input poses)."""
-    w_smooth: float = 10.0
+    w_smooth: float = 30.0
     """Weight of the temporal jitter prior on the corrected poses (avatar.train.poses.temporal_prior:
     squared second differences over consecutive frames of the rotation matrices' and the root
     translation's high-frequency part; 0 = off)."""
