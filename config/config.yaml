@@ -297,14 +297,18 @@ gaussians:
     lr: 0.001
     lr_triplane: 0.01
     lr_opacity: 0.05
-    # Width of psi_G; initial opacity; initial normal scale as a fraction of the in-plane ones; refinement
+    # Width of psi_G; initial opacity; initial normal scale as a fraction of the face's in-plane ones;
+    # initial in-plane scales as a fraction of the face's (its second moments); refinement
     # factor k of the appearance tri-planes copied from njf_fine (R -> (R - 1) k + 1 texels a side, same
     # features at step 0; 1 = njf_fine's resolution).
     hidden: 64
     opacity: 0.95
     thickness: 0.1
+    size: 1.0
     upsample: 1
-    # Loss weights (the paper's GS column): L1, D-SSIM, LPIPS, L2 on s and o, dual Laplacians of s and o, residual flow.
+    # Loss weights (the paper's GS column): L1, D-SSIM, LPIPS, L2 on s and o, dual Laplacians of s and o, residual
+    # flow. Each regulariser is a mean over its entries with the umbrella dual Laplacian, and the residual flow is
+    # in normalised image coordinates, as in the NJF stages (the scale the paper's weights assume).
     w_rgb: 10.0
     w_ssim: 2.0
     w_lpips: 2.0

@@ -34,9 +34,8 @@ njf:
     checkpoint_every: 20
 # Gaussians at CPU size: one Gaussian per fine face (24k), full-resolution renders, 150 steps, so
 # learning rates 5x (psi_G, colour field, tri-planes) and 2x (opacities) the paper-length defaults'; the
-# appearance tri-planes refined 2x (finer colour than the mesh stage's); the residual flow weight a tenth
-# of the paper's as for the NJF stages (at 20 the noisy OpenCV residual drove the offsets up and the
-# train PSNR down, measured on the tiny subject).
+# appearance tri-planes refined 2x (finer colour than the mesh stage's). Loss weights: the paper's (the
+# residual flow in normalised image coordinates, as the NJF stages).
 gaussians:
   train:
     iterations: 150
@@ -44,7 +43,6 @@ gaussians:
     lr_triplane: 0.05
     lr_opacity: 0.1
     upsample: 2
-    w_residual: 2.0
     checkpoint_every: 50
 # Test-time RGB refinement of the rendering evaluation: 10 steps per chunk of test frames.
 rendering:

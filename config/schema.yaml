@@ -641,16 +641,17 @@ properties:
           lr_opacity: {description: 'Adam learning rate of the opacity logits.', type: number, minimum: 0, default: 0.05}
           hidden: {description: 'Hidden width of psi_G.', type: integer, minimum: 1, default: 64}
           opacity: {description: 'Initial opacity of every Gaussian.', type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95}
-          thickness: {description: 'Initial normal-direction scale as a fraction of the in-plane scales.', type: number, minimum: 0, default: 0.1}
+          thickness: {description: 'Initial normal-direction scale as a fraction of the face''s in-plane scales.', type: number, minimum: 0, default: 0.1}
+          size: {description: 'Initial in-plane scales as a fraction of the face''s (the triangle''s second moments).', type: number, exclusiveMinimum: 0, default: 1.0}
           upsample: {description: 'Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution).', type: integer, minimum: 1, default: 1}
           w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
           w_ssim: {description: 'D-SSIM weight (paper 2).', type: number, minimum: 0, default: 2.0}
           w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
-          w_scale: {description: 'L2 weight on psi_G''s log-scale changes s (paper 10).', type: number, minimum: 0, default: 10.0}
-          w_offset: {description: 'L2 weight on psi_G''s offsets o, in face sizes (paper 1).', type: number, minimum: 0, default: 1.0}
-          w_scale_lap: {description: 'Dual-Laplacian weight on s over the face adjacency (paper 5000).', type: number, minimum: 0, default: 5000.0}
-          w_offset_lap: {description: 'Dual-Laplacian weight on o over the face adjacency (paper 10).', type: number, minimum: 0, default: 10.0}
-          w_residual: {description: 'Residual flow weight on the Gaussian flow map (paper 20); pixels at the training resolution.', type: number, minimum: 0, default: 20.0}
+          w_scale: {description: 'L2 weight on psi_G''s log-scale changes s, mean over entries (paper 10).', type: number, minimum: 0, default: 10.0}
+          w_offset: {description: 'L2 weight on psi_G''s offsets o, in face sizes, mean over entries (paper 1).', type: number, minimum: 0, default: 1.0}
+          w_scale_lap: {description: 'Weight of the umbrella dual Laplacian of s over the face adjacency, squared and averaged over entries as in the NJF stages (paper 5000).', type: number, minimum: 0, default: 5000.0}
+          w_offset_lap: {description: 'Weight of the umbrella dual Laplacian of o over the face adjacency, squared and averaged over entries (paper 10).', type: number, minimum: 0, default: 10.0}
+          w_residual: {description: 'Residual flow weight on the Gaussian flow map (paper 20), in normalised image coordinates ([-1, 1] across the image) as the NJF stages.', type: number, minimum: 0, default: 20.0}
           residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
           resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
           checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 50}

@@ -61,7 +61,7 @@ njf:
     channels: 8
     sdf_resolution: 24
     checkpoint_every: 10
-# Gaussians: the cpu preset's learning rates, refinement and residual weight (see cpu.yaml), at toy sizes.
+# Gaussians: the cpu preset's learning rates and refinement (see cpu.yaml), the paper's weights, at toy sizes.
 gaussians:
   train:
     iterations: 60
@@ -70,7 +70,6 @@ gaussians:
     lr_triplane: 0.05
     lr_opacity: 0.1
     upsample: 2
-    w_residual: 2.0
     checkpoint_every: 20
 rendering:
   rgb_iterations: 5

@@ -9,7 +9,7 @@ model: Jacobian field, Poisson solve, LBS):
                      face centre with the face's size (avatar.render.gaussians.face_scales)
     mu_f           = x_f + Fr_f (o_f * a_f)         a_f: the canonical face size (mean in-plane std)
     rotation       = Fr_f (as a quaternion): the Gaussian lies on the surface and follows LBS/deformation
-    scales         = face_scales(V_t)_f * exp(s_f)
+    scales         = face_scales(V_t)_f * (size, size, 1) * exp(s_f)   size: a config factor
     opacity        = sigmoid(w_f), one free logit per Gaussian
     colour         = c_b + c_r = ColorField(z_f, n_f): the colour fields (eq. 6) sampled at the face's
                      own latent and posed face normal (the same field the mesh stage samples at vertices)
@@ -47,19 +47,23 @@ FORMAT = "avatar.gaussians/1"
 class GaussianModel(nn.Module):
     """Gaussians on the faces of a frozen NJFModel `njf` (the fine level).
 
-    hidden: width of psi_G; opacity: initial opacity of every Gaussian; thickness: initial normal
-    scale as a fraction of the in-plane ones (face_scales); upsample: refinement factor of the copied
+    hidden: width of psi_G; opacity: initial opacity of every Gaussian; size: initial in-plane scales as a
+    fraction of the face's (face_scales); thickness: initial normal scale as a fraction of the face's
+    in-plane ones; upsample: refinement factor of the copied
     appearance tri-planes (1 = njf_fine's resolution).
     """
 
     def __init__(self, njf: NJFModel, hidden: int = 64, opacity: float = 0.95, thickness: float = 0.1,
-                 upsample: int = 1):
+                 upsample: int = 1, size: float = 1.0):
         super().__init__()
         if not 0 < opacity < 1:
             raise ValueError(f"GaussianModel: initial opacity must lie in (0, 1), got {opacity}")
         if int(upsample) != upsample or upsample < 1:
             raise ValueError(f"GaussianModel: upsample must be an integer >= 1, got {upsample}")
+        if not size > 0:
+            raise ValueError(f"GaussianModel: size must be positive, got {size}")
         self.config = dict(hidden=int(hidden), opacity=float(opacity), thickness=float(thickness), upsample=int(upsample),
+                           size=float(size),
                            njf_mesh=njf.config["mesh"], n_faces=int(njf.faces.shape[0]))
         self.njf = njf.requires_grad_(False).eval()
         self.encoder = refined_triplane(njf.encoder, int(upsample))
@@ -106,7 +110,8 @@ class GaussianModel(nn.Module):
         o, s = raw[..., :3], raw[..., 3:]
         centre, frame = face_frames(posed, self.faces)  # [B,F,3], [B,F,3,3]
         means = centre + (frame @ (o * self.face_size[:, None])[..., None])[..., 0]
-        scales = face_scales(posed, self.faces, self.config["thickness"]) * torch.exp(s)
+        size = posed.new_tensor([self.config["size"]] * 2 + [1.0])  # in-plane factor; thickness: of the face's size
+        scales = face_scales(posed, self.faces, self.config["thickness"]) * size * torch.exp(s)
         _, colors = self.color(z, frame[..., 2])
         return {"means": means, "quats": matrix_to_quaternion(frame), "scales": scales,
                 "opacities": torch.sigmoid(self.opacity_logit), "colors": colors, "offsets": o, "log_scales": s}
@@ -150,7 +155,7 @@ def load_gaussians(path: str | os.PathLike, njf: NJFModel) -> GaussianModel:
         raise ValueError(f"{path}: trained on the NJF mesh {cfg['njf_mesh']} ({cfg['n_faces']} faces), "
                          f"got {digest} ({njf.faces.shape[0]} faces)")
     model = GaussianModel(njf, hidden=cfg["hidden"], opacity=cfg["opacity"], thickness=cfg["thickness"],
-                          upsample=cfg.get("upsample", 1))
+                          upsample=cfg.get("upsample", 1), size=cfg.get("size", 1.0))
     missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
     missing = [k for k in missing if not k.startswith("njf.")]
     if missing or unexpected:

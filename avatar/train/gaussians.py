@@ -8,11 +8,15 @@ GS column) on pairs of consecutive train frames (t-1, t):
 
     w_rgb L1 + w_ssim D-SSIM + w_lpips LPIPS                 images over a random background colour per
                                                               frame and step (label mask)
-    + w_scale |s|^2 + w_offset |o|^2                          psi_G's log-scale changes and face-frame offsets
-    + w_scale_lap |L_dual s|^2 + w_offset_lap |L_dual o|^2    over the face adjacency
+    + w_scale mean s^2 + w_offset mean o^2                    psi_G's log-scale changes and face-frame offsets
+    + w_scale_lap mean|U s|^2 + w_offset_lap mean|U o|^2      U: the umbrella dual Laplacian (face adjacency)
     + w_residual |W - stopgrad(W + dW)|_1                     W: each Gaussian's projected displacement
                                                               t-1 -> t alpha-blended on frame t-1's grid,
                                                               dW from ResidualFlow (as the mesh stage)
+
+Normalisation as in the NJF stages (avatar.train.njf), the scale the paper's weights assume: every
+regulariser is a mean over its entries (Gaussians, components, frames), and the flows are in normalised
+image coordinates ([-1, 1] across the image), so w_residual means the same at any resolution.
 
 Geometry frozen (documented choice): `ours` keeps njf_fine's geometry exactly, so its geometry
 rows are njf_fine's and only appearance is compared; the stage is also far cheaper (no Poisson solve
@@ -32,7 +36,7 @@ from tqdm import tqdm
 
 from avatar.body.rig import read_rig
 from avatar.device import get_device
-from avatar.geometry.operators import dual_laplacian, to_torch_sparse
+from avatar.geometry.operators import dual_laplacian, to_torch_sparse, umbrella
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.gaussian_ply import write_gaussian_ply
@@ -74,7 +78,9 @@ class GaussianConfig:
     opacity: float = 0.95
     """Initial opacity of every Gaussian."""
     thickness: float = 0.1
-    """Initial normal-direction scale as a fraction of the in-plane scales."""
+    """Initial normal-direction scale as a fraction of the face's in-plane scales."""
+    size: float = 1.0
+    """Initial in-plane scales as a fraction of the face's (the triangle's second moments)."""
     upsample: int = 1
     """Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution)."""
     w_rgb: float = 10.0
@@ -84,15 +90,15 @@ class GaussianConfig:
     w_lpips: float = 2.0
     """LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine."""
     w_scale: float = 10.0
-    """L2 weight on psi_G's log-scale changes s (paper 10)."""
+    """L2 weight on psi_G's log-scale changes s, a mean over entries (paper 10)."""
     w_offset: float = 1.0
-    """L2 weight on psi_G's offsets o, in face sizes (paper 1)."""
+    """L2 weight on psi_G's offsets o, in face sizes, a mean over entries (paper 1)."""
     w_scale_lap: float = 5000.0
-    """Dual-Laplacian weight on s over the face adjacency (paper 5000)."""
+    """Weight of the umbrella dual Laplacian of s, squared and averaged over entries (paper 5000)."""
     w_offset_lap: float = 10.0
-    """Dual-Laplacian weight on o over the face adjacency (paper 10)."""
+    """Weight of the umbrella dual Laplacian of o, squared and averaged over entries (paper 10)."""
     w_residual: float = 20.0
-    """Residual flow weight on the Gaussian flow map (paper 20); pixels at the training resolution."""
+    """Residual flow weight on the Gaussian flow map (paper 20); flows in normalised image coordinates."""
     residual_backend: str = "opencv_dis"
     """Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback"."""
     resolution_scale: float = 1.0
@@ -134,7 +140,12 @@ class GaussianTrainer:
         self.images, self.masks, self.K, self.w2c, self.rotations, self.posed = images, masks, K, w2c, rotations, posed
         self.residual, self.lpips = residual, lpips_model
         self.H, self.W = masks.shape[1:]
-        self.dual = to_torch_sparse(dual_laplacian(model.faces.cpu().numpy()), device=model.faces.device)
+        dev = model.faces.device
+        # The umbrella dual Laplacian (a face minus its neighbours' mean), each regulariser a mean over its
+        # entries: the NJF stages' normalisation (avatar.train.njf), which the paper's weights assume.
+        self.dual = to_torch_sparse(umbrella(dual_laplacian(model.faces.cpu().numpy())), device=dev)
+        # Residual flow in normalised image coordinates ([-1, 1] across the image), as the NJF stages.
+        self.flow_unit = torch.tensor([2.0 / self.W, 2.0 / self.H], device=dev)
         self.weights = {t: getattr(cfg, f"w_{t}") for t in TERMS}
         if lpips_model is None:
             self.weights["lpips"] = 0.0
@@ -161,16 +172,18 @@ class GaussianTrainer:
             "rgb": rgb_l1_loss(rgb, target),
             "ssim": dssim_loss(rgb, target),
             "lpips": lpips_loss(self.lpips, rgb, target) if self.weights["lpips"] > 0 else rgb.sum() * 0.0,
-            "scale": s.pow(2).sum(-1).mean(),
-            "offset": o.pow(2).sum(-1).mean(),
-            "scale_lap": laplacian_loss(self.dual, per_face(s)) / len(ids),
-            "offset_lap": laplacian_loss(self.dual, per_face(o)) / len(ids),
+            "scale": s.pow(2).mean(),
+            "offset": o.pow(2).mean(),
+            # laplacian_loss sums over its columns: divide by their count for a mean over entries.
+            "scale_lap": laplacian_loss(self.dual, per_face(s)) / (3 * len(ids)),
+            "offset_lap": laplacian_loss(self.dual, per_face(o)) / (3 * len(ids)),
         }
         if self.weights["residual"] > 0:
             W = out["attrs"][:P]  # [P,H,W,2] on frame t-1's grid
             dW = self.residual.residual_batch(self.images[pairs[:, 0]], self.images[pairs[:, 1]], W.detach())
             fg = (self.masks[pairs[:, 0]] > 0.5) & (out["alpha"][:P].detach() > 0.5)
-            terms["residual"] = residual_flow_loss(W, dW, fg)
+            unit = self.flow_unit.to(W)  # pixels -> normalised image coordinates
+            terms["residual"] = residual_flow_loss(W * unit, dW * unit, fg)
         else:
             terms["residual"] = rgb.sum() * 0.0
         return {k: self.weights[k] * terms[k] for k in TERMS}
@@ -232,7 +245,8 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
     with torch.no_grad():  # the frozen geometry, posed once per train frame
         posed = torch.cat([njf.posed(rotations[a : a + 8], translation[a : a + 8])[0] for a in range(0, len(train), 8)])
     torch.manual_seed(cfg.seed)
-    model = GaussianModel(njf, hidden=cfg.hidden, opacity=cfg.opacity, thickness=cfg.thickness, upsample=cfg.upsample)
+    model = GaussianModel(njf, hidden=cfg.hidden, opacity=cfg.opacity, thickness=cfg.thickness, upsample=cfg.upsample,
+                          size=cfg.size)
     lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
     residual = None
     if cfg.w_residual > 0:
