@@ -97,6 +97,10 @@ def test_gaussians_start_on_the_faces_and_follow_the_pose(subject):
     _, c = model.color(model.latent(), n)
     assert torch.allclose(gs["colors"], c, atol=1e-6)
     # Refined appearance tri-planes (3x the texels a side) hold the same features: the same colours at step 0.
+    # `size` scales the in-plane extent only (the normal one stays `thickness` times the face's).
+    small = GaussianModel(njf, hidden=8, thickness=0.2, size=0.5)
+    assert torch.allclose(small(rot, posed)["scales"], face_scales(posed, njf.faces, 0.2) * torch.tensor([0.5, 0.5, 1.0]),
+                          atol=1e-7)
     finer = GaussianModel(njf, hidden=8, thickness=0.2, upsample=3)
     assert finer.encoder.planes.shape[-1] == 3 * (njf.encoder.resolution - 1) + 1
     assert torch.allclose(finer(rot, posed)["colors"], model.color(model.latent(), n)[1], atol=1e-5)
@@ -134,6 +138,42 @@ def test_train_gaussians_beats_its_start_and_exports(subject, tmp_path):
     assert np.allclose(back["quats"] * sign, ref["quats"] / np.linalg.norm(ref["quats"], axis=1, keepdims=True), atol=1e-5)
     assert not (tmp_path / "a" / "checkpoint.pt").exists()
     assert json.loads((tmp_path / "a" / "report.json").read_text())["geometry"] == "frozen njf_fine"
+
+
+class _ConstantResidual:
+    """A residual flow estimator stub: the same fraction `c` of the image width everywhere (pixels [P,H,W,2])."""
+
+    def __init__(self, c: float):
+        self.c = c
+
+    def residual_batch(self, prev, nxt, flow):
+        return torch.full_like(flow, self.c * flow.shape[2])
+
+
+def test_residual_flow_term_is_resolution_independent(subject):
+    """The residual flow is measured in normalised image coordinates (as the NJF stages): a residual of the
+    same fraction of the image weighs the same at 48 and 24 pixels, w * 2c per component."""
+    from avatar.io.video import scale_intrinsics
+    from avatar.train.njf import scaled_images
+
+    njf = njf_of(subject)
+    model = GaussianModel(njf, hidden=8)
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    ids = np.arange(4)
+    rot, trans = torch.as_tensor(frames.rotations[ids]), torch.as_tensor(frames.translation[ids])
+    posed = model.posed_mesh(rot, trans)
+    w2c = torch.as_tensor(frames.world_to_cam[ids])
+    cfg = gtrain.GaussianConfig(w_residual=20.0, w_lpips=0.0)
+    pairs = torch.tensor([[0, 1], [2, 3]])
+    terms = []
+    for size in (48, 24):
+        K = torch.as_tensor(scale_intrinsics(frames.K[ids], (frames.H, frames.W), (size, size)), dtype=torch.float32)
+        images = scaled_images(frames.images[ids], size, size, "cpu")
+        masks = torch.ones(len(ids), size, size)
+        trainer = gtrain.GaussianTrainer(model, cfg, images, masks, K, w2c, rot, posed, _ConstantResidual(0.01))
+        with torch.no_grad():
+            terms.append(trainer.step(pairs, torch.zeros(4, 3))["residual"].item())
+    assert terms[0] == pytest.approx(terms[1], rel=1e-5) and terms[0] == pytest.approx(20.0 * 2 * 0.02, rel=1e-5), terms
 
 
 def test_killed_training_resumes_from_checkpoint(subject, tmp_path, monkeypatch):
