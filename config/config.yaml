@@ -306,6 +306,9 @@ gaussians:
     thickness: 0.1
     size: 1.0
     upsample: 1
+    # Opacity-compensated low-pass filter (Mip-Splatting, gsplat's "antialiased" mode): sub-pixel Gaussians
+    # keep their footprint instead of growing to the 0.3 px^2 dilation (silhouettes as sharp as the mesh's).
+    antialiased: false
     # Loss weights (the paper's GS column): L1, D-SSIM, LPIPS, L2 on s and o, dual Laplacians of s and o, residual
     # flow. Each regulariser is a mean over its entries with the umbrella dual Laplacian, and the residual flow is
     # in normalised image coordinates, as in the NJF stages (the scale the paper's weights assume).

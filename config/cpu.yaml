@@ -33,16 +33,20 @@ njf:
     resolution_scale: 0.5
     checkpoint_every: 20
 # Gaussians at CPU size: one Gaussian per fine face (24k), full-resolution renders, 150 steps, so
-# learning rates 5x (psi_G, colour field, tri-planes) and 2x (opacities) the paper-length defaults'; the
-# appearance tri-planes refined 2x (finer colour than the mesh stage's). Loss weights: the paper's (the
-# residual flow in normalised image coordinates, as the NJF stages).
+# learning rates 5x (psi_G, colour field, tri-planes) the paper-length defaults'; opacities at 0.03 (a
+# global opacity lowered at train silhouettes leaves holes at test poses); the appearance tri-planes refined
+# 2x. Antialiased splats 1.5x the face size: with the classic dilation the sub-pixel Gaussians made the
+# silhouettes fatter than the mesh's (IoU 0.887 vs 0.921 on the test frames at step 0, PSNR 18.96 vs
+# 20.46); antialiased at 1.5x: 0.915, 20.29. Loss weights: the paper's (residual flow normalised).
 gaussians:
   train:
     iterations: 150
     lr: 0.005
     lr_triplane: 0.05
-    lr_opacity: 0.1
+    lr_opacity: 0.03
     upsample: 2
+    antialiased: true
+    size: 1.5
     checkpoint_every: 50
 # Test-time RGB refinement of the rendering evaluation: 10 steps per chunk of test frames.
 rendering:

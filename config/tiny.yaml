@@ -68,8 +68,10 @@ gaussians:
     hidden: 16
     lr: 0.005
     lr_triplane: 0.05
-    lr_opacity: 0.1
+    lr_opacity: 0.03
     upsample: 2
+    antialiased: true
+    size: 1.5
     checkpoint_every: 20
 rendering:
   rgb_iterations: 5

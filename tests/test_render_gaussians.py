@@ -317,3 +317,26 @@ def test_face_frames_quaternions_scales():
     assert float(s[0, 2]) == pytest.approx(0.1 * float(s[0, :2].mean()))
     # Batched posed vertices [T,V,3] give [T,F,...].
     assert face_frames(verts.expand(3, 4, 3), faces)[1].shape == (3, 2, 3, 3)
+
+
+def test_antialiased_mode_keeps_the_mass_of_a_subpixel_splat():
+    """A Gaussian far below a pixel (sigma 0.2 px): the classic dilation (+0.3 px^2) inflates its alpha mass
+    to o 2 pi (sigma^2 + 0.3), the antialiased mode's opacity factor sqrt(det S / det(S + 0.3 I)) keeps it
+    at o 2 pi sigma^2, the integral of the undilated splat (less the part below alpha 1/255, ~7% here); a
+    large splat is nearly unchanged."""
+    K = torch.tensor([[[100.0, 0.0, 16.0], [0.0, 100.0, 16.0], [0.0, 0.0, 1.0]]])
+    w2c = torch.eye(4)[None]
+    means, quats = torch.tensor([[0.0, 0.0, 2.0]]), torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+    opac, colors = torch.tensor([0.5]), torch.ones(1, 3)
+    for sigma_px, want_classic in ((0.2, False), (4.0, True)):
+        scales = torch.tensor([[sigma_px * 2.0 / 100.0] * 2 + [1e-4]])  # metres at depth 2, focal 100
+        mass = {}
+        for aa in (False, True):
+            out = rasterize_gaussians(means, quats, scales, opac, colors, K, w2c, 32, 32, antialiased=aa)
+            mass[aa] = out["alpha"].sum().item()
+        exact = 0.5 * 2 * math.pi * sigma_px**2
+        assert mass[True] == pytest.approx(exact, rel=0.12), (sigma_px, mass, exact)
+        if want_classic:
+            assert mass[False] == pytest.approx(mass[True], rel=0.05)
+        else:
+            assert mass[False] == pytest.approx(0.5 * 2 * math.pi * (sigma_px**2 + 0.3), rel=0.05) and mass[False] > 5 * mass[True]

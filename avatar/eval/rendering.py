@@ -106,7 +106,7 @@ class _Renderer:
         if self.gaussians is None:
             out = render_mesh(posed, self.variant.faces, K, w2c, H, W, attrs={"rgb": self.variant.colors(posed)})
             return out["rgb"], out["mask"]
-        out = render_gaussians(self.gaussians(rot, posed), K, w2c, H, W)
+        out = render_gaussians(self.gaussians(rot, posed), K, w2c, H, W, antialiased=self.gaussians.config["antialiased"])
         return out["color"], out["alpha"]
 
 

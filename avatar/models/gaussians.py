@@ -49,12 +49,13 @@ class GaussianModel(nn.Module):
 
     hidden: width of psi_G; opacity: initial opacity of every Gaussian; size: initial in-plane scales as a
     fraction of the face's (face_scales); thickness: initial normal scale as a fraction of the face's
-    in-plane ones; upsample: refinement factor of the copied
+    in-plane ones; antialiased: render with the opacity-compensated low-pass filter
+    (avatar.render.gaussians.rasterize_gaussians); upsample: refinement factor of the copied
     appearance tri-planes (1 = njf_fine's resolution).
     """
 
     def __init__(self, njf: NJFModel, hidden: int = 64, opacity: float = 0.95, thickness: float = 0.1,
-                 upsample: int = 1, size: float = 1.0):
+                 upsample: int = 1, size: float = 1.0, antialiased: bool = False):
         super().__init__()
         if not 0 < opacity < 1:
             raise ValueError(f"GaussianModel: initial opacity must lie in (0, 1), got {opacity}")
@@ -63,7 +64,7 @@ class GaussianModel(nn.Module):
         if not size > 0:
             raise ValueError(f"GaussianModel: size must be positive, got {size}")
         self.config = dict(hidden=int(hidden), opacity=float(opacity), thickness=float(thickness), upsample=int(upsample),
-                           size=float(size),
+                           size=float(size), antialiased=bool(antialiased),
                            njf_mesh=njf.config["mesh"], n_faces=int(njf.faces.shape[0]))
         self.njf = njf.requires_grad_(False).eval()
         self.encoder = refined_triplane(njf.encoder, int(upsample))
@@ -155,7 +156,8 @@ def load_gaussians(path: str | os.PathLike, njf: NJFModel) -> GaussianModel:
         raise ValueError(f"{path}: trained on the NJF mesh {cfg['njf_mesh']} ({cfg['n_faces']} faces), "
                          f"got {digest} ({njf.faces.shape[0]} faces)")
     model = GaussianModel(njf, hidden=cfg["hidden"], opacity=cfg["opacity"], thickness=cfg["thickness"],
-                          upsample=cfg.get("upsample", 1), size=cfg.get("size", 1.0))
+                          upsample=cfg.get("upsample", 1), size=cfg.get("size", 1.0),
+                          antialiased=cfg.get("antialiased", False))
     missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
     missing = [k for k in missing if not k.startswith("njf.")]
     if missing or unexpected:

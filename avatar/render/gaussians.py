@@ -49,6 +49,7 @@ class Projected:
     cov2d: torch.Tensor  # [B,G,3] (xx, xy, yy) of the dilated 2D covariance
     depth: torch.Tensor  # [B,G] camera z
     valid: torch.Tensor  # [B,G] bool: in front of the near plane, positive-definite
+    compensation: torch.Tensor  # [B,G] sqrt(det Sigma_2D / det(Sigma_2D + 0.3 I)): the antialiased opacity factor
 
 
 def _per_view(name: str, x: torch.Tensor, B: int, G: int, trailing: tuple[int, ...]) -> torch.Tensor:
@@ -103,10 +104,12 @@ def project_gaussians(
     A1 = col(fy) * V[..., 1, :] - col(fy * yc) * V[..., 2, :]
     xx, xy, yy = (A0 * A0).sum(-1) + EPS_2D, (A0 * A1).sum(-1), (A1 * A1).sum(-1) + EPS_2D
     det = xx * yy - xy * xy
+    det_raw = (xx - EPS_2D) * (yy - EPS_2D) - xy * xy
     valid = valid & (det > 0)
     det = torch.where(valid, det, torch.ones_like(det))
     conics = torch.stack([yy / det, -xy / det, xx / det], -1)
-    return Projected(means2d, conics, torch.stack([xx, xy, yy], -1), z, valid)
+    compensation = torch.sqrt(det_raw.clamp_min(0.0) / det)
+    return Projected(means2d, conics, torch.stack([xx, xy, yy], -1), z, valid, compensation)
 
 
 class _Tiles:
@@ -307,6 +310,7 @@ def rasterize_gaussians(
     max_elems: int = 1 << 21,
     max_saved: int = 1 << 23,
     backend: str = "auto",
+    antialiased: bool = False,
 ) -> dict:
     """Render B views of G Gaussians. Returns "color" [B,H,W,3], "alpha" [B,H,W], "depth" [B,H,W] (expected
     camera z, sum w z / alpha), "attrs" [B,H,W,C] (sum w a, when attrs is given) and "means2d" [B,G,2].
@@ -314,15 +318,21 @@ def rasterize_gaussians(
     Work is done in chunks of `tile` x `tile` pixel tiles of at most `max_elems` (pixel, splat) pairs (about
     30 bytes of temporaries each); at most `max_saved` pairs (8 bytes each) are kept for the backward, later
     chunks are recomputed there. backend: "torch", "gsplat" (CUDA, needs the gsplat package) or "auto" (gsplat when the
-    tensors are on CUDA and gsplat imports, else torch).
+    tensors are on CUDA and gsplat imports, else torch). antialiased: scale each opacity by
+    sqrt(det Sigma_2D / det(Sigma_2D + 0.3 I)) (Mip-Splatting's compensated low-pass filter, gsplat's
+    "antialiased" mode): splats smaller than a pixel keep their energy instead of growing to the dilation's
+    size, so silhouettes stay as sharp as the surface's.
     """
     if backend not in ("auto", "torch", "gsplat"):
         raise ValueError(f"rasterize_gaussians: backend must be 'auto', 'torch' or 'gsplat', got {backend!r}")
     if backend == "gsplat" or (backend == "auto" and means.is_cuda and gsplat_available()):
-        return _rasterize_gsplat(means, quats, scales, opacities, colors, K, world_to_cam, H, W, attrs, background, near)
+        return _rasterize_gsplat(means, quats, scales, opacities, colors, K, world_to_cam, H, W, attrs, background, near,
+                                 antialiased)
     B, G = K.shape[0], means.shape[-2]
     proj = project_gaussians(means, quats, scales, K, world_to_cam, H, W, near)
     opac = _per_view("opacities", opacities, B, G, ())
+    if antialiased:
+        opac = opac * proj.compensation
     feats = [_per_view("colors", colors, B, G, (3,)), proj.depth[..., None], torch.ones_like(proj.depth)[..., None]]
     if attrs is not None:
         feats.append(_per_view("attrs", attrs, B, G, (attrs.shape[-1],)))
@@ -366,8 +376,9 @@ def gsplat_available() -> bool:
     return True
 
 
-def _rasterize_gsplat(means, quats, scales, opacities, colors, K, world_to_cam, H, W, attrs, background, near) -> dict:
-    """The same render through gsplat.rasterization (classic mode, eps2d 0.3), one call per view.
+def _rasterize_gsplat(means, quats, scales, opacities, colors, K, world_to_cam, H, W, attrs, background, near,
+                      antialiased=False) -> dict:
+    """The same render through gsplat.rasterization (classic or antialiased mode, eps2d 0.3), one call per view.
 
     gsplat samples pixel (i, j) at (j + 0.5, i + 0.5), so the principal point is shifted by +0.5 to keep
     OpenCV's pixel centres."""
@@ -387,7 +398,7 @@ def _rasterize_gsplat(means, quats, scales, opacities, colors, K, world_to_cam, 
     for b in range(B):
         rgbd, alpha, meta = gsplat.rasterization(
             means[b], quats[b], scales[b], opac[b], feats[b], world_to_cam[b : b + 1], Kg[b : b + 1], W, H,
-            near_plane=near, eps2d=EPS_2D, render_mode="RGB+D", rasterize_mode="classic", packed=False,
+            near_plane=near, eps2d=EPS_2D, render_mode="RGB+D", rasterize_mode="antialiased" if antialiased else "classic", packed=False,
         )  # fmt: skip
         d = rgbd[0, ..., -1:]
         imgs.append(torch.cat([rgbd[0, ..., :3], d, alpha[0], rgbd[0, ..., 3:-1]], -1))

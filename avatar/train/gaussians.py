@@ -81,6 +81,9 @@ class GaussianConfig:
     """Initial normal-direction scale as a fraction of the face's in-plane scales."""
     size: float = 1.0
     """Initial in-plane scales as a fraction of the face's (the triangle's second moments)."""
+    antialiased: bool = False
+    """Render with the opacity-compensated low-pass filter (Mip-Splatting, gsplat's "antialiased" mode):
+    sub-pixel Gaussians do not grow to the dilation's size, so silhouettes stay as sharp as the mesh's."""
     upsample: int = 1
     """Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution)."""
     w_rgb: float = 10.0
@@ -115,10 +118,11 @@ class GaussianConfig:
         return settings_from_dict(cls, d, "gaussians")
 
 
-def render_gaussians(gs: dict, K: torch.Tensor, w2c: torch.Tensor, H: int, W: int, attrs=None, background=None) -> dict:
+def render_gaussians(gs: dict, K: torch.Tensor, w2c: torch.Tensor, H: int, W: int, attrs=None, background=None,
+                     antialiased: bool = False) -> dict:
     """Rasterise a GaussianModel output `gs` (B frames) into cameras K [B,3,3], w2c [B,4,4]."""
     return rasterize_gaussians(gs["means"], gs["quats"], gs["scales"], gs["opacities"], gs["colors"], K, w2c, H, W,
-                               attrs=attrs, background=background)
+                               attrs=attrs, background=background, antialiased=antialiased)
 
 
 def load_geometry(njf_model, mesh_path, rig_path, device):
@@ -161,7 +165,8 @@ class GaussianTrainer:
         du = projected_flow(gs["means"][:P], gs["means"][P:], self.K[pairs[:, 0]], self.K[pairs[:, 1]],
                             self.w2c[pairs[:, 0]], self.w2c[pairs[:, 1]])  # [P,F,2]
         flow_attr = torch.cat([du, torch.zeros_like(du)])  # rendered on the t-1 frames only
-        out = render_gaussians(gs, self.K[ids], self.w2c[ids], self.H, self.W, attrs=flow_attr)
+        out = render_gaussians(gs, self.K[ids], self.w2c[ids], self.H, self.W, attrs=flow_attr,
+                               antialiased=self.model.config["antialiased"])
         bg = background[:, None, None, :]  # [2P,1,1,3]
         rgb = (out["color"] + (1.0 - out["alpha"])[..., None] * bg).clamp(0.0, 1.0)
         m = self.masks[ids][..., None]
@@ -246,7 +251,7 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
         posed = torch.cat([njf.posed(rotations[a : a + 8], translation[a : a + 8])[0] for a in range(0, len(train), 8)])
     torch.manual_seed(cfg.seed)
     model = GaussianModel(njf, hidden=cfg.hidden, opacity=cfg.opacity, thickness=cfg.thickness, upsample=cfg.upsample,
-                          size=cfg.size)
+                          size=cfg.size, antialiased=cfg.antialiased)
     lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
     residual = None
     if cfg.w_residual > 0:
