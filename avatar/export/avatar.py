@@ -88,7 +88,8 @@ def _splats(model, rotations, posed) -> dict:
     rot = torch.as_tensor(np.asarray(rotations), dtype=torch.float32, device=posed.device)
     with torch.no_grad():
         gs = model(rot, posed.to(model.faces.device))
-    return {k: gs[k] for k in ("means", "quats", "scales", "opacities", "colors")}
+    return {**{k: gs[k] for k in ("means", "quats", "scales", "opacities", "colors")},
+            "antialiased": bool(model.config["antialiased"])}  # render as trained
 
 
 def load_gaussian_avatar(model, mesh, rig, gaussians) -> Avatar:
