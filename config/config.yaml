@@ -179,7 +179,7 @@ canonical:
 # subdivide_canonical: the fine mesh.
 subdivision:
   # Subdivision levels (the paper: 2).
-  levels: 2
+  levels: 1
   # "midpoint" (vertices stay on the coarse surface) or "loop".
   method: midpoint
 
@@ -188,14 +188,14 @@ njf:
   # The coarse stage (on canonical/coarse.ply).
   coarse:
     # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-plane features).
-    iterations: 300
-    batch_pairs: 2
-    lr: 0.001
-    lr_triplane: 0.01
+    iterations: 150
+    batch_pairs: 1
+    lr: 0.003
+    lr_triplane: 0.03
     # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
     resolution: 64
     channels: 32
-    hidden: 128
+    hidden: 64
     color_hidden: 64
     padding: 0.1
     # Screened Poisson: lambda_Phi (0 = plain Poisson) and the screening matrix (normalized: same meaning at any face count).
@@ -220,7 +220,7 @@ njf:
     sdf_resolution: 64
     # Residual flow estimator without a WAFT model; render resolution as a fraction of the frames'.
     residual_backend: opencv_dis
-    resolution_scale: 1.0
+    resolution_scale: 0.5
     # Checkpoint and loss-curve intervals, pair-sampling seed.
     checkpoint_every: 50
     log_every: 10
@@ -228,14 +228,14 @@ njf:
   # The fine stage (on canonical/fine.ply, with the coarse encoder's features; it starts from the coarse stage's networks).
   fine:
     # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-plane features).
-    iterations: 300
-    batch_pairs: 2
+    iterations: 60
+    batch_pairs: 1
     lr: 0.001
     lr_triplane: 0.01
     # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
     resolution: 128
     channels: 32
-    hidden: 128
+    hidden: 64
     color_hidden: 64
     padding: 0.1
     # Screened Poisson: lambda_Phi (0 = plain Poisson) and the screening matrix (normalized: same meaning at any face count).
@@ -260,9 +260,9 @@ njf:
     sdf_resolution: 64
     # Residual flow estimator without a WAFT model; render resolution as a fraction of the frames'.
     residual_backend: opencv_dis
-    resolution_scale: 1.0
+    resolution_scale: 0.5
     # Checkpoint and loss-curve intervals, pair-sampling seed.
-    checkpoint_every: 50
+    checkpoint_every: 20
     log_every: 10
     seed: 0
   # Variants: one trained model each, named here and by the results folder. A variant is a stage,
@@ -292,11 +292,11 @@ gaussians:
   export_frame: 0
   train:
     # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-planes, opacities).
-    iterations: 300
+    iterations: 150
     batch_pairs: 1
-    lr: 0.001
-    lr_triplane: 0.01
-    lr_opacity: 0.05
+    lr: 0.005
+    lr_triplane: 0.05
+    lr_opacity: 0.03
     # Width of psi_G; initial opacity; initial normal scale as a fraction of the face's in-plane ones;
     # initial in-plane scales as a fraction of the face's (its second moments); refinement
     # factor k of the appearance tri-planes copied from njf_fine (R -> (R - 1) k + 1 texels a side, same
@@ -304,11 +304,11 @@ gaussians:
     hidden: 64
     opacity: 0.95
     thickness: 0.1
-    size: 1.0
-    upsample: 1
+    size: 1.5
+    upsample: 2
     # Opacity-compensated low-pass filter (Mip-Splatting, gsplat's "antialiased" mode): sub-pixel Gaussians
     # keep their footprint instead of growing to the 0.3 px^2 dilation (silhouettes as sharp as the mesh's).
-    antialiased: false
+    antialiased: true
     # Loss weights (the paper's GS column): L1, D-SSIM, LPIPS, L2 on s and o, dual Laplacians of s and o, residual
     # flow. Each regulariser is a mean over its entries with the umbrella dual Laplacian, and the residual flow is
     # in normalised image coordinates, as in the NJF stages (the scale the paper's weights assume).
@@ -342,7 +342,7 @@ rendering:
   batch_frames: 4
   # Test-time refinement of the test poses against RGB and label mask (Adam steps per chunk of frames,
   # 0 = off; learning rate, chunks and priors from `refinement`) and its two loss weights.
-  rgb_iterations: 20
+  rgb_iterations: 10
   refine_w_rgb: 1.0
   refine_w_mask: 1.0
   # Write side-by-side PNGs of the test frames (input, the variant, error) to {variant}/eval/images/.
@@ -388,7 +388,7 @@ evaluation:
   # Evaluate every k-th frame of each split (1 = all frames).
   frame_stride: 1
   # Of those, every k-th train frame (train rows are for reference; every kept test frame is measured).
-  train_stride: 1
+  train_stride: 4
   # Area-weighted surface samples per mesh for Chamfer and F1.
   n_samples: 10000
   # Resolution (pixels, square) of the four orthogonal normal renders for NE.

@@ -1,4 +1,5 @@
-# cpu preset: the default size for a 2-core machine (same as config.yaml's defaults, spelled out).
+# cpu preset: the size of config.yaml's own values (the main command on a 2-core machine), spelled out, to
+# come back to after another preset (tests/test_config_schema.py checks that it changes nothing).
 # Use: snakemake --cores 2 results/synwild/00000_random/metrics.csv --configfile config/cpu.yaml
 synthetic:
   n_frames: 48
@@ -6,6 +7,8 @@ synthetic:
   width: 256
 evaluation:
   frame_stride: 1
+  # Every test frame, every 4th train frame (the train rows are for reference).
+  train_stride: 4
   n_samples: 10000
   ne_resolution: 256
 # The fine mesh is subdivided once (6k -> 24k faces; the paper: twice) so the fine NJF stage fits the
@@ -14,7 +17,7 @@ subdivision:
   levels: 1
 # NJF stages at CPU size: half-resolution renders, one pair of frames per step, narrower MLPs. The
 # coarse stage starts from J = I and takes larger steps for its few iterations; the fine stage starts
-# from the coarse stage's networks (avatar.train.njf.build_model) and keeps the default learning rates
+# from the coarse stage's networks (avatar.train.njf.build_model) and keeps the learning rates of a long run (1e-3, 1e-2)
 # (Adam's first steps are about lr per parameter whatever the gradient, so large ones would scramble
 # the inherited solution). Loss weights: the paper's.
 njf:
@@ -33,7 +36,7 @@ njf:
     resolution_scale: 0.5
     checkpoint_every: 20
 # Gaussians at CPU size: one Gaussian per fine face (24k), full-resolution renders, 150 steps, so
-# learning rates 5x (psi_G, colour field, tri-planes) the paper-length defaults'; opacities at 0.03 (a
+# learning rates 5x (psi_G, colour field, tri-planes) paper.yaml's; opacities at 0.03 (a
 # global opacity lowered at train silhouettes leaves holes at test poses); the appearance tri-planes refined
 # 2x. Antialiased splats 1.5x the face size: with the classic dilation the sub-pixel Gaussians made the
 # silhouettes fatter than the mesh's (IoU 0.887 vs 0.921 on the test frames at step 0, PSNR 18.96 vs

@@ -15,24 +15,36 @@ subdivision:
   method: midpoint
 evaluation:
   frame_stride: 1
+  train_stride: 1
   n_samples: 10000
   ne_resolution: 512
 # NJF stages at the paper's sizes (tri-planes 64 / 128 with 32 channels, lambda 5 / 1, the loss
-# table's weights: the defaults) with longer training and full-resolution renders.
+# table's weights: the defaults) with longer training at the learning rates of a long run, and
+# full-resolution renders.
 njf:
   coarse:
     iterations: 3000
     batch_pairs: 4
     hidden: 128
+    lr: 0.001
+    lr_triplane: 0.01
     resolution_scale: 1.0
   fine:
     iterations: 3000
     batch_pairs: 4
     hidden: 128
     resolution_scale: 1.0
+    checkpoint_every: 50
 # Gaussians at GPU size: longer training, two pairs of frames per step (gsplat renders them on CUDA).
 gaussians:
   train:
     iterations: 3000
     batch_pairs: 2
+    lr: 0.001
+    lr_triplane: 0.01
+    lr_opacity: 0.05
+    upsample: 1
     checkpoint_every: 500
+# Test-time RGB refinement of the rendering evaluation: 20 steps per chunk of test frames.
+rendering:
+  rgb_iterations: 20

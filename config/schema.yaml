@@ -514,7 +514,7 @@ properties:
     default: {}
     additionalProperties: false
     properties:
-      levels: {description: Subdivision levels (the paper uses 2)., type: integer, minimum: 0, default: 2}
+      levels: {description: Subdivision levels (the paper uses 2)., type: integer, minimum: 0, default: 1}
       method: {description: '"midpoint" keeps vertices on the coarse surface; "loop" smooths.', type: string, enum: [midpoint, loop], default: midpoint}
 
   njf:
@@ -529,13 +529,13 @@ properties:
         default: {}
         additionalProperties: false
         properties:
-          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 300}
-          batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 2}
-          lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.001}
-          lr_triplane: {description: 'Adam learning rate of the tri-plane features.', type: number, minimum: 0, default: 0.01}
+          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 150}
+          batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 1}
+          lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.003}
+          lr_triplane: {description: 'Adam learning rate of the tri-plane features.', type: number, minimum: 0, default: 0.03}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 64}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
-          hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 128}
+          hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 64}
           color_hidden: {description: 'Hidden width of the colour MLPs.', type: integer, minimum: 1, default: 64}
           lam: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 5.0}
           screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: "normalized"}
@@ -555,7 +555,7 @@ properties:
           w_color: {description: 'Dual-Laplacian weight on the colours C (face umbrella operator squared, averaged over faces, channels and frames; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
           sdf_resolution: {description: 'Samples along the largest axis of the SDF grid of the initial coarse mesh.', type: integer, minimum: 4, default: 64}
           residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
-          resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+          resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
           checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 50}
           log_every: {description: 'Record the loss curve every this many steps.', type: integer, minimum: 1, default: 10}
           seed: {description: 'Seed of the pair sampling.', type: integer, default: 0}
@@ -565,13 +565,13 @@ properties:
         default: {}
         additionalProperties: false
         properties:
-          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 300}
-          batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 2}
+          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 60}
+          batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 1}
           lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.001}
           lr_triplane: {description: 'Adam learning rate of the tri-plane features.', type: number, minimum: 0, default: 0.01}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 128}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
-          hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 128}
+          hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 64}
           color_hidden: {description: 'Hidden width of the colour MLPs.', type: integer, minimum: 1, default: 64}
           lam: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 1.0}
           screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: "normalized"}
@@ -591,8 +591,8 @@ properties:
           w_color: {description: 'Dual-Laplacian weight on the colours C (face umbrella operator squared, averaged over faces, channels and frames; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
           sdf_resolution: {description: 'Samples along the largest axis of the SDF grid of the initial coarse mesh.', type: integer, minimum: 4, default: 64}
           residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
-          resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
-          checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 50}
+          resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+          checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 20}
           log_every: {description: 'Record the loss curve every this many steps.', type: integer, minimum: 1, default: 10}
           seed: {description: 'Seed of the pair sampling.', type: integer, default: 0}
       variants:
@@ -634,17 +634,17 @@ properties:
         default: {}
         additionalProperties: false
         properties:
-          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 300}
+          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 150}
           batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 1}
-          lr: {description: 'Adam learning rate of psi_G and the colour field.', type: number, minimum: 0, default: 0.001}
-          lr_triplane: {description: 'Adam learning rate of the appearance tri-plane features.', type: number, minimum: 0, default: 0.01}
-          lr_opacity: {description: 'Adam learning rate of the opacity logits.', type: number, minimum: 0, default: 0.05}
+          lr: {description: 'Adam learning rate of psi_G and the colour field.', type: number, minimum: 0, default: 0.005}
+          lr_triplane: {description: 'Adam learning rate of the appearance tri-plane features.', type: number, minimum: 0, default: 0.05}
+          lr_opacity: {description: 'Adam learning rate of the opacity logits.', type: number, minimum: 0, default: 0.03}
           hidden: {description: 'Hidden width of psi_G.', type: integer, minimum: 1, default: 64}
           opacity: {description: 'Initial opacity of every Gaussian.', type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95}
           thickness: {description: 'Initial normal-direction scale as a fraction of the face''s in-plane scales.', type: number, minimum: 0, default: 0.1}
-          size: {description: 'Initial in-plane scales as a fraction of the face''s (the triangle''s second moments).', type: number, exclusiveMinimum: 0, default: 1.0}
-          antialiased: {description: 'Render with the opacity-compensated low-pass filter (Mip-Splatting, gsplat''s antialiased mode) so sub-pixel Gaussians do not grow to the dilation''s size.', type: boolean, default: false}
-          upsample: {description: 'Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution).', type: integer, minimum: 1, default: 1}
+          size: {description: 'Initial in-plane scales as a fraction of the face''s (the triangle''s second moments).', type: number, exclusiveMinimum: 0, default: 1.5}
+          antialiased: {description: 'Render with the opacity-compensated low-pass filter (Mip-Splatting, gsplat''s antialiased mode) so sub-pixel Gaussians do not grow to the dilation''s size.', type: boolean, default: true}
+          upsample: {description: 'Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution).', type: integer, minimum: 1, default: 2}
           w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
           w_ssim: {description: 'D-SSIM weight (paper 2).', type: number, minimum: 0, default: 2.0}
           w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
@@ -675,7 +675,7 @@ properties:
       resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
       frame_stride: {description: 'Evaluate every k-th frame of each split.', type: integer, minimum: 1, default: 1}
       batch_frames: {description: 'Frames rendered together.', type: integer, minimum: 1, default: 4}
-      rgb_iterations: {description: 'Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames, from the variant''s refined poses (0 = measure at those poses).', type: integer, minimum: 0, default: 20}
+      rgb_iterations: {description: 'Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames, from the variant''s refined poses (0 = measure at those poses).', type: integer, minimum: 0, default: 10}
       refine_w_rgb: {description: 'Weight of the composited-RGB L1 in that refinement.', type: number, minimum: 0, default: 1.0}
       refine_w_mask: {description: 'Weight of the mask L1 in that refinement.', type: number, minimum: 0, default: 1.0}
       save_images: {description: 'Write the side-by-side PNGs of the test frames (input, the variant, error).', type: boolean, default: true}
@@ -727,7 +727,7 @@ properties:
         description: Of the frames frame_stride keeps, evaluate every k-th train frame (the train rows are for reference; the protocol's numbers are the test split's, always all of them).
         type: integer
         minimum: 1
-        default: 1
+        default: 4
       n_samples:
         description: Area-weighted surface samples per mesh for Chamfer and F1.
         type: integer

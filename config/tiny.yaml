@@ -10,6 +10,7 @@ synthetic:
 evaluation:
   # Every other frame: train 0, 2, 4, 6 and test 8 per variant (the template is ~2x off on each frame).
   frame_stride: 2
+  train_stride: 1
   n_samples: 2000
   ne_resolution: 64
 body_shape:
@@ -51,6 +52,7 @@ njf:
     sdf_resolution: 24
     lr: 0.003
     lr_triplane: 0.03
+    resolution_scale: 1.0
     checkpoint_every: 10
   fine:
     iterations: 10
@@ -60,6 +62,7 @@ njf:
     resolution: 32
     channels: 8
     sdf_resolution: 24
+    resolution_scale: 1.0
     checkpoint_every: 10
 # Gaussians: the cpu preset's learning rates and refinement (see cpu.yaml), the paper's weights, at toy sizes.
 gaussians:

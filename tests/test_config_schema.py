@@ -94,3 +94,19 @@ def test_defaults_of_the_sections_leave_the_config_unchanged():
     cfg = check()
     assert cfg["labels"]["masks"] == {} and cfg["labels"]["normals"] == {} and cfg["labels"]["seed"] == 0
     assert cfg["flow"]["dis"] == {"finest_scale": 0}
+
+
+def test_the_cpu_preset_is_what_config_yaml_runs():
+    """config/cpu.yaml spells out config.yaml's own sizes: merged over it, it changes no value, so the main
+    command (config.yaml alone) runs the cpu preset."""
+    root = Path(__file__).resolve().parents[1] / "config"
+    base = yaml.safe_load((root / "config.yaml").read_text())
+
+    def differences(over, cfg, where=""):
+        for key, value in over.items():
+            if isinstance(value, dict):
+                yield from differences(value, cfg.get(key, {}), f"{where}{key}.")
+            elif cfg.get(key) != value:
+                yield f"{where}{key}: config.yaml {cfg.get(key)!r}, cpu.yaml {value!r}"
+
+    assert list(differences(yaml.safe_load((root / "cpu.yaml").read_text()), base)) == []

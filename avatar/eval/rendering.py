@@ -60,7 +60,7 @@ class RenderingConfig:
     """Evaluate every k-th frame of each split."""
     batch_frames: int = 4
     """Frames rendered together."""
-    rgb_iterations: int = 20
+    rgb_iterations: int = 10
     """Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames,
     from the variant's refined poses (0 = measure at those poses)."""
     refine_w_rgb: float = 1.0

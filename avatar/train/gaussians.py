@@ -63,15 +63,15 @@ TERMS = ("rgb", "ssim", "lpips", "scale", "offset", "scale_lap", "offset_lap", "
 class GaussianConfig:
     """Settings of train_gaussians (config key `gaussians`). Loss weights: the paper's GS column."""
 
-    iterations: int = 300
+    iterations: int = 150
     """Optimisation steps (one mini-batch of consecutive train-frame pairs each)."""
     batch_pairs: int = 1
     """Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair)."""
-    lr: float = 1e-3
+    lr: float = 5e-3
     """Adam learning rate of psi_G and the colour field."""
-    lr_triplane: float = 1e-2
+    lr_triplane: float = 5e-2
     """Adam learning rate of the appearance tri-plane features."""
-    lr_opacity: float = 0.05
+    lr_opacity: float = 0.03
     """Adam learning rate of the opacity logits."""
     hidden: int = 64
     """Hidden width of psi_G."""
@@ -79,12 +79,12 @@ class GaussianConfig:
     """Initial opacity of every Gaussian."""
     thickness: float = 0.1
     """Initial normal-direction scale as a fraction of the face's in-plane scales."""
-    size: float = 1.0
+    size: float = 1.5
     """Initial in-plane scales as a fraction of the face's (the triangle's second moments)."""
-    antialiased: bool = False
+    antialiased: bool = True
     """Render with the opacity-compensated low-pass filter (Mip-Splatting, gsplat's "antialiased" mode):
     sub-pixel Gaussians do not grow to the dilation's size, so silhouettes stay as sharp as the mesh's."""
-    upsample: int = 1
+    upsample: int = 2
     """Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution)."""
     w_rgb: float = 10.0
     """RGB L1 weight (paper 10)."""

@@ -76,21 +76,22 @@ class NJFConfig:
 
     Loss weights default to the paper's supplementary table for the coarse stage; `STAGE_DEFAULTS`
     holds the fine stage's. The paper leaves the mask and normal weights unstated: ours are below.
+    Sizes and step counts default to the cpu preset (config/cpu.yaml); config/paper.yaml has the paper's.
     """
 
-    iterations: int = 300
+    iterations: int = 150
     """Optimisation steps (one mini-batch of consecutive train-frame pairs each)."""
-    batch_pairs: int = 2
+    batch_pairs: int = 1
     """Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair)."""
-    lr: float = 1e-3
+    lr: float = 3e-3
     """Adam learning rate of the MLPs (Jacobian and colour fields)."""
-    lr_triplane: float = 1e-2
+    lr_triplane: float = 3e-2
     """Adam learning rate of the tri-plane features."""
     resolution: int = 64
     """Tri-plane resolution (paper: 64 coarse, 128 fine)."""
     channels: int = 32
     """Tri-plane channels per plane (paper: 32)."""
-    hidden: int = 128
+    hidden: int = 64
     """Hidden width of the Jacobian-field MLPs."""
     color_hidden: int = 64
     """Hidden width of the colour MLPs."""
@@ -133,7 +134,7 @@ class NJFConfig:
     """Samples along the largest axis of the SDF grid of the initial coarse mesh."""
     residual_backend: str = "opencv_dis"
     """Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback"."""
-    resolution_scale: float = 1.0
+    resolution_scale: float = 0.5
     """Render and compare at this fraction of the frame resolution."""
     checkpoint_every: int = 50
     """Save a resumable checkpoint every this many steps."""
@@ -149,11 +150,15 @@ class NJFConfig:
         return settings_from_dict(cls, {**STAGE_DEFAULTS[stage], **dict(d or {})}, f"njf.{stage}")
 
 
-# The fine stage's defaults where they differ from the coarse stage's (paper's table and Sec. 4.1).
+# The fine stage's defaults where they differ from the coarse stage's: the paper's table and Sec. 4.1
+# (tri-plane, lambda, loss weights), and the CPU sizes: fewer steps at the learning rates of a long run,
+# since the fine stage starts from the coarse stage's networks (Adam's first steps move each parameter by
+# about lr whatever its gradient, so the coarse stage's larger rates would scramble the inherited solution).
 STAGE_DEFAULTS = {
     "coarse": {},
     "fine": {"resolution": 128, "lam": 1.0, "w_residual": 20.0, "w_sdf": 0.1, "w_laplacian": 30000.0,
-             "w_color_base": 0.1, "w_color": 0.1},
+             "w_color_base": 0.1, "w_color": 0.1, "iterations": 60, "lr": 1e-3, "lr_triplane": 1e-2,
+             "checkpoint_every": 20},
 }
 
 
