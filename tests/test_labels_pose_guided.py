@@ -107,3 +107,26 @@ def test_wrong_pose_is_warned_with_its_frame(still, caplog):
     bad = prov["implausible_frames"]["almost_empty"] + prov["implausible_frames"]["far_from_body"]
     assert 3 in bad and len(bad) <= 2
     assert any("frames [3" in r.message for r in caplog.records)
+
+
+def test_clothes_coloured_like_the_background_keep_the_body():
+    """The second demo subject (config/second_subject.yaml: green/yellow trousers and a striped shirt on a
+    green-red background, fast turns): GrabCut's colour mixtures relabel the legs and the head as background
+    (IoU about 0.4 here); the trimap's colour model still holds them, so its foreground replaces GrabCut's."""
+    phenotype = dict(gender=0.6, age=0.6, muscle=0.4, weight=0.9, height=0.35, proportions=0.4)
+    frames = generate_subject(SynthConfig(seed=7, n_frames=6, height=96, width=96, subdivide=0, motion="fast_turn",
+                                          phenotype=phenotype, texture_scale_m=0.12, wrinkle_amplitude_mm=15.0,
+                                          pose_noise_frames=4))
+    truth = frames.gt.masks > 127
+    tpl = build_anny_template()
+    sil = project_silhouettes(tpl.verts, tpl.faces, tpl.rig, frames.rotations, frames.translation, frames.K,
+                              frames.world_to_cam, frames.H, frames.W)
+    masks, prov = pose_guided_masks(frames.images, sil, progress=False)
+    grabcut_only, _ = pose_guided_masks(frames.images, sil, guide=GuideParams(grabcut_min_agreement=0.0), progress=False)
+    guided, plain = iou(masks, truth), iou(grabcut_only, truth)
+    assert plain.mean() < 0.7  # the failure this guards against
+    assert guided.mean() > 0.8 and guided.min() > 0.7
+    body = sil & truth  # the projected body where the person is
+    covered, lost = (((m > 127) & body).sum((1, 2)) / body.sum((1, 2)) for m in (masks, grabcut_only))
+    assert covered.min() > 0.88 and lost.mean() < 0.8  # (about 0.92-1.0 against 0.42-0.75)
+    assert prov["grabcut_rejected_frames"]

@@ -16,7 +16,12 @@ template is not the subject's shape):
    Where the background model is confident (reliability >= MaskParams.min_reliability) it wins in the
    zone: z > threshold is sure foreground, z < low_threshold sure background.
 3. GrabCut from that trimap on the zone's box (padded by the dilation), then components and holes
-   (keep_components).
+   (keep_components). GrabCut's 5-component colour GMMs cannot tell multicoloured clothes from a
+   background of the same colours (green trousers on a green background): it then relabels whole
+   probable-foreground limbs and the head as background, while the histogram colour model, learnt on
+   the same image regions, still holds them. So where GrabCut's mask agrees with the trimap's
+   foreground (FGD | PR_FGD, components kept) by IoU < grabcut_min_agreement, the trimap's foreground
+   is the mask (frames listed in the provenance as "grabcut_rejected_frames").
 4. template_masks adapts the template's size: after a first pass, the global scale whose projection
    best matches the masks is found by a grid search and the masks are made again with the scaled
    template (a child or a very tall subject is far outside any fixed margin).
@@ -60,6 +65,8 @@ class GuideParams:
     """Extent of the probable zone around the projected silhouette, times its bounding-box height."""
     grabcut_iters: int = 3
     """GrabCut iterations per frame."""
+    grabcut_min_agreement: float = 0.8
+    """IoU of GrabCut's mask with the trimap's foreground below which the trimap's foreground is kept instead."""
     warn_min_fraction: float = 0.002
     """A mask covering less than this fraction of the image is implausible (warned)."""
     warn_min_iou: float = 0.25
@@ -148,6 +155,12 @@ def guided_trimap(sil: np.ndarray, core: np.ndarray, zone: np.ndarray, p_fg: np.
     return tri
 
 
+def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two bool masks [H,W] (1 when both are empty)."""
+    union = (a | b).sum()
+    return float((a & b).sum() / union) if union else 1.0
+
+
 def implausible_frames(masks: np.ndarray, silhouettes: np.ndarray, guide: GuideParams) -> dict[str, list[int]]:
     """Frames whose mask (bool [T,H,W]) is almost empty or far (IoU) from the projected body (bool [T,H,W])."""
     inter = (masks & silhouettes).sum((1, 2))
@@ -221,6 +234,7 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
     p_fg = colour_model(images, core, zone, idx)  # [COLOUR_LEVELS^3]
     masks = np.zeros(shape[:3], np.uint8)
     fg_fraction = np.zeros(T)
+    rejected = []  # frames whose GrabCut mask was replaced by the trimap's foreground
     cv2.setRNGSeed(0)  # GrabCut's GMM initialisation draws from OpenCV's RNG
     for t in tqdm(range(T), desc="pose-guided masks", unit="frame", disable=not progress):
         if heights[t] == 0:
@@ -230,10 +244,13 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
         fg_fraction[t] = (z > params.threshold).mean()
         prob = cv2.blur(p_fg[colour_bins(image)].astype(np.float32), (3, 3))
         tri = guided_trimap(silhouettes[t], core[t], zone[t], prob, z, confident, params)
+        trimap_fg = keep_components(np.isin(tri, (cv2.GC_FGD, cv2.GC_PR_FGD)), params)
         m = grabcut_trimap(image, tri, zone[t], int(dilate[t]), guide.grabcut_iters)
-        if m is None:
-            m = np.isin(tri, (cv2.GC_FGD, cv2.GC_PR_FGD))
-        masks[t] = np.where(keep_components(m, params), 255, 0)
+        m = None if m is None else keep_components(m, params)
+        if m is None or mask_iou(m, trimap_fg) < guide.grabcut_min_agreement:
+            rejected.append(t)
+            m = trimap_fg
+        masks[t] = np.where(m, 255, 0)
     bad = implausible_frames(masks > 127, silhouettes, guide)
     warnings = implausible_messages(bad, T)
     check = static_camera_check(images, fg_fraction, params)
@@ -249,6 +266,7 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
         "background": "densest_stable_colour outside the dilated projected body",
         "static_camera": check,
         "implausible_frames": bad,
+        "grabcut_rejected_frames": rejected,
         "warnings": warnings,
     }
     for msg in warnings if warn else []:
