@@ -8,7 +8,10 @@ Masks, today's classical method ("classical", classical_masks) beside the pose-g
 adapted), on the default subject and on each of --motions (default turn_and_bend, stand_still, fast_turn):
 mask_iou_<method>_<motion> and mask_iou_min_<method>_<motion>, mask_seconds_<method>_<motion>,
 mask_implausible_<motion> (frames the pose-guided method warned about), mask_template_scale_<motion>;
---phenotype (JSON) makes subjects of another build. --masks-only skips the rest.
+--phenotype (JSON) makes subjects of another build; --synthetic (JSON, SynthConfig keys) overrides more of
+the subjects, e.g. the second demo subject (config/second_subject.yaml: seed 7, its phenotype,
+texture_scale_m 0.12, wrinkle_amplitude_mm 15, pose_noise_frames 4, with --motions fast_turn).
+--masks-only skips the rest.
 
 Keys on the default subject: mask_iou (mean over frames, classical), normal_err_deg (mean angle on pixels inside both the true and
 the estimated mask), flow from frames alone (t >= 1, mean end-point error per frame, averaged):
@@ -97,13 +100,16 @@ def main():
     ap.add_argument("--motions", default="turn_and_bend,stand_still,fast_turn", help="comma-separated synthetic motions")
     ap.add_argument("--masks-only", action="store_true", help="only the mask comparison")
     ap.add_argument("--phenotype", default=None, help="JSON Anny phenotype of the subjects (default: the synthetic default)")
+    ap.add_argument("--synthetic", default=None, help="JSON SynthConfig overrides of the subjects (beside --seed, --phenotype)")
     args = ap.parse_args()
 
     template = build_anny_template()
-    out = {"frames": args.frames, "size": args.size, "seed": args.seed, "phenotype": args.phenotype}
+    out = {"frames": args.frames, "size": args.size, "seed": args.seed, "phenotype": args.phenotype,
+           "synthetic": args.synthetic}
     subjects = {}
     for motion in args.motions.split(","):
-        build = {"phenotype": json.loads(args.phenotype)} if args.phenotype else {}
+        build = json.loads(args.synthetic) if args.synthetic else {}
+        build.update({"phenotype": json.loads(args.phenotype)} if args.phenotype else {})
         subjects[motion] = generate_subject(SynthConfig(seed=args.seed, n_frames=args.frames, height=args.size,
                                                         width=args.size, motion=motion, **build))
         out.update(compare_masks(subjects[motion], template, motion))

@@ -103,7 +103,8 @@ labels:
     erode_fraction: 0.06
     dilate_fraction: 0.12
     # Where GrabCut's mask agrees with the trimap's foreground by IoU below this, the trimap's
-    # foreground is kept (GrabCut fails on clothes coloured like the background).
+    # foreground is kept when it is the closer to the projected body (GrabCut fails on clothes coloured
+    # like the background).
     grabcut_min_agreement: 0.8
   # Seed of OpenCV's random state (GrabCut) for the classical masks: the same masks in any process.
   seed: 0

@@ -386,7 +386,7 @@ properties:
           erode_fraction: {description: Sure-foreground erosion of the projected silhouette times its bounding-box height., type: number, minimum: 0, default: 0.06}
           dilate_fraction: {description: Extent of the uncertain zone around the projected silhouette times its bounding-box height., type: number, minimum: 0, default: 0.12}
           grabcut_iters: {description: GrabCut iterations per frame., type: integer, minimum: 1, default: 3}
-          grabcut_min_agreement: {description: "IoU of GrabCut's mask with the trimap's foreground below which the trimap's foreground is kept instead (GrabCut's colour mixtures fail on clothes coloured like the background).", type: number, minimum: 0, maximum: 1, default: 0.8}
+          grabcut_min_agreement: {description: "IoU of GrabCut's mask with the trimap's foreground below which the trimap's foreground is kept instead when it is the closer to the projected body (GrabCut's colour mixtures fail on clothes coloured like the background).", type: number, minimum: 0, maximum: 1, default: 0.8}
           warn_min_fraction: {description: A mask covering less than this fraction of the image is warned as implausible., type: number, minimum: 0, default: 0.002}
           warn_min_iou: {description: A mask whose IoU with the projected body is below this is warned as implausible (a child against the default template is about 0.38)., type: number, minimum: 0, maximum: 1, default: 0.25}
           batch_frames: {description: Frames projected at once., type: integer, minimum: 1, default: 8}

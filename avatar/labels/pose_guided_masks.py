@@ -20,8 +20,9 @@ template is not the subject's shape):
    background of the same colours (green trousers on a green background): it then relabels whole
    probable-foreground limbs and the head as background, while the histogram colour model, learnt on
    the same image regions, still holds them. So where GrabCut's mask agrees with the trimap's
-   foreground (FGD | PR_FGD, components kept) by IoU < grabcut_min_agreement, the trimap's foreground
-   is the mask (frames listed in the provenance as "grabcut_rejected_frames").
+   foreground (FGD | PR_FGD, components kept) by IoU < grabcut_min_agreement and the trimap's
+   foreground is the closer (IoU) to the projected body, the trimap's foreground is the mask (frames
+   listed in the provenance as "grabcut_rejected_frames").
 4. template_masks adapts the template's size: after a first pass, the global scale whose projection
    best matches the masks is found by a grid search and the masks are made again with the scaled
    template (a child or a very tall subject is far outside any fixed margin).
@@ -66,7 +67,8 @@ class GuideParams:
     grabcut_iters: int = 3
     """GrabCut iterations per frame."""
     grabcut_min_agreement: float = 0.8
-    """IoU of GrabCut's mask with the trimap's foreground below which the trimap's foreground is kept instead."""
+    """IoU of GrabCut's mask with the trimap's foreground below which the trimap's foreground is kept instead,
+    when it is the closer to the projected body."""
     warn_min_fraction: float = 0.002
     """A mask covering less than this fraction of the image is implausible (warned)."""
     warn_min_iou: float = 0.25
@@ -247,7 +249,8 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
         trimap_fg = keep_components(np.isin(tri, (cv2.GC_FGD, cv2.GC_PR_FGD)), params)
         m = grabcut_trimap(image, tri, zone[t], int(dilate[t]), guide.grabcut_iters)
         m = None if m is None else keep_components(m, params)
-        if m is None or mask_iou(m, trimap_fg) < guide.grabcut_min_agreement:
+        if m is None or (mask_iou(m, trimap_fg) < guide.grabcut_min_agreement
+                         and mask_iou(trimap_fg, silhouettes[t]) > mask_iou(m, silhouettes[t])):
             rejected.append(t)
             m = trimap_fg
         masks[t] = np.where(m, 255, 0)
