@@ -226,3 +226,52 @@ def test_njf_variant_poses_like_lbs_at_initialisation_and_stays_frozen(tmp_path)
     assert (vertex_error(lbs_v, r, t, rot, trans) < 0.6 * vertex_error(lbs_v, noisy, noisy_t, rot, trans)).all()
     for k, v in njf.model.state_dict().items():
         assert torch.equal(v, state[k]), k
+
+
+def test_held_shape_refines_like_the_exact_gradient(tmp_path):
+    """deformation_every: the variant's canonical shape is evaluated every few steps and held in between
+    (no gradient through its pose-dependence). An LBS variant's shape
+    does not depend on the pose: exactly the poses of the exact gradient. An NJF variant with a
+    pose-dependent field (labels rendered from it at the true poses): both recover the poses, the held
+    shape to nearly the exact gradient's image loss."""
+    from avatar.models.njf import NJFModel, save_njf
+
+    verts, faces, rig = two_bone_mesh()
+    rot, trans, noisy, noisy_t = true_and_perturbed(B=2)
+    K, w2c = cameras(2)
+    lbs_v = LBSVariant("arm", verts, faces, rig, "cpu")
+    masks, normals = labels_of(lbs_v, rot, trans, K, w2c)
+    opts = {"iterations": 12, "lr_pose": 0.01}
+    exact = refine_poses(lbs_v, noisy, noisy_t, K, w2c, masks, normals, options={**opts, "deformation_every": 0})
+    held = refine_poses(lbs_v, noisy, noisy_t, K, w2c, masks, normals, options={**opts, "deformation_every": 5})
+    np.testing.assert_allclose(held[0], exact[0], atol=1e-6)
+    np.testing.assert_allclose(held[1], exact[1], atol=1e-6)
+
+    torch.manual_seed(0)
+    model = NJFModel(verts, faces, rig, level="coarse", resolution=8, channels=4, hidden=16, color_hidden=8,
+                     joints=("elbow",))
+    with torch.no_grad():  # a pose-dependent field: J != I, changing with the elbow's rotation
+        for mlp in (model.field.scale, model.field.shear):
+            mlp.out.weight.normal_(0.0, 0.1)
+            mlp.pose.weight.mul_(3.0)
+    save_njf(tmp_path / "model.pt", model)
+    write_ply(tmp_path / "mesh.ply", verts, faces)
+    write_rig(tmp_path / "rig.zarr", rig)
+    njf = load_variant("njf", {"model": tmp_path / "model.pt", "mesh": tmp_path / "mesh.ply",
+                               "rig": tmp_path / "rig.zarr"}, "njf", "cpu")
+    r, t = torch.as_tensor(noisy), torch.as_tensor(noisy_t)
+    with torch.no_grad():
+        np.testing.assert_allclose(njf.skin(njf.deformation(r), r, t).numpy(), model.posed(r, t)[0].numpy(), atol=1e-6)
+        change = (njf.deformation(r) - njf.deformation(torch.as_tensor(rot))).norm(dim=-1).max()
+        assert change > 1e-3, change  # pose-dependent
+    masks, normals = labels_of(njf, rot, trans, K, w2c)
+    opts = {"iterations": 30, "lr_pose": 0.01, "w_pose": 0.0, "w_trans": 0.0}
+    results = {every: refine_poses(njf, noisy, noisy_t, K, w2c, masks, normals, options={**opts, "deformation_every": every})
+               for every in (0, 10)}
+    start = vertex_error(njf, noisy, noisy_t, rot, trans)
+    for every, (r, t, _) in results.items():
+        assert (vertex_error(njf, r, t, rot, trans) < 0.8 * start).all(), every
+    before = np.array(results[0][2]["loss_before"])
+    np.testing.assert_allclose(results[10][2]["loss_before"], before, rtol=1e-5)
+    exact, held = (np.array(results[s][2]["loss_after"]) for s in (0, 10))
+    assert (held - exact < 0.1 * (before - exact)).all(), (before, exact, held)

@@ -101,8 +101,9 @@ class _Renderer:
         if kind == "gaussians":
             self.gaussians = load_gaussians(paths["gaussians"], self.variant.model).eval().requires_grad_(False)
 
-    def __call__(self, rot, trans, K, w2c, H, W):
-        posed = self.variant.posed(rot, trans)
+    def __call__(self, rot, trans, K, w2c, H, W, posed=None):
+        """posed (optional): the variant's world vertices [B,N,3] at (rot, trans), when already computed."""
+        posed = self.variant.posed(rot, trans) if posed is None else posed
         if self.gaussians is None:
             out = render_mesh(posed, self.variant.faces, K, w2c, H, W, attrs={"rgb": self.variant.colors(posed)})
             return out["rgb"], out["mask"]
@@ -125,13 +126,14 @@ def refine_rgb(render: _Renderer, frames, ids, rotations, translation, masks, H,
     w2c = torch.as_tensor(frames.world_to_cam[ids], **f32)
     target = composite(scaled_images(frames.images[ids], H, W, dev) * masks[..., None], masks, background)
 
-    def frame_loss(rot, trans, rows):
-        rgb, alpha = render(rot, trans, K[rows], w2c[rows], H, W)
+    def frame_loss(posed, rot, trans, rows):
+        rgb, alpha = render(rot, trans, K[rows], w2c[rows], H, W, posed=posed)
         pred = composite(rgb, alpha, background)
         return (cfg.refine_w_rgb * (pred - target[rows]).abs().mean((1, 2, 3))
                 + cfg.refine_w_mask * (alpha - masks[rows]).abs().mean((1, 2)))
 
-    options = {**dict(refinement or {}), "iterations": cfg.rgb_iterations}
+    # Its few steps all differentiate the full variant (deformation_every, the mask-and-normal refinement's saving, is off).
+    options = {**dict(refinement or {}), "iterations": cfg.rgb_iterations, "deformation_every": 0}
     normals = torch.zeros(*masks.shape, 3, **f32)  # unused: frame_loss replaces the mask and normal terms
     rot, trans, info = refine_poses(render.variant, rotations, translation, K, w2c, masks, normals, options=options,
                                     progress=f"refine rgb {render.variant.name}", frame_loss=frame_loss)

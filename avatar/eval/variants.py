@@ -4,6 +4,8 @@ A Variant holds a frozen reconstruction (nothing in it is trained here) and pose
 
     v = load_variant("lbs", {"mesh": ..., "rig": ...})
     verts = v.posed(rotations, translation)  # [B,J,3], [B,3] -> [B,N,3] world, differentiable in the poses
+    # the same in two steps: the pose-dependent canonical shape, then the skinning
+    verts = v.skin(v.deformation(rotations), rotations, translation)
     v.faces                                  # [F,3] int64
     v.rig                                    # the skeleton the poses drive (joint names, parents, rest joints)
 
@@ -43,8 +45,17 @@ class Variant(ABC):
         self.rig = rig
 
     @abstractmethod
+    def deformation(self, rotations: torch.Tensor) -> torch.Tensor:
+        """The canonical-space shape [B,N,3] the variant has at rotations [B,J,3] (before skinning)."""
+
+    @abstractmethod
+    def skin(self, canonical: torch.Tensor, rotations: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+        """canonical [B,N,3] (a `deformation`) posed by the variant's skinning -> world vertices [B,N,3]."""
+
     def posed(self, rotations: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
         """Posed world vertices [B,N,3] for rotations [B,J,3] (axis-angle) and translation [B,3]."""
+        self.check_poses(rotations, translation)
+        return self.skin(self.deformation(rotations), rotations, translation)
 
     def check_poses(self, rotations: torch.Tensor, translation: torch.Tensor) -> None:
         B = rotations.shape[0]
@@ -65,9 +76,11 @@ class LBSVariant(Variant):
         self.rest_joints = torch.as_tensor(rig.rest_joints, dtype=torch.float32, device=self.device)  # [J,3]
         self.parents = torch.as_tensor(rig.parents, device=self.device)
 
-    def posed(self, rotations, translation):
-        self.check_poses(rotations, translation)
-        return lbs(self.verts, self.weights, rotations, translation, self.rest_joints, self.parents)
+    def deformation(self, rotations):
+        return self.verts.expand(len(rotations), -1, -1)  # the same shape at every pose
+
+    def skin(self, canonical, rotations, translation):
+        return lbs(canonical, self.weights, rotations, translation, self.rest_joints, self.parents)
 
 
 class NJFVariant(Variant):
@@ -79,9 +92,11 @@ class NJFVariant(Variant):
         for p in self.model.parameters():
             p.requires_grad_(False)
 
-    def posed(self, rotations, translation):
-        self.check_poses(rotations, translation)
-        return self.model.posed(rotations, translation)[0]
+    def deformation(self, rotations):
+        return self.model.deform(rotations)
+
+    def skin(self, canonical, rotations, translation):
+        return self.model.skin(canonical, rotations, translation)
 
     def colors(self, posed: torch.Tensor) -> torch.Tensor:
         """Per-vertex colour [B,N,3] of posed vertices [B,N,3] (the colour fields, eq. 6)."""

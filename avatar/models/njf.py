@@ -149,7 +149,11 @@ class NJFModel(nn.Module):
     def posed(self, rotations: torch.Tensor, translation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(world vertices [B,N,3] = LBS(Phi, theta) + translation, Phi [B,N,3]) for rotations [B,J,3], translation [B,3]."""
         phi = self.deform(rotations)
-        return lbs(phi, self.weights, rotations, translation, self.rest_joints, self.parents), phi
+        return self.skin(phi, rotations, translation), phi
+
+    def skin(self, phi: torch.Tensor, rotations: torch.Tensor, translation: torch.Tensor) -> torch.Tensor:
+        """LBS(phi [B,N,3], theta) + translation -> world vertices [B,N,3] (rotations [B,J,3], translation [B,3])."""
+        return lbs(phi, self.weights, rotations, translation, self.rest_joints, self.parents)
 
     def colors(self, posed_verts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """posed_verts [B,N,3] (world) -> (c_b [N,3], c [B,N,3]), n = the posed world vertex normals."""
