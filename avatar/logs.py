@@ -3,6 +3,7 @@
 import contextlib
 import gc
 import logging
+import os
 import sys
 import time
 from pathlib import Path
@@ -18,9 +19,11 @@ def stage_logging(log_path: str | Path, stage: str, threads: int | None = None):
     oversubscribe the cores. Errors are logged with their traceback before they propagate.
     """
     if threads:
-        import torch
-
-        torch.set_num_threads(max(1, int(threads)))
+        n = max(1, int(threads))
+        if "torch" in sys.modules:
+            sys.modules["torch"].set_num_threads(n)
+        else:  # a stage without torch does not pay its import (~2 s); a later import reads these
+            os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(n)
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "w", buffering=1) as stream:

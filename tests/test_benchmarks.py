@@ -82,8 +82,6 @@ def test_ray_cast_reference_misses_and_hits(bench_render):
 
 
 def test_poisson_benchmark_quick(tmp_path):
-    if "--quick" not in run_script("poisson.py", "--help").stdout:
-        pytest.skip("benchmarks/poisson.py has no --quick mode")
     out = tmp_path / "poisson.json"
     run_script("poisson.py", "--quick", "--json", str(out))
     cases = json.loads(out.read_text())["cases"]

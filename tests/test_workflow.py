@@ -43,10 +43,18 @@ def tiny_all_dry_run(tmp_path_factory):
     return snakemake(root, "all", "-n", "--configfile", "config/tiny.yaml")
 
 
-def test_dry_run_lists_every_stage(workdir):
-    res = snakemake(workdir, TARGET, "-n", "--configfile", "config/tiny.yaml")
+@pytest.fixture(scope="module")
+def metrics_dag(tmp_path_factory):
+    """`snakemake TARGET --dag` with the tiny preset (one dot node per job, labelled with its rule), run once."""
+    root = tmp_path_factory.mktemp("dag")
+    shutil.copytree(REPO / "config", root / "config")
+    return snakemake(root, TARGET, "--dag", "--configfile", "config/tiny.yaml")
+
+
+def test_metrics_target_plans_every_stage(metrics_dag):
+    res = metrics_dag
     assert res.returncode == 0, res.stderr
-    out = res.stdout + res.stderr
+    out = res.stdout
     for rule in ["ingest_subject", "build_template", "infer_labels", "fit_body_shape", "fit_canonical",
                  "refine_test_poses", "evaluate_geometry", "train_gaussians", "evaluate_rendering",
                  "collect_metrics"]:
@@ -122,8 +130,8 @@ def test_second_subject_overlay_is_a_config_only_subject(workdir):
         assert getattr(other, key) != getattr(demo, key), key
 
 
-def test_dag_is_dot(workdir):
-    res = snakemake(workdir, TARGET, "--dag")
+def test_dag_is_dot(metrics_dag):
+    res = metrics_dag
     assert res.returncode == 0, res.stderr
     assert res.stdout.lstrip().startswith("digraph"), res.stdout[:200]
     assert "collect_metrics" in res.stdout and "ingest_subject" in res.stdout
@@ -155,8 +163,9 @@ def test_missing_subject_without_fallback_fails_clearly(workdir):
     assert not (workdir / "results/synwild/00000_random/frames.zarr").exists()
 
 
-@pytest.mark.parametrize("dataset, subject", [("synwild", "../../../escaped"), ("synwild", "a/b"),
-                                              ("../up", "s1"), ("synwild", ".hidden")])
+# One bad subject and one bad dataset name: the schema's name patterns themselves are checked name by
+# name in-process (tests/test_config_schema.py::test_names_that_could_escape_results_fail).
+@pytest.mark.parametrize("dataset, subject", [("synwild", "../../../escaped"), ("../up", "s1")])
 def test_unsafe_names_fail_at_validation_before_any_job(workdir, dataset, subject):
     (workdir / "config" / "names.yaml").write_text(
         f"datasets:\n  '{dataset}':\n    root: data\n    subjects:\n      '{subject}':\n        synthetic_fallback: true\n")
