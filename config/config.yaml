@@ -374,8 +374,8 @@ refinement:
   resolution_scale: 0.5
   # Steps between evaluations of a variant's pose-dependent canonical shape (NJF: Jacobian field and Poisson
   # solve) at the step's poses, held in between, the gradient through the skinning only (0 = evaluate and
-  # differentiate it every step: ~3x the CPU time of njf_fine for the same test metrics; LBS: no change).
-  deformation_every: 10
+  # differentiate it every step: ~2.5x the CPU time of njf_fine for the same test metrics; LBS: no change).
+  deformation_every: 5
 
 # Evaluation (evaluate_fit, evaluate_geometry, collect_metrics, collect_ablation).
 evaluation:

@@ -23,7 +23,9 @@ time on the fine mesh) at that step's poses, without gradient, and the steps unt
 pose it through the variant's skinning (Variant.skin): the gradient flows through LBS and rendering,
 not through the pose dependence of the shape. That dependence is small over a refinement (njf_fine,
 cpu preset: the shape moves 0.3 mm mean, 1.5 mm max, against the 27 mm mean vertex motion of the pose
-corrections), and k = 10 gives the test metrics of the exact gradient (k = 0) at a third of the time.
+corrections). On that subject's test frames k = 5 gives the test metrics of the exact gradient (k = 0)
+within their own noise (Chamfer 8.128 vs 8.130 mm, NE 0.0485 vs 0.0486, PSNR 21.19 vs 21.20 dB; 50 vs
+60 steps of one protocol differ as much) at ~40% of the CPU time (k = 10: ~1/3, PSNR -0.05 dB).
 The losses reported before and after are those of the full variant.
 
 The refined poses of one variant are an artifact: refine_test_poses writes
@@ -76,7 +78,7 @@ class RefineConfig:
     """Joints whose rotations are refined: "root", "major" or "all" (avatar.train.poses.corrected_joints)."""
     resolution_scale: float = 0.5
     """Render and compare at this fraction of the frame resolution."""
-    deformation_every: int = 10
+    deformation_every: int = 5
     """Steps between evaluations of the variant's pose-dependent canonical shape (Variant.deformation: NJF's
     Jacobian field and Poisson solve), evaluated at that step's poses and held until the next, with the
     gradient through the skinning only; 0 = evaluate and differentiate it at every step. LBS variants
