@@ -7,8 +7,8 @@ import torch
 from avatar.body.lbs import lbs
 from avatar.body.rig import Rig
 from avatar.export.glb import (
-    GlbError, accessor_array, axis_angle_to_quaternion, build_gltf, dense_weights, encode_glb, read_glb,
-    top_k_weights, validate_glb, write_glb,
+    GlbError, accessor_array, axis_angle_to_quaternion, build_gltf, dense_weights, encode_glb, quaternion_to_matrix,
+    read_glb, skin_glb, top_k_weights, validate_glb, write_glb,
 )
 
 
@@ -92,6 +92,7 @@ def test_quaternion_matches_rotation_matrix():
     R = axis_angle_to_matrix(torch.as_tensor(aa)).numpy()
     for a, q in zip(R, axis_angle_to_quaternion(aa)):
         np.testing.assert_allclose(_quat_to_matrix(q), a, atol=1e-12)
+    np.testing.assert_allclose(quaternion_to_matrix(axis_angle_to_quaternion(aa)), R, atol=1e-12)
 
 
 def test_glb_round_trip_and_skinning_matches_lbs(tmp_path):
@@ -116,9 +117,13 @@ def test_glb_round_trip_and_skinning_matches_lbs(tmp_path):
     ours = lbs(torch.as_tensor(verts, dtype=torch.float64), torch.as_tensor(top4, dtype=torch.float64),
                torch.as_tensor(rot), torch.as_tensor(trans), torch.as_tensor(rig.rest_joints), rig.parents).numpy()
     for t in range(T):
-        assert np.abs(gltf_skin(doc, blob, frame=t) - ours[t]).max() < 1e-4
+        reference = gltf_skin(doc, blob, frame=t)
+        assert np.abs(reference - ours[t]).max() < 1e-4
+        # The vectorised glTF skinning the export stage checks its file with is the slow loop's.
+        np.testing.assert_allclose(skin_glb(doc, blob, frame=t), reference, atol=1e-9)
     # The rest pose (no animation applied) is the canonical mesh itself.
     np.testing.assert_allclose(gltf_skin(doc, blob), verts, atol=1e-5)
+    np.testing.assert_allclose(skin_glb(doc, blob), verts, atol=1e-5)
     # Dense weights differ: the top-4 truncation is what a viewer shows (this rig's weights are dense).
     full = lbs(torch.as_tensor(verts, dtype=torch.float64), torch.as_tensor(rig.weights, dtype=torch.float64),
                torch.as_tensor(rot), torch.as_tensor(trans), torch.as_tensor(rig.rest_joints), rig.parents).numpy()

@@ -82,6 +82,9 @@ def test_export_folder(tmp_path):
     assert len(doc["animations"][0]["channels"]) == J + 1
     # One-hot weights: the GLB's top-4 skinning is exact.
     assert report["glb_vs_full_lbs"]["max_mm"] == 0.0
+    # The file read back: every joint, weights summing to 1, glTF's skinning of it = our LBS on every frame.
+    rt = report["glb_round_trip"]
+    assert rt["joints"] == J and rt["frames"] == 9 and rt["weight_sum_max_dev"] < 1e-6 and rt["max_err_m"] < 1e-5
     assert json.loads((tmp_path / "export.json").read_text())["ply_sequence"] == report["ply_sequence"]
     # The canonical PLY with the rig is an avatar again, with the colours (what animate and report load).
     from avatar.body.rig import write_rig

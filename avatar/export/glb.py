@@ -398,3 +398,58 @@ def _is_ancestor_of_all(nodes: list, root: int, joints: list) -> bool:
         if k != root:
             return False
     return True
+
+
+def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Unit quaternions [...,4] in glTF's order (x, y, z, w) -> rotation matrices [...,3,3]."""
+    x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
+    return np.stack([
+        np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], -1),
+        np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], -1),
+        np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1),
+    ], -2)
+
+
+def skin_glb(doc: dict, blob: bytes, frame: int | None = None) -> np.ndarray:
+    """POSITION of the first skinned mesh posed by glTF 2.0's skinning rules, from the file alone: float64 [N,3].
+
+    Node local = T R S (or `matrix`), with the first animation's keyframe `frame` (None = the nodes' own,
+    rest pose); global = parent global @ local; jointMatrix_k = global(joints[k]) @ inverseBindMatrix_k;
+    v' = sum_i WEIGHTS_0[i] jointMatrix[JOINTS_0[i]] v. The skinned mesh node's own transform is ignored (spec).
+    """
+    nodes = doc["nodes"]
+    n = len(nodes)
+    trs = {"translation": np.zeros((n, 3)), "rotation": np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)), "scale": np.ones((n, 3))}
+    for i, node in enumerate(nodes):
+        for path in trs:
+            if path in node:
+                trs[path][i] = node[path]
+    if frame is not None:
+        anim = doc["animations"][0]
+        for ch in anim["channels"]:
+            trs[ch["target"]["path"]][ch["target"]["node"]] = accessor_array(
+                doc, blob, anim["samplers"][ch["sampler"]]["output"])[frame]
+    local = np.tile(np.eye(4), (n, 1, 1))
+    local[:, :3, :3] = quaternion_to_matrix(trs["rotation"]) * trs["scale"][:, None, :]
+    local[:, :3, 3] = trs["translation"]
+    for i, node in enumerate(nodes):
+        if "matrix" in node:
+            local[i] = np.asarray(node["matrix"], np.float64).reshape(4, 4).T  # column-major
+    parent = {c: i for i, node in enumerate(nodes) for c in node.get("children", [])}
+    glob = np.zeros_like(local)
+    order = [i for i in range(n) if i not in parent]  # roots first, then children (a forest)
+    for i in order:
+        glob[i] = glob[parent[i]] @ local[i] if i in parent else local[i]
+        order += nodes[i].get("children", [])
+    skin_node = next(node for node in nodes if "skin" in node and "mesh" in node)
+    skin = doc["skins"][skin_node["skin"]]
+    J = len(skin["joints"])
+    ibm = (accessor_array(doc, blob, skin["inverseBindMatrices"]).reshape(J, 4, 4).transpose(0, 2, 1)
+           if "inverseBindMatrices" in skin else np.tile(np.eye(4), (J, 1, 1)))
+    joint_mats = glob[skin["joints"]] @ ibm  # [J,4,4]
+    at = doc["meshes"][skin_node["mesh"]]["primitives"][0]["attributes"]
+    pos = accessor_array(doc, blob, at["POSITION"]).astype(np.float64)  # [N,3]
+    joints = accessor_array(doc, blob, at["JOINTS_0"]).astype(np.int64)  # [N,4]
+    weights = accessor_array(doc, blob, at["WEIGHTS_0"]).astype(np.float64)  # [N,4]
+    M = np.einsum("nk,nkab->nab", weights, joint_mats[joints])  # [N,4,4]
+    return np.einsum("nab,nb->na", M[:, :3, :3], pos) + M[:, :3, 3]

@@ -6,7 +6,8 @@ results/{dataset}/{subject}/export/
     mesh_canonical.ply   the canonical mesh with vertex colours (MeshLab)
     mesh_frame_{t}.ply   the motion's frames posed by the avatar itself (pose-dependent deformation
                          included once a variant has one), every `ply_stride`-th frame
-    export.json          what was written, and how far the GLB's top-4 skinning is from our full LBS
+    export.json          what was written; the GLB read back (joint count, weight sums, glTF's skinning of the
+                         file vs our LBS on the same top-4 weights) and how far top-4 skinning is from our full LBS
 
 Vertex colours come from the avatar when it has them, else they are baked from the train frames
 (avatar.export.colors). A glTF skin is linear blend skinning with four influences per vertex: it cannot
@@ -24,7 +25,7 @@ from avatar.datasets.motions import Clip, clip_for
 from avatar.eval.stage import pose_mesh
 from avatar.export.avatar import Avatar, load_avatar
 from avatar.export.colors import bake_vertex_colors
-from avatar.export.glb import dense_weights, top_k_weights, write_glb
+from avatar.export.glb import accessor_array, dense_weights, read_glb, skin_glb, top_k_weights, validate_glb, write_glb
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.poses import variant_poses
@@ -47,10 +48,14 @@ def train_colors(avatar: Avatar, frames_path, poses_path=None, max_frames: int =
     return colors
 
 
+def top4_rig(rig: Rig) -> Rig:
+    """The rig with the GLB's weights: each vertex's four largest, renormalised."""
+    return Rig(rig.joint_names, rig.parents, rig.rest_joints, dense_weights(*top_k_weights(rig.weights), rig.num_joints))
+
+
 def top4_error_mm(avatar: Avatar, clip: Clip, batch: int = 8) -> dict:
     """How far the GLB's skinning (top-4 weights) is from LBS with the full weights on the clip (mm)."""
-    rig = avatar.rig
-    top4 = Rig(rig.joint_names, rig.parents, rig.rest_joints, dense_weights(*top_k_weights(rig.weights), rig.num_joints))
+    rig, top4 = avatar.rig, top4_rig(avatar.rig)
     err = []
     for s in range(0, len(clip.rotations), batch):
         a = pose_mesh(avatar.verts, rig, clip.rotations[s : s + batch], clip.translation[s : s + batch])
@@ -58,6 +63,24 @@ def top4_error_mm(avatar: Avatar, clip: Clip, batch: int = 8) -> dict:
         err.append(np.linalg.norm(a - b, axis=-1))
     err = np.concatenate(err) * 1000.0
     return {"max_mm": round(float(err.max()), 3), "mean_mm": round(float(err.mean()), 4)}
+
+
+def glb_round_trip(path, avatar: Avatar, clip: Clip | None) -> dict:
+    """The written GLB read back: its joint count, how far its weight rows are from summing to 1, and the
+    largest distance (m) between glTF's skinning of the file (avatar.export.glb.skin_glb) and our LBS with the
+    same top-4 weights, over every frame of the file's animation (the rest pose without one)."""
+    doc, blob = read_glb(path)
+    validate_glb(doc, blob, str(path))
+    weights = accessor_array(doc, blob, doc["meshes"][0]["primitives"][0]["attributes"]["WEIGHTS_0"])
+    top4 = top4_rig(avatar.rig)
+    if clip is None:
+        err = np.abs(skin_glb(doc, blob) - avatar.verts).max()
+    else:
+        ours = pose_mesh(avatar.verts, top4, clip.rotations, clip.translation)  # [T,N,3]
+        err = max(np.abs(skin_glb(doc, blob, t) - ours[t]).max() for t in range(len(ours)))
+    return {"joints": len(doc["skins"][0]["joints"]), "frames": 0 if clip is None else len(clip.rotations),
+            "weight_sum_max_dev": float(np.abs(weights.astype(np.float64).sum(1) - 1).max()),
+            "max_err_m": float(err)}
 
 
 def export_avatar(avatar: Avatar, out_dir, colors: np.ndarray | None, clip: Clip | None, ply_stride: int = 0,
@@ -69,6 +92,10 @@ def export_avatar(avatar: Avatar, out_dir, colors: np.ndarray | None, clip: Clip
     write_ply(out / "mesh_canonical.ply", avatar.verts, avatar.faces, vertex_colors=colors)
     anim = {} if clip is None else {"rotations": clip.rotations, "translation": clip.translation, "fps": clip.fps}
     write_glb(out / "avatar.glb", avatar.verts, avatar.faces, avatar.rig, colors=colors, **anim)
+    round_trip = glb_round_trip(out / "avatar.glb", avatar, clip)
+    log.info("GLB read back: %d joints, weight sums within %.1e of 1, glTF skinning vs our top-4 LBS over %d "
+             "frames: max %.2e m", round_trip["joints"], round_trip["weight_sum_max_dev"], round_trip["frames"],
+             round_trip["max_err_m"])
     for stale in out.glob("mesh_frame_*.ply"):
         stale.unlink()
     sequence = []
@@ -84,6 +111,7 @@ def export_avatar(avatar: Avatar, out_dir, colors: np.ndarray | None, clip: Clip
         "n_joints": avatar.rig.num_joints, "vertex_colors": colors is not None,
         "motion": None if clip is None else clip.source,
         "motion_frames": 0 if clip is None else int(len(clip.rotations)),
+        "glb_round_trip": round_trip,
         "glb_vs_full_lbs": None if clip is None else top4_error_mm(avatar, clip),
         "ply_sequence": sequence,
         "note": "glTF skins are 4-influence LBS: a pose-dependent deformation is only in the PLY sequence",

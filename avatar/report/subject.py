@@ -196,6 +196,11 @@ def outputs_section(subject_dir: Path) -> str:
         err = export.get("glb_vs_full_lbs") or {}
         parts.append(f"<p>Export ({esc(export['avatar'])}, {export['n_verts']} vertices, {export['n_joints']} joints): "
                      f"{links}.</p>")
+        rt = export.get("glb_round_trip")
+        if rt:
+            parts.append(f"<p>avatar.glb read back: {rt['joints']} joints, weight rows sum to 1 within "
+                         f"{rt['weight_sum_max_dev']:.1e}; glTF's skinning of the file vs our LBS on the same top-4 "
+                         f"weights over {rt['frames']} frames: max {rt['max_err_m']:.1e} m.</p>")
         if err:
             parts.append(f"<p>GLB skinning (top-4 weights) vs our full-weight LBS on {esc(export['motion'])}: "
                          f"max {err['max_mm']} mm, mean {err['mean_mm']} mm.</p>")
