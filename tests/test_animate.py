@@ -221,3 +221,18 @@ def test_camera_orbit_keeps_the_motion_in_view(stick):
     assert (uv[..., 0] > 0).all() and (uv[..., 0] < 47).all() and (uv[..., 1] > 0).all() and (uv[..., 1] < 63).all()
     eyes = torch.linalg.inv(w2c)[:, :3, 3]
     assert eyes[:, 0].abs().max() > 0.5 * eyes[:, 2].abs().max()  # it does go round
+
+
+def test_fixed_camera_fills_the_frame_with_the_motion(stick):
+    """The fixed camera frames the box tightly: every vertex inside the image, and the body spans at least
+    85% of the image along one axis (a bounding-sphere distance left it at 76%)."""
+    from avatar.animate.camera import motion_cameras
+    from avatar.render.camera import project, world_to_camera
+
+    lo, hi = stick.verts.min(0), stick.verts.max(0)
+    H, W = 64, 64
+    K, w2c = motion_cameras(lo, hi, 1, H, W, "fixed", elevation_deg=5.0)
+    uv = project(world_to_camera(torch.as_tensor(stick.verts, dtype=torch.float32)[None], w2c), K)[0]
+    assert (uv > -0.5).all() and (uv[:, 0] < W - 0.5).all() and (uv[:, 1] < H - 0.5).all()
+    span = (uv.max(0).values - uv.min(0).values) / torch.tensor([W, H])
+    assert span.max() > 0.85, span

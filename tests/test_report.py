@@ -1,6 +1,7 @@
 """The subject report (parses, images decode, tables match metrics.csv, warnings) and the batch summary."""
 
 import base64
+import json
 import re
 from functools import partial
 from html.parser import HTMLParser
@@ -16,6 +17,7 @@ from avatar.eval.stage import pose_mesh
 from avatar.export.avatar import Avatar
 from avatar.io.frames import Frames, open_frames, write_frames
 from avatar.io.store import write_group
+from avatar.io.video import VideoWriter
 from avatar.render.camera import intrinsics, look_at
 from avatar.report.html import fmt
 from avatar.report.subject import FALLBACK_WARNING, write_report
@@ -135,14 +137,23 @@ def avatar_and_frames(subject_dir):
 
 def test_report_parses_and_matches_metrics(subject_dir, avatar_and_frames):
     avatar, frames_path = avatar_and_frames
+    (subject_dir / "animation").mkdir()
+    for name in ("walk.mp4", "walk_normals.mp4"):  # 10 frames of 16 x 24
+        with VideoWriter(subject_dir / "animation" / name, 30, 16, 24) as video:
+            for k in range(10):
+                video.write(np.full((16, 24, 3), 20 * k, np.uint8))
+    (subject_dir / "animation/walk.json").write_text(json.dumps(
+        {"motion": "builtin:walk", "frames": 10, "seconds_per_frame": 0.5, "device": "cpu", "out_of_range_frames": {}}))
     out = write_report(subject_dir, subject_dir / "report.html", "synwild", "s1", OPTIONS, avatar, frames_path)
     page = parse(out)
     text = out.read_text()
     # Every image is an embedded PNG that decodes; every link points at a file beside the report.
-    assert len(page.images) == 1 + 2 * 4 + 2  # curves, 2 test frames x 4 panels, turntable RGB + normals
+    # curves, 2 test frames x 4 panels, turntable RGB + normals, the animation's RGB and normal frames
+    assert len(page.images) == 1 + 2 * 4 + 2 + 2
     shapes = [decode(src).shape for src in page.images]
-    assert shapes[1][:2] == (24, 20) and shapes[-1][:2] == (32, 3 * 32)
-    assert all((subject_dir / href).exists() for href in page.links)
+    assert shapes[1][:2] == (24, 20) and shapes[-3][:2] == (32, 3 * 32)
+    assert shapes[-1][:2] == (16, 6 * 24)  # 6 of the 10 frames side by side
+    assert page.links and all((subject_dir / href).exists() for href in page.links)
     # The metrics table is metrics.csv: same rows and columns, values as formatted; empty columns dropped.
     metrics = pd.read_csv(subject_dir / "metrics.csv")
     header, *rows = page.tables["metrics"]
@@ -155,8 +166,14 @@ def test_report_parses_and_matches_metrics(subject_dir, avatar_and_frames):
     # Ablation: njf_no_sdf and the njf_fine it ablates, test split only.
     _, *ab = page.tables["ablation"]
     assert [r[0] for r in ab] == ["njf_fine", "njf_no_sdf"] and {r[1] for r in ab} == {"test"}
-    # Warnings: synthetic data and the OpenCV label fallback.
+    # Warnings: synthetic data and the OpenCV label fallback; provenance per label with its method.
     assert "SYNTHETIC" in text and FALLBACK_WARNING.split(":")[0] in text
+    _, *prov = page.tables["provenance"]
+    assert [r[:3] for r in prov[:2]] == [["masks", "OpenCV fallback", "opencv:median_background+grabcut"],
+                                         ["normals", "OpenCV fallback", "opencv:silhouette_inflation"]]
+    # The animation's row: frames and time per frame from its summary.
+    _, *anim = page.tables["animations"]
+    assert anim[0][:4] == ["walk", "builtin:walk", "10", "0.5"]
     # Benchmarks: one row per tsv plus the total.
     _, *bench = page.tables["bench"]
     assert [r[0] for r in bench] == ["fit_canonical", "ingest_subject", "total"] and bench[-1][1] == "32.5"

@@ -20,9 +20,11 @@ th { background: #f2f2f2; } td.text, th.text { text-align: left; }
 figure { display: inline-block; margin: 0.3em; text-align: center; vertical-align: top; }
 figcaption { font-size: 0.8em; color: #444; }
 img { max-width: 100%; image-rendering: auto; }
-.strip img { border: 1px solid #ddd; }
 .scroll { overflow-x: auto; }
 img.frame { height: 220px; width: auto; max-width: none; image-rendering: pixelated; }
+figure:has(img.strip) { display: block; }
+img.strip { width: 100%; height: auto; border: 1px solid #ddd; }
+details { margin: 0.3em 0; font-size: 0.85em; } pre { white-space: pre-wrap; background: #f7f7f7; padding: 0.5em; }
 """
 
 

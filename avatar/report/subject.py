@@ -30,6 +30,7 @@ from avatar.report.html import esc, figure, fmt, link, page, table, warning
 log = logging.getLogger(__name__)
 
 HIDDEN_COLUMNS = ("dataset", "subject", "data_source")
+ANIMATION_STRIP_FRAMES = 6  # frames of each animation video shown in the report
 FALLBACK_WARNING = (
     "Pseudo-labels come from the OpenCV fallback, not from ONNX models (models.* unset or missing): masks "
     "from a background model, normals a silhouette-inflation prior. Expect worse geometry than the paper's."
@@ -54,21 +55,29 @@ def ablation_view(metrics: pd.DataFrame) -> pd.DataFrame | None:
 
 
 def plot_curves(csv_path: Path) -> np.ndarray:
-    """A loss-curve plot of one stage's curves CSV (iteration + one column per term) as RGB uint8."""
+    """A loss-curve plot of one stage's curves CSV (iteration + one column per term) as RGB uint8: log axis
+    down to 1e-8 of the largest value (terms below that are floating-point noise), legend beside the plot."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     df = pd.read_csv(csv_path)
-    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
-    for term in [c for c in df.columns if c != "iteration"]:
+    terms = [c for c in df.columns if c != "iteration"]
+    fig, ax = plt.subplots(figsize=(6.4, 3.2), dpi=100)
+    palette = plt.get_cmap("tab20").colors
+    colors = list(palette[::2]) + list(palette[1::2])  # 20 distinct colours, the strong ones first
+    for k, term in enumerate(terms):
         values = df[term].where(df[term] > 0)  # a log axis shows positive values; zeros (terms not yet on) are gaps
-        ax.plot(df["iteration"], values, label=term)
+        ax.plot(df["iteration"], values, label=term, color=colors[k % len(colors)], lw=1.2)
     ax.set_yscale("log")
+    top = float(np.nanmax(df[terms].where(df[terms] > 0).to_numpy(dtype=float))) if terms else np.nan
+    if np.isfinite(top):
+        bottom = max(float(np.nanmin(df[terms].where(df[terms] > 0).to_numpy(dtype=float))), 1e-8 * top)
+        ax.set_ylim(bottom / 2, top * 2)
     ax.set_xlabel("iteration")
     ax.set_title(f"{csv_path.parent.name}/{csv_path.name}", fontsize=9)
-    ax.legend(fontsize=7, ncol=2)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0)
     ax.grid(alpha=0.3)
     fig.tight_layout()
     fig.canvas.draw()
@@ -78,8 +87,9 @@ def plot_curves(csv_path: Path) -> np.ndarray:
 
 
 def provenance_section(subject_dir: Path) -> str:
-    """Which models (or fallbacks) made the masks, normals and flow."""
-    parts = []
+    """Which models (or fallbacks) made the masks, normals and flow: a row per label (source, method, the
+    label stage's own warnings), the full provenance folded below; the fallback's warning above."""
+    parts, details = [], []
     fallback = False
     for store, keys in (("labels.zarr", ("masks", "normals")), ("flow.zarr", ("flow",))):
         path = subject_dir / store
@@ -89,14 +99,19 @@ def provenance_section(subject_dir: Path) -> str:
         prov = open_group(path).attrs.get("provenance", {})
         rows = []
         for key in keys:
-            text = json.dumps(prov.get(key, {}), sort_keys=True)
+            entry = prov.get(key, {})
+            text = json.dumps(entry, sort_keys=True)
             is_fallback = "opencv:" in text
             fallback |= is_fallback and key != "flow"
+            notes = entry.get("warnings", []) if isinstance(entry, dict) else []
             rows.append({"label": key, "source": "OpenCV fallback" if is_fallback else "ONNX model",
-                         "provenance": text[:300]})
-        parts.append(table(pd.DataFrame(rows)))
+                         "method": str(entry.get("method", "")) if isinstance(entry, dict) else "",
+                         "warnings": "; ".join(map(str, notes)) or "none"})
+            details.append(f"<details><summary>{esc(store)}: {esc(key)}</summary>"
+                           f"<pre>{esc(json.dumps(entry, indent=1, sort_keys=True))}</pre></details>")
+        parts.append(table(pd.DataFrame(rows), "provenance"))
     head = warning(FALLBACK_WARNING) if fallback else ""
-    return head + "".join(parts)
+    return head + "".join(parts) + "".join(details)
 
 
 def benchmark_view(subject_dir: Path) -> pd.DataFrame | None:
@@ -170,16 +185,38 @@ def test_renders(avatar: Avatar, frames_path, poses_path, n: int, labels_path=No
 
 
 def turntable(avatar: Avatar, views: int, size: int) -> str:
-    """The canonical avatar at rest from `views` azimuths around it: an RGB strip and a normals strip."""
+    """The canonical avatar at rest from `views` azimuths around it: an RGB strip (the Gaussians for an
+    avatar that has them, else the mesh colours) and a normals strip, each as wide as the page."""
     device = get_device()
     lo, hi = avatar.verts.min(0), avatar.verts.max(0)
     K, w2c = motion_cameras(lo, hi, views, size, size, "orbit", fov_deg=30.0, elevation_deg=5.0)
     verts = torch.as_tensor(avatar.verts, dtype=torch.float32, device=device).expand(views, -1, -1)
     faces = torch.as_tensor(avatar.faces, dtype=torch.int64, device=device)
-    rgb, nrm, _ = render_views(verts, faces, _colors(avatar, device), K.to(device), w2c.to(device), size, size)
-    return ('<div class="strip scroll">' + figure(np.concatenate(list(rgb), 1), f"{views} views, RGB", cls="frame")
-            + '</div><div class="strip scroll">' + figure(np.concatenate(list(nrm), 1), "normals", cls="frame")
-            + "</div>")
+    rest = np.zeros((views, avatar.rig.num_joints, 3), np.float32)
+    splats = avatar.splats(rest, verts) if avatar.splats is not None else None
+    rgb, nrm, _ = render_views(verts, faces, _colors(avatar, device), K.to(device), w2c.to(device), size, size,
+                               splats=splats)
+    source = "Gaussians" if splats is not None else "mesh colours"
+    return (figure(np.concatenate(list(rgb), 1), f"{views} views at rest, RGB ({source})", cls="strip")
+            + figure(np.concatenate(list(nrm), 1), "normals", cls="strip"))
+
+
+def video_frames(path: Path, n: int) -> list[np.ndarray]:
+    """n frames (RGB uint8 [H,W,3]) evenly spread over a video; [] when it cannot be read."""
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    try:
+        while True:
+            ok, img = cap.read()
+            if not ok:
+                break
+            frames.append(img[..., ::-1])
+    finally:
+        cap.release()
+    if not frames:
+        return []
+    ids = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int))
+    return [frames[i] for i in ids]
 
 
 def _json(path: Path) -> dict | None:
@@ -215,7 +252,13 @@ def outputs_section(subject_dir: Path) -> str:
                      "out_of_range_frames": len(s["out_of_range_frames"]), "videos": videos})
     if rows:
         parts.append(table(pd.DataFrame(rows), "animations", raw=("videos",)))
-    return "".join(parts) or '<p class="note">No exports or animations yet (rules export_avatar, animate).</p>'
+    for summary in sorted((subject_dir / "animation").glob("*.json")):
+        for suffix, what in (("", "RGB"), ("_normals", "normals")):
+            frames = video_frames(subject_dir / "animation" / f"{summary.stem}{suffix}.mp4", ANIMATION_STRIP_FRAMES)
+            if frames:
+                parts.append(figure(np.concatenate(frames, 1), f"{summary.stem}: {len(frames)} frames of the "
+                                    f"{what} video, evenly spread", cls="strip"))
+    return "".join(parts) or '<p class="note">No exports or animations yet (rules export, animate).</p>'
 
 
 def write_report(subject_dir, out_html, dataset: str, subject: str, options: dict, avatar: Avatar | None = None,
@@ -247,6 +290,7 @@ def write_report(subject_dir, out_html, dataset: str, subject: str, options: dic
     if fit:
         scalars = {k: v for k, v in fit.items() if isinstance(v, (int, float, str, bool))}
         if scalars:
+            body.append('<p class="note">canonical/fit_report.json</p>')
             body.append(table(pd.DataFrame([{"key": k, "value": fmt(v)} for k, v in scalars.items()]), "fit"))
     body += ["<h2>Label provenance</h2>", provenance_section(subject_dir)]
     if avatar is not None:
