@@ -236,3 +236,28 @@ def test_fixed_camera_fills_the_frame_with_the_motion(stick):
     assert (uv > -0.5).all() and (uv[:, 0] < W - 0.5).all() and (uv[:, 1] < H - 0.5).all()
     span = (uv.max(0).values - uv.min(0).values) / torch.tensor([W, H])
     assert span.max() > 0.85, span
+
+
+def test_animate_poses_each_frame_once_and_equals_posing_twice(stick, tmp_path, monkeypatch):
+    """The posed frames of the bounds pass are rendered (each frame posed once); without that cache (a clip
+    too large to keep) every frame is posed again, with the same videos."""
+    import avatar.animate.stage as stage
+
+    clip = load_motion("turn_and_bend", {"n_frames": 6}, stick.rig, fps=30)
+    posed_frames = []
+
+    def counting(rotations, translation):
+        posed_frames.append(len(rotations))
+        return stick.posed(rotations, translation)
+
+    counted = Avatar(stick.verts, stick.faces, stick.rig, counting, stick.colors)
+    videos = []
+    for cache in (stage.POSED_CACHE_BYTES, 0):
+        monkeypatch.setattr(stage, "POSED_CACHE_BYTES", cache)
+        posed_frames.clear()
+        out = tmp_path / str(cache)
+        summary = animate(counted, clip, out / "m.mp4", out / "m_n.mp4", out / "m.json", ANIM)
+        assert sum(posed_frames) == (6 if cache else 12) and summary["cpu_seconds_per_frame"] > 0
+        cap = cv2.VideoCapture(str(out / "m.mp4"))
+        videos.append([cap.read()[1] for _ in range(6)])
+    np.testing.assert_array_equal(np.stack(videos[0]), np.stack(videos[1]))

@@ -143,7 +143,7 @@ def test_report_parses_and_matches_metrics(subject_dir, avatar_and_frames):
             for k in range(10):
                 video.write(np.full((16, 24, 3), 20 * k, np.uint8))
     (subject_dir / "animation/walk.json").write_text(json.dumps(
-        {"motion": "builtin:walk", "frames": 10, "seconds_per_frame": 0.5, "device": "cpu", "out_of_range_frames": {}}))
+        {"motion": "builtin:walk", "frames": 10, "seconds_per_frame": 0.5, "cpu_seconds_per_frame": 0.25, "device": "cpu", "out_of_range_frames": {}}))
     out = write_report(subject_dir, subject_dir / "report.html", "synwild", "s1", OPTIONS, avatar, frames_path)
     page = parse(out)
     text = out.read_text()
@@ -173,7 +173,7 @@ def test_report_parses_and_matches_metrics(subject_dir, avatar_and_frames):
                                          ["normals", "OpenCV fallback", "opencv:silhouette_inflation"]]
     # The animation's row: frames and time per frame from its summary.
     _, *anim = page.tables["animations"]
-    assert anim[0][:4] == ["walk", "builtin:walk", "10", "0.5"]
+    assert anim[0][:5] == ["walk", "builtin:walk", "10", "0.5", "0.25"]
     # Benchmarks: one row per tsv plus the total.
     _, *bench = page.tables["bench"]
     assert [r[0] for r in bench] == ["fit_canonical", "ingest_subject", "total"] and bench[-1][1] == "32.5"

@@ -40,13 +40,20 @@ def frame_ranges(frames) -> str:
     return ", ".join(parts)
 
 
-def motion_bounds(avatar: Avatar, clip: Clip, batch: int) -> tuple[np.ndarray, np.ndarray]:
-    """Corners [3], [3] of the box holding every posed vertex of the clip."""
-    lo, hi = np.full(3, np.inf), np.full(3, -np.inf)
+POSED_CACHE_BYTES = 512 * 2**20  # posed vertices of a whole clip kept between the two passes up to this size
+
+
+def motion_bounds(avatar: Avatar, clip: Clip, batch: int) -> tuple[np.ndarray, np.ndarray, list | None]:
+    """Corners [3], [3] of the box holding every posed vertex of the clip, and the posed batches
+    ([B,N,3] each, `batch` frames) when the whole clip fits POSED_CACHE_BYTES (else None: pose again)."""
+    keep = len(clip.rotations) * len(avatar.verts) * 3 * 4 <= POSED_CACHE_BYTES
+    lo, hi, posed = np.full(3, np.inf), np.full(3, -np.inf), []
     for s in range(0, len(clip.rotations), batch):
         v = avatar.posed(clip.rotations[s : s + batch], clip.translation[s : s + batch])
         lo, hi = np.minimum(lo, v.reshape(-1, 3).min(0)), np.maximum(hi, v.reshape(-1, 3).max(0))
-    return lo, hi
+        if keep:
+            posed.append(v)
+    return lo, hi, posed if keep else None
 
 
 def animate(
@@ -78,16 +85,17 @@ def animate(
                         clip.source, len(outside), T, options["range_margin_deg"], frame_ranges(outside),
                         ", ".join(joints))
     device = get_device()
-    lo, hi = motion_bounds(avatar, clip, batch)
+    start, cpu_start = time.perf_counter(), time.process_time()
+    lo, hi, posed = motion_bounds(avatar, clip, batch)
     K, w2c = motion_cameras(lo, hi, T, H, W, options["camera"], options["fov_deg"], options["elevation_deg"],
                             0.0, options["orbit_turns"])
     faces = torch.as_tensor(avatar.faces, dtype=torch.int64, device=device)
     colors = avatar.colors if avatar.colors is not None else np.full((len(avatar.verts), 3), 0.7, np.float32)
     colors = torch.as_tensor(colors, dtype=torch.float32, device=device)
-    start = time.perf_counter()
     with VideoWriter(out_rgb, clip.fps, H, W) as rgb_video, VideoWriter(out_normals, clip.fps, H, W) as n_video:
-        for s in tqdm(range(0, T, batch), desc=f"animate {clip.source}", unit="batch"):
-            v = avatar.posed(clip.rotations[s : s + batch], clip.translation[s : s + batch])
+        for k, s in enumerate(tqdm(range(0, T, batch), desc=f"animate {clip.source}", unit="batch")):
+            v = posed[k] if posed is not None else avatar.posed(clip.rotations[s : s + batch],
+                                                                 clip.translation[s : s + batch])
             v = torch.as_tensor(v, dtype=torch.float32, device=device)
             B = len(v)
             splats = avatar.splats(clip.rotations[s : s + B], v) if avatar.splats is not None else None
@@ -96,15 +104,17 @@ def animate(
             for frames, video in ((rgb, rgb_video), (nrm, n_video)):
                 for f in frames:
                     video.write(f)
-    seconds = time.perf_counter() - start
+    seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
     summary = {
         "motion": clip.source, "frames": T, "fps": clip.fps, "height": H, "width": W,
         "camera": options["camera"], "seconds": round(seconds, 3), "seconds_per_frame": round(seconds / T, 4),
+        "cpu_seconds_per_frame": round(cpu_seconds / T, 4),
         "device": str(device), "avatar": avatar.kind, "n_verts": int(len(avatar.verts)),
         "rgb": "gaussians" if avatar.splats is not None else "mesh colours",
         "out_of_range_frames": {str(t): names for t, names in outside.items()},
     }
-    log.info("%s: %d frames, %.3f s per frame on %s", clip.source, T, seconds / T, device)
+    log.info("%s: %d frames, %.3f s per frame (%.3f CPU s) on %s", clip.source, T, seconds / T, cpu_seconds / T,
+             device)
     with atomic_path(out_json) as tmp:
         tmp.write_text(json.dumps(summary, indent=2))
     return summary

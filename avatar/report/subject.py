@@ -248,7 +248,8 @@ def outputs_section(subject_dir: Path) -> str:
         videos = (link(f"animation/{summary.stem}.mp4", "RGB") + " · "
                   + link(f"animation/{summary.stem}_normals.mp4", "normals"))
         rows.append({"motion": summary.stem, "source": s["motion"], "frames": s["frames"],
-                     "s_per_frame": s["seconds_per_frame"], "device": s["device"],
+                     "s_per_frame": s["seconds_per_frame"],
+                     "cpu_s_per_frame": s.get("cpu_seconds_per_frame", np.nan), "device": s["device"],
                      "out_of_range_frames": len(s["out_of_range_frames"]), "videos": videos})
     if rows:
         parts.append(table(pd.DataFrame(rows), "animations", raw=("videos",)))
