@@ -29,7 +29,7 @@ OPTIONS = {"test_frames": 2, "turntable_views": 3, "image_size": 32}
 class Page(HTMLParser):
     """Images, links and tables (by class) of an HTML page; fails on unbalanced tags."""
 
-    VOID = {"img", "meta", "br", "hr", "link", "input"}
+    VOID = {"img", "meta", "br", "hr", "link", "input", "wbr"}
 
     def __init__(self):
         super().__init__()
@@ -204,7 +204,13 @@ def test_summary_mean_std_and_subject_rows(tmp_path):
     assert mean["n_subjects"] == 2 and mean["subject"] == "*" and std["normal_error"] == 0
     assert set(again[again.statistic == "value"]["subject"]) == {"s1", "s2"}
     page = parse(tmp_path / "summary.html")
-    assert len(page.tables["aggregate"]) == 1 + 8 and len(page.tables["subjects"]) == 1 + 8
+    # One row per (variant, split) with "mean ± std" cells, in metrics.csv's order; a row per subject's row.
+    head, *agg = page.tables["aggregate"]
+    assert len(agg) == 4 and len(page.tables["subjects"]) == 1 + 8
+    assert [r[1:3] for r in agg] == [["template_lbs", "train"], ["template_lbs", "test"],
+                                     ["canonical_lbs", "train"], ["canonical_lbs", "test"]]
+    assert agg[1][head.index("chamfer_mm")] == f"{fmt(11.0)} ± 1.4"
+    assert list(again[again.statistic != "value"]["variant"])[:4] == ["template_lbs"] * 4  # CSV: same order
     assert "SYNTHETIC" in (tmp_path / "summary.html").read_text()
     with pytest.raises(ValueError, match="no metrics.csv"):
         summarize([])

@@ -14,7 +14,7 @@ body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 2e
 h1 { margin-bottom: 0.2em; } h2 { border-bottom: 1px solid #ccc; padding-bottom: 0.2em; margin-top: 1.6em; }
 table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.9em; }
 th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
-th { background: #f2f2f2; } td.text, th.text { text-align: left; }
+th { background: #f2f2f2; } td.text, th.text { text-align: left; } table.aggregate { font-size: 0.8em; } table.aggregate td { white-space: nowrap; }
 .warning { background: #fff3cd; border: 1px solid #e0b400; padding: 0.6em 1em; margin: 0.8em 0; border-radius: 4px; }
 .note { color: #555; font-size: 0.9em; }
 figure { display: inline-block; margin: 0.3em; text-align: center; vertical-align: top; }
@@ -49,10 +49,15 @@ def link(href: str, text: str) -> str:
     return f'<a href="{esc(href)}">{esc(text)}</a>'
 
 
-def table(df: pd.DataFrame, cls: str = "", raw: tuple = ()) -> str:
-    """An HTML table of `df` (header = columns); text columns left-aligned; `raw` columns hold HTML."""
-    text_cols = {c for c in df.columns if not pd.api.types.is_numeric_dtype(df[c])}
-    head = "".join(f'<th class="text">{esc(c)}</th>' if c in text_cols else f"<th>{esc(c)}</th>" for c in df.columns)
+def table(df: pd.DataFrame, cls: str = "", raw: tuple = (), numbers: tuple = ()) -> str:
+    """An HTML table of `df` (header = columns, breakable after underscores); text columns left-aligned
+    except `numbers` (formatted numbers as text); `raw` columns hold HTML."""
+    text_cols = {c for c in df.columns if not pd.api.types.is_numeric_dtype(df[c]) and c not in numbers}
+
+    def name(c):
+        return esc(c).replace("_", "_<wbr>")
+
+    head = "".join(f'<th class="text">{name(c)}</th>' if c in text_cols else f"<th>{name(c)}</th>" for c in df.columns)
     rows = []
     for rec in df.itertuples(index=False):
         cells = "".join(

@@ -12,7 +12,7 @@ import pandas as pd
 
 from avatar.eval.collect import METRIC_COLUMNS
 from avatar.io.atomic import atomic_path
-from avatar.report.html import esc, page, table, warning
+from avatar.report.html import esc, fmt, page, table, warning
 
 log = logging.getLogger(__name__)
 
@@ -43,13 +43,27 @@ def summarize(metrics_csvs) -> pd.DataFrame:
     parts = []
     for stat in ("mean", "std"):
         agg = getattr(grouped[VALUES], stat)().reset_index()
-        agg["statistic"], agg["subject"] = stat, "*"
+        agg["statistic"], agg["subject"], agg["group"] = stat, "*", range(len(agg))
         agg["n_subjects"] = grouped["subject"].nunique().values
         agg["data_source"] = grouped["data_source"].agg(lambda s: ",".join(sorted(set(map(str, s))))).values
         parts.append(agg)
-    aggregate = pd.concat(parts, ignore_index=True).sort_values(KEYS + ["statistic"], kind="stable")
+    # Groups in the order the subjects' metrics.csv list them (variants as configured), mean before std.
+    aggregate = pd.concat(parts, ignore_index=True).sort_values(["group", "statistic"], kind="stable")
     subjects = rows.assign(statistic="value", n_subjects=1)
     return pd.concat([aggregate, subjects], ignore_index=True)[SUMMARY_COLUMNS]
+
+
+def mean_std_view(aggregate: pd.DataFrame, columns: list) -> pd.DataFrame:
+    """The mean and std rows of the summary as one row per (dataset, variant, split): "mean ± std" cells,
+    the std to 2 significant digits (the mean alone where the std is empty: one subject); data sources are
+    in the page's warning and the per-subject rows."""
+    mean = aggregate[aggregate["statistic"] == "mean"].reset_index(drop=True)
+    std = aggregate[aggregate["statistic"] == "std"].reset_index(drop=True)
+    view = mean[[c for c in columns if c not in VALUES and c not in ("subject", "statistic", "data_source")]].copy()
+    for c in [c for c in columns if c in VALUES]:
+        view[c] = [fmt(m) if pd.isna(d) or c == "n_frames" else f"{fmt(m)} ± {d:.2g}" if pd.notna(m) else ""
+                   for m, d in zip(mean[c], std[c])]
+    return view[[c for c in columns if c in view.columns]]
 
 
 def write_summary(metrics_csvs, out_csv, out_html) -> pd.DataFrame:
@@ -63,9 +77,8 @@ def write_summary(metrics_csvs, out_csv, out_html) -> pd.DataFrame:
     body = [f"<h1>Summary: {per['subject'].nunique()} subjects</h1>"]
     if any(s.startswith("synthetic") for s in sources):
         body.append(warning(f"Some subjects are SYNTHETIC stand-ins (data_source: {', '.join(sources)})."))
-    agg_cols = [c for c in shown if c != "subject"]
     per_cols = [c for c in shown if c not in ("statistic", "n_subjects")]
-    body += ["<h2>Mean and standard deviation over subjects</h2>", table(agg[agg_cols], "aggregate"),
+    body += ["<h2>Mean ± standard deviation over subjects</h2>", table(mean_std_view(agg, shown), "aggregate", numbers=tuple(VALUES)),
              "<h2>Per subject</h2>", table(per[per_cols], "subjects"),
              f'<p class="note">From {len(list(metrics_csvs))} metrics.csv files; std is the sample standard '
              f"deviation (empty for one subject). Per-subject reports: {esc('results/{dataset}/{subject}/report.html')}.</p>"]
