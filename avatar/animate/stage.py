@@ -84,6 +84,9 @@ def animate(
             log.warning("%s: %d of %d frames bend joints beyond the training range (+%g deg): frames %s; joints %s",
                         clip.source, len(outside), T, options["range_margin_deg"], frame_ranges(outside),
                         ", ".join(joints))
+        else:
+            log.info("%s: every frame within the training range (+%g deg) of every joint", clip.source,
+                     options["range_margin_deg"])
     device = get_device()
     start, cpu_start = time.perf_counter(), time.process_time()
     lo, hi, posed = motion_bounds(avatar, clip, batch)
