@@ -201,22 +201,22 @@ def turntable(avatar: Avatar, views: int, size: int) -> str:
             + figure(np.concatenate(list(nrm), 1), "normals", cls="strip"))
 
 
-def video_frames(path: Path, n: int) -> list[np.ndarray]:
-    """n frames (RGB uint8 [H,W,3]) evenly spread over a video; [] when it cannot be read."""
+def video_frames(path: Path, n: int, total: int) -> list[np.ndarray]:
+    """n frames (RGB uint8 [H,W,3]) evenly spread over a video of `total` frames (decoded in order, only
+    those kept); [] when it cannot be read."""
+    want = set(np.linspace(0, max(total - 1, 0), min(n, max(total, 0))).round().astype(int).tolist())
     cap = cv2.VideoCapture(str(path))
     frames = []
     try:
-        while True:
+        for t in range(total):
             ok, img = cap.read()
             if not ok:
                 break
-            frames.append(img[..., ::-1])
+            if t in want:
+                frames.append(img[..., ::-1])
     finally:
         cap.release()
-    if not frames:
-        return []
-    ids = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).round().astype(int))
-    return [frames[i] for i in ids]
+    return frames
 
 
 def _json(path: Path) -> dict | None:
@@ -253,9 +253,13 @@ def outputs_section(subject_dir: Path) -> str:
                      "out_of_range_frames": len(s["out_of_range_frames"]), "videos": videos})
     if rows:
         parts.append(table(pd.DataFrame(rows), "animations", raw=("videos",)))
+        parts.append('<p class="note">The videos are MPEG-4 Part 2 (mp4v, OpenCV\'s bundled encoder): VLC, mpv or '
+                     'ffplay play them, a browser does not. Frames of each:</p>')
     for summary in sorted((subject_dir / "animation").glob("*.json")):
+        total = int(_json(summary)["frames"])
         for suffix, what in (("", "RGB"), ("_normals", "normals")):
-            frames = video_frames(subject_dir / "animation" / f"{summary.stem}{suffix}.mp4", ANIMATION_STRIP_FRAMES)
+            frames = video_frames(subject_dir / "animation" / f"{summary.stem}{suffix}.mp4", ANIMATION_STRIP_FRAMES,
+                                  total)
             if frames:
                 parts.append(figure(np.concatenate(frames, 1), f"{summary.stem}: {len(frames)} frames of the "
                                     f"{what} video, evenly spread", cls="strip"))
