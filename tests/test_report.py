@@ -163,6 +163,7 @@ def test_report_parses_and_matches_metrics(subject_dir, avatar_and_frames):
     for row, (_, rec) in zip(rows, metrics.iterrows()):
         assert row == [fmt(rec[c]) for c in header]
     assert "0.1235" in rows[0]  # 4 significant digits
+    assert "not shown: psnr, ssim, lpips" in text
     # Ablation: njf_no_sdf and the njf_fine it ablates, test split only.
     _, *ab = page.tables["ablation"]
     assert [r[0] for r in ab] == ["njf_fine", "njf_no_sdf"] and {r[1] for r in ab} == {"test"}

@@ -14,7 +14,7 @@ body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 2e
 h1 { margin-bottom: 0.2em; } h2 { border-bottom: 1px solid #ccc; padding-bottom: 0.2em; margin-top: 1.6em; }
 table { border-collapse: collapse; margin: 0.6em 0; font-size: 0.9em; }
 th, td { border: 1px solid #ccc; padding: 0.25em 0.6em; text-align: right; }
-th { background: #f2f2f2; } td.text, th.text { text-align: left; } table.aggregate { font-size: 0.8em; } table.aggregate td { white-space: nowrap; }
+th { background: #f2f2f2; } td.text, th.text { text-align: left; } table.aggregate, table.subjects { font-size: 0.78em; } table.aggregate th, table.aggregate td { padding: 0.2em 0.35em; }
 .warning { background: #fff3cd; border: 1px solid #e0b400; padding: 0.6em 1em; margin: 0.8em 0; border-radius: 4px; }
 .note { color: #555; font-size: 0.9em; }
 figure { display: inline-block; margin: 0.3em; text-align: center; vertical-align: top; }

@@ -285,6 +285,10 @@ def write_report(subject_dir, out_html, dataset: str, subject: str, options: dic
         body.append('<p class="note">metrics.csv not found.</p>')
     else:
         body.append(table(metrics_view(metrics), "metrics"))
+        empty = [c for c in metrics.columns if c not in HIDDEN_COLUMNS and metrics[c].isna().all()]
+        if empty:
+            body.append(f'<p class="note">Empty in every row, not shown: {esc(", ".join(empty))} (lpips needs the '
+                        "optional lpips package; see the evaluation logs).</p>")
         ablation = ablation_view(metrics)
         if ablation is not None:
             body += ["<h2>Ablation (test split)</h2>", table(ablation, "ablation")]
