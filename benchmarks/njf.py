@@ -33,13 +33,12 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 from avatar.body.template import build_anny_template  # noqa: E402
-from avatar.geometry.sdf import SDFGrid  # noqa: E402
 from avatar.geometry.subdivide import subdivide  # noqa: E402
 from avatar.labels.residual import ResidualFlow  # noqa: E402
 from avatar.models.njf import NJFModel  # noqa: E402
 from avatar.render.mesh import render_mesh  # noqa: E402
 from avatar.train.canonical import prepare_mesh  # noqa: E402
-from avatar.train.njf import NJFConfig, Trainer  # noqa: E402
+from avatar.train.njf import NJFConfig, Trainer, sdf_targets  # noqa: E402
 
 PARTS = ("field", "poisson", "lbs", "render", "residual_flow", "losses")
 
@@ -84,9 +83,8 @@ def make_trainer(stage: str, verts, faces, rig, cfg_all: dict, T: int, device, c
         out = render_mesh(posed, model.faces, K, w2c, H, W)
     gen = torch.Generator().manual_seed(1)
     images = torch.rand(T, H, W, 3, generator=gen).to(device) * out["mask"][..., None]
-    sdf = SDFGrid.from_mesh(verts, faces, resolution=cfg.sdf_resolution)
     trainer = Trainer(model, cfg, images, (out["mask"] > 0.5).float(), out["normals"], K, w2c, rot, trans, 1.0,
-                      sdf, ResidualFlow(cfg.residual_backend))
+                      sdf_targets(model, verts, faces), ResidualFlow(cfg.residual_backend))
     return trainer, cfg
 
 

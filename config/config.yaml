@@ -218,10 +218,9 @@ njf:
     w_laplacian: 5000.0
     w_color_base: 1.0
     w_color: 1.0
-    # Inside the SDF prior (eq. 12): face and vertex terms; SDF grid samples along the largest axis.
+    # Inside the SDF prior (eq. 12): face and vertex terms (targets: the exact SDF gradient of the initial coarse mesh at the rest positions).
     sdf_face: 1.0
     sdf_vertex: 1.0
-    sdf_resolution: 64
     # Residual flow estimator without a WAFT model; render resolution as a fraction of the frames'.
     residual_backend: opencv_dis
     resolution_scale: 0.5
@@ -258,10 +257,9 @@ njf:
     w_laplacian: 30000.0
     w_color_base: 0.1
     w_color: 0.1
-    # Inside the SDF prior (eq. 12): face and vertex terms; SDF grid samples along the largest axis.
+    # Inside the SDF prior (eq. 12): face and vertex terms (targets: the exact SDF gradient of the initial coarse mesh at the rest positions).
     sdf_face: 1.0
     sdf_vertex: 1.0
-    sdf_resolution: 64
     # Residual flow estimator without a WAFT model; render resolution as a fraction of the frames'.
     residual_backend: opencv_dis
     resolution_scale: 0.5

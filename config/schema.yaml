@@ -554,7 +554,6 @@ properties:
           w_laplacian: {description: 'Weight of the Laplacian smoothness of Phi - V: the umbrella operator (a vertex minus its neighbours mean) squared, averaged over vertices, coordinates and frames (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 5000.0}
           w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (face umbrella operator squared, averaged over faces and channels; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
           w_color: {description: 'Dual-Laplacian weight on the colours C (face umbrella operator squared, averaged over faces, channels and frames; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
-          sdf_resolution: {description: 'Samples along the largest axis of the SDF grid of the initial coarse mesh.', type: integer, minimum: 4, default: 64}
           residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
           resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
           checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 50}
@@ -590,7 +589,6 @@ properties:
           w_laplacian: {description: 'Weight of the Laplacian smoothness of Phi - V: the umbrella operator (a vertex minus its neighbours mean) squared, averaged over vertices, coordinates and frames (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 30000.0}
           w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (face umbrella operator squared, averaged over faces and channels; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
           w_color: {description: 'Dual-Laplacian weight on the colours C (face umbrella operator squared, averaged over faces, channels and frames; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
-          sdf_resolution: {description: 'Samples along the largest axis of the SDF grid of the initial coarse mesh.', type: integer, minimum: 4, default: 64}
           residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
           resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
           checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 20}

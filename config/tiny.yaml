@@ -49,7 +49,6 @@ njf:
     color_hidden: 32
     resolution: 16
     channels: 8
-    sdf_resolution: 24
     lr: 0.003
     lr_triplane: 0.03
     resolution_scale: 1.0
@@ -61,7 +60,6 @@ njf:
     color_hidden: 32
     resolution: 32
     channels: 8
-    sdf_resolution: 24
     resolution_scale: 1.0
     checkpoint_every: 10
 # Gaussians: the cpu preset's learning rates and refinement (see cpu.yaml), the paper's weights, at toy sizes.

@@ -3,7 +3,8 @@ import pytest
 import torch
 
 import igl
-from avatar.geometry.sdf import SDFGrid, trilinear
+import trimesh
+from avatar.geometry.sdf import SDFGrid, closest_normals, trilinear
 from avatar.io.sdf_store import read_sdf, write_sdf
 from avatar.io.store import StoreError, write_group
 
@@ -117,3 +118,13 @@ def test_bad_input():
     grid = SDFGrid(np.zeros((4, 4, 4)), np.zeros(3), 0.1)
     with pytest.raises(ValueError, match=r"points must be"):
         grid.sample(torch.zeros(5, 2))
+
+
+def test_closest_normals_are_the_closest_faces_normals():
+    """On a box, points near a face (inside or outside, not near an edge) get that face's axis; a point
+    on the surface gets the surface's normal."""
+    m = trimesh.creation.box(extents=(0.4, 0.6, 0.8))
+    v, f = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
+    pts = np.array([[0.21, 0.0, 0.05], [0.19, 0.05, 0.0], [0.0, -0.3, 0.1], [0.05, 0.0, 0.45], [-0.05, 0.1, -0.38]])
+    want = np.array([[1, 0, 0], [1, 0, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+    assert np.allclose(closest_normals(pts, v, f), want, atol=1e-9)

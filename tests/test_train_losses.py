@@ -6,7 +6,7 @@ import torch
 import trimesh
 
 from avatar.geometry.operators import dual_laplacian, face_normals_areas, to_torch_sparse
-from avatar.geometry.sdf import SDFGrid
+from avatar.geometry.sdf import closest_normals
 from avatar.render.mesh import render_mesh
 from avatar.train.losses import (deformation_l1_loss, face_normals, laplacian_loss, masked_rgb, projected_flow,
                                  rendered_flow, residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
@@ -81,28 +81,32 @@ def test_face_normals_match_numpy(sphere):
     assert (np.einsum("fd,fd->f", ours, v[f].mean(1)) > 0).all()  # outward on the sphere
 
 
-def test_sdf_loss_small_on_its_own_surface_large_when_flipped(sphere):
+def test_sdf_loss_zero_on_its_own_surface_large_when_flipped(sphere):
     v, f = sphere
-    sdf = SDFGrid.from_mesh(v, f, resolution=48)
     V, Fc = torch.from_numpy(v), torch.from_numpy(f)
-    own = sdf_normal_loss(sdf, V, Fc, 1.0, 1.0).item()
-    assert own < 0.01
-    flipped = sdf_normal_loss(sdf, V, Fc[:, [0, 2, 1]], 1.0, 1.0).item()
-    assert flipped > 3.9  # every normal opposite the prior: 2 per term
+    n = torch.from_numpy(closest_normals(np.concatenate([v[f].mean(1), v]), v, f))
+    tf, tv = n[: len(f)], n[len(f):]
+    own = sdf_normal_loss(V, Fc, tf, tv, 1.0, 1.0).item()
+    assert own < 1e-4  # the exact gradient at the rest positions is the mesh's own normal
+    flipped = sdf_normal_loss(V, Fc[:, [0, 2, 1]], tf, tv, 1.0, 1.0).item()
+    assert flipped > 3.99  # every normal opposite the prior: 2 per term
     # Dented: a bump rotates normals away from the sphere's and raises the loss.
     dented = V * (1 + 0.3 * torch.exp(-((V[:, 0] - 0.3) ** 2) / 0.01))[:, None]
-    assert sdf_normal_loss(sdf, dented, Fc, 1.0, 0.0).item() > 5 * own
-    assert sdf_normal_loss(sdf, dented, Fc, 0.0, 2.0).item() == pytest.approx(
-        2 * sdf_normal_loss(sdf, dented, Fc, 0.0, 1.0).item())
+    assert sdf_normal_loss(dented, Fc, tf, tv, 1.0, 0.0).item() > 100 * own + 1e-3
+    assert sdf_normal_loss(dented, Fc, tf, tv, 0.0, 2.0).item() == pytest.approx(
+        2 * sdf_normal_loss(dented, Fc, tf, tv, 0.0, 1.0).item())
+    with pytest.raises(ValueError, match="targets"):
+        sdf_normal_loss(V, Fc, tv, tv)
 
 
 def test_sdf_loss_gradient_matches_finite_differences():
     m = trimesh.creation.icosphere(subdivisions=1, radius=0.3)
     v, f = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
-    sdf = SDFGrid.from_mesh(v, f, resolution=16)
+    n = torch.from_numpy(closest_normals(np.concatenate([v[f].mean(1), v]), v, f))
     x = (torch.from_numpy(v) * 1.02).requires_grad_(True)
     Fc = torch.from_numpy(f)
-    assert torch.autograd.gradcheck(lambda p: sdf_normal_loss(sdf, p, Fc, 1.0, 0.5), (x,), eps=1e-6, atol=1e-5, fast_mode=True)
+    assert torch.autograd.gradcheck(lambda p: sdf_normal_loss(p, Fc, n[: len(f)], n[len(f):], 1.0, 0.5), (x,),
+                                    eps=1e-6, atol=1e-5, fast_mode=True)
 
 
 def test_deformation_l1_known_answer():

@@ -27,7 +27,7 @@ from avatar.train.njf import NJFConfig, consecutive_pairs, sample_pairs, train_n
 # unfitted template (far from the subject), so the shape priors are weaker than the stage's defaults,
 # which expect a fitted canonical mesh.
 FAST = {"iterations": 40, "batch_pairs": 1, "hidden": 32, "color_hidden": 32, "resolution": 16, "channels": 8,
-        "sdf_resolution": 24, "w_lpips": 0.0, "checkpoint_every": 4, "log_every": 2, "lr": 0.005, "lr_triplane": 0.05,
+        "w_lpips": 0.0, "checkpoint_every": 4, "log_every": 2, "lr": 0.005, "lr_triplane": 0.05,
         "w_sdf": 0.1}
 
 

@@ -5,6 +5,10 @@ j along y, k along z; negative inside. Normals are the normalised central-differ
 the grid, itself interpolated trilinearly, so they vary continuously with the query point (paper
 Sec. "Signed distance-based Jacobian regularization"). Queries outside the grid are clamped to it.
 On disk: avatar.io.sdf_store (write_sdf / read_sdf; SDFGrid(*read_sdf(path))).
+
+`closest_normals` is the exact gradient at given points (the normal at the closest surface point),
+without a grid: a grid's trilinear gradient is blurred over a voxel, which thin parts (fingers, ears)
+are thinner than.
 """
 
 from dataclasses import dataclass, field
@@ -39,6 +43,19 @@ def trilinear(grid: torch.Tensor, coords: torch.Tensor) -> torch.Tensor:
             w = w * (t[..., a] if offs[a] else 1.0 - t[..., a])
         out = out + w[..., None] * grid[idx[0], idx[1], idx[2]]
     return out
+
+
+def closest_normals(points, verts, faces) -> np.ndarray:
+    """Exact outward unit SDF gradient of the mesh (verts [N,3], faces [F,3]) at points [P,3] -> [P,3] float64.
+
+    It is the normal at each point's closest surface point (libigl's pseudonormal: the face normal
+    inside a face, the angle-weighted normal at an edge or vertex), so a point on the surface gets
+    the surface's own normal.
+    """
+    v, f = check_mesh(verts, faces, "closest_normals")
+    p = np.ascontiguousarray(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    normals = igl.signed_distance(p, v, f, sign_type=igl.SIGNED_DISTANCE_TYPE_PSEUDONORMAL)[3]
+    return normals / np.maximum(np.linalg.norm(normals, axis=-1, keepdims=True), 1e-20)
 
 
 @dataclass

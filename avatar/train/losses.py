@@ -109,26 +109,25 @@ def face_normals(verts: torch.Tensor, faces: torch.Tensor) -> torch.Tensor:
     return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-20)
 
 
-def sdf_normal_loss(sdf, verts: torch.Tensor, faces: torch.Tensor, w_face: float = 1.0,
-                    w_vertex: float = 1.0) -> torch.Tensor:
-    """Eq. 12: w_face mean_f (1 - n_f . n_sdf(x_f)) + w_vertex mean_v (1 - n_v . n_sdf(v)).
+def sdf_normal_loss(verts: torch.Tensor, faces: torch.Tensor, target_face: torch.Tensor, target_vertex: torch.Tensor,
+                    w_face: float = 1.0, w_vertex: float = 1.0) -> torch.Tensor:
+    """Eq. 12: w_face mean_f (1 - n_f . n_sdf,f) + w_vertex mean_v (1 - n_v . n_sdf,v).
 
-    sdf: an avatar.geometry.sdf.SDFGrid of the initial coarse mesh (outward unit gradient);
-    verts [N,3] or [B,N,3] the deformed canonical mesh Phi_theta(V) (per frame), faces [F,3]; x_f the face centres, n_f the
-    face normals, n_v the area-weighted vertex normals. Means instead of the paper's sums, so the
-    weight means the same at any face count. The gradient also flows through the sample points,
-    so the surface can move to where the prior's normals agree with its own (neighbouring
-    iso-surfaces).
+    verts [N,3] or [B,N,3] the deformed canonical mesh Phi_theta(V) (per frame), faces [F,3]; n_f its
+    face normals, n_v its area-weighted vertex normals; target_face [F,3] and target_vertex [N,3] the
+    prior's unit normals: the SDF gradient of the initial coarse mesh at the rest face centres and
+    vertices (avatar.geometry.sdf.closest_normals; the NJF stages' module docstring says why at the rest
+    positions). Means instead of the paper's sums, so the weight means the same at any face count.
     """
     if verts.dim() not in (2, 3) or verts.shape[-1] != 3:
         raise ValueError(f"sdf_normal_loss: verts must be [N,3] or [B,N,3], got {tuple(verts.shape)}")
-    centres = verts[..., faces.long(), :].mean(-2)  # [...,F,3]
-    target_f = sdf.normals(centres)
-    target_v = sdf.normals(verts)
+    if target_face.shape != (faces.shape[0], 3) or target_vertex.shape != verts.shape[-2:]:
+        raise ValueError(f"sdf_normal_loss: targets {tuple(target_face.shape)} / {tuple(target_vertex.shape)} for "
+                         f"{faces.shape[0]} faces / {verts.shape[-2]} vertices")
     nf = face_normals(verts, faces)
     nv = vertex_normals(verts, faces)
-    return (w_face * (1.0 - (nf * target_f).sum(-1)).mean()
-            + w_vertex * (1.0 - (nv * target_v).sum(-1)).mean())
+    return (w_face * (1.0 - (nf * target_face).sum(-1)).mean()
+            + w_vertex * (1.0 - (nv * target_vertex).sum(-1)).mean())
 
 
 def deformation_l1_loss(deformed: torch.Tensor, rest: torch.Tensor) -> torch.Tensor:

@@ -13,7 +13,8 @@ and the loss L_mesh (eq. 7) on pairs of consecutive train frames (t-1, t):
                                                            on frame t-1's grid (each pixel's surface
                                                            point held fixed: losses.rendered_flow),
                                                            dW from ResidualFlow
-    + w_sdf L_SDF(Phi)                                     eq. 12 against the initial coarse mesh's SDF
+    + w_sdf L_SDF(Phi)                                     eq. 12: normals against the initial coarse
+                                                           mesh's exact SDF gradient at the rest positions
     + w_reg mean|Phi - V| + w_lap mean|U (Phi - V)|^2     pose-dependent deformation, its smoothness
     + w_color_base mean|U_dual C_b|^2 + w_color mean|U_dual C|^2   colours averaged to faces
 
@@ -24,6 +25,18 @@ squared and averaged over vertices (faces), coordinates (channels) and frames; L
 over frames, vertices and coordinates. The paper's weights (5000 / 30000 on the Laplacian) assume this
 scale: the combinatorial Laplacian D - A summed over coordinates is about 3 * valence^2 ~ 100 times
 larger and, at those weights, held Phi at V (the fields barely moved in the cpu preset).
+
+The SDF prior's target normals are the exact SDF gradient of the initial coarse mesh (the normal at the
+closest surface point, `sdf.closest_normals`) at this level's rest face centres and vertices, computed
+once. The paper samples the gradient at the deformed points; a voxel grid's gradient is blurred over a
+voxel, and thin parts (fingers, ears, nose) are thinner than any grid a CPU affords: at 64 samples along
+the body (3.3 cm voxels) the prior disagreed with the mesh's own normals by a mean 1 - cos of 0.126 at
+Phi = V (10% of the faces, on hands and head, carried 87% of it), and the coarse stage spent its steps
+bending those parts towards the blurred normals (train Chamfer of njf_coarse 7.41 mm against
+canonical_lbs's 7.20; without the prior 7.14; 128 samples, 4x the grid's build time, 7.16). At the
+rest positions the exact gradient is the initial surface's own normal, so the prior is 0 at Phi = V
+and penalises only the normals the field turns; deformations are millimetres against centimetre
+features, so the closest point at Phi(x) is that of x (train Chamfer 7.09 mm).
 
 The coarse stage trains (E_c, psi_c, psi_b, psi_r) on M_c; the fine stage trains (E_f, psi_f,
 psi_b, psi_r) on M_f with E_c frozen (z_f = E_f(x) + E_c(x), eq. 5), starting from the coarse stage's
@@ -48,7 +61,7 @@ from avatar.body.lbs import lbs
 from avatar.body.rig import read_rig
 from avatar.device import get_device
 from avatar.geometry.operators import dual_laplacian, to_torch_sparse, umbrella, uniform_laplacian
-from avatar.geometry.sdf import SDFGrid
+from avatar.geometry.sdf import closest_normals
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply, write_ply
@@ -130,8 +143,6 @@ class NJFConfig:
     """Dual-Laplacian weight on the base colours C_b (face umbrella squared, averaged; paper 1 coarse, 0.1 fine)."""
     w_color: float = 1.0
     """Dual-Laplacian weight on the colours C (face umbrella squared, averaged; paper 1 coarse, 0.1 fine)."""
-    sdf_resolution: int = 64
-    """Samples along the largest axis of the SDF grid of the initial coarse mesh."""
     residual_backend: str = "opencv_dis"
     """Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback"."""
     resolution_scale: float = 0.5
@@ -206,12 +217,12 @@ class Trainer:
     """
 
     def __init__(self, model: NJFModel, cfg: NJFConfig, images, masks, normals, K, w2c, rotations, translation,
-                 normal_weight: float, sdf: SDFGrid, residual: ResidualFlow | None, lpips_model=None):
+                 normal_weight: float, sdf_targets: tuple, residual: ResidualFlow | None, lpips_model=None):
         self.model, self.cfg = model, cfg
         self.images, self.masks, self.normals, self.K, self.w2c = images, masks, normals, K, w2c
         self.rotations, self.translation = rotations, translation
         self.normal_weight = normal_weight
-        self.sdf, self.residual, self.lpips = sdf, residual, lpips_model
+        self.sdf_targets, self.residual, self.lpips = sdf_targets, residual, lpips_model
         self.H, self.W = masks.shape[1:]
         device = model.verts.device
         faces = model.faces.cpu().numpy()
@@ -252,7 +263,7 @@ class Trainer:
                 "lpips": lpips_loss(self.lpips, rgb, target) if self.weights["lpips"] > 0 else rgb.sum() * 0.0,
                 "mask": mask_loss(out["mask"], target_mask),
                 "normal": self.normal_weight * normal_loss(out["normals"], self.normals[ids], valid),
-                "sdf": sdf_normal_loss(self.sdf, phi, m.faces, cfg.sdf_face, cfg.sdf_vertex),
+                "sdf": sdf_normal_loss(phi, m.faces, *self.sdf_targets, cfg.sdf_face, cfg.sdf_vertex),
                 "reg": deformation_l1_loss(phi, m.verts),
                 # laplacian_loss sums over its columns: divide by their count for a mean over entries.
                 "laplacian": laplacian_loss(self.lap, (phi - m.verts).permute(1, 0, 2).reshape(len(m.verts), -1)) / (3 * len(ids)),
@@ -331,6 +342,14 @@ def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | 
     return model
 
 
+def sdf_targets(model: NJFModel, sdf_verts, sdf_faces) -> tuple[torch.Tensor, torch.Tensor]:
+    """The SDF prior's unit normals (face [F,3], vertex [N,3]) at the model's rest face centres and
+    vertices: the exact SDF gradient of the initial coarse mesh (sdf_verts, sdf_faces) there."""
+    pts = torch.cat([model.centroids, model.verts]).double().cpu().numpy()
+    n = torch.as_tensor(closest_normals(pts, sdf_verts, sdf_faces), dtype=torch.float32, device=model.verts.device)
+    return n[: len(model.centroids)], n[len(model.centroids):]
+
+
 def residual_estimator(cfg: NJFConfig, waft_model: str | None) -> ResidualFlow:
     """WAFT (ONNX) when a model file is configured, else the configured OpenCV backend."""
     if waft_model:
@@ -362,15 +381,13 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
         raise ValueError(f"{frames_path}: the train split {train[:10].tolist()} has no two consecutive frames")
 
     model = build_model(mesh_path, rig_path, stage, cfg, coarse, device)
-    sv, sf = read_ply(sdf_mesh_path)
-    sdf = SDFGrid.from_mesh(sv, sf, resolution=cfg.sdf_resolution)
     lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
     trainer = Trainer(
         model, cfg, scaled_images(frames.images[train], H, W, device), masks, normals, K,
         torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32, device=device),
         torch.as_tensor(rot_np[train], dtype=torch.float32, device=device),
         torch.as_tensor(trans_np[train], dtype=torch.float32, device=device),
-        normal_weight, sdf, residual_estimator(cfg, waft_model) if cfg.w_residual > 0 else None, lpips_model)
+        normal_weight, sdf_targets(model, *read_ply(sdf_mesh_path)), residual_estimator(cfg, waft_model) if cfg.w_residual > 0 else None, lpips_model)
 
     planes = [p for n, p in model.named_parameters() if p.requires_grad and n.startswith("encoder.")]
     others = [p for n, p in model.named_parameters() if p.requires_grad and not n.startswith("encoder.")]
