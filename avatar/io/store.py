@@ -1,6 +1,6 @@
 """Generic zarr v3 group store: atomic writes, eager and lazy reads.
 
-Used for every array artifact (frames.zarr, rig.zarr, labels.zarr, flow.zarr, poses.zarr, sdf.zarr).
+Used for every array artifact (frames.zarr, rig.zarr, labels.zarr, flow.zarr, poses.zarr).
 Layout: a zarr v3 group whose arrays are numpy arrays and whose subgroups are nested dicts;
 attrs are JSON. Image-like arrays [T,H,W,...] are chunked one frame per chunk.
 """
