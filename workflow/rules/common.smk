@@ -1,5 +1,6 @@
 # Input functions, config validation and wildcard constraints shared by every rule.
 
+import os
 import re
 from pathlib import Path
 
@@ -7,6 +8,13 @@ from snakemake.utils import validate
 
 
 validate(config, schema="../../config/schema.yaml")
+
+# Every rule declares one thread and runs beside the next job. stage_logging caps torch's pool; the jobs'
+# numpy (OpenBLAS) and OpenMP pools read these when they load, inherited from this process. Unset, each
+# job's BLAS spun a second thread: the cpu-preset main command took ~20% longer on 2 cores (fit_canonical
+# 103 -> 161 CPU s, ingest_subject 12 -> 42). A value the user exports is kept.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 SUBJECTS = [
     (dataset, subject)
