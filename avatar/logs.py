@@ -24,6 +24,10 @@ def stage_logging(log_path: str | Path, stage: str, threads: int | None = None):
             sys.modules["torch"].set_num_threads(n)
         else:  # a stage without torch does not pay its import (~2 s); a later import reads these
             os.environ["OMP_NUM_THREADS"] = os.environ["MKL_NUM_THREADS"] = str(n)
+    if "torch" in sys.modules:  # a stage process never compiles: spare it torch._dynamo's import (~3 s)
+        from avatar.eager_optim import eager_optimizers
+
+        eager_optimizers()
     log_path = Path(log_path)
     log_path.parent.mkdir(parents=True, exist_ok=True)
     with open(log_path, "w", buffering=1) as stream:

@@ -15,6 +15,7 @@ AVATAR = Path(__file__).resolve().parents[1] / "avatar"
 
 # Bottom to top. A package imports only packages of lower rows; packages of one row are independent.
 LAYERS = [
+    {"eager_optim"},  # torch.optim without torch._dynamo's import: stage_logging applies it
     {"device", "settings", "logs"},  # leaves every layer may use
     {"io", "geometry"},
     {"body"},
