@@ -177,10 +177,35 @@ def test_icp_trimming_rejects_outliers():
     assert np.linalg.norm(T_md[:3, 3] - T_true[:3, 3]) < 1e-3
 
 
+def test_icp_stops_once_the_distance_has_converged():
+    """rtol: ICP of a non-rigidly different copy (a residual remains, as for a reconstruction) stops when an
+    iteration improves the RMS distance by less than rtol of it, well before max_iters, at the alignment
+    the full run reaches; info["rmse"] is the returned transform's."""
+    gt_v, f = lumpy_mesh()
+    bumps = 0.004 * np.sin(9 * gt_v[:, [1]]) * np.cos(7 * gt_v[:, [0]]) * np.array([[1.0, 0.5, -0.8]])
+    pred = align.apply_transform(rigid(6.0, [0.2, 1, 0.4], [0.02, -0.01, 0.03]), gt_v + bumps)
+    src, _ = align.sample_surface(pred, f, 3000, seed=3)
+    T_full, full = align.icp_to_mesh(src, gt_v, f, max_iters=20, tol=0.0)
+    T, info = align.icp_to_mesh(src, gt_v, f, max_iters=20, tol=0.0, rtol=1e-5)
+    assert not full["converged"] and full["iterations"] == 20
+    assert info["converged"] and info["iterations"] < 12
+    h = info["rmse_history"]
+    assert h[-2] - h[-1] < 1e-5 * h[-1] and all(a - b >= 1e-5 * b for a, b in zip(h[:-2], h[1:-1]))
+    rms = np.sqrt(np.mean(align.SurfaceQuery(gt_v, f).closest(align.apply_transform(T, src))[0]))
+    assert info["rmse"] == pytest.approx(rms, rel=1e-9) and rms <= min(h) + 1e-12
+    assert rms == pytest.approx(full["rmse"], rel=1e-4)
+    assert rot_err_deg(T[:3, :3], T_full[:3, :3]) < 0.01 and np.linalg.norm(T[:3, 3] - T_full[:3, 3]) < 1e-4
+    # off by default: the same loop as before
+    T0, info0 = align.icp_to_mesh(src, gt_v, f, max_iters=20, tol=0.0, rtol=0.0)
+    assert info0["iterations"] == 20 and np.array_equal(T0, T_full)
+
+
 def test_icp_bad_arguments():
     p = np.random.default_rng(0).normal(size=(10, 3))
     with pytest.raises(ValueError, match="trim"):
         align.icp(p, p, trim=0.0)
+    with pytest.raises(ValueError, match="rtol"):
+        align.icp(p, p, rtol=-1e-3)
     with pytest.raises(ValueError, match="init"):
         align.icp(p, p, init=np.eye(3))
     with pytest.raises(ValueError, match="correspondences"):

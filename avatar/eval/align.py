@@ -176,10 +176,12 @@ def point_to_plane_step(src: np.ndarray, dst: np.ndarray, normals: np.ndarray,
 
 def _icp_loop(src: np.ndarray, correspond: Callable, init, max_iters: int, tol: float,
               with_scale: bool, trim: float, max_distance: float | None,
-              point_to_plane: bool) -> tuple[np.ndarray, dict]:
+              point_to_plane: bool, rtol: float = 0.0) -> tuple[np.ndarray, dict]:
     """Shared ICP iteration. correspond(points [N,3]) -> (targets [N,3], normals [N,3] | None, dist [N])."""
     if max_iters < 1:
         raise ValueError(f"icp: max_iters must be >= 1, got {max_iters}")
+    if rtol < 0:
+        raise ValueError(f"icp: rtol must be >= 0, got {rtol}")
     if not 0.0 < trim <= 1.0:
         raise ValueError(f"icp: trim must be in (0, 1], got {trim}")
     if point_to_plane and with_scale:
@@ -205,7 +207,14 @@ def _icp_loop(src: np.ndarray, correspond: Callable, init, max_iters: int, tol: 
         if n_keep < 3:
             raise ValueError(f"icp: only {n_keep} correspondences left after rejection "
                              f"(max_distance={max_distance}, trim={trim}); meshes too far apart?")
-        history.append(float(np.sqrt(np.mean(dist[keep] ** 2))))
+        rmse = float(np.sqrt(np.mean(dist[keep] ** 2)))
+        history.append(rmse)
+        if rtol > 0 and len(history) > 1 and history[-2] - rmse < rtol * rmse:
+            converged = True  # the last step improved the RMS distance by less than rtol
+            if rmse > history[-2]:  # or made it worse: keep the transform before it
+                T, rmse = T_prev, history[-2]
+            break
+        T_prev = T
         if point_to_plane:
             dT = point_to_plane_step(cur[keep], tgt[keep], nrm[keep])
         else:
@@ -216,14 +225,14 @@ def _icp_loop(src: np.ndarray, correspond: Callable, init, max_iters: int, tol: 
         if step < tol:
             converged = True
             break
-    info = {"iterations": it, "converged": converged, "rmse": history[-1],
+    info = {"iterations": it, "converged": converged, "rmse": rmse,
             "rmse_history": history, "n_inliers": n_keep}
     return T, info
 
 
 def icp(src_points, dst_points, init=None, max_iters: int = 50, tol: float = 1e-6,
         with_scale: bool = False, trim: float = 1.0, max_distance: float | None = None,
-        dst_normals=None) -> tuple[np.ndarray, dict]:
+        dst_normals=None, rtol: float = 0.0) -> tuple[np.ndarray, dict]:
     """Rigid ICP of a point set onto another point set.
 
     src_points [N,3], dst_points [M,3]; init [4,4] or None (identity).
@@ -231,7 +240,10 @@ def icp(src_points, dst_points, init=None, max_iters: int = 50, tol: float = 1e-
     (with_scale=True adds a uniform scale, Umeyama); point-to-plane when dst_normals [M,3]
     is given. Outlier rejection: pairs farther than max_distance are dropped, then only the
     `trim` fraction of closest pairs is kept (trimmed ICP). Stops when a step moves points by
-    less than tol (metres at the RMS radius of src) or after max_iters.
+    less than tol (metres at the RMS radius of src), when a step improved the RMS distance of the kept
+    pairs by less than rtol times that distance (relative; 0 = never: point-to-plane ICP on curved
+    surfaces keeps sliding along them with steps above tol once the distance has converged), or after
+    max_iters.
     Returns (T [4,4] mapping src onto dst, info dict: iterations, converged, rmse,
     rmse_history (per iteration, before that iteration's step), n_inliers).
     """
@@ -250,12 +262,12 @@ def icp(src_points, dst_points, init=None, max_iters: int = 50, tol: float = 1e-
         return dst[i], (nrm[i] if nrm is not None else None), d
 
     return _icp_loop(src, correspond, init, max_iters, tol, with_scale, trim, max_distance,
-                     point_to_plane=nrm is not None)
+                     point_to_plane=nrm is not None, rtol=rtol)
 
 
 def icp_to_mesh(src_points, verts, faces, init=None, max_iters: int = 50, tol: float = 1e-6,
                 with_scale: bool = False, trim: float = 1.0, max_distance: float | None = None,
-                point_to_plane: bool | None = None, query: SurfaceQuery | None = None
+                point_to_plane: bool | None = None, query: SurfaceQuery | None = None, rtol: float = 0.0
                 ) -> tuple[np.ndarray, dict]:
     """Rigid ICP of a point set onto a triangle mesh surface (exact closest points).
 
@@ -272,7 +284,7 @@ def icp_to_mesh(src_points, verts, faces, init=None, max_iters: int = 50, tol: f
         return c, q.face_normals[fid], np.sqrt(np.maximum(sqd, 0.0))
 
     return _icp_loop(src, correspond, init, max_iters, tol, with_scale, trim, max_distance,
-                     point_to_plane=plane)
+                     point_to_plane=plane, rtol=rtol)
 
 
 def align_mesh(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int = 10000, seed: int = 0,

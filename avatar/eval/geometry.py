@@ -201,9 +201,14 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
     pred_verts [N,3], pred_faces [F,3], gt_verts [M,3], gt_faces [G,3] (metres; numpy or torch).
     align: rigid ICP of the prediction onto the GT surface first, fitted on `icp_samples` samples
     of the prediction drawn with seed + 2 (independent of the `n_samples` measured ones, seed);
-    `icp_options` go to `avatar.eval.align.icp_to_mesh` (defaults: tol 1e-5 m, so steps under
-    10 micrometres stop it, and at most 20 iterations: beyond that point-to-plane ICP only slides
-    along the surface, changing Chamfer by ~0.01% at twice the cost). ne_res: normal-map resolution; 0 or None skips NE (NaN).
+    `icp_options` go to `avatar.eval.align.icp_to_mesh` (defaults: rtol 1e-5, so an iteration that
+    improves the samples' RMS distance to the GT surface by less than 1e-5 of it stops ICP, tol 1e-5 m,
+    so steps under 10 micrometres stop it, and at most 20 iterations). Point-to-plane ICP converges in the
+    distance within 4-8 iterations on the fitted variants and then only slides along the surface with
+    steps of 0.02-0.3 mm; measured on the cpu preset's reconstructions of 00000_random, stopping there
+    instead of after 20 iterations changed Chamfer by at most 0.003 mm a frame (that sliding's own
+    jitter) on the fitted variants and by at most 0.5% on the unfitted template, which slides for
+    12-16 iterations. ne_res: normal-map resolution; 0 or None skips NE (NaN).
     Returns dict(chamfer_mm, chamfer_sq_cm2, f1_1cm, f1_2cm, normal_error, chamfer_unaligned_mm)
     (+ "transform" [4,4] when return_transform).
     """
@@ -218,7 +223,7 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
     unaligned = distance_metrics(d_pg, d_gp)["chamfer_mm"]
     T = np.eye(4)
     if align:
-        opts = {"tol": 1e-5, "max_iters": 20, **(icp_options or {})}
+        opts = {"tol": 1e-5, "rtol": 1e-5, "max_iters": 20, **(icp_options or {})}
         icp_pts, _ = sample_surface(pv, pf, icp_samples, seed + 2)
         T, _ = icp_to_mesh(icp_pts, None, None, query=gt_query, **opts)
         pv = apply_transform(T, pv)
