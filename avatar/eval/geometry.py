@@ -205,10 +205,11 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
     improves the samples' RMS distance to the GT surface by less than 1e-5 of it stops ICP, tol 1e-5 m,
     so steps under 10 micrometres stop it, and at most 20 iterations). Point-to-plane ICP converges in the
     distance within 4-8 iterations on the fitted variants and then only slides along the surface with
-    steps of 0.02-0.3 mm; measured on the cpu preset's reconstructions of 00000_random, stopping there
-    instead of after 20 iterations changed Chamfer by at most 0.003 mm a frame (that sliding's own
-    jitter) on the fitted variants and by at most 0.5% on the unfitted template, which slides for
-    12-16 iterations. ne_res: normal-map resolution; 0 or None skips NE (NaN).
+    steps of 0.02-0.3 mm. Measured on the cpu preset's reconstructions of 00000_random (20 frames each),
+    stopping there instead of after 20 iterations moved the split means of Chamfer by at most 0.0015 mm
+    (F1 0.0002, NE 0.00002) and single frames by at most 0.015 mm on the fitted variants (canonical_lbs,
+    njf_coarse, njf_fine, njf_no_sdf), and the unfitted template_lbs, which slides for 12-16 iterations,
+    by at most 0.15% (means) and 0.7% (frames). ne_res: normal-map resolution; 0 or None skips NE (NaN).
     Returns dict(chamfer_mm, chamfer_sq_cm2, f1_1cm, f1_2cm, normal_error, chamfer_unaligned_mm)
     (+ "transform" [4,4] when return_transform).
     """
