@@ -16,7 +16,6 @@ import sys
 
 import torch
 from torch.optim import Optimizer
-from torch.optim.optimizer import _use_grad_for_differentiable
 
 # the Optimizer methods torch wraps in torch._disable_dynamo
 _DISABLED = ("add_param_group", "zero_grad", "state_dict", "load_state_dict")
@@ -27,15 +26,24 @@ def _probe_step(self):
     """A step as torch.optim decorates it, to recognise that wrapper's code."""
 
 
-_USE_GRAD = _use_grad_for_differentiable(_probe_step).__code__
-_DISABLE = torch._disable_dynamo(_probe_step).__code__
+def _wrapper_codes():
+    """The code objects of torch 2.13's two wrappers (None, None where this torch has other ones)."""
+    try:
+        from torch.optim.optimizer import _use_grad_for_differentiable
+
+        return _use_grad_for_differentiable(_probe_step).__code__, torch._disable_dynamo(_probe_step).__code__
+    except (ImportError, AttributeError, TypeError):
+        return None, None
+
+
+_USE_GRAD, _DISABLE = _wrapper_codes()
 
 
 def _seed_disabled(wrapper) -> None:
     """Make a torch._disable_dynamo wrapper call its function directly: it caches the disabled function
     as the attribute `__dynamo_disable` of the function and imports torch._dynamo only to build it."""
     fn = getattr(wrapper, "__wrapped__", None)
-    if fn is not None and getattr(wrapper, "__code__", None) is _DISABLE:
+    if fn is not None and _DISABLE is not None and getattr(wrapper, "__code__", None) is _DISABLE:
         setattr(fn, "__dynamo_disable", fn)
 
 
@@ -62,7 +70,7 @@ def eager_optimizers() -> None:
         step = cls.__dict__["step"]
         hooked = getattr(step, "hooked", False)  # Optimizer.__init__ wraps the class's step for profiling once
         inner = step.__wrapped__ if hooked else step
-        if getattr(inner, "__code__", None) is not _USE_GRAD:
+        if _USE_GRAD is None or getattr(inner, "__code__", None) is not _USE_GRAD:
             continue
         eager = _eager_step(inner.__wrapped__)
         if hooked:

@@ -1,13 +1,21 @@
-"""Workflow runs with SMPL-family readers and per-subject settings (subprocess snakemake, tiny sizes)."""
+"""Workflow runs with the subject readers (the video format, SMPL-family poses) and per-subject settings
+(subprocess snakemake, tiny sizes).
+
+The two real runs share one Snakemake invocation (`reader_runs`): a subject in the documented video format,
+a GVHMR-style subject and two generated subjects, planned as one DAG on two cores; each test reads its
+own subjects' results.
+"""
 
 import json
+import shutil
 
 import cv2
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
-from tests.test_workflow import snakemake, workdir  # noqa: F401  (fixture)
+from tests.test_workflow import REPO, TARGET, snakemake, workdir  # noqa: F401  (fixture)
 
 THREE_FORMATS = """
 datasets:
@@ -53,16 +61,22 @@ def test_dry_run_three_formats_and_two_generated_subjects(workdir):  # noqa: F81
     assert "build_template" not in res.stdout + res.stderr
 
 
-@pytest.mark.slow
-def test_gvhmr_subject_fits_and_generated_subjects_run_in_parallel(workdir):  # noqa: F811
-    """One real run: a GVHMR-style subject (images + hmr4d_results.pt written here) ingests, labels and fits
-    on the tiny preset, while two generated subjects of one dataset (other seeds and builds) are ingested."""
+def write_video_subject(frames, folder):
+    """A subject folder in the documented input format (images/, cameras.npz, poses.npz), no ground truth."""
+    (folder / "images").mkdir(parents=True)
+    for t, image in enumerate(frames.images):
+        cv2.imwrite(str(folder / "images" / f"{t:04d}.png"), image[..., ::-1])
+    np.savez(folder / "cameras.npz", K=frames.K, world_to_cam=frames.world_to_cam)
+    np.savez(folder / "poses.npz", rotations=frames.rotations, translation=frames.translation)
+
+
+def write_gvhmr_subject(subject, folder):
+    """Images and GVHMR's hmr4d_results.pt (SMPL-X camera-frame parameters and intrinsics) of a synthetic
+    subject, its poses retargeted template -> SMPL and moved into the camera frame."""
     from avatar.body import retarget
     from avatar.body.smpl import SMPL_PELVIS
     from avatar.body.template import build_anny_template
-    from avatar.synth.subject import SynthConfig, generate_subject
 
-    subject = generate_subject(SynthConfig(n_frames=10, height=96, width=96, subdivide=0))  # the tiny preset size
     rt = retarget.build_retargeter(build_anny_template().rig)
     pose = retarget.template_to_smpl(rt, torch.as_tensor(subject.rotations, dtype=torch.float64))
     transl = retarget.smpl_translation(rt, pose[:, 0], torch.as_tensor(subject.translation, dtype=torch.float64))
@@ -70,7 +84,6 @@ def test_gvhmr_subject_fits_and_generated_subjects_run_in_parallel(workdir):  # 
     pose[:, 0] = retarget.matrix_to_axis_angle(E[:3, :3] @ retarget.axis_angle_to_matrix(pose[:, 0]))  # incam
     J0 = torch.as_tensor(SMPL_PELVIS)
     transl_c = (transl + J0) @ E[:3, :3].T + E[:3, 3] - J0
-    folder = workdir / "data/gv/clip1"
     (folder / "images").mkdir(parents=True)
     for t, img in enumerate(subject.images):
         cv2.imwrite(str(folder / "images" / f"{t:04d}.png"), img[..., ::-1])
@@ -79,15 +92,69 @@ def test_gvhmr_subject_fits_and_generated_subjects_run_in_parallel(workdir):  # 
              "betas": torch.zeros(T, 10), "transl": transl_c.float()}
     torch.save({"smpl_params_incam": incam, "smpl_params_global": incam,
                 "K_fullimg": torch.as_tensor(subject.K)}, folder / "hmr4d_results.pt")
-    (workdir / "config" / "three.yaml").write_text(THREE_FORMATS)
-    (workdir / "config" / "fast.yaml").write_text(
-        "canonical: {iterations: 6, target_faces: 800}\nsynthetic: {n_frames: 4, height: 32, width: 32, subdivide: 0}\n"
-        "body_shape: {iterations: 2}\nlabels: {pose_guided: {rescale_passes: 0}}\n"  # shape fit, label rescaling: test_tiny_end_to_end
-    )
-    targets = ["results/gv/clip1/canonical/coarse.ply", "results/gen/a/frames.zarr", "results/gen/b/frames.zarr",
-               "results/gen/b/template/rig.zarr"]
-    res = snakemake(workdir, *targets, "--cores", "2", "--configfile", "config/tiny.yaml", "config/three.yaml",
+
+
+# Few iterations: the fits and refinement run, their quality is test_tiny_end_to_end's. Only the LBS variants
+# are evaluated (the NJF stages read frames without ground truth whatever the source, and
+# test_tiny_end_to_end runs them); the generated subjects are small (their ingest is what is tested).
+FAST = """
+evaluation: {variants: [template_lbs, canonical_lbs]}
+body_shape: {iterations: 2}
+canonical: {iterations: 6, target_faces: 800}
+refinement: {iterations: 2}
+synthetic: {n_frames: 4, height: 32, width: 32, subdivide: 0}
+"""
+VIDEO = "results/synwild/00000_random"  # the tiny preset's demo subject, read from data/ in the video format
+
+
+@pytest.fixture(scope="module")
+def reader_runs(tmp_path_factory):
+    """One Snakemake run, on two cores, of: the video-format subject (metrics.csv), the GVHMR-style subject
+    (through the fit), the two generated subjects of one dataset (ingest, and b's own template)."""
+    root = tmp_path_factory.mktemp("readers")
+    shutil.copytree(REPO / "config", root / "config")
+    from avatar.synth.subject import SynthConfig, generate_subject
+
+    subject = generate_subject(SynthConfig(n_frames=10, height=96, width=96, subdivide=0))  # the tiny preset size
+    write_video_subject(subject, root / "data/synwild/00000_random")
+    write_gvhmr_subject(subject, root / "data/gv/clip1")
+    (root / "config" / "three.yaml").write_text(THREE_FORMATS)
+    (root / "config" / "fast.yaml").write_text(FAST)
+    targets = [TARGET, "results/gv/clip1/canonical/coarse.ply", "results/gen/a/frames.zarr",
+               "results/gen/b/frames.zarr", "results/gen/b/template/rig.zarr"]
+    res = snakemake(root, *targets, "--cores", "2", "--configfile", "config/tiny.yaml", "config/three.yaml",
                     "config/fast.yaml")
+    return root, res
+
+
+@pytest.mark.slow
+def test_tiny_end_to_end_on_real_format_data(reader_runs):
+    """A subject folder in the documented input format (images/, cameras.npz, poses.npz), no ground
+    truth: the video reader, the classical labels, the fits, refinement and evaluation run; geometry
+    metrics stay empty. Only the LBS variants, at few iterations: the NJF stages read frames without
+    ground truth whatever the source, and test_tiny_end_to_end runs them."""
+    workdir, res = reader_runs
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    metrics = pd.read_csv(workdir / TARGET)
+    assert list(metrics["variant"].unique()) == ["template_lbs", "canonical_lbs"]
+    assert metrics["data_source"].str.startswith("video:").all()
+    assert metrics["chamfer_mm"].isna().all()
+    geometry_rows = metrics[metrics["split"] == "all"]  # no ground truth: no geometry per split
+    assert (geometry_rows["n_frames"] == 0).all() and geometry_rows["psnr"].isna().all()
+    # Rendering metrics (NJF and Gaussian variants, not run here) use the label masks without ground
+    # truth: tests/test_train_gaussians.py::test_rendering_masks_fall_back_to_the_labels.
+    base = workdir / VIDEO
+    assert (base / "canonical/coarse.ply").exists()
+    report = (base / "canonical/fit_report.json").read_text()
+    assert "chamfer_fitted_mm" not in report  # nothing to measure against without ground truth
+    assert "SYNTHETIC" not in (base / "logs/ingest_subject.log").read_text()
+
+
+@pytest.mark.slow
+def test_gvhmr_subject_fits_and_generated_subjects_run_in_parallel(reader_runs):
+    """One real run: a GVHMR-style subject (images + hmr4d_results.pt written here) ingests, labels and fits
+    on the tiny preset, while two generated subjects of one dataset (other seeds and builds) are ingested."""
+    workdir, res = reader_runs
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     base = workdir / "results/gv/clip1"
     report = json.loads((base / "canonical/fit_report.json").read_text())
