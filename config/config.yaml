@@ -202,6 +202,9 @@ njf:
     hidden: 64
     color_hidden: 64
     padding: 0.1
+    # What each face's Jacobian field reads of the pose code: local (the joints that bend its skin, by the
+    # skinning weights) or global (all 21 major joints; the global code lets the field fit each train frame's residual).
+    pose_conditioning: local
     # Screened Poisson: lambda_Phi (0 = plain Poisson) and the screening matrix (normalized: same meaning at any face count).
     lam: 5.0
     screen: normalized
@@ -241,6 +244,9 @@ njf:
     hidden: 64
     color_hidden: 64
     padding: 0.1
+    # What each face's Jacobian field reads of the pose code: local (the joints that bend its skin, by the
+    # skinning weights) or global (all 21 major joints; the global code lets the field fit each train frame's residual).
+    pose_conditioning: local
     # Screened Poisson: lambda_Phi (0 = plain Poisson) and the screening matrix (normalized: same meaning at any face count).
     lam: 1.0
     screen: normalized

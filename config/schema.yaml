@@ -541,6 +541,7 @@ properties:
           lam: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 5.0}
           screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: "normalized"}
           padding: {description: 'Tri-plane box padding, as a fraction of the mesh''s extent per side.', type: number, minimum: 0, default: 0.1}
+          pose_conditioning: {description: 'What each face''s Jacobian field reads of the pose code: "local" (the joints that bend its skin, by the skinning weights: avatar.models.pose_code.joint_influence) or "global" (all 21 major joints).', type: string, enum: [local, global], default: "local"}
           w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
           w_ssim: {description: 'D-SSIM (1 - SSIM) weight (paper 2).', type: number, minimum: 0, default: 2.0}
           w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
@@ -576,6 +577,7 @@ properties:
           lam: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 1.0}
           screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: "normalized"}
           padding: {description: 'Tri-plane box padding, as a fraction of the mesh''s extent per side.', type: number, minimum: 0, default: 0.1}
+          pose_conditioning: {description: 'What each face''s Jacobian field reads of the pose code: "local" (the joints that bend its skin, by the skinning weights: avatar.models.pose_code.joint_influence) or "global" (all 21 major joints).', type: string, enum: [local, global], default: "local"}
           w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
           w_ssim: {description: 'D-SSIM (1 - SSIM) weight (paper 2).', type: number, minimum: 0, default: 2.0}
           w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}

@@ -11,7 +11,7 @@ from avatar.geometry.jacobian import face_frames, jacobian_in_frame
 from avatar.models.color_field import ColorField
 from avatar.models.jacobian_field import JacobianField
 from avatar.models.njf import NJFModel, load_njf, save_njf
-from avatar.models.pose_code import PoseCode, pose_code
+from avatar.models.pose_code import PoseCode, joint_influence, pose_code
 from avatar.models.triplane import TriPlane
 
 JOINTS = ("hip", "knee")  # the toy rig's pose-code joints (raw names)
@@ -183,6 +183,52 @@ def test_pose_dependence(body):
     assert (phi_a - phi_b).abs().max() > 1e-4
 
 
+def test_joint_influence_matches_loop(body):
+    v, f, rig = body
+    ids = [1, 2]  # hip, knee
+    got = joint_influence(rig.weights, rig.parents, ids).numpy()
+    ref = np.zeros((len(v), 2), dtype=np.float32)
+    for i in range(len(v)):
+        for c, k in enumerate(ids):  # joint k bends bone k against its parent's bone
+            ref[i, c] = min(1.0, rig.weights[i, k] + rig.weights[i, rig.parents[k]])
+    np.testing.assert_allclose(got, ref, atol=1e-7)
+    top = rig.weights[:, 0] == 1.0  # bound to the root's bone only: the hip bends it, the knee does not
+    assert top.any() and (got[top, 0] == 1.0).all() and (got[top, 1] == 0.0).all()
+    with pytest.raises(ValueError, match="root"):
+        joint_influence(rig.weights, rig.parents, [0, 1])
+
+
+def test_local_pose_conditioning_ignores_joints_that_do_not_bend_a_face(body):
+    v, f, rig = body
+    rot, _ = random_pose(1, 7)
+    knee_turn = rot.clone()
+    knee_turn[:, 2] += torch.tensor([0.5, 0.3, -0.2])  # the knee is the toy rig's joint 2
+    top = torch.from_numpy(rig.weights[f][..., 0].min(1) == 1.0)  # faces on the root's bone only
+    assert top.any() and not top.all()
+    for conditioning in ("local", "global"):
+        model = make_model(body, pose_conditioning=conditioning)
+        perturb_last_layers(model)
+        change = (model.jacobians(rot) - model.jacobians(knee_turn)).abs().amax((0, 2, 3))  # [F]
+        assert change[~top].max() > 1e-3  # faces the knee bends follow it either way
+        if conditioning == "local":
+            assert change[top].max() == 0.0
+        else:
+            assert change[top].min() > 1e-5
+    # a mask of ones is the global code
+    field = JacobianField(latent_dim=6, pose_dim=12, hidden=16)
+    perturb = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for mod in (field.rotation, field.scale, field.shear):
+            mod.out.weight.copy_(0.1 * torch.randn(mod.out.weight.shape, generator=perturb))
+    z, pose = torch.randn(10, 6), torch.randn(3, 12)
+    frames = torch.linalg.qr(torch.randn(10, 3, 3))[0]
+    torch.testing.assert_close(field(z, pose, frames, torch.ones(10, 2)), field(z, pose, frames), atol=1e-6, rtol=0)
+    with pytest.raises(ValueError, match="mask"):
+        field(z, pose, frames, torch.ones(10, 5))
+    with pytest.raises(ValueError, match="pose_conditioning"):
+        make_model(body, pose_conditioning="nearby")
+
+
 def test_gradients_reach_triplane_and_every_mlp(body):
     model = make_model(body)
     perturb_last_layers(model)
@@ -221,6 +267,7 @@ def test_save_load_round_trip(body, tmp_path):
     save_njf(tmp_path / "model.pt", model, {"steps": 3})
     blob = torch.load(tmp_path / "model.pt", weights_only=True)
     assert blob["meta"] == {"steps": 3} and blob["config"]["lam"] == 1.0
+    assert blob["config"]["pose_conditioning"] == "local"
     again = load_njf(tmp_path / "model.pt", v, f, rig)
     rot, trans = random_pose(2, 6)
     posed, phi = model.posed(rot, trans)

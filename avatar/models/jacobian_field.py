@@ -8,6 +8,11 @@ Each MLP is Linear(D+P, h) -> ReLU -> Linear(h, h) -> ReLU -> Linear(h, k) on co
 first layer is evaluated as W_z z + W_p theta + b (the same map, split): the latent part once per
 face, the pose part once per frame, so a batch of B frames costs one [F,D]x[D,h] product plus
 B [F,h]x[h,h] products per MLP instead of B [F,D+P]x[D+P,h] ones.
+
+Local pose conditioning (`mask` [F,K], avatar.models.pose_code.joint_influence): face f reads
+joint k's block of the pose code scaled by mask[f,k], i.e. the first layer's pose part is
+sum_k mask[f,k] W_k theta_k (W_k: joint k's columns of the same weight). mask = 1 everywhere is the
+global code; the parameters are the same either way.
 """
 
 import torch
@@ -28,10 +33,16 @@ class SplitMLP(nn.Module):
         nn.init.zeros_(self.out.weight)
         nn.init.zeros_(self.out.bias)
 
-    def forward(self, z: torch.Tensor, p: torch.Tensor) -> torch.Tensor:
+    def forward(self, z: torch.Tensor, p: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """z [F,D], p [B,P] (K joint blocks of P/K), mask [F,K] or None (every face reads every joint) -> [B,F,out]."""
         h = self.latent(z)[None]  # [1,F,h]
-        if self.pose is not None:
+        if self.pose is not None and mask is None:
             h = h + self.pose(p)[:, None]  # [B,F,h]
+        elif self.pose is not None:
+            k = mask.shape[1]
+            w = self.pose.weight.reshape(self.pose.out_features, k, -1)  # [h,K,P/K]
+            per_joint = torch.einsum("bkc,hkc->bkh", p.reshape(len(p), k, -1), w)  # [B,K,h]
+            h = h + torch.einsum("fk,bkh->bfh", mask, per_joint)  # [B,F,h]
         else:
             h = h.expand(len(p), -1, -1)
         h = torch.relu(self.hidden(torch.relu(h)))
@@ -50,14 +61,16 @@ class JacobianField(nn.Module):
         self.scale = SplitMLP(latent_dim, pose_dim, hidden, 3)
         self.shear = SplitMLP(latent_dim, pose_dim, hidden, 3)
 
-    def heads(self, z: torch.Tensor, pose: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Raw heads (rot6d [B,F,6], scale [B,F,3], shear [B,F,3]) for z [F,D], pose [B,P]."""
+    def heads(self, z: torch.Tensor, pose: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Raw heads (rot6d [B,F,6], scale [B,F,3], shear [B,F,3]) for z [F,D], pose [B,P], mask [F,K] or None (SplitMLP)."""
         if z.ndim != 2 or z.shape[1] != self.latent_dim:
             raise ValueError(f"JacobianField: z must be [F,{self.latent_dim}], got {tuple(z.shape)}")
         if pose.ndim != 2 or pose.shape[1] != self.pose_dim:
             raise ValueError(f"JacobianField: pose must be [B,{self.pose_dim}], got {tuple(pose.shape)}")
-        return self.rotation(z, pose), self.scale(z, pose), self.shear(z, pose)
+        if mask is not None and (mask.shape[0] != len(z) or self.pose_dim % mask.shape[1]):
+            raise ValueError(f"JacobianField: mask must be [{len(z)},K] with K dividing {self.pose_dim}, got {tuple(mask.shape)}")
+        return self.rotation(z, pose, mask), self.scale(z, pose, mask), self.shear(z, pose, mask)
 
-    def forward(self, z: torch.Tensor, pose: torch.Tensor, face_frames: torch.Tensor) -> torch.Tensor:
-        """z [F,D], pose [B,P], face_frames [F,3,3] (columns t, b, n) -> J [B,F,3,3]."""
-        return jacobian_in_frame(*self.heads(z, pose), face_frames)
+    def forward(self, z: torch.Tensor, pose: torch.Tensor, face_frames: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """z [F,D], pose [B,P], face_frames [F,3,3] (columns t, b, n), mask [F,K] or None -> J [B,F,3,3]."""
+        return jacobian_in_frame(*self.heads(z, pose, mask), face_frames)

@@ -33,11 +33,12 @@ from avatar.geometry.poisson import ScreenedPoisson
 from avatar.io.atomic import atomic_path
 from avatar.models.color_field import ColorField
 from avatar.models.jacobian_field import JacobianField
-from avatar.models.pose_code import MAJOR_JOINTS, PoseCode
+from avatar.models.pose_code import MAJOR_JOINTS, PoseCode, joint_influence
 from avatar.models.triplane import TriPlane
 from avatar.render.mesh import vertex_normals
 
 LEVELS = ("coarse", "fine")
+POSE_CONDITIONING = ("local", "global")
 FORMAT = "avatar.njf/1"
 
 
@@ -57,6 +58,9 @@ class NJFModel(nn.Module):
     resolution, channels, padding: the tri-plane (paper: 64 coarse, 128 fine, 32 channels).
     hidden, color_hidden: MLP widths. lam, screen: the Poisson screening (avatar.geometry.poisson;
     lam = 0 is plain Poisson). joints: the pose code's joints (avatar.models.pose_code).
+    pose_conditioning: "local" (each face reads the joints that bend its skin, weighted by
+    pose_code.joint_influence of its vertices' skinning weights, averaged over the face) or "global"
+    (every face reads the whole pose code).
     """
 
     def __init__(
@@ -74,6 +78,7 @@ class NJFModel(nn.Module):
         padding: float = 0.1,
         coarse_encoder: TriPlane | None = None,
         joints=MAJOR_JOINTS,
+        pose_conditioning: str = "local",
         device: torch.device | str = "cpu",
     ):
         super().__init__()
@@ -81,6 +86,8 @@ class NJFModel(nn.Module):
             raise ValueError(f"NJFModel: level must be one of {LEVELS}, got {level!r}")
         if (level == "fine") != (coarse_encoder is not None):
             raise ValueError("NJFModel: the fine level needs coarse_encoder (eq. 5) and the coarse level takes none")
+        if pose_conditioning not in POSE_CONDITIONING:
+            raise ValueError(f"NJFModel: pose_conditioning must be one of {POSE_CONDITIONING}, got {pose_conditioning!r}")
         device = torch.device(device)
         v = torch.as_tensor(verts, dtype=torch.float32).detach().to(device)  # [N,3]
         f = torch.as_tensor(faces, dtype=torch.long).detach().to(device)  # [F,3]
@@ -90,7 +97,7 @@ class NJFModel(nn.Module):
         self.config = dict(
             level=level, resolution=int(resolution), channels=int(channels), hidden=int(hidden),
             color_hidden=int(color_hidden), lam=float(lam), screen=str(screen), padding=float(padding),
-            joints=list(joints), n_verts=len(v), n_faces=len(f), mesh=mesh_digest(v, f),
+            joints=list(joints), pose_conditioning=str(pose_conditioning), n_verts=len(v), n_faces=len(f), mesh=mesh_digest(v, f),
         )
         self.poisson = ScreenedPoisson(v.double(), f, lam, screen=screen, device=device)
         self.register_buffer("verts", v, persistent=False)
@@ -112,6 +119,10 @@ class NJFModel(nn.Module):
         # Loading a state dict may change the encoders' boxes: rebuild the sampling then.
         self.register_load_state_dict_post_hook(lambda module, _keys: module._build_interpolation())
         self.pose_code = PoseCode(rig, joints).to(device)
+        mask = None
+        if pose_conditioning == "local":  # [F,K]: the face's mean vertex influence of each pose-code joint
+            mask = joint_influence(rig.weights, rig.parents, self.pose_code.joint_ids.cpu()).to(device)[f].mean(1)
+        self.register_buffer("pose_mask", mask, persistent=False)
         self.field = JacobianField(self.encoder.dim, self.pose_code.dim, hidden).to(device)
         self.color = ColorField(self.encoder.dim, color_hidden).to(device)
 
@@ -140,7 +151,7 @@ class NJFModel(nn.Module):
 
     def jacobians(self, rotations: torch.Tensor) -> torch.Tensor:
         """rotations [B,J,3] -> J [B,F,3,3] (I for every face before training)."""
-        return self.field(self.latent(), self.pose_code(rotations), self.frames)
+        return self.field(self.latent(), self.pose_code(rotations), self.frames, self.pose_mask)
 
     def deform(self, rotations: torch.Tensor) -> torch.Tensor:
         """rotations [B,J,3] -> Phi [B,N,3], the deformed canonical vertices (screened Poisson of J)."""
@@ -187,6 +198,7 @@ def load_njf(path: str | os.PathLike, verts, faces, rig: Rig, device: torch.devi
     if "coarse" in cfg:  # the frozen coarse encoder: its box comes with the state dict
         coarse = TriPlane(torch.zeros(3), torch.ones(3), cfg["coarse"]["resolution"], cfg["coarse"]["channels"])
     kwargs = {k: cfg[k] for k in ("level", "resolution", "channels", "hidden", "color_hidden", "lam", "screen", "padding", "joints")}
+    kwargs["pose_conditioning"] = cfg.get("pose_conditioning", "global")  # files from before the key were global
     model = NJFModel(verts, faces, rig, coarse_encoder=coarse, device=device, **kwargs)
     model.load_state_dict(blob["state_dict"])
     return model

@@ -12,6 +12,14 @@ head, both clavicles, shoulders, elbows, wrists, hips, knees and ankles: 21 join
   them, they are the least reliable joints of any pose estimator, and the wrists and ankles already
   carry the hand and foot orientation for the sleeves and trouser ends.
 Rigs with other joint names pass their own list (semantic or raw joint names).
+
+Local conditioning (`joint_influence`): a vertex reads only the joints whose rotation bends the
+skin it is bound to. Joint k's local rotation turns bone k against its parent bone, so its
+influence on vertex v is w[v,k] + w[v,parent(k)] (clipped to 1): the elbow's code reaches the
+forearm and the upper arm, not the knees. This is the synthetic wrinkles' structure and the usual
+prior of pose-dependent clothing models; with the global code (126 numbers per frame, more than the
+cpu preset's 38 train frames) every face could tell the train frames apart linearly and fit each
+frame's own residual (pose-estimate error, label noise) as "pose dependence".
 """
 
 import torch
@@ -39,6 +47,17 @@ def major_joint_ids(rig: Rig, joints=MAJOR_JOINTS) -> list[int]:
     if len(set(ids)) != len(ids):
         raise ValueError(f"pose code: joints {list(joints)} name a rig joint twice")
     return ids
+
+
+def joint_influence(weights, parents, joint_ids) -> torch.Tensor:
+    """weights [N,J] skinning weights, parents [J] (-1 at the root), joint_ids [K] -> influence [N,K] in [0, 1]:
+    w[:, k] + w[:, parent(k)], clipped to 1 (module docstring)."""
+    w = torch.as_tensor(weights, dtype=torch.float32)
+    ids = torch.as_tensor(list(joint_ids), dtype=torch.long)
+    par = torch.as_tensor([int(parents[int(k)]) for k in ids], dtype=torch.long)
+    if (par < 0).any():
+        raise ValueError("joint_influence: the root joint has no parent and must not be in the pose code")
+    return (w[:, ids] + w[:, par]).clamp(max=1.0)
 
 
 def pose_code(rotations: torch.Tensor, joint_ids: torch.Tensor) -> torch.Tensor:

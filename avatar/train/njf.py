@@ -114,6 +114,9 @@ class NJFConfig:
     """Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity"."""
     padding: float = 0.1
     """Tri-plane box padding, as a fraction of the mesh's extent per side."""
+    pose_conditioning: str = "local"
+    """What each face's Jacobian field reads of the pose code: "local" (the joints that bend its skin, by
+    the skinning weights: avatar.models.pose_code.joint_influence) or "global" (all 21 major joints)."""
     w_rgb: float = 10.0
     """RGB L1 weight (paper 10)."""
     w_ssim: float = 2.0
@@ -332,7 +335,7 @@ def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | 
         torch.manual_seed(cfg.seed)
         model = NJFModel(verts, faces, rig, level=level, resolution=cfg.resolution, channels=cfg.channels,
                          hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.lam, screen=cfg.screen,
-                         padding=cfg.padding, coarse_encoder=trained.encoder if trained is not None else None,
+                         padding=cfg.padding, pose_conditioning=cfg.pose_conditioning, coarse_encoder=trained.encoder if trained is not None else None,
                          device=device)
     if trained is not None:
         model.field.load_state_dict(trained.field.state_dict())
