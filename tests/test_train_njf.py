@@ -180,6 +180,31 @@ def test_pairs_come_from_consecutive_train_frames_only():
     assert len({tuple(p) for p in a}) == 2 and all(tuple(p) in {(0, 1), (1, 2), (5, 6)} for p in a)
 
 
+def test_triplane_optimiser_moves_texels_by_their_evidence():
+    """adam_uniform: a texel with a 100x weaker gradient (read by fewer faces) moves 100x less and an
+    unread texel not at all; per-texel Adam moves the weak texel as far as the strong one."""
+    grad = torch.zeros(3, 2, 4, 4)
+    grad[0, 0, 1, 1], grad[1, 1, 2, 3] = 1.0, 0.01  # strong, weak; every other texel is read by no face
+    moved = {}
+    for kind in ("adam_uniform", "adam"):
+        planes, other = torch.nn.Parameter(torch.zeros(3, 2, 4, 4)), torch.nn.Parameter(torch.zeros(2))
+        opts = njf.optimisers([planes], [other], NJFConfig.from_dict({"triplane_optimizer": kind, "lr_triplane": 0.01}, "fine"))
+        for _ in range(5):
+            planes.grad, other.grad = grad.clone(), torch.ones(2)
+            for o in opts:
+                o.step()
+        moved[kind] = -planes.detach()
+        assert torch.allclose(other.detach(), torch.full((2,), -5 * 1e-3), rtol=1e-4)  # the MLPs' Adam at lr
+    strong, weak = (0, 0, 1, 1), (1, 1, 2, 3)
+    for kind, ratio in (("adam_uniform", 0.01), ("adam", 1.0)):
+        m = moved[kind]
+        assert m[strong].item() == pytest.approx(0.05, rel=1e-4)
+        assert m[weak].item() == pytest.approx(0.05 * ratio, rel=1e-3)
+        assert (m != 0).sum() == 2
+    with pytest.raises(ValueError, match="triplane_optimizer"):
+        njf.optimisers([planes], [other], NJFConfig.from_dict({"triplane_optimizer": "sgd"}, "fine"))
+
+
 def test_stage_defaults_and_unknown_settings():
     coarse, fine = NJFConfig.from_dict({}, "coarse"), NJFConfig.from_dict({}, "fine")
     assert (coarse.lam, coarse.resolution, coarse.w_sdf, coarse.w_laplacian) == (5.0, 64, 1.0, 5000.0)

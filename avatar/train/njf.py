@@ -60,6 +60,7 @@ from tqdm import tqdm
 from avatar.body.lbs import lbs
 from avatar.body.rig import read_rig
 from avatar.device import get_device
+from avatar.geometry.large_steps import AdamUniform
 from avatar.geometry.operators import dual_laplacian, to_torch_sparse, umbrella, uniform_laplacian
 from avatar.geometry.sdf import closest_normals
 from avatar.io.atomic import atomic_path
@@ -80,6 +81,7 @@ from avatar.settings import settings_from_dict
 log = logging.getLogger(__name__)
 
 STAGES = ("coarse", "fine")
+TRIPLANE_OPTIMIZERS = ("adam_uniform", "adam")
 TERMS = ("rgb", "ssim", "lpips", "mask", "normal", "residual", "sdf", "reg", "laplacian", "color_base", "color")
 
 
@@ -99,7 +101,12 @@ class NJFConfig:
     lr: float = 3e-3
     """Adam learning rate of the MLPs (Jacobian and colour fields)."""
     lr_triplane: float = 3e-2
-    """Adam learning rate of the tri-plane features."""
+    """Learning rate of the tri-plane features (see `triplane_optimizer`)."""
+    triplane_optimizer: str = "adam_uniform"
+    """Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane
+    tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at
+    most lr_triplane per step) or "adam" (torch Adam: every texel with any gradient moves about
+    lr_triplane per step, however few faces read it)."""
     resolution: int = 64
     """Tri-plane resolution (paper: 64 coarse, 128 fine)."""
     channels: int = 32
@@ -353,6 +360,14 @@ def sdf_targets(model: NJFModel, sdf_verts, sdf_faces) -> tuple[torch.Tensor, to
     return n[: len(model.centroids)], n[len(model.centroids):]
 
 
+def optimisers(planes: list, others: list, cfg: NJFConfig) -> list[torch.optim.Optimizer]:
+    """The tri-plane features' optimiser (cfg.triplane_optimizer, lr_triplane) and the MLPs' Adam (lr)."""
+    if cfg.triplane_optimizer not in TRIPLANE_OPTIMIZERS:
+        raise ValueError(f"njf: triplane_optimizer must be one of {TRIPLANE_OPTIMIZERS}, got {cfg.triplane_optimizer!r}")
+    kind = AdamUniform if cfg.triplane_optimizer == "adam_uniform" else torch.optim.Adam
+    return [kind(planes, lr=cfg.lr_triplane), torch.optim.Adam(others, lr=cfg.lr)]
+
+
 def residual_estimator(cfg: NJFConfig, waft_model: str | None) -> ResidualFlow:
     """WAFT (ONNX) when a model file is configured, else the configured OpenCV backend."""
     if waft_model:
@@ -394,7 +409,7 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
 
     planes = [p for n, p in model.named_parameters() if p.requires_grad and n.startswith("encoder.")]
     others = [p for n, p in model.named_parameters() if p.requires_grad and not n.startswith("encoder.")]
-    opt = torch.optim.Adam([{"params": planes, "lr": cfg.lr_triplane}, {"params": others, "lr": cfg.lr}])
+    opts = optimisers(planes, others, cfg)
     inputs = {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path,
               "poses": poses_path, "sdf_mesh": sdf_mesh_path}
     if coarse is not None:
@@ -408,7 +423,8 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
     state = ckpt.load()
     if state is not None:
         model.load_state_dict(state["model"])
-        opt.load_state_dict(state["opt"])
+        for o, o_state in zip(opts, state["opt"]):
+            o.load_state_dict(o_state)
         start, curves = state["iteration"], state["curves"]
 
     t0 = time.perf_counter()
@@ -420,14 +436,16 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
         if not torch.isfinite(loss):
             raise FloatingPointError(f"train_njf_{stage}: loss became {loss.item()} at iteration {it}: "
                                      f"{ {k: v.item() for k, v in terms.items()} }")
-        opt.zero_grad()
+        for o in opts:
+            o.zero_grad()
         loss.backward()
-        opt.step()
+        for o in opts:
+            o.step()
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
             bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
         if (it + 1) % cfg.checkpoint_every == 0 and it + 1 < cfg.iterations:
-            ckpt.save({"iteration": it + 1, "curves": curves, "model": model.state_dict(), "opt": opt.state_dict()})
+            ckpt.save({"iteration": it + 1, "curves": curves, "model": model.state_dict(), "opt": [o.state_dict() for o in opts]})
     seconds = time.perf_counter() - t0
 
     after = trainer.label_losses(np.arange(len(train)))
