@@ -196,6 +196,10 @@ njf:
     batch_pairs: 1
     lr: 0.003
     lr_triplane: 0.03
+    # Tri-plane optimiser: adam_uniform (one second-moment scale per plane: texels move by their evidence) or adam
+    # (per texel); learning-rate schedule of both optimisers: constant or linear (to 0 at the last step).
+    triplane_optimizer: adam
+    lr_schedule: constant
     # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
     resolution: 64
     channels: 32
@@ -238,6 +242,10 @@ njf:
     batch_pairs: 1
     lr: 0.001
     lr_triplane: 0.01
+    # Tri-plane optimiser: adam_uniform (one second-moment scale per plane: texels move by their evidence) or adam
+    # (per texel); learning-rate schedule of both optimisers: constant or linear (to 0 at the last step).
+    triplane_optimizer: adam_uniform
+    lr_schedule: linear
     # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
     resolution: 128
     channels: 32

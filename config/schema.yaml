@@ -533,7 +533,9 @@ properties:
           iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 150}
           batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 1}
           lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.003}
-          lr_triplane: {description: 'Adam learning rate of the tri-plane features.', type: number, minimum: 0, default: 0.03}
+          lr_triplane: {description: 'Learning rate of the tri-plane features (see triplane_optimizer).', type: number, minimum: 0, default: 0.03}
+          triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (per-texel Adam: every texel with any gradient moves about lr_triplane per step).', type: string, enum: [adam_uniform, adam], default: "adam"}
+          lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", or "linear" (to 0 at the last step).', type: string, enum: [linear, constant], default: "constant"}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 64}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
           hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 64}
@@ -569,7 +571,9 @@ properties:
           iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 60}
           batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 1}
           lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.001}
-          lr_triplane: {description: 'Adam learning rate of the tri-plane features.', type: number, minimum: 0, default: 0.01}
+          lr_triplane: {description: 'Learning rate of the tri-plane features (see triplane_optimizer).', type: number, minimum: 0, default: 0.01}
+          triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (per-texel Adam: every texel with any gradient moves about lr_triplane per step).', type: string, enum: [adam_uniform, adam], default: "adam_uniform"}
+          lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", or "linear" (to 0 at the last step).', type: string, enum: [linear, constant], default: "linear"}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 128}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
           hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 64}

@@ -205,6 +205,17 @@ def test_triplane_optimiser_moves_texels_by_their_evidence():
         njf.optimisers([planes], [other], NJFConfig.from_dict({"triplane_optimizer": "sgd"}, "fine"))
 
 
+def test_linear_schedule_falls_to_zero_and_sets_both_optimisers():
+    cfg = NJFConfig.from_dict({"lr_schedule": "linear", "iterations": 10, "lr": 1e-3, "lr_triplane": 1e-2}, "fine")
+    assert [njf.lr_factor(cfg, i) for i in (0, 5, 9)] == pytest.approx([1.0, 0.5, 0.1])
+    assert njf.lr_factor(NJFConfig.from_dict({"lr_schedule": "constant"}, "fine"), 59) == 1.0
+    opts = njf.optimisers([torch.nn.Parameter(torch.zeros(3, 1, 2, 2))], [torch.nn.Parameter(torch.zeros(1))], cfg)
+    njf.set_learning_rates(opts, cfg, 5)
+    assert opts[0].param_groups[0]["lr"] == pytest.approx(5e-3) and opts[1].param_groups[0]["lr"] == pytest.approx(5e-4)
+    with pytest.raises(ValueError, match="lr_schedule"):
+        njf.lr_factor(NJFConfig.from_dict({"lr_schedule": "cosine"}, "fine"), 0)
+
+
 def test_stage_defaults_and_unknown_settings():
     coarse, fine = NJFConfig.from_dict({}, "coarse"), NJFConfig.from_dict({}, "fine")
     assert (coarse.lam, coarse.resolution, coarse.w_sdf, coarse.w_laplacian) == (5.0, 64, 1.0, 5000.0)

@@ -82,6 +82,7 @@ log = logging.getLogger(__name__)
 
 STAGES = ("coarse", "fine")
 TRIPLANE_OPTIMIZERS = ("adam_uniform", "adam")
+LR_SCHEDULES = ("linear", "constant")
 TERMS = ("rgb", "ssim", "lpips", "mask", "normal", "residual", "sdf", "reg", "laplacian", "color_base", "color")
 
 
@@ -102,7 +103,9 @@ class NJFConfig:
     """Adam learning rate of the MLPs (Jacobian and colour fields)."""
     lr_triplane: float = 3e-2
     """Learning rate of the tri-plane features (see `triplane_optimizer`)."""
-    triplane_optimizer: str = "adam_uniform"
+    lr_schedule: str = "constant"
+    """Learning-rate schedule of both optimisers: "constant", or "linear" (to 0 at the last step)."""
+    triplane_optimizer: str = "adam"
     """Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane
     tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at
     most lr_triplane per step) or "adam" (torch Adam: every texel with any gradient moves about
@@ -179,7 +182,7 @@ STAGE_DEFAULTS = {
     "coarse": {},
     "fine": {"resolution": 128, "lam": 1.0, "w_residual": 20.0, "w_sdf": 0.1, "w_laplacian": 30000.0,
              "w_color_base": 0.1, "w_color": 0.1, "iterations": 60, "lr": 1e-3, "lr_triplane": 1e-2,
-             "checkpoint_every": 20},
+             "checkpoint_every": 20, "triplane_optimizer": "adam_uniform", "lr_schedule": "linear"},
 }
 
 
@@ -368,6 +371,23 @@ def optimisers(planes: list, others: list, cfg: NJFConfig) -> list[torch.optim.O
     return [kind(planes, lr=cfg.lr_triplane), torch.optim.Adam(others, lr=cfg.lr)]
 
 
+def lr_factor(cfg: NJFConfig, iteration: int) -> float:
+    """The learning rates' factor at `iteration`: 1 ("constant"), or 1 - iteration / iterations ("linear":
+    the step size, and with it the last pairs' imprint on the weights, falls to 0 at the end)."""
+    if cfg.lr_schedule not in LR_SCHEDULES:
+        raise ValueError(f"njf: lr_schedule must be one of {LR_SCHEDULES}, got {cfg.lr_schedule!r}")
+    return 1.0 if cfg.lr_schedule == "constant" else 1.0 - iteration / max(cfg.iterations, 1)
+
+
+def set_learning_rates(opts: list[torch.optim.Optimizer], cfg: NJFConfig, iteration: int) -> None:
+    """Set the tri-plane and MLP learning rates (the order of `optimisers`) for `iteration`: a function of
+    the iteration alone, so a resumed run has the same rates."""
+    f = lr_factor(cfg, iteration)
+    for o, lr in zip(opts, (cfg.lr_triplane, cfg.lr)):
+        for group in o.param_groups:
+            group["lr"] = lr * f
+
+
 def residual_estimator(cfg: NJFConfig, waft_model: str | None) -> ResidualFlow:
     """WAFT (ONNX) when a model file is configured, else the configured OpenCV backend."""
     if waft_model:
@@ -430,6 +450,7 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
     t0 = time.perf_counter()
     bar = tqdm(range(start, cfg.iterations), desc=f"train_njf_{stage}", initial=start, total=cfg.iterations)
     for it in bar:
+        set_learning_rates(opts, cfg, it)
         batch = torch.as_tensor(sample_pairs(pairs, cfg.batch_pairs, cfg.seed, it), device=device)
         terms = trainer.step(batch)
         loss = sum(terms.values())
