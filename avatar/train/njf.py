@@ -178,6 +178,9 @@ class NJFConfig:
 # (tri-plane, lambda, loss weights), and the CPU sizes: fewer steps at the learning rates of a long run,
 # since the fine stage starts from the coarse stage's networks (Adam's first steps move each parameter by
 # about lr whatever its gradient, so the coarse stage's larger rates would scramble the inherited solution).
+# The fine tri-plane steps with AdamUniform (each texel by its evidence; per-texel Adam moved every read
+# texel by about lr and added high-frequency noise) and both rates fall linearly to 0, so the last
+# pairs' residuals do not stay in the weights (docs/architecture.md, "Pose dependence and the fine stage").
 STAGE_DEFAULTS = {
     "coarse": {},
     "fine": {"resolution": 128, "lam": 1.0, "w_residual": 20.0, "w_sdf": 0.1, "w_laplacian": 30000.0,
