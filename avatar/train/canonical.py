@@ -41,6 +41,8 @@ from avatar.render.mesh import render_mesh
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
 from avatar.train.losses import laplacian_loss, mask_loss, normal_loss
+from avatar.train.njf import scaled_images
+from avatar.train.pose_flow import PairFlow, flow_estimator
 from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen, temporal_prior
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
@@ -87,6 +89,13 @@ class FitConfig:
     smooth_frames: float = 1.0
     """Gaussian sigma (frames) of that prior's smoothing: motion slower than about 1/(2 pi sigma)
     cycles per frame counts as real and is not penalised; faster changes count as jitter."""
+    w_flow: float = 0.0
+    """Weight of the optical-flow term over every pair of consecutive train frames (avatar.train.pose_flow:
+    each seen vertex's projected motion t-1 -> t against the images' flow, estimated once; L1 in normalised
+    image coordinates; 0 = off). Active while the poses are fitted; the shape gets no gradient from it."""
+    flow_visibility_every: int = 50
+    """Steps between updates of which vertices the flow term compares (z-buffer of every train frame at
+    the current poses)."""
     resolution_scale: float = 1.0
     """Render and compare at this fraction of the frame resolution."""
     checkpoint_every: int = 50
@@ -147,11 +156,12 @@ def shape_translations(report_path, train: np.ndarray) -> np.ndarray:
 
 
 def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, options: dict | None = None,
-                  shape_report=None) -> dict:
+                  shape_report=None, waft_model: str | None = None) -> dict:
     """Fit the canonical mesh and poses; write every artifact named in `outputs`.
 
     shape_report: fit_body_shape's shape_report.json when mesh/rig are its shaped body (the fit then
-    starts from its translation corrections), or None.
+    starts from its translation corrections), or None. waft_model: a WAFT ONNX file for the flow term
+    (canonical.w_flow > 0), or None (OpenCV DIS).
 
     outputs keys: mesh (coarse.ply), rig (rig_coarse.zarr), poses (poses.zarr), report (fit_report.json),
     curves_csv, curves_png, checkpoint (.pt, kept for resuming).
@@ -190,9 +200,17 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     opt_verts = AdamUniform([model.u], lr=cfg.lr_verts)
     opt_pose = torch.optim.Adam([model.d_rot, model.d_trans], lr=cfg.lr_pose)
 
+    flow = None
+    if cfg.w_flow > 0:
+        flow = PairFlow(train, scaled_images(frames.images[train], H, Wd, device), masks, flow_estimator(waft_model))
+        if len(flow) == 0:
+            raise ValueError(f"{frames_path}: canonical.w_flow > 0 but the train split {train[:10].tolist()} has no "
+                             "two consecutive frames")
+
     ckpt = Checkpoint(outputs["checkpoint"], fingerprint(
         {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path,
-         **({"shape_report": shape_report} if shape_report is not None else {})},
+         **({"shape_report": shape_report} if shape_report is not None else {}),
+         **({"waft": waft_model} if waft_model and flow is not None else {})},
         dataclasses.asdict(cfg)), stage="fit_canonical")
     start, curves = 0, []
     state = ckpt.load()
@@ -201,21 +219,27 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         opt_verts.load_state_dict(state["opt_verts"])
         opt_pose.load_state_dict(state["opt_pose"])
         start, curves = state["iteration"], state["curves"]
+        if flow is not None and state.get("flow_visible") is not None:
+            flow.visible = state["flow_visible"].to(device)
 
+    start_pose = int(np.ceil(cfg.pose_start * cfg.iterations))  # the first step that fits poses
     bar = tqdm(range(start, cfg.iterations), desc="fit_canonical", initial=start, total=cfg.iterations)
     for it in bar:
         # Batches depend only on (seed, iteration), so a resumed run repeats an uninterrupted one.
         ids = np.random.default_rng([cfg.seed, it]).choice(n, size=min(cfg.batch_frames, n), replace=False)
         ids = torch.as_tensor(ids, device=device)
+        posing = it >= start_pose
+        flowing = flow is not None and posing
         x = model.verts()
         joints = rest_joints0 + regressor @ (x - x0)
-        if cfg.w_smooth > 0:  # the prior needs every train frame's pose (consecutive train frames); the batch takes its rows
+        smooth = x.sum() * 0.0
+        if cfg.w_smooth > 0 or flowing:  # these terms need every train frame's pose; the batch takes its rows
             rot_all = corrected_rotations(rot0, model.d_rot, pose_mask, axes)
-            smooth = temporal_prior(axis_angle_to_matrix(rot_all), trans0 + model.d_trans, cfg.smooth_frames)
+            if cfg.w_smooth > 0:
+                smooth = temporal_prior(axis_angle_to_matrix(rot_all), trans0 + model.d_trans, cfg.smooth_frames)
             rot = rot_all[ids]
         else:
             rot = corrected_rotations(rot0[ids], model.d_rot[ids], pose_mask, axes)
-            smooth = x.sum() * 0.0
         posed = lbs(x, weights_t, rot, trans0[ids] + model.d_trans[ids], joints, parents)
         out = render_mesh(posed, faces_t, K[ids], w2c[ids], H, Wd)
         valid = (masks[ids] > 0.5) & (out["face_id"] >= 0)
@@ -225,7 +249,13 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
             "laplacian": cfg.w_laplacian * laplacian_loss(lap, x - x0),
             "pose": cfg.w_pose * model.d_rot[ids].pow(2).sum(-1).mean() + cfg.w_trans * model.d_trans[ids].pow(2).sum(-1).mean(),
             "smooth": cfg.w_smooth * smooth,
+            "flow": x.sum() * 0.0,
         }
+        if flowing:  # every train frame posed with the shape held: the flow observes the motion, a pose term
+            posed_all = lbs(x.detach(), weights_t, rot_all, trans0 + model.d_trans, joints.detach(), parents)  # [n,N,3]
+            if flow.visible is None or (it - start_pose) % cfg.flow_visibility_every == 0:
+                flow.update_visibility(posed_all, faces_t, K, w2c)
+            terms["flow"] = cfg.w_flow * flow.loss(posed_all, K, w2c)
         loss = sum(terms.values())
         if not torch.isfinite(loss):
             raise FloatingPointError(f"fit_canonical: loss became {loss.item()} at iteration {it}: {terms}")
@@ -233,10 +263,10 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         opt_pose.zero_grad()
         loss.backward()
         opt_verts.step()
-        if it >= cfg.pose_start * cfg.iterations:
-            # Without the temporal prior only the batch's frames have a gradient: Adam's momentum
-            # must not push the others, so they are put back.
-            frozen = None if cfg.w_smooth > 0 else np.setdiff1d(np.arange(n), ids.cpu().numpy())
+        if posing:
+            # Without the temporal prior and the flow term only the batch's frames have a gradient: Adam's
+            # momentum must not push the others, so they are put back.
+            frozen = None if cfg.w_smooth > 0 or flowing else np.setdiff1d(np.arange(n), ids.cpu().numpy())
             step_frozen(opt_pose, [model.d_rot, model.d_trans], frozen)
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
@@ -245,6 +275,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
             ckpt.save({
                 "iteration": it + 1, "curves": curves, "model": model.state_dict(),
                 "opt_verts": opt_verts.state_dict(), "opt_pose": opt_pose.state_dict(),
+                "flow_visible": None if flow is None else flow.visible,
             })
 
     with torch.no_grad():

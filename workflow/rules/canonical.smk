@@ -11,6 +11,7 @@ rule fit_canonical:
         mesh=rules.fit_body_shape.output.mesh,
         rig=rules.fit_body_shape.output.rig,
         shape_report=rules.fit_body_shape.output.report,
+        models=flow_model_files,
     output:
         mesh="results/{dataset}/{subject}/canonical/coarse.ply",
         rig=directory("results/{dataset}/{subject}/canonical/rig_coarse.zarr"),
@@ -24,6 +25,7 @@ rule fit_canonical:
         ),
     params:
         options=config["canonical"],
+        waft=lambda wildcards: label_models(wildcards).get("waft", ""),
         checkpoint="results/{dataset}/{subject}/canonical/fit_checkpoint.pt",
     log:
         "results/{dataset}/{subject}/logs/fit_canonical.log",

@@ -15,4 +15,5 @@ with stage_logging(snakemake.log[0], "fit_canonical", snakemake.threads):
     fit_canonical(
         snakemake.input.frames, snakemake.input.labels, snakemake.input.mesh, snakemake.input.rig,
         outputs, snakemake.params.options, shape_report=snakemake.input.shape_report,
+        waft_model=snakemake.params.waft or None,
     )
