@@ -504,6 +504,9 @@ properties:
       pose_joints: {description: 'Joints whose rotations are corrected: "root" (global orientation), "major" (root, spine, neck, head, limbs) or "all".', type: string, enum: [root, major, all], default: all}
       w_smooth: {description: Weight of the temporal jitter prior on the corrected poses (squared second differences over consecutive frames of the high-frequency part of the joint rotation matrices and root translation; 0 = off)., type: number, minimum: 0, default: 30.0}
       smooth_frames: {description: Gaussian sigma in frames of the jitter prior's smoothing (motion slower than about 1/(2 pi sigma) cycles per frame is not penalised)., type: number, minimum: 0, default: 1.0}
+      w_flow: {description: "Weight of the optical-flow term over every pair of consecutive train frames (avatar.train.pose_flow: each seen vertex's projected motion against the images' flow, estimated once; L1 in normalised image coordinates; a pose term, active while poses are fitted; 0 = off).", type: number, minimum: 0, default: 0.0}
+      flow_pairs: {description: "Pairs of consecutive train frames the flow term compares per step, drawn from (seed, iteration); 0 = all.", type: integer, minimum: 0, default: 8}
+      flow_visibility_every: {description: Steps between updates of which vertices the flow term compares (z-buffer of every train frame at the current poses)., type: integer, minimum: 1, default: 50}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
       checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 50}
       log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}

@@ -127,9 +127,9 @@ def test_shape_fit_ignores_test_frames(subject, tmp_path):
     np.testing.assert_array_equal(read_ply(a["mesh"])[0], read_ply(b["mesh"])[0])
 
 
-def kill_fit(subject, out_dir, monkeypatch, after_renders=6):
+def kill_fit(subject, out_dir, monkeypatch, after_renders=6, checkpoint=4, **overrides):
     """Run the fit and kill it (KeyboardInterrupt) at render call `after_renders` + 1 (one render per
-    iteration: two iterations past the checkpoint at 4, which the resumed run must redo)."""
+    iteration: two iterations past the checkpoint at `checkpoint`, which the resumed run must redo)."""
     calls = {"n": 0}
     real = canonical.render_mesh
 
@@ -142,9 +142,9 @@ def kill_fit(subject, out_dir, monkeypatch, after_renders=6):
     out_dir.mkdir(exist_ok=True)
     monkeypatch.setattr(canonical, "render_mesh", dying_render)
     with pytest.raises(KeyboardInterrupt):
-        run_fit(subject, out_dir)
+        run_fit(subject, out_dir, **overrides)
     monkeypatch.setattr(canonical, "render_mesh", real)
-    assert torch.load(out_dir / "ckpt.pt", weights_only=True)["iteration"] == 4
+    assert torch.load(out_dir / "ckpt.pt", weights_only=True)["iteration"] == checkpoint
     assert not (out_dir / "coarse.ply").exists()
 
 
@@ -159,6 +159,20 @@ def test_killed_fit_resumes_from_checkpoint(subject, tmp_path, monkeypatch, capl
     b, _ = read_ply(resumed_out["mesh"])
     assert np.allclose(a, b, atol=1e-5)
     assert open(full_out["curves_csv"]).read() == open(resumed_out["curves_csv"]).read()
+
+
+def test_killed_fit_with_the_flow_term_resumes(subject, tmp_path, monkeypatch):
+    """Poses are fitted from step 6, the flow term's visibility set there and held (updates every 50 steps);
+    killed at step 10, the run resumes from the checkpoint at 8 with that visibility, as if uninterrupted."""
+    flow = {"w_flow": 3.0, "flow_pairs": 4}
+    full_out, _ = run_fit(subject, tmp_path / "full", **flow)
+    kill_fit(subject, tmp_path / "resumed", monkeypatch, after_renders=10, checkpoint=8, **flow)
+    resumed_out, _ = run_fit(subject, tmp_path / "resumed", **flow)
+    curves = np.genfromtxt(full_out["curves_csv"], delimiter=",", names=True)
+    assert (curves["flow"][curves["iteration"] >= 6] > 0).all() and (curves["flow"][curves["iteration"] < 6] == 0).all()
+    assert open(full_out["curves_csv"]).read() == open(resumed_out["curves_csv"]).read()
+    a, b = read_group(full_out["poses"])[0], read_group(resumed_out["poses"])[0]
+    np.testing.assert_allclose(a["rotations"], b["rotations"], atol=1e-6)
 
 
 def test_killed_fit_starts_fresh_when_labels_changed(subject, tmp_path, monkeypatch, caplog):

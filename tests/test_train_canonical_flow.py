@@ -60,13 +60,22 @@ def arm():
 
 
 class ExactFlow:
-    """A stand-in estimator that knows the true flow: residual_batch returns true flow - W."""
+    """A stand-in estimator that knows the true flows of the pair (t-1, t): residual_batch returns the
+    true flow between its images (forward from `first`, else backward) minus W."""
 
-    def __init__(self, flow):
-        self.flow = flow  # [1,H,W,2]
+    def __init__(self, first, forward, backward):
+        self.first, self.forward, self.backward = first, forward, backward  # [1,H,W,3], [1,H,W,2] twice
 
-    def residual_batch(self, prev, nxt, w):
-        return self.flow - w
+    def residual_batch(self, a, b, w):
+        return (self.forward if torch.equal(a, self.first) else self.backward) - w
+
+
+def exact_flow(arm) -> ExactFlow:
+    t0, t1 = arm["truth"][:1], arm["truth"][1:]
+    K, w2c = arm["K"], arm["w2c"]
+    forward = rendered_flow(t0, t1, arm["faces"], K[:1], K[1:], w2c[:1], w2c[1:], H, W)
+    backward = rendered_flow(t1, t0, arm["faces"], K[1:], K[:1], w2c[1:], w2c[:1], H, W)
+    return ExactFlow(arm["images"][:1], forward, backward)
 
 
 def term(arm, flow: PairFlow, error: float, frame: int = 1):
@@ -75,17 +84,18 @@ def term(arm, flow: PairFlow, error: float, frame: int = 1):
     elbow = torch.tensor(TRUE_ELBOW) + d * torch.eye(2)[frame]
     posed = arm["posed"](elbow)
     flow.update_visibility(posed, arm["faces"], arm["K"], arm["w2c"])
-    loss = flow.loss(posed, arm["K"], arm["w2c"])
+    K, w2c = arm["K"], arm["w2c"]
+    loss = flow.loss(flow.batch(0, 0, 0), posed[:1], posed[1:], K[:1], K[1:], w2c[:1], w2c[1:])
     loss.backward()
     return loss.item(), d.grad.item()
 
 
 def test_flow_term_is_zero_at_the_truth_and_pulls_a_wrong_elbow_back(arm):
-    exact = rendered_flow(arm["truth"][:1], arm["truth"][1:], arm["faces"], arm["K"][:1], arm["K"][1:],
-                          arm["w2c"][:1], arm["w2c"][1:], H, W)
-    assert exact[0][arm["masks"][0] > 0.5].norm(dim=-1).max() > 5  # the elbow's turn moves the forearm by pixels
-    flow = PairFlow(np.array([4, 5]), arm["images"], arm["masks"], ExactFlow(exact))
+    exact = exact_flow(arm)
+    assert exact.forward[0][arm["masks"][0] > 0.5].norm(dim=-1).max() > 5  # the elbow's turn moves the forearm by pixels
+    flow = PairFlow(np.array([4, 5]), arm["images"], arm["masks"], exact)
     assert flow.pairs.tolist() == [[0, 1]]
+    assert flow.usable[0, ..., 0][arm["masks"][0] > 0.5].mean() > 0.9  # the true flows are consistent
     at_truth, _ = term(arm, flow, 0.0)
     for frame in (0, 1):  # either frame's error changes the relative motion the flow sees
         for error in (-0.1, -0.003, 0.003, 0.1):  # 6 and 0.17 degrees: the L1 term's minimum is at the truth
@@ -106,6 +116,6 @@ def test_flow_from_the_images_pulls_a_wrong_elbow_back(arm):
 
 
 def test_no_consecutive_frames_no_pairs_no_term(arm):
-    flow = PairFlow(np.array([0, 2]), arm["images"], arm["masks"], ExactFlow(None))
+    flow = PairFlow(np.array([0, 2]), arm["images"], arm["masks"], exact_flow(arm))
     assert len(flow) == 0
     assert term(arm, flow, 0.1) == (0.0, 0.0)

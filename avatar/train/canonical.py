@@ -93,6 +93,8 @@ class FitConfig:
     """Weight of the optical-flow term over every pair of consecutive train frames (avatar.train.pose_flow:
     each seen vertex's projected motion t-1 -> t against the images' flow, estimated once; L1 in normalised
     image coordinates; 0 = off). Active while the poses are fitted; the shape gets no gradient from it."""
+    flow_pairs: int = 8
+    """Pairs of consecutive train frames the flow term compares per step, drawn from (seed, iteration); 0 = all."""
     flow_visibility_every: int = 50
     """Steps between updates of which vertices the flow term compares (z-buffer of every train frame at
     the current poses)."""
@@ -251,11 +253,17 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
             "smooth": cfg.w_smooth * smooth,
             "flow": x.sum() * 0.0,
         }
-        if flowing:  # every train frame posed with the shape held: the flow observes the motion, a pose term
-            posed_all = lbs(x.detach(), weights_t, rot_all, trans0 + model.d_trans, joints.detach(), parents)  # [n,N,3]
+        if flowing:  # the shape held: the flow observes the motion, a pose term
+            trans_all = trans0 + model.d_trans
             if flow.visible is None or (it - start_pose) % cfg.flow_visibility_every == 0:
-                flow.update_visibility(posed_all, faces_t, K, w2c)
-            terms["flow"] = cfg.w_flow * flow.loss(posed_all, K, w2c)
+                with torch.no_grad():
+                    flow.update_visibility(lbs(x, weights_t, rot_all, trans_all, joints, parents), faces_t, K, w2c)
+            rows = flow.batch(cfg.flow_pairs, cfg.seed, it)
+            pair_ids = torch.as_tensor(flow.pairs[rows].T.reshape(-1), device=device)  # [2k]: the t-1 frames, then the t frames
+            k = len(rows)
+            posed_pairs = lbs(x.detach(), weights_t, rot_all[pair_ids], trans_all[pair_ids], joints.detach(), parents)
+            prev, nxt = pair_ids[:k], pair_ids[k:]
+            terms["flow"] = cfg.w_flow * flow.loss(rows, posed_pairs[:k], posed_pairs[k:], K[prev], K[nxt], w2c[prev], w2c[nxt])
         loss = sum(terms.values())
         if not torch.isfinite(loss):
             raise FloatingPointError(f"fit_canonical: loss became {loss.item()} at iteration {it}: {terms}")

@@ -2,15 +2,15 @@
 
 Masks and normals see each frame alone and barely see limb rotations; the images' optical flow between
 consecutive frames observes their relative motion densely. The flow of each pair (t-1, t) of consecutive
-frames is estimated once from the frames' own images (ResidualFlow seeded with zero flow: the plain flow
-I_{t-1} -> I_t on frame t-1's grid, WAFT when configured, else OpenCV DIS "medium" refined to full
-resolution). Per step, every vertex seen at t-1 (z-buffer at the poses of the last `update_visibility`,
-and inside the label mask there, off its silhouette) compares its projected motion du = u_t - u_{t-1} (losses.projected_flow,
-eqs. 9-10) with the images' flow sampled at u_{t-1}; the term is the L1 difference in normalised image
-coordinates ([-1, 1] across the image, as the NJF stages' residual flow), averaged over those vertices and
-all pairs. Per vertex instead of a rendered flow map: all pairs cost one LBS and a projection per step,
-no render (rendered maps of 2 pairs a step cost fit_canonical +19% CPU and each pair was seen in one step
-of 19; measured in docs/architecture.md).
+frames is estimated once from the frames' own images, forwards and backwards (ResidualFlow seeded with
+zero flow: the plain flow I_{t-1} -> I_t on frame t-1's grid; WAFT when configured, else OpenCV DIS
+"medium" refined to full resolution). A step compares, for the vertices seen at t-1 (z-buffer at the
+poses of the last `update_visibility`) inside the label mask, off its silhouette and where the forward
+and backward flows agree, the projected motion du = u_t - u_{t-1} (losses.projected_flow, eqs. 9-10)
+with the images' flow sampled at u_{t-1}: L1 in normalised image coordinates ([-1, 1] across the image,
+as the NJF stages' residual flow), averaged over those vertices and the step's pairs. Per vertex instead
+of a rendered flow map: a pair costs one LBS and a projection, no render (rendered maps of 2 pairs a
+step cost fit_canonical +19% CPU).
 
 The estimate is made once, not through the NJF stages' residual path (seeded with the model's own flow
 each step): on the two-bone arm of tests/test_train_canonical_flow.py the residual path's loss was least
@@ -29,6 +29,10 @@ from avatar.train.njf import consecutive_pairs
 
 # The images' flow of each pair, estimated once: DIS refined to full resolution (flow.zarr's default).
 PLAIN_FLOW = {"preset": "medium", "finest_scale": 0}
+# Forward-backward consistency (pixels) for a pixel's flow to be compared. On the synthetic subjects' train
+# pairs (256 px, DIS as PLAIN_FLOW) it keeps 94% / 76% of the foreground of 00000_random / 00007_fast, with
+# an end-point error against the true flow of 0.45 / 0.97 px there (0.71 / 2.42 px over all the foreground).
+FB_TOLERANCE_PX = 1.0
 
 
 def flow_estimator(waft_model: str | None) -> ResidualFlow:
@@ -52,12 +56,21 @@ class PairFlow:
         self.pairs = np.searchsorted(frame_ids, consecutive_pairs(frame_ids))  # [P,2]
         self.H, self.W = masks.shape[1:]
         self.depth_tol = depth_tol
-        self.foreground = masks[self.pairs[:, 0]][..., None]  # [P,H,W,1]
         self.visible = None
         self.observed = None
-        if len(self.pairs):
-            prev, nxt = images[self.pairs[:, 0]], images[self.pairs[:, 1]]
-            self.observed = estimator.residual_batch(prev, nxt, torch.zeros(*prev.shape[:3], 2, device=images.device))
+        if len(self.pairs) == 0:
+            return
+        prev, nxt = images[self.pairs[:, 0]], images[self.pairs[:, 1]]
+        zero = torch.zeros(*prev.shape[:3], 2, device=images.device)
+        self.observed = estimator.residual_batch(prev, nxt, zero)  # [P,H,W,2]
+        backward = estimator.residual_batch(nxt, prev, zero)  # [P,H,W,2] t -> t-1 on t's grid
+        # Forward-backward check: where the backward flow does not bring a pixel back within FB_TOLERANCE_PX
+        # (occlusions, the estimate's failures) the flow is not compared.
+        y, x = torch.meshgrid(torch.arange(self.H, device=zero.device), torch.arange(self.W, device=zero.device), indexing="ij")
+        grid = torch.stack([x, y], -1).to(zero).reshape(1, -1, 2)  # [1,HW,2] pixel centres
+        there = sample_image(backward, grid + self.observed.reshape(len(prev), -1, 2))  # [P,HW,2]
+        fb = (self.observed.reshape(len(prev), -1, 2) + there).norm(dim=-1).reshape(len(prev), self.H, self.W)
+        self.usable = (masks[self.pairs[:, 0]] * (fb < FB_TOLERANCE_PX))[..., None]  # [P,H,W,1] label mask and consistent
 
     def __len__(self) -> int:
         return len(self.pairs)
@@ -72,21 +85,28 @@ class PairFlow:
             return
         vc = world_to_camera(posed[prev], w2c[prev])
         visible, uv = visible_vertices(vc, faces, K[prev], self.H, self.W, self.depth_tol)
-        # Inside the label mask with all four bilinear taps: at the silhouette the images' flow mixes in the background.
-        self.visible = visible & (sample_image(self.foreground, uv)[..., 0] > 0.99)  # [P,N]
+        # All four bilinear taps usable: at the silhouette the images' flow mixes in the background.
+        self.visible = visible & (sample_image(self.usable, uv)[..., 0] > 0.99)  # [P,N]
 
-    def loss(self, posed: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor) -> torch.Tensor:
+    def batch(self, n: int, seed: int, iteration: int) -> np.ndarray:
+        """[k] distinct rows of `pairs` (k = min(n, P); n = 0: all), drawn from (seed, iteration) alone."""
+        if n <= 0 or n >= len(self.pairs):
+            return np.arange(len(self.pairs))
+        return np.sort(np.random.default_rng([seed, iteration, 1]).choice(len(self.pairs), size=n, replace=False))
+
+    def loss(self, rows: np.ndarray, posed_prev: torch.Tensor, posed_next: torch.Tensor, K_prev: torch.Tensor,
+             K_next: torch.Tensor, w2c_prev: torch.Tensor, w2c_next: torch.Tensor) -> torch.Tensor:
         """Mean L1 (normalised image coordinates) between the vertices' projected flow and the images' flow.
 
-        posed [n,N,3]: the model posed at every frame (positions of frame_ids); K [n,3,3], w2c [n,4,4]. Needs
-        `update_visibility` first; 0 without pairs or seen vertices.
+        rows [k] into `pairs`; posed_prev, posed_next [k,N,3]: the model posed at frames t-1 and t of each;
+        K [k,3,3], w2c [k,4,4] of those frames. Needs `update_visibility` first; 0 without seen vertices.
         """
-        if len(self.pairs) == 0 or not self.visible.any():
-            return posed.sum() * 0.0
-        prev, nxt = self.pairs[:, 0], self.pairs[:, 1]
-        du = projected_flow(posed[prev], posed[nxt], K[prev], K[nxt], w2c[prev], w2c[nxt])  # [P,N,2]
-        uv = project(world_to_camera(posed[prev].detach(), w2c[prev]), K[prev])  # [P,N,2] where each vertex is seen
-        seen = sample_image(self.observed, uv)  # [P,N,2]
+        visible = self.visible[rows]  # [k,N]
+        if not visible.any():
+            return posed_prev.sum() * 0.0
+        du = projected_flow(posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next)  # [k,N,2]
+        uv = project(world_to_camera(posed_prev.detach(), w2c_prev), K_prev)  # [k,N,2] where each vertex is seen
+        seen = sample_image(self.observed[rows], uv)  # [k,N,2]
         unit = torch.tensor([2.0 / self.W, 2.0 / self.H], device=du.device, dtype=du.dtype)  # pixels -> [-1, 1]
-        err = ((du - seen) * unit).abs().sum(-1)  # [P,N]
-        return (err * self.visible).sum() / self.visible.sum()
+        err = ((du - seen) * unit).abs().sum(-1)  # [k,N]
+        return (err * visible).sum() / visible.sum()
