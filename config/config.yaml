@@ -174,7 +174,7 @@ canonical:
   # Optical-flow term on the poses: each seen vertex's projected motion between consecutive train frames
   # against the images' flow (estimated once per pair; WAFT when models.waft is set, else OpenCV DIS);
   # flow_pairs pairs per step (0 = all), visibility updated every flow_visibility_every steps.
-  w_flow: 0.0
+  w_flow: 1.0
   flow_pairs: 8
   flow_visibility_every: 50
   # Poses stay fixed for this fraction of the steps, so the shape absorbs the template-subject gap first.

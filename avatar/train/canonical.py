@@ -8,7 +8,9 @@ The paper's pre-processing (Section 3): the canonical mesh is posed by LBS and r
 differentiable mesh renderer; rendered masks and normals are compared with the pseudo-labels.
 Vertices use the Large Steps parameterisation u = (I + lambda L) x, optimised by AdamUniform;
 pose corrections (joint rotations and root translation, per frame) use Adam. Rest joints follow the
-mesh: each moves with the skin-weighted mean displacement of its vertices.
+mesh: each moves with the skin-weighted mean displacement of its vertices. While the poses are fitted,
+the images' optical flow between consecutive train frames constrains their relative motion
+(avatar.train.pose_flow, weight w_flow; the shape is held for that term).
 
 The template is normally fit_body_shape's shaped body, which was fitted together with per-frame root
 translation corrections; given its shape_report.json, the fit starts from those translations too (the
@@ -89,9 +91,9 @@ class FitConfig:
     smooth_frames: float = 1.0
     """Gaussian sigma (frames) of that prior's smoothing: motion slower than about 1/(2 pi sigma)
     cycles per frame counts as real and is not penalised; faster changes count as jitter."""
-    w_flow: float = 0.0
-    """Weight of the optical-flow term over every pair of consecutive train frames (avatar.train.pose_flow:
-    each seen vertex's projected motion t-1 -> t against the images' flow, estimated once; L1 in normalised
+    w_flow: float = 1.0
+    """Weight of the optical-flow term on pairs of consecutive train frames (avatar.train.pose_flow: each
+    seen vertex's projected motion t-1 -> t against the images' flow, estimated once; L1 in normalised
     image coordinates; 0 = off). Active while the poses are fitted; the shape gets no gradient from it."""
     flow_pairs: int = 8
     """Pairs of consecutive train frames the flow term compares per step, drawn from (seed, iteration); 0 = all."""
