@@ -47,7 +47,8 @@ class PairFlow:
 
     frame_ids [n] in time order; images [n,H,W,3] in [0,1] and masks [n,H,W] in [0,1] (the labels) at the
     fit's resolution. pairs [P,2]: positions (t-1, t) into frame_ids; observed [P,H,W,2]: pixels,
-    t-1 -> t on frame t-1's grid.
+    t-1 -> t on frame t-1's grid; usable [P,H,W,1]: frame t-1's label mask where the forward and backward
+    flows agree; visible [P,N] (after `update_visibility`): the vertices each pair compares.
     """
 
     def __init__(self, frame_ids, images: torch.Tensor, masks: torch.Tensor, estimator: ResidualFlow,
@@ -77,7 +78,7 @@ class PairFlow:
 
     @torch.no_grad()
     def update_visibility(self, posed: torch.Tensor, faces: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor) -> None:
-        """Which vertices each pair compares: seen at t-1 and in its label mask. posed [n,N,3] world, K [n,3,3],
+        """Which vertices each pair compares: seen at t-1, and usable there. posed [n,N,3] world, K [n,3,3],
         w2c [n,4,4] of every frame (positions of frame_ids)."""
         prev = self.pairs[:, 0]
         if len(prev) == 0:
