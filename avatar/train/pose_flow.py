@@ -13,9 +13,9 @@ of a rendered flow map: a pair costs one LBS and a projection, no render (render
 step cost fit_canonical +19% CPU).
 
 The estimate is made once, not through the NJF stages' residual path (seeded with the model's own flow
-each step): on the two-bone arm of tests/test_train_canonical_flow.py the residual path's loss was least
-with the elbow about 1 (DIS "medium") to 2-3 degrees (DIS "fast") over-rotated, the plain flow's within
-1 degree of the truth.
+each step): on the two-bone arm of tests/test_train_canonical_flow.py (measured once, not a test) the
+residual path's loss was least with the elbow about 1 (DIS "medium") to 2-3 degrees (DIS "fast")
+over-rotated, the plain flow's within 1 degree of the truth.
 """
 
 import numpy as np
