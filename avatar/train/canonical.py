@@ -8,7 +8,9 @@ The paper's pre-processing (Section 3): the canonical mesh is posed by LBS and r
 differentiable mesh renderer; rendered masks and normals are compared with the pseudo-labels.
 Vertices use the Large Steps parameterisation u = (I + lambda L) x, optimised by AdamUniform;
 pose corrections (joint rotations and root translation, per frame) use Adam. Rest joints follow the
-mesh: each moves with the skin-weighted mean displacement of its vertices.
+mesh: each moves with the skin-weighted mean displacement of its vertices. While the poses are fitted,
+the images' optical flow between consecutive train frames constrains their relative motion
+(avatar.train.pose_flow, weight w_flow; the shape is held for that term).
 
 The template is normally fit_body_shape's shaped body, which was fitted together with per-frame root
 translation corrections; given its shape_report.json, the fit starts from those translations too (the
@@ -41,6 +43,8 @@ from avatar.render.mesh import render_mesh
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
 from avatar.train.losses import laplacian_loss, mask_loss, normal_loss
+from avatar.train.njf import scaled_images
+from avatar.train.pose_flow import PairFlow, flow_estimator
 from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen, temporal_prior
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
@@ -87,6 +91,15 @@ class FitConfig:
     smooth_frames: float = 1.0
     """Gaussian sigma (frames) of that prior's smoothing: motion slower than about 1/(2 pi sigma)
     cycles per frame counts as real and is not penalised; faster changes count as jitter."""
+    w_flow: float = 1.0
+    """Weight of the optical-flow term on pairs of consecutive train frames (avatar.train.pose_flow: each
+    seen vertex's projected motion t-1 -> t against the images' flow, estimated once; L1 in normalised
+    image coordinates; 0 = off). Active while the poses are fitted; the shape gets no gradient from it."""
+    flow_pairs: int = 8
+    """Pairs of consecutive train frames the flow term compares per step, drawn from (seed, iteration); 0 = all."""
+    flow_visibility_every: int = 50
+    """Steps between updates of which vertices the flow term compares (z-buffer of every train frame at
+    the current poses)."""
     resolution_scale: float = 1.0
     """Render and compare at this fraction of the frame resolution."""
     checkpoint_every: int = 50
@@ -147,11 +160,12 @@ def shape_translations(report_path, train: np.ndarray) -> np.ndarray:
 
 
 def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, options: dict | None = None,
-                  shape_report=None) -> dict:
+                  shape_report=None, waft_model: str | None = None) -> dict:
     """Fit the canonical mesh and poses; write every artifact named in `outputs`.
 
     shape_report: fit_body_shape's shape_report.json when mesh/rig are its shaped body (the fit then
-    starts from its translation corrections), or None.
+    starts from its translation corrections), or None. waft_model: a WAFT ONNX file for the flow term
+    (canonical.w_flow > 0), or None (OpenCV DIS).
 
     outputs keys: mesh (coarse.ply), rig (rig_coarse.zarr), poses (poses.zarr), report (fit_report.json),
     curves_csv, curves_png, checkpoint (.pt, kept for resuming).
@@ -190,9 +204,17 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     opt_verts = AdamUniform([model.u], lr=cfg.lr_verts)
     opt_pose = torch.optim.Adam([model.d_rot, model.d_trans], lr=cfg.lr_pose)
 
+    flow = None
+    if cfg.w_flow > 0:
+        flow = PairFlow(train, scaled_images(frames.images[train], H, Wd, device), masks, flow_estimator(waft_model))
+        if len(flow) == 0:
+            raise ValueError(f"{frames_path}: canonical.w_flow > 0 but the train split {train[:10].tolist()} has no "
+                             "two consecutive frames")
+
     ckpt = Checkpoint(outputs["checkpoint"], fingerprint(
         {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path,
-         **({"shape_report": shape_report} if shape_report is not None else {})},
+         **({"shape_report": shape_report} if shape_report is not None else {}),
+         **({"waft": waft_model} if waft_model and flow is not None else {})},
         dataclasses.asdict(cfg)), stage="fit_canonical")
     start, curves = 0, []
     state = ckpt.load()
@@ -201,21 +223,27 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         opt_verts.load_state_dict(state["opt_verts"])
         opt_pose.load_state_dict(state["opt_pose"])
         start, curves = state["iteration"], state["curves"]
+        if flow is not None and state.get("flow_visible") is not None:
+            flow.visible = state["flow_visible"].to(device)
 
+    start_pose = int(np.ceil(cfg.pose_start * cfg.iterations))  # the first step that fits poses
     bar = tqdm(range(start, cfg.iterations), desc="fit_canonical", initial=start, total=cfg.iterations)
     for it in bar:
         # Batches depend only on (seed, iteration), so a resumed run repeats an uninterrupted one.
         ids = np.random.default_rng([cfg.seed, it]).choice(n, size=min(cfg.batch_frames, n), replace=False)
         ids = torch.as_tensor(ids, device=device)
+        posing = it >= start_pose
+        flowing = flow is not None and posing
         x = model.verts()
         joints = rest_joints0 + regressor @ (x - x0)
-        if cfg.w_smooth > 0:  # the prior needs every train frame's pose (consecutive train frames); the batch takes its rows
+        smooth = x.sum() * 0.0
+        if cfg.w_smooth > 0 or flowing:  # these terms need every train frame's pose; the batch takes its rows
             rot_all = corrected_rotations(rot0, model.d_rot, pose_mask, axes)
-            smooth = temporal_prior(axis_angle_to_matrix(rot_all), trans0 + model.d_trans, cfg.smooth_frames)
+            if cfg.w_smooth > 0:
+                smooth = temporal_prior(axis_angle_to_matrix(rot_all), trans0 + model.d_trans, cfg.smooth_frames)
             rot = rot_all[ids]
         else:
             rot = corrected_rotations(rot0[ids], model.d_rot[ids], pose_mask, axes)
-            smooth = x.sum() * 0.0
         posed = lbs(x, weights_t, rot, trans0[ids] + model.d_trans[ids], joints, parents)
         out = render_mesh(posed, faces_t, K[ids], w2c[ids], H, Wd)
         valid = (masks[ids] > 0.5) & (out["face_id"] >= 0)
@@ -225,7 +253,19 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
             "laplacian": cfg.w_laplacian * laplacian_loss(lap, x - x0),
             "pose": cfg.w_pose * model.d_rot[ids].pow(2).sum(-1).mean() + cfg.w_trans * model.d_trans[ids].pow(2).sum(-1).mean(),
             "smooth": cfg.w_smooth * smooth,
+            "flow": x.sum() * 0.0,
         }
+        if flowing:  # the shape held: the flow observes the motion, a pose term
+            trans_all = trans0 + model.d_trans
+            if flow.visible is None or (it - start_pose) % cfg.flow_visibility_every == 0:
+                with torch.no_grad():
+                    flow.update_visibility(lbs(x, weights_t, rot_all, trans_all, joints, parents), faces_t, K, w2c)
+            rows = flow.batch(cfg.flow_pairs, cfg.seed, it)
+            pair_ids = torch.as_tensor(flow.pairs[rows].T.reshape(-1), device=device)  # [2k]: the t-1 frames, then the t frames
+            k = len(rows)
+            posed_pairs = lbs(x.detach(), weights_t, rot_all[pair_ids], trans_all[pair_ids], joints.detach(), parents)
+            prev, nxt = pair_ids[:k], pair_ids[k:]
+            terms["flow"] = cfg.w_flow * flow.loss(rows, posed_pairs[:k], posed_pairs[k:], K[prev], K[nxt], w2c[prev], w2c[nxt])
         loss = sum(terms.values())
         if not torch.isfinite(loss):
             raise FloatingPointError(f"fit_canonical: loss became {loss.item()} at iteration {it}: {terms}")
@@ -233,10 +273,10 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         opt_pose.zero_grad()
         loss.backward()
         opt_verts.step()
-        if it >= cfg.pose_start * cfg.iterations:
-            # Without the temporal prior only the batch's frames have a gradient: Adam's momentum
-            # must not push the others, so they are put back.
-            frozen = None if cfg.w_smooth > 0 else np.setdiff1d(np.arange(n), ids.cpu().numpy())
+        if posing:
+            # Without the temporal prior and the flow term only the batch's frames have a gradient: Adam's
+            # momentum must not push the others, so they are put back.
+            frozen = None if cfg.w_smooth > 0 or flowing else np.setdiff1d(np.arange(n), ids.cpu().numpy())
             step_frozen(opt_pose, [model.d_rot, model.d_trans], frozen)
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
@@ -245,6 +285,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
             ckpt.save({
                 "iteration": it + 1, "curves": curves, "model": model.state_dict(),
                 "opt_verts": opt_verts.state_dict(), "opt_pose": opt_pose.state_dict(),
+                "flow_visible": None if flow is None else flow.visible,
             })
 
     with torch.no_grad():
