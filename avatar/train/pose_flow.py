@@ -1,4 +1,4 @@
-"""The optical-flow term on per-frame poses, shared by fit_canonical and test-time pose refinement.
+"""The optical-flow term on per-frame poses (fit_canonical; not yet used by test-time pose refinement).
 
 Masks and normals see each frame alone and barely see limb rotations; the images' optical flow between
 consecutive frames observes their relative motion densely. The flow of each pair (t-1, t) of consecutive
