@@ -24,6 +24,7 @@ from scipy.spatial import cKDTree
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+from avatar.body.lbs import forward_kinematics  # noqa: E402
 from avatar.body.rig import read_rig  # noqa: E402
 from avatar.io.frames import read_frames  # noqa: E402
 from avatar.io.ply import read_ply  # noqa: E402
@@ -36,7 +37,7 @@ SITES = ("elbow", "knee")
 
 
 def ground_truth_wrinkles(frames):
-    """(canonical verts [N,3], wrinkle displacement [T,N] with the true poses, elbow/knee region mask [N])."""
+    """(canonical verts [N,3], wrinkle displacement [T,N] with the true poses, elbow/knee region mask [N], the WrinkleField)."""
     cfg_dict = dict(frames.provenance["config"])
     cfg_dict["light_dir"] = tuple(cfg_dict["light_dir"])
     names = {f.name for f in dataclasses.fields(SynthConfig)}
@@ -45,17 +46,40 @@ def ground_truth_wrinkles(frames):
     d = wrinkles.displacement(torch.as_tensor(frames.gt.rotations)).numpy()  # [T,N]
     sites = [i for i, n in enumerate(wrinkles.names) if n.split("_")[-1] in SITES]
     profile = wrinkles.profile[sites].abs().max(0).values.numpy()  # [N]
-    return canonical.numpy(), d, profile > 0.3 * profile.max()
+    return canonical.numpy(), d, profile > 0.3 * profile.max(), wrinkles
 
 
 def njf_displacement(model, rotations, batch: int = 4) -> np.ndarray:
     """[T,N] displacement of Phi along the rest vertex normals."""
-    n = vertex_normals(model.verts, model.faces)
+    n = vertex_normals(model.verts, model.faces)  # [N,3]
     out = []
     with torch.no_grad():
         for a in range(0, len(rotations), batch):
             phi = model.deform(torch.as_tensor(rotations[a : a + batch]))
             out.append(((phi - model.verts) * n).sum(-1).numpy())
+    return np.concatenate(out)
+
+
+def unposed_ground_truth(frames, verts, normals, weights, rig, match, batch: int = 8) -> np.ndarray:
+    """[T,N] the ground truth's posed surface taken back to this mesh's canonical space by this rig's
+    own skinning at the true poses, along the rest normals [N,3]: what a perfect field would have to
+    learn (the wrinkles, the difference of the two rigs' skinning, the static shape error).
+
+    verts [N,3], weights [N,J]: vertices of the variant's canonical mesh and their skinning weights in
+    its rig (rest joints, parents); match [N]: each vertex's ground-truth vertex."""
+    v = torch.as_tensor(verts, dtype=torch.float64)
+    W = torch.as_tensor(weights, dtype=torch.float64)
+    rest = torch.as_tensor(np.asarray(rig.rest_joints), dtype=torch.float64)
+    rot = torch.as_tensor(frames.gt.rotations, dtype=torch.float64)
+    trans = torch.as_tensor(frames.gt.translation, dtype=torch.float64)
+    out = []
+    for a in range(0, frames.T, batch):
+        ids = range(a, min(a + batch, frames.T))
+        G = forward_kinematics(rot[a : a + len(ids)], rest, rig.parents)  # [B,J,4,4]
+        blend = torch.einsum("nj,bjrc->bnrc", W, G[:, :, :3, :])  # [B,N,3,4]
+        p = torch.stack([torch.as_tensor(frames.gt.mesh(t)[0], dtype=torch.float64)[match] for t in ids])  # [B,N,3]
+        x = torch.linalg.solve(blend[..., :3], (p - trans[a : a + len(ids), None] - blend[..., 3])[..., None])[..., 0]
+        out.append(((x - v) * normals).sum(-1).numpy())
     return np.concatenate(out)
 
 
@@ -67,39 +91,62 @@ def pooled_correlation(a: np.ndarray, b: np.ndarray) -> float:
     return float((a * b).sum() / den) if den > 0 else float("nan")
 
 
+def measure(results: Path, variants=("njf_fine", "njf_coarse")) -> dict:
+    """The pose-dependence report of one synthetic subject's results folder (module docstring).
+
+    Per variant: vertices compared, learned pose-dependent rms (mm), the correlation per split, and
+    `ceiling_{split}`: the correlation of the ground truth's own wrinkles driven by the variant's
+    poses (what a perfect field could reach with those pose errors and this vertex matching)."""
+    results = Path(results)
+    frames = read_frames(results / "frames.zarr", gt=True)
+    if frames.gt is None or "config" not in frames.provenance:
+        raise SystemExit(f"{results}: not a synthetic subject with ground truth")
+    gt_canon, gt_d, region, wrinkles = ground_truth_wrinkles(frames)
+    tree = cKDTree(gt_canon)
+    result = {"results": str(results), "sites": list(SITES), "gt_region_vertices": int(region.sum()),
+              "gt_wrinkle_rms_mm": float(1e3 * np.sqrt(((gt_d[:, region] - gt_d[:, region].mean(0)) ** 2).mean())),
+              "variants": {}}
+    splits = {**frames.split, "all": list(range(frames.T))}
+    for variant in variants:
+        level = "coarse" if variant.endswith("coarse") else "fine"
+        model_path = results / variant / "model.pt"
+        if not model_path.exists():
+            result["variants"][variant] = "missing"
+            continue
+        verts, faces = read_ply(results / "canonical" / f"{level}.ply")
+        model_rig = read_rig(results / "canonical" / f"rig_{level}.zarr")
+        model = load_njf(model_path, verts, faces, model_rig)
+        poses_path = results / variant / "eval" / "poses.zarr"
+        poses, _ = read_group(poses_path if poses_path.exists() else results / "canonical" / "poses.zarr")
+        s = njf_displacement(model, poses["rotations"])  # [T,N]
+        dist, match = tree.query(verts)
+        keep = region[match] & (dist < 0.03)
+        ideal = wrinkles.displacement(torch.as_tensor(poses["rotations"])).numpy()[:, match[keep]]  # [T,M]
+        truth = gt_d[:, match[keep]]  # [T,M]
+        normals = vertex_normals(model.verts, model.faces).double()[keep]
+        full = unposed_ground_truth(frames, verts[keep], normals, np.asarray(model_rig.weights)[keep], model_rig, match[keep])  # [T,M]
+        centred_rms = lambda x: float(1e3 * np.sqrt(((x - x.mean(0)) ** 2).mean()))  # noqa: E731
+        row = {"vertices": int(keep.sum()), "rms_mm": centred_rms(s[:, keep]), "wrinkle_rms_mm": centred_rms(truth),
+               "unposed_rms_mm": centred_rms(full)}
+        for split, ids in splits.items():
+            if len(ids) > 1:
+                row[f"correlation_{split}"] = pooled_correlation(s[ids][:, keep], truth[ids])
+        for split, ids in splits.items():
+            if len(ids) > 1:
+                row[f"ceiling_{split}"] = pooled_correlation(ideal[ids], truth[ids])
+                row[f"unposed_correlation_{split}"] = pooled_correlation(s[ids][:, keep], full[ids])
+                row[f"unposed_vs_wrinkle_{split}"] = pooled_correlation(full[ids], truth[ids])
+        result["variants"][variant] = row
+    return result
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("results", type=Path, help="results/{dataset}/{subject} of a synthetic subject")
     ap.add_argument("--variants", nargs="+", default=["njf_fine", "njf_coarse"])
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
-    frames = read_frames(args.results / "frames.zarr", gt=True)
-    if frames.gt is None or "config" not in frames.provenance:
-        raise SystemExit(f"{args.results}: not a synthetic subject with ground truth")
-    gt_canon, gt_d, region = ground_truth_wrinkles(frames)
-    tree = cKDTree(gt_canon)
-    result = {"results": str(args.results), "sites": list(SITES), "gt_region_vertices": int(region.sum()),
-              "gt_wrinkle_rms_mm": float(1e3 * np.sqrt(((gt_d[:, region] - gt_d[:, region].mean(0)) ** 2).mean())),
-              "variants": {}}
-    for variant in args.variants:
-        level = "coarse" if variant.endswith("coarse") else "fine"
-        model_path = args.results / variant / "model.pt"
-        if not model_path.exists():
-            result["variants"][variant] = "missing"
-            continue
-        verts, faces = read_ply(args.results / "canonical" / f"{level}.ply")
-        model = load_njf(model_path, verts, faces, read_rig(args.results / "canonical" / f"rig_{level}.zarr"))
-        poses_path = args.results / variant / "eval" / "poses.zarr"
-        poses, _ = read_group(poses_path if poses_path.exists() else args.results / "canonical" / "poses.zarr")
-        s = njf_displacement(model, poses["rotations"])  # [T,N]
-        dist, match = tree.query(verts)
-        keep = region[match] & (dist < 0.03)
-        row = {"vertices": int(keep.sum()),
-               "rms_mm": float(1e3 * np.sqrt(((s[:, keep] - s[:, keep].mean(0)) ** 2).mean()))}
-        for split, ids in {**frames.split, "all": list(range(frames.T))}.items():
-            if len(ids) > 1:
-                row[f"correlation_{split}"] = pooled_correlation(s[ids][:, keep], gt_d[ids][:, match[keep]])
-        result["variants"][variant] = row
+    result = measure(args.results, args.variants)
     print(json.dumps(result, indent=2))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

@@ -1,0 +1,118 @@
+"""Oracle diagnosis of the pose dependence (issue 9): retrain the NJF stages on copies of a finished
+synthetic subject's artifacts with ground truth swapped in, then measure njf_pose_dependence.
+
+    python benchmarks/njf_pose_oracle.py results/synwild/00000_random /work/scratch/oracle \
+        --oracle poses labels --json benchmarks/results/njf_pose_oracle.json
+
+Settings (each a fresh coarse + fine training with the cpu preset's njf options, config/config.yaml,
+plus --set overrides):
+  fitted: the pipeline's own inputs (fitted train poses, inferred labels): the real method.
+  poses:  the true poses (gt/rotations, gt/translation) instead of the fitted ones.
+  labels: the true poses and the ground truth's masks and normals as labels (normal_loss_weight 1).
+The fitted canonical meshes and rigs are kept (so shape error remains). Only this diagnostic reads
+ground truth; the method's stages are called exactly as the rules call them.
+"""
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from avatar.io.frames import read_frames  # noqa: E402
+from avatar.io.store import read_group, write_group  # noqa: E402
+from avatar.train.njf import train_njf  # noqa: E402
+import njf_pose_dependence  # noqa: E402
+
+SETTINGS = ("fitted", "poses", "labels")
+
+
+def prepare(src: Path, dst: Path, setting: str) -> None:
+    """dst: a results folder with src's frames, canonical meshes and rigs, and this setting's poses and labels."""
+    (dst / "canonical").mkdir(parents=True, exist_ok=True)
+    for name in ("coarse.ply", "fine.ply", "rig_coarse.zarr", "rig_fine.zarr"):
+        target = dst / "canonical" / name
+        if not target.exists():
+            (shutil.copytree if (src / "canonical" / name).is_dir() else shutil.copy2)(src / "canonical" / name, target)
+    if not (dst / "frames.zarr").exists():
+        (dst / "frames.zarr").symlink_to((src / "frames.zarr").resolve())
+    frames = read_frames(src / "frames.zarr", gt=True)
+    poses, attrs = read_group(src / "canonical" / "poses.zarr")
+    if setting != "fitted":
+        poses = {"rotations": frames.gt.rotations.astype(np.float32), "translation": frames.gt.translation.astype(np.float32)}
+        attrs = {"provenance": {"stage": "njf_pose_oracle", "poses": "ground truth"}}
+    write_group(dst / "canonical" / "poses.zarr", poses, attrs)
+    labels, lattrs = read_group(src / "labels.zarr")
+    if setting == "labels":
+        labels = {"masks": frames.gt.masks, "normals": frames.gt.normals.astype(np.float32)}
+        lattrs = {"normal_loss_weight": 1.0, "provenance": {"stage": "njf_pose_oracle", "labels": "ground truth"}}
+    write_group(dst / "labels.zarr", labels, lattrs)
+
+
+def train(dst: Path, options: dict) -> dict:
+    """Train njf_coarse then njf_fine into dst (the rules' inputs); -> seconds per stage."""
+    seconds = {}
+    for stage, coarse in (("coarse", None), ("fine", "njf_coarse")):
+        level = "coarse" if stage == "coarse" else "fine"
+        out = dst / f"njf_{stage}"
+        out.mkdir(exist_ok=True)
+        outputs = {"model": out / "model.pt", "mesh": out / "mesh.ply", "curves_csv": out / "curves.csv",
+                   "curves_png": out / "curves.png", "report": out / "report.json", "checkpoint": out / "checkpoint.pt"}
+        c = None if coarse is None else {"model": dst / coarse / "model.pt", "mesh": dst / "canonical" / "coarse.ply",
+                                         "rig": dst / "canonical" / "rig_coarse.zarr"}
+        t0 = time.process_time()
+        train_njf(dst / "frames.zarr", dst / "labels.zarr", dst / "canonical" / f"{level}.ply",
+                  dst / "canonical" / f"rig_{level}.zarr", dst / "canonical" / "poses.zarr", dst / "canonical" / "coarse.ply",
+                  outputs, options[stage], stage=stage, coarse=c, variant=f"njf_{stage}")
+        seconds[stage] = time.process_time() - t0
+    return seconds
+
+
+def parse_set(items) -> dict:
+    """["fine.w_laplacian=3000", ...] -> {"fine": {"w_laplacian": 3000.0}} (values parsed as YAML)."""
+    out = {"coarse": {}, "fine": {}}
+    for item in items or []:
+        key, value = item.split("=", 1)
+        stage, name = key.split(".", 1)
+        out[stage][name] = yaml.safe_load(value)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("results", type=Path, help="a finished synthetic subject's results/{dataset}/{subject}")
+    ap.add_argument("scratch", type=Path, help="folder for the retrained copies (one subfolder per setting)")
+    ap.add_argument("--oracle", nargs="+", default=list(SETTINGS), choices=SETTINGS)
+    ap.add_argument("--config", type=Path, nargs="+", default=[ROOT / "config" / "config.yaml"])
+    ap.add_argument("--set", nargs="*", help="njf option overrides, e.g. fine.iterations=120")
+    ap.add_argument("--tag", default="", help="suffix of the subfolders (to keep several override sets)")
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args(argv)
+    cfg = {}
+    for path in args.config:
+        for k, v in (yaml.safe_load(path.read_text()) or {}).get("njf", {}).items():
+            cfg.setdefault(k, {}).update(v) if isinstance(v, dict) else None
+    extra = parse_set(args.set)
+    options = {s: {**cfg.get(s, {}), **extra[s]} for s in ("coarse", "fine")}
+    result = {"results": str(args.results), "overrides": extra, "settings": {}}
+    for setting in args.oracle:
+        dst = args.scratch / f"{setting}{args.tag}"
+        prepare(args.results, dst, setting)
+        seconds = train(dst, options)
+        bench = njf_pose_dependence.measure(dst)
+        result["settings"][setting] = {"cpu_seconds": seconds, **bench}
+        print(json.dumps({setting: result["settings"][setting]}, indent=1), flush=True)
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,102 @@
+"""The NJF machinery learns a known pose-dependent deformation when the labels show it.
+
+A limb-like ellipsoid (root -> hip -> knee) whose skin bulges out around the knee by an amount that
+grows with the knee's bend (the synthetic wrinkles' structure: canonical displacement along the rest
+normal times a function of the pose). Exact poses, rendered mask and normal labels, the coarse
+stage's Trainer and loss weights (image terms off: the labels carry the signal). On held-out poses,
+the learned canonical normal displacement correlates with the truth across frames; with the labels'
+bulges shuffled between frames (the same data, no pose dependence) it does not.
+"""
+
+import numpy as np
+import torch
+
+from avatar.models.njf import NJFModel
+from avatar.render.mesh import render_mesh, vertex_normals
+from avatar.body.lbs import lbs
+from avatar.train.njf import NJFConfig, Trainer, optimisers
+
+from test_models_njf import JOINTS, toy_body
+
+H = W = 48
+BULGE_M = 0.012  # at a full bend (1 rad)
+
+
+def bulge(verts: np.ndarray, rig) -> torch.Tensor:
+    """[N] unit bulge profile: a Gaussian band around the knee (along the limb)."""
+    knee = rig.rest_joints[2]
+    return torch.as_tensor(np.exp(-0.5 * ((verts[:, 1] - knee[1]) / 0.06) ** 2), dtype=torch.float32)
+
+
+def scene(T: int, seed: int):
+    """Knee bends about z (in the image plane) and hip swings, T frames -> rotations [T,3,3], amounts [T]."""
+    g = torch.Generator().manual_seed(seed)
+    rot = torch.zeros(T, 3, 3)
+    rot[:, 2, 2] = 1.2 * torch.rand(T, generator=g)  # knee bend 0..1.2 rad
+    rot[:, 1, 2] = 0.3 * (torch.rand(T, generator=g) - 0.5)  # hip
+    return rot, rot[:, 2, 2].clone()
+
+
+def camera(T: int):
+    K = torch.tensor([[60.0, 0, W / 2], [0, 60.0, H / 2], [0, 0, 1]]).expand(T, 3, 3)
+    w2c = torch.tensor([[1.0, 0, 0, 0], [0, -1, 0, 0.45], [0, 0, -1, 1.6], [0, 0, 0, 1]]).expand(T, 4, 4)
+    return K.contiguous(), w2c.contiguous()
+
+
+def labels(verts, faces, rig, rot, amount):
+    """Rendered masks [T,H,W] and normals [T,H,W,3] of the bulging limb posed by rot [T,3,3]."""
+    v = torch.as_tensor(verts)
+    n = vertex_normals(v, torch.as_tensor(faces))
+    canon = v + n * (BULGE_M * amount[:, None, None] * bulge(verts, rig)[None, :, None])  # [T,N,3]
+    posed = lbs(canon, torch.as_tensor(rig.weights), rot, torch.zeros(len(rot), 3),
+                torch.as_tensor(rig.rest_joints), rig.parents)
+    K, w2c = camera(len(rot))
+    out = render_mesh(posed, torch.as_tensor(faces), K, w2c, H, W)
+    return out["mask"], out["normals"]
+
+
+def train_and_compare(shuffle: bool, iterations: int = 80) -> tuple[float, float]:
+    """Train on the bulging limb (its bulges shuffled between frames or not) -> (correlation, gain) of
+    the learned centred canonical normal displacement with the truth's, over held-out frames and the
+    bulge's vertices; gain = the least-squares slope of the learned displacement on the truth."""
+    verts, faces, rig = toy_body(3)
+    rot, amount = scene(24, seed=0)
+    shown = amount[torch.randperm(len(amount), generator=torch.Generator().manual_seed(1))] if shuffle else amount
+    masks, normals = labels(verts, faces, rig, rot, shown)
+    torch.manual_seed(0)
+    cfg = NJFConfig.from_dict({"w_rgb": 0.0, "w_ssim": 0.0, "w_lpips": 0.0, "w_residual": 0.0, "w_color_base": 0.0,
+                               "w_color": 0.0, "resolution": 16, "channels": 8, "hidden": 32, "iterations": iterations})
+    model = NJFModel(verts, faces, rig, resolution=cfg.resolution, channels=cfg.channels, hidden=cfg.hidden,
+                     color_hidden=8, lam=cfg.lam, screen=cfg.screen, joints=JOINTS)
+    rest_n = vertex_normals(model.verts, model.faces)
+    face_n = model.frames[:, :, 2]  # [F,3] the face normals (frame columns t, b, n)
+    K, w2c = camera(len(rot))
+    trainer = Trainer(model, cfg, torch.zeros(len(rot), H, W, 3), masks, normals, K, w2c, rot, torch.zeros(len(rot), 3),
+                      1.0, (face_n, rest_n), None)
+    planes = [p for n, p in model.named_parameters() if n.startswith("encoder.")]
+    others = [p for n, p in model.named_parameters() if not n.startswith("encoder.")]
+    opts = optimisers(planes, others, cfg)
+    pairs = torch.arange(len(rot)).reshape(-1, 2)  # 12 (a, b) pairs: the trainer needs no consecutive frames here
+    g = torch.Generator().manual_seed(2)
+    for _ in range(cfg.iterations):
+        terms = trainer.step(pairs[torch.randperm(len(pairs), generator=g)[:2]])
+        for o in opts:
+            o.zero_grad()
+        sum(terms.values()).backward()
+        for o in opts:
+            o.step()
+    test_rot, test_amount = scene(16, seed=5)  # held-out poses
+    with torch.no_grad():
+        s = ((model.deform(test_rot) - model.verts) * rest_n).sum(-1)  # [T,N] learned canonical normal displacement
+    truth = BULGE_M * test_amount[:, None] * bulge(verts, rig)[None]  # [T,N]
+    keep = bulge(verts, rig) > 0.3
+    a, b = s[:, keep] - s[:, keep].mean(0), truth[:, keep] - truth[:, keep].mean(0)
+    return float((a * b).sum() / (a.square().sum() * b.square().sum()).sqrt()), float((a * b).sum() / b.square().sum())
+
+
+def test_learns_a_pose_dependent_bulge_and_not_a_shuffled_one():
+    corr, gain = train_and_compare(shuffle=False)
+    assert corr > 0.8 and gain > 0.4, (corr, gain)
+    # Shuffled: any pose dependence the field picks up is a chance slope (its sign is the permutation's).
+    _, control_gain = train_and_compare(shuffle=True)
+    assert abs(control_gain) < 0.5 * gain, (control_gain, gain)
