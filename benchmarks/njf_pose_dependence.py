@@ -9,7 +9,15 @@ s_t(v) = n(v) . Phi_theta_t(v) (driven by the variant's poses: {variant}/eval/po
 present, else canonical/poses.zarr). Both are centred per vertex over the frames (what changes with
 the pose), matched vertex to nearest ground-truth vertex in canonical space, restricted to the
 ground truth's elbow and knee wrinkle regions, and compared by the pooled Pearson correlation over
-(frame, vertex), per split. canonical_lbs has s_t = 0: no correlation by construction.
+(frame, vertex), per split (`correlation_*`). canonical_lbs has s_t = 0: no correlation by construction.
+
+Beside it:
+- `unposed_correlation_*`: against the "un-posed" ground truth, the posed ground-truth surface taken
+  back to the variant's canonical space by the variant's own rig at the true poses: everything a
+  perfect field would have to learn (the wrinkles, and the difference between the fitted rig's
+  skinning and the ground truth's); `unposed_vs_wrinkle_*` says how much of it the wrinkles are.
+- `ceiling_*`: the ground truth's own wrinkle function driven by the variant's poses against the
+  truth: what a perfect field could reach with those pose errors.
 """
 
 import argparse

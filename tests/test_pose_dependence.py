@@ -4,8 +4,10 @@ A limb-like ellipsoid (root -> hip -> knee) whose skin bulges out around the kne
 grows with the knee's bend (the synthetic wrinkles' structure: canonical displacement along the rest
 normal times a function of the pose). Exact poses, rendered mask and normal labels, the coarse
 stage's Trainer and loss weights (image terms off: the labels carry the signal). On held-out poses,
-the learned canonical normal displacement correlates with the truth across frames; with the labels'
-bulges shuffled between frames (the same data, no pose dependence) it does not.
+the learned canonical normal displacement correlates with the truth across frames and recovers a good
+part of its size; with the labels' bulges shuffled between frames (the same images, no pose
+dependence) the learned slope on the truth is near 0. (Its correlation is not: any faint pose
+dependence the field keeps is a clean function of the pose, so its sign follows the permutation.)
 """
 
 import numpy as np
