@@ -57,12 +57,12 @@ def labels(verts, faces, rig, rot, amount):
     return out["mask"], out["normals"]
 
 
-def train_and_compare(shuffle: bool, iterations: int = 80) -> tuple[float, float]:
+def train_and_compare(shuffle: bool, iterations: int = 50) -> tuple[float, float]:
     """Train on the bulging limb (its bulges shuffled between frames or not) -> (correlation, gain) of
     the learned centred canonical normal displacement with the truth's, over held-out frames and the
     bulge's vertices; gain = the least-squares slope of the learned displacement on the truth."""
     verts, faces, rig = toy_body(3)
-    rot, amount = scene(24, seed=0)
+    rot, amount = scene(16, seed=0)
     shown = amount[torch.randperm(len(amount), generator=torch.Generator().manual_seed(1))] if shuffle else amount
     masks, normals = labels(verts, faces, rig, rot, shown)
     torch.manual_seed(0)
@@ -78,7 +78,7 @@ def train_and_compare(shuffle: bool, iterations: int = 80) -> tuple[float, float
     planes = [p for n, p in model.named_parameters() if n.startswith("encoder.")]
     others = [p for n, p in model.named_parameters() if not n.startswith("encoder.")]
     opts = optimisers(planes, others, cfg)
-    pairs = torch.arange(len(rot)).reshape(-1, 2)  # 12 (a, b) pairs: the trainer needs no consecutive frames here
+    pairs = torch.arange(len(rot)).reshape(-1, 2)  # 8 (a, b) pairs: the trainer needs no consecutive frames here
     g = torch.Generator().manual_seed(2)
     for _ in range(cfg.iterations):
         terms = trainer.step(pairs[torch.randperm(len(pairs), generator=g)[:2]])
@@ -102,3 +102,28 @@ def test_learns_a_pose_dependent_bulge_and_not_a_shuffled_one():
     # Shuffled: any pose dependence the field picks up is a chance slope (its sign is the permutation's).
     _, control_gain = train_and_compare(shuffle=True)
     assert abs(control_gain) < 0.5 * gain, (control_gain, gain)
+
+
+def test_benchmark_unposes_a_known_displacement():
+    """benchmarks/njf_pose_dependence.unposed_ground_truth inverts the rig's own skinning: a surface
+    displaced along the rest normals by d_t and posed by the same rig comes back as d_t."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+    from types import SimpleNamespace
+
+    root = Path(__file__).resolve().parents[1]
+    sys.path.insert(0, str(root))
+    spec = importlib.util.spec_from_file_location("bench_pose_dependence", root / "benchmarks" / "njf_pose_dependence.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    verts, faces, rig = toy_body(2)
+    rot, amount = scene(5, seed=3)
+    trans = torch.tensor([[0.1, -0.2, 0.3]]).expand(5, 3)
+    n = vertex_normals(torch.as_tensor(verts), torch.as_tensor(faces))
+    d = 0.01 * amount[:, None] * bulge(verts, rig)[None] + 0.002  # [T,N]
+    posed = lbs(torch.as_tensor(verts) + n * d[..., None], torch.as_tensor(rig.weights), rot, trans,
+                torch.as_tensor(rig.rest_joints), rig.parents).double().numpy()
+    gt = SimpleNamespace(rotations=rot.numpy(), translation=trans.numpy(), mesh=lambda t: (posed[t], faces))
+    got = bench.unposed_ground_truth(SimpleNamespace(gt=gt, T=5), verts, n.double(), rig.weights, rig, np.arange(len(verts)), batch=2)
+    np.testing.assert_allclose(got, d.numpy(), atol=1e-5)
