@@ -60,7 +60,6 @@ def train(dst: Path, options: dict) -> dict:
     """Train njf_coarse then njf_fine into dst (the rules' inputs); -> seconds per stage."""
     seconds = {}
     for stage, coarse in (("coarse", None), ("fine", "njf_coarse")):
-        level = "coarse" if stage == "coarse" else "fine"
         out = dst / f"njf_{stage}"
         out.mkdir(exist_ok=True)
         outputs = {"model": out / "model.pt", "mesh": out / "mesh.ply", "curves_csv": out / "curves.csv",
@@ -68,8 +67,8 @@ def train(dst: Path, options: dict) -> dict:
         c = None if coarse is None else {"model": dst / coarse / "model.pt", "mesh": dst / "canonical" / "coarse.ply",
                                          "rig": dst / "canonical" / "rig_coarse.zarr"}
         t0 = time.process_time()
-        train_njf(dst / "frames.zarr", dst / "labels.zarr", dst / "canonical" / f"{level}.ply",
-                  dst / "canonical" / f"rig_{level}.zarr", dst / "canonical" / "poses.zarr", dst / "canonical" / "coarse.ply",
+        train_njf(dst / "frames.zarr", dst / "labels.zarr", dst / "canonical" / f"{stage}.ply",
+                  dst / "canonical" / f"rig_{stage}.zarr", dst / "canonical" / "poses.zarr", dst / "canonical" / "coarse.ply",
                   outputs, options[stage], stage=stage, coarse=c, variant=f"njf_{stage}")
         seconds[stage] = time.process_time() - t0
     return seconds
@@ -95,12 +94,14 @@ def main(argv=None):
     ap.add_argument("--tag", default="", help="suffix of the subfolders (to keep several override sets)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
-    cfg = {}
-    for path in args.config:
-        for k, v in (yaml.safe_load(path.read_text()) or {}).get("njf", {}).items():
-            cfg.setdefault(k, {}).update(v) if isinstance(v, dict) else None
+    options = {"coarse": {}, "fine": {}}
+    for path in args.config:  # later files override earlier ones, key by key
+        njf = (yaml.safe_load(path.read_text()) or {}).get("njf", {})
+        for stage in options:
+            options[stage].update(njf.get(stage) or {})
     extra = parse_set(args.set)
-    options = {s: {**cfg.get(s, {}), **extra[s]} for s in ("coarse", "fine")}
+    for stage in options:
+        options[stage].update(extra[stage])
     result = {"results": str(args.results), "overrides": extra, "settings": {}}
     for setting in args.oracle:
         dst = args.scratch / f"{setting}{args.tag}"
