@@ -7,7 +7,7 @@ import trimesh
 
 from avatar.body.rig import Rig, write_rig
 from avatar.eval.pose import rotation_errors_deg
-from avatar.eval.refine import RefineConfig, frame_losses, refine_poses, refine_test_poses
+from avatar.eval.refine import RefineConfig, flow_term, frame_losses, refine_poses, refine_test_poses
 from avatar.eval.variants import LBSVariant, load_variant
 from avatar.io import frames as fr
 from avatar.io.ply import write_ply
@@ -275,3 +275,69 @@ def test_held_shape_refines_like_the_exact_gradient(tmp_path):
     np.testing.assert_allclose(results[10][2]["loss_before"], before, rtol=1e-5)
     exact, held = (np.array(results[s][2]["loss_after"]) for s in (0, 10))
     assert (held - exact < 0.1 * (before - exact)).all(), (before, exact, held)
+
+
+def twist_scene(angles_deg):
+    """A textured tube along x (an avatar of one root joint on its axis), seen side-on, turned about its own
+    axis by angles_deg [T] at frames 0..T-1: the silhouette and the normals barely change, the texture
+    moves (20 degrees: about 10 px). Returns the LBS variant, the true rotations [T,1,3], translation
+    [T,3], K [T,3,3], w2c [T,4,4], images [T,H,W,3], masks [T,H,W] and normals [T,H,W,3]."""
+    from tests.test_train_canonical_flow import tube
+
+    verts, faces, colours = tube(n_along=30, n_around=24, length=0.36, radius=0.1)
+    rig = Rig(["root"], np.array([-1]), np.zeros((1, 3), np.float32), np.ones((len(verts), 1), np.float32))
+    variant = LBSVariant("tube", verts.numpy(), faces.numpy(), rig, "cpu")
+    T, res = len(angles_deg), 2 * RES  # DIS needs the texture's blocks a few pixels wide
+    K = intrinsics(300.0, 300.0, (res - 1) / 2, (res - 1) / 2)[None].expand(T, 3, 3).clone()
+    w2c = torch.eye(4).expand(T, 4, 4).clone()
+    w2c[:, 2, 3] = 1.0
+    rot = np.zeros((T, 1, 3), np.float32)
+    rot[:, 0, 0] = np.deg2rad(angles_deg)
+    trans = np.zeros((T, 3), np.float32)
+    with torch.no_grad():
+        out = render_mesh(variant.posed(torch.as_tensor(rot), torch.as_tensor(trans)), variant.faces, K, w2c, res, res,
+                          attrs={"rgb": colours.expand(T, -1, -1)})
+    images = (out["rgb"] * out["mask"][..., None]).clamp(0, 1)
+    return variant, rot, trans, K, w2c, images, out["mask"], out["normals"]
+
+
+def test_flow_term_recovers_a_twist_the_masks_leave_ambiguous():
+    """Frame 0 held at its (true) pose, frame 1 refined from a 10-degree twist about the tube's axis: masks
+    and normals leave it, the images' flow from frame 0 (OpenCV DIS, as refine_test_poses without WAFT)
+    turns it back."""
+    from avatar.train.pose_flow import flow_estimator
+
+    variant, rot, trans, K, w2c, images, masks, normals = twist_scene([0.0, 20.0])
+    start = rot.copy()
+    start[1, 0, 0] += np.deg2rad(10.0)
+    opts = {"iterations": 60, "lr_pose": 0.01, "w_pose": 0.0}
+
+    def twist_error(options, flow=None):
+        r, _, _ = refine_poses(variant, start[1:], trans[1:], K[1:], w2c[1:], masks[1:], normals[1:], 1.0, options, flow=flow)
+        return abs(np.rad2deg(r[0, 0, 0] - rot[1, 0, 0]))
+
+    flow = flow_term(variant, [0, 1], [1], images, masks, start, trans, K, w2c, flow_estimator(None))
+    assert flow.pairs.pairs.tolist() == [[0, 1]] and flow.pairs.visible.sum() > 30
+    assert twist_error({**opts, "w_flow": 0.0}) > 8.0  # masks and normals alone leave the twist
+    assert twist_error({**opts, "w_flow": 0.0}, flow) > 8.0  # w_flow = 0: the flow term is off
+    assert twist_error({**opts, "w_flow": 1.0}, flow) < 2.0
+
+
+def test_flow_term_holds_the_frame_before_and_chains_chunks():
+    """Frames 1 and 2 refined in chunks of one from the truth: frame 1's pair uses frame 0 at its given pose,
+    frame 2's pair frame 1's refined pose; the flow term keeps both at the truth (nothing drifts), and a
+    wrong held pose of frame 0 pulls frame 1 along (the held frame is used, not refined)."""
+    from avatar.train.pose_flow import flow_estimator
+
+    variant, rot, trans, K, w2c, images, masks, normals = twist_scene([0.0, 20.0, 40.0])
+    opts = {"iterations": 40, "batch_frames": 1, "lr_pose": 0.01, "w_pose": 0.0, "w_flow": 1.0}
+    flow = flow_term(variant, [0, 1, 2], [1, 2], images, masks, rot, trans, K, w2c, flow_estimator(None))
+    assert flow.pairs.pairs.tolist() == [[0, 1], [1, 2]]
+    r, _, info = refine_poses(variant, rot[1:], trans[1:], K[1:], w2c[1:], masks[1:], normals[1:], 1.0, opts, flow=flow)
+    assert len(info["loss_after"]) == 2
+    np.testing.assert_allclose(np.rad2deg(r[:, 0, 0]), [20.0, 40.0], atol=2.5)  # DIS: within its own bias
+    held = rot.copy()
+    held[0, 0, 0] = np.deg2rad(-8.0)  # frame 0 held 8 degrees off: frame 1 follows it, frame 2 frame 1
+    flow = flow_term(variant, [0, 1, 2], [1, 2], images, masks, held, trans, K, w2c, flow_estimator(None))
+    r, _, _ = refine_poses(variant, rot[1:], trans[1:], K[1:], w2c[1:], masks[1:], normals[1:], 1.0, opts, flow=flow)
+    assert np.all(np.rad2deg(r[:, 0, 0]) < [20.0, 40.0] - np.array([4.0, 2.0])), np.rad2deg(r[:, 0, 0])

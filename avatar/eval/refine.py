@@ -28,6 +28,19 @@ within their own noise (Chamfer 8.128 vs 8.130 mm, NE 0.0485 vs 0.0486, PSNR 21.
 60 steps of one protocol differ as much) at ~40% of the CPU time (k = 10: ~1/3, PSNR -0.05 dB).
 The losses reported before and after are those of the full variant.
 
+Optical flow (w_flow > 0): masks and normals see each frame alone and barely see rotations that keep
+the silhouette (a limb turning about itself, the root twisting); the flow of the test video between
+consecutive frames sees that motion densely. refine_test_poses builds avatar.train.pose_flow.PairFlow
+over the test frames and the frame before each (the images' flow of each consecutive pair estimated
+once, forwards and backwards; WAFT when configured, else OpenCV DIS), and a chunk's loss adds, for every
+pair whose later frame is in the chunk, w_flow times that pair's mean L1 between the seen vertices'
+projected motion and the images' flow (normalised image coordinates, as fit_canonical's). The earlier
+frame of a pair is either in the chunk (both poses refined) or held at its pose: a frame refined in an
+earlier chunk at its refined pose, a frame that is not refined (a train frame: the variant's train pose,
+frozen with the variant) at its given pose, so the first test frame of a run is tied to the last train
+frame before it. Which vertices a pair compares is decided once, at the initial poses. Nothing learned
+sees a test frame: the test poses are the test-time parameters, the model and the train poses are frozen.
+
 The refined poses of one variant are an artifact: refine_test_poses writes
 results/{dataset}/{subject}/{variant}/poses.zarr (every frame; the test rows refined).
 """
@@ -45,6 +58,8 @@ from avatar.eval.variants import Variant, load_variant
 from avatar.io.frames import read_frames
 from avatar.io.store import read_group, write_group
 from avatar.render.mesh import render_mesh
+from avatar.train.njf import scaled_images
+from avatar.train.pose_flow import PairFlow, flow_estimator
 from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, temporal_prior
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
@@ -78,6 +93,9 @@ class RefineConfig:
     """Joints whose rotations are refined: "root", "major" or "all" (avatar.train.poses.corrected_joints)."""
     resolution_scale: float = 0.5
     """Render and compare at this fraction of the frame resolution."""
+    w_flow: float = 0.0
+    """Weight of the optical-flow term over consecutive frames (module docstring; 0 = off): per pair the mean
+    L1 between the seen vertices' projected motion and the images' flow, in normalised image coordinates."""
     deformation_every: int = 5
     """Steps between evaluations of the variant's pose-dependent canonical shape (Variant.deformation: NJF's
     Jacobian field and Poisson solve), evaluated at that step's poses and held until the next, with the
@@ -102,9 +120,52 @@ def frame_losses(out: dict, masks: torch.Tensor, normals: torch.Tensor) -> tuple
     return mask, normal
 
 
+@dataclasses.dataclass
+class FlowTerm:
+    """The optical-flow term of a refinement over frames E (time order; see the module docstring).
+
+    pairs: PairFlow over E (its visibility set); rows [B]: the positions in E of the B refined frames, in
+    refine_poses' order; rotations [E,J,3], translation [E,3], K [E,3,3], world_to_cam [E,4,4]: every E
+    frame's initial pose and camera (a frame that is not refined is held at its pose).
+    """
+
+    pairs: PairFlow
+    rows: np.ndarray
+    rotations: torch.Tensor
+    translation: torch.Tensor
+    K: torch.Tensor
+    world_to_cam: torch.Tensor
+
+
+def flow_term(variant: Variant, frame_ids, refined, images, masks, rotations, translation, K, world_to_cam,
+              estimator, batch: int = 10) -> FlowTerm:
+    """The FlowTerm of refining frames `refined` (ids, a subset of frame_ids) among frame_ids [E] (time order).
+
+    images [E,H,W,3] in [0,1], masks [E,H,W] (labels) at the refinement's resolution, K [E,3,3] for it,
+    world_to_cam [E,4,4], rotations [E,J,3], translation [E,3]: the initial poses. The images' flow is
+    estimated once per consecutive pair (`estimator`: a ResidualFlow); the vertices each pair compares
+    are those seen at its earlier frame, posed at the initial poses (variant posed `batch` frames at a time).
+    """
+    frame_ids = np.asarray(frame_ids, dtype=np.int64)
+    if np.any(np.diff(frame_ids) <= 0):
+        raise ValueError(f"flow_term: frame ids must increase, got {frame_ids.tolist()}")
+    rows = np.searchsorted(frame_ids, np.asarray(refined, dtype=np.int64))
+    if np.any(rows >= len(frame_ids)) or np.any(frame_ids[np.minimum(rows, len(frame_ids) - 1)] != np.asarray(refined)):
+        raise ValueError(f"flow_term: refined frames {list(refined)} are not all among {frame_ids.tolist()}")
+    f32 = dict(dtype=torch.float32, device=variant.device)
+    rot, trans = torch.as_tensor(np.asarray(rotations), **f32), torch.as_tensor(np.asarray(translation), **f32)
+    K, w2c = torch.as_tensor(K, **f32), torch.as_tensor(world_to_cam, **f32)
+    pairs = PairFlow(frame_ids, torch.as_tensor(images, **f32), torch.as_tensor(masks, **f32), estimator)
+    if len(pairs):
+        with torch.no_grad():
+            posed = torch.cat([variant.posed(rot[a : a + batch], trans[a : a + batch]) for a in range(0, len(rot), batch)])
+        pairs.update_visibility(posed, variant.faces, K, w2c)
+    return FlowTerm(pairs, rows, rot, trans, K, w2c)
+
+
 def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, masks, normals,
                  normal_weight: float = 1.0, options: dict | None = None, progress: str | None = None,
-                 frame_loss=None) -> tuple[np.ndarray, np.ndarray, dict]:
+                 frame_loss=None, flow: FlowTerm | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Refine the poses of B frames against their labels with the variant frozen.
 
     rotations [B,J,3] and translation [B,3]: the initial poses; K [B,3,3] (at the labels'
@@ -115,6 +176,8 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
     frame_loss (optional): callable (posed world vertices [b,N,3], rotations [b,J,3], translation [b,3],
     rows [b] into the B frames) -> per-frame image loss [b], used instead of the mask and normal terms
     (e.g. RGB and mask for the rendering evaluation); the pose priors and chunking stay as they are.
+    flow (optional, `flow_term`; used when w_flow > 0): the optical-flow term over the refined frames and
+    the frames before them; the frames must then be in time order, so an earlier chunk is refined first.
     """
     cfg = RefineConfig.from_dict(options)
     dev = variant.device
@@ -131,6 +194,11 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
     pose_mask = torch.as_tensor(corrected_joints(variant.rig, cfg.pose_joints), **f32)[:, None]  # [J,1]
     axes = torch.as_tensor(bone_axes(variant.rig), **f32)  # [J,3]
     w_normal = cfg.w_normal * normal_weight
+    use_flow = flow is not None and cfg.w_flow > 0 and len(flow.pairs) > 0
+    if use_flow:
+        if len(flow.rows) != B:
+            raise ValueError(f"refine_poses: the flow term has {len(flow.rows)} refined frames, the poses {B}")
+        held_rot, held_trans = flow.rotations.clone(), flow.translation.clone()  # [E,J,3], [E,3]: refined as they go
 
     out_rot, out_trans = rot0.clone(), trans0.clone()
     before, after = torch.zeros(B), torch.zeros(B)
@@ -141,6 +209,23 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
         d_rot = torch.zeros(len(idx), rot0.shape[1], 3, **f32, requires_grad=True)
         d_trans = torch.zeros(len(idx), 3, **f32, requires_grad=True)
         opt = torch.optim.Adam([d_rot, d_trans], lr=cfg.lr_pose)
+
+        if use_flow:  # the pairs whose later frame is in the chunk; their earlier frame in the chunk or held
+            e_idx = flow.rows[idx]
+            pair_rows = np.nonzero(np.isin(flow.pairs.pairs[:, 1], e_idx))[0]
+            prev_e, next_e = flow.pairs.pairs[pair_rows, 0], flow.pairs.pairs[pair_rows, 1]
+            held = np.unique(prev_e[~np.isin(prev_e, e_idx)])
+            in_chunk = {int(e): k for k, e in enumerate(e_idx)}
+            in_chunk.update({int(e): len(idx) + k for k, e in enumerate(held)})
+            prev_at = torch.as_tensor([in_chunk[int(e)] for e in prev_e], dtype=torch.long, device=dev)
+            next_at = torch.as_tensor([in_chunk[int(e)] for e in next_e], dtype=torch.long, device=dev)
+            with torch.no_grad():
+                held_posed = variant.posed(held_rot[held], held_trans[held]) if len(held) else None
+
+        def flow_loss(posed):  # [k] per pair of the chunk
+            both = posed if held_posed is None else torch.cat([posed, held_posed])
+            return flow.pairs.pair_losses(pair_rows, both[prev_at], posed[next_at], flow.K[prev_e], flow.K[next_e],
+                                          flow.world_to_cam[prev_e], flow.world_to_cam[next_e])
 
         def image_loss(posed, rot, trans):  # per frame [b]
             if frame_loss is not None:
@@ -164,6 +249,8 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
                 before[idx] = image.detach().cpu()
             per_frame = image + cfg.w_pose * d_rot.pow(2).sum((1, 2)) + cfg.w_trans * d_trans.pow(2).sum(1)
             loss = per_frame.sum()
+            if use_flow and len(pair_rows):
+                loss = loss + cfg.w_flow * flow_loss(posed).sum()
             if cfg.w_smooth > 0:
                 loss = loss + cfg.w_smooth * temporal_prior(axis_angle_to_matrix(rot), trans, cfg.smooth_frames)
             if not torch.isfinite(loss):
@@ -179,19 +266,22 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
                 before[idx] = image_loss(variant.posed(rot0[idx_t], trans0[idx_t]), rot0[idx_t], trans0[idx_t]).cpu()
             after[idx] = image_loss(variant.posed(rot, trans), rot, trans).cpu()
             out_rot[idx_t], out_trans[idx_t] = rot, trans
+            if use_flow:
+                held_rot[flow.rows[idx]], held_trans[flow.rows[idx]] = rot, trans
     bar.close()
     info = {"loss_before": before.tolist(), "loss_after": after.tolist()}
     return out_rot.cpu().numpy(), out_trans.cpu().numpy(), info
 
 
 def refine_test_poses(frames_path, labels_path, kind: str, variant_paths: dict, variant: str, out_poses,
-                      options: dict | None = None) -> dict:
+                      options: dict | None = None, waft_model: str | None = None) -> dict:
     """The poses variant `variant` is evaluated with -> out_poses (poses.zarr, every frame).
 
     Train rows: the variant's train poses, variant_paths["poses"] when given (the poses fitted with
     the canonical shape), else the input poses (template_lbs has no fit). Test rows: those poses
-    refined by `refine_poses` against the test frames' labels, the variant frozen. Reads frames
-    without ground truth. Returns a summary (frames refined, mean image loss before and after).
+    refined by `refine_poses` against the test frames' labels, the variant frozen, and with w_flow > 0
+    against the images' flow between consecutive frames (the test frames and the frame before each;
+    waft_model: a WAFT ONNX file, else OpenCV DIS). Reads frames without ground truth. Returns a summary (frames refined, mean image loss before and after).
     """
     cfg = RefineConfig.from_dict(options)
     frames = read_frames(frames_path, gt=False)
@@ -206,13 +296,22 @@ def refine_test_poses(frames_path, labels_path, kind: str, variant_paths: dict, 
         if rotations.shape != frames.rotations.shape or translation.shape != frames.translation.shape:
             raise ValueError(f"{variant_paths['poses']}: rotations {list(rotations.shape)} / translation "
                              f"{list(translation.shape)} do not match the frames' {list(frames.rotations.shape)}")
-    test = np.asarray(frames.split.get("test", []), dtype=np.int64)
+    test = np.sort(np.asarray(frames.split.get("test", []), dtype=np.int64))  # time order (the flow's chunks)
     summary = {"variant": variant, "train_poses": source, "refined_frames": test.tolist()}
     if len(test):
         masks, normals, K, normal_weight = load_targets(labels_path, frames, cfg.resolution_scale, model.device, test)
         w2c = frames.world_to_cam[test]
+        flow = None
+        if cfg.w_flow > 0:  # the test frames and the frame before each, held at its pose when not refined
+            ids = np.union1d(test, test[test > 0] - 1)
+            flow_masks, _, flow_K, _ = load_targets(labels_path, frames, cfg.resolution_scale, model.device, ids)
+            H, W = flow_masks.shape[1:]
+            flow = flow_term(model, ids, test, scaled_images(frames.images[ids], H, W, model.device), flow_masks,
+                             rotations[ids], translation[ids], flow_K, frames.world_to_cam[ids],
+                             flow_estimator(waft_model), cfg.batch_frames)
+            summary["flow_pairs"] = int(len(flow.pairs))
         rot, trans, info = refine_poses(model, rotations[test], translation[test], K, w2c, masks, normals,
-                                        normal_weight, options, progress=f"refine {variant}")
+                                        normal_weight, options, progress=f"refine {variant}", flow=flow)
         rotations[test], translation[test] = rot, trans
         summary["loss_before"] = float(np.mean(info["loss_before"]))
         summary["loss_after"] = float(np.mean(info["loss_after"]))

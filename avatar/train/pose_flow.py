@@ -1,4 +1,4 @@
-"""The optical-flow term on per-frame poses (fit_canonical; not yet used by test-time pose refinement).
+"""The optical-flow term on per-frame poses (fit_canonical on the train frames; avatar.eval.refine at test time).
 
 Masks and normals see each frame alone and barely see limb rotations; the images' optical flow between
 consecutive frames observes their relative motion densely. The flow of each pair (t-1, t) of consecutive
@@ -95,6 +95,15 @@ class PairFlow:
             return np.arange(len(self.pairs))
         return np.sort(np.random.default_rng([seed, iteration, 1]).choice(len(self.pairs), size=n, replace=False))
 
+    def _errors(self, rows, posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next):
+        """Per-vertex L1 [k,N] (normalised image coordinates) of the projected flow against the images' flow,
+        and the vertices compared [k,N] (bool)."""
+        du = projected_flow(posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next)  # [k,N,2]
+        uv = project(world_to_camera(posed_prev.detach(), w2c_prev), K_prev)  # [k,N,2] where each vertex is seen
+        seen = sample_image(self.observed[rows], uv)  # [k,N,2]
+        unit = torch.tensor([2.0 / self.W, 2.0 / self.H], device=du.device, dtype=du.dtype)  # pixels -> [-1, 1]
+        return ((du - seen) * unit).abs().sum(-1), self.visible[rows]
+
     def loss(self, rows: np.ndarray, posed_prev: torch.Tensor, posed_next: torch.Tensor, K_prev: torch.Tensor,
              K_next: torch.Tensor, w2c_prev: torch.Tensor, w2c_next: torch.Tensor) -> torch.Tensor:
         """Mean L1 (normalised image coordinates) between the vertices' projected flow and the images' flow.
@@ -102,12 +111,14 @@ class PairFlow:
         rows [k] into `pairs`; posed_prev, posed_next [k,N,3]: the model posed at frames t-1 and t of each;
         K [k,3,3], w2c [k,4,4] of those frames. Needs `update_visibility` first; 0 without seen vertices.
         """
-        visible = self.visible[rows]  # [k,N]
-        if not visible.any():
+        if not self.visible[rows].any():
             return posed_prev.sum() * 0.0
-        du = projected_flow(posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next)  # [k,N,2]
-        uv = project(world_to_camera(posed_prev.detach(), w2c_prev), K_prev)  # [k,N,2] where each vertex is seen
-        seen = sample_image(self.observed[rows], uv)  # [k,N,2]
-        unit = torch.tensor([2.0 / self.W, 2.0 / self.H], device=du.device, dtype=du.dtype)  # pixels -> [-1, 1]
-        err = ((du - seen) * unit).abs().sum(-1)  # [k,N]
+        err, visible = self._errors(rows, posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next)
         return (err * visible).sum() / visible.sum()
+
+    def pair_losses(self, rows: np.ndarray, posed_prev: torch.Tensor, posed_next: torch.Tensor, K_prev: torch.Tensor,
+                    K_next: torch.Tensor, w2c_prev: torch.Tensor, w2c_next: torch.Tensor) -> torch.Tensor:
+        """[k]: `loss` of each pair on its own (its mean over its seen vertices; 0 for a pair without any),
+        so that each pair weighs alike (test-time refinement sums them, as it sums its per-frame losses)."""
+        err, visible = self._errors(rows, posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next)
+        return (err * visible).sum(1) / visible.sum(1).clamp_min(1)

@@ -30,11 +30,13 @@ rule refine_test_poses:
         unpack(variant_files),
         frames=rules.ingest_subject.output.frames,
         labels=rules.infer_labels.output.labels,
+        models=flow_model_files,
     output:
         poses=directory("results/{dataset}/{subject}/{variant}/eval/poses.zarr"),
     params:
         kind=lambda wildcards: variant_kind(wildcards.variant),
         options=config["refinement"],
+        waft=lambda wildcards: label_models(wildcards).get("waft", ""),
     log:
         "results/{dataset}/{subject}/logs/refine_test_poses_{variant}.log",
     benchmark:

@@ -17,4 +17,5 @@ with stage_logging(snakemake.log[0], "refine_test_poses", snakemake.threads):
         variant=snakemake.wildcards.variant,
         out_poses=snakemake.output.poses,
         options=snakemake.params.options,
+        waft_model=snakemake.params.waft or None,
     )
