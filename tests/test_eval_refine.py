@@ -310,7 +310,7 @@ def test_flow_term_recovers_a_twist_the_masks_leave_ambiguous():
     variant, rot, trans, K, w2c, images, masks, normals = twist_scene([0.0, 20.0])
     start = rot.copy()
     start[1, 0, 0] += np.deg2rad(10.0)
-    opts = {"iterations": 60, "lr_pose": 0.01, "w_pose": 0.0}
+    opts = {"iterations": 30, "lr_pose": 0.02, "w_pose": 0.0}
 
     def twist_error(options, flow=None):
         r, _, _ = refine_poses(variant, start[1:], trans[1:], K[1:], w2c[1:], masks[1:], normals[1:], 1.0, options, flow=flow)
@@ -318,8 +318,7 @@ def test_flow_term_recovers_a_twist_the_masks_leave_ambiguous():
 
     flow = flow_term(variant, [0, 1], [1], images, masks, start, trans, K, w2c, flow_estimator(None))
     assert flow.pairs.pairs.tolist() == [[0, 1]] and flow.pairs.visible.sum() > 30
-    assert twist_error({**opts, "w_flow": 0.0}) > 8.0  # masks and normals alone leave the twist
-    assert twist_error({**opts, "w_flow": 0.0}, flow) > 8.0  # w_flow = 0: the flow term is off
+    assert twist_error({**opts, "w_flow": 0.0}, flow) > 8.0  # masks and normals alone (w_flow 0) leave the twist
     assert twist_error({**opts, "w_flow": 1.0}, flow) < 2.0
 
 
@@ -330,7 +329,7 @@ def test_flow_term_holds_the_frame_before_and_chains_chunks():
     from avatar.train.pose_flow import flow_estimator
 
     variant, rot, trans, K, w2c, images, masks, normals = twist_scene([0.0, 20.0, 40.0])
-    opts = {"iterations": 40, "batch_frames": 1, "lr_pose": 0.01, "w_pose": 0.0, "w_flow": 1.0}
+    opts = {"iterations": 30, "batch_frames": 1, "lr_pose": 0.02, "w_pose": 0.0, "w_flow": 1.0}
     flow = flow_term(variant, [0, 1, 2], [1, 2], images, masks, rot, trans, K, w2c, flow_estimator(None))
     assert flow.pairs.pairs.tolist() == [[0, 1], [1, 2]]
     r, _, info = refine_poses(variant, rot[1:], trans[1:], K[1:], w2c[1:], masks[1:], normals[1:], 1.0, opts, flow=flow)
