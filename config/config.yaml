@@ -205,6 +205,8 @@ njf:
     # Tri-plane optimiser: adam_uniform (one second-moment scale per plane: texels move by their evidence) or adam
     # (per texel); learning-rate schedule of both optimisers: constant or linear (to 0 at the last step).
     triplane_optimizer: adam
+    # The colour's share of the tri-plane gradient: shared (stepped with the geometry's) or adam (per-texel Adam apart).
+    color_triplane_optimizer: shared
     lr_schedule: constant
     # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
     resolution: 64
@@ -251,6 +253,8 @@ njf:
     # Tri-plane optimiser: adam_uniform (one second-moment scale per plane: texels move by their evidence) or adam
     # (per texel); learning-rate schedule of both optimisers: constant or linear (to 0 at the last step).
     triplane_optimizer: adam_uniform
+    # The colour's share of the tri-plane gradient: shared (stepped with the geometry's) or adam (per-texel Adam apart).
+    color_triplane_optimizer: shared
     lr_schedule: linear
     # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
     resolution: 128

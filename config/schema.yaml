@@ -538,6 +538,7 @@ properties:
           lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.003}
           lr_triplane: {description: 'Learning rate of the tri-plane features (see triplane_optimizer).', type: number, minimum: 0, default: 0.03}
           triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (per-texel Adam: every texel with any gradient moves about lr_triplane per step).', type: string, enum: [adam_uniform, adam], default: "adam"}
+          color_triplane_optimizer: {description: 'How the colour''s share of the tri-plane gradient (through the colour field''s vertex latents) steps: "shared" (summed with the geometry''s share, stepped by triplane_optimizer) or "adam" (stepped apart by per-texel Adam at lr_triplane; the geometry''s share by triplane_optimizer).', type: string, enum: [shared, adam], default: "shared"}
           lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", or "linear" (to 0 at the last step).', type: string, enum: [linear, constant], default: "constant"}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 64}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
@@ -576,6 +577,7 @@ properties:
           lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.001}
           lr_triplane: {description: 'Learning rate of the tri-plane features (see triplane_optimizer).', type: number, minimum: 0, default: 0.01}
           triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (per-texel Adam: every texel with any gradient moves about lr_triplane per step).', type: string, enum: [adam_uniform, adam], default: "adam_uniform"}
+          color_triplane_optimizer: {description: 'How the colour''s share of the tri-plane gradient (through the colour field''s vertex latents) steps: "shared" (summed with the geometry''s share, stepped by triplane_optimizer) or "adam" (stepped apart by per-texel Adam at lr_triplane; the geometry''s share by triplane_optimizer).', type: string, enum: [shared, adam], default: "shared"}
           lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", or "linear" (to 0 at the last step).', type: string, enum: [linear, constant], default: "linear"}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 128}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}

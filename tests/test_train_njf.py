@@ -205,6 +205,60 @@ def test_triplane_optimiser_moves_texels_by_their_evidence():
         njf.optimisers([planes], [other], NJFConfig.from_dict({"triplane_optimizer": "sgd"}, "fine"))
 
 
+def test_colour_share_of_the_triplane_gradient_is_stepped_per_texel():
+    """color_triplane_optimizer "adam": the geometry's share of the gradient keeps AdamUniform, the colour's
+    share is stepped by per-texel Adam, so a colour texel with a 100x weaker gradient than the strongest
+    geometry texel still moves by lr; shared, AdamUniform's one scale moves it 100x less."""
+    geo, col = torch.zeros(3, 2, 4, 4), torch.zeros(3, 2, 4, 4)
+    geo[0, 0, 1, 1], col[1, 1, 2, 3] = 1.0, 0.01
+    moved = {}
+    for kind in ("shared", "adam"):
+        cfg = NJFConfig.from_dict({"triplane_optimizer": "adam_uniform", "color_triplane_optimizer": kind, "lr_triplane": 0.01}, "fine")
+        planes, other = torch.nn.Parameter(torch.zeros(3, 2, 4, 4)), torch.nn.Parameter(torch.zeros(2))
+        opts = njf.optimisers([planes], [other], cfg)
+        assert len(opts) == (3 if kind == "adam" else 2)
+        for it in range(5):
+            njf.set_learning_rates(opts, cfg, 0)
+            other.grad = torch.ones(2)
+            planes.grad = geo.clone() if kind == "adam" else geo + col
+            njf.step_optimisers(opts, [planes], col.clone() if kind == "adam" else None)
+        moved[kind] = -planes.detach()
+    assert moved["shared"][1, 1, 2, 3].item() == pytest.approx(0.05 * 0.01, rel=1e-3)
+    assert moved["adam"][1, 1, 2, 3].item() == pytest.approx(0.05, rel=1e-3)
+    assert moved["adam"][0, 0, 1, 1].item() == pytest.approx(0.05, rel=1e-4)  # the geometry texel as before
+    with pytest.raises(ValueError, match="color_triplane_optimizer"):
+        njf.optimisers([planes], [other], NJFConfig.from_dict({"color_triplane_optimizer": "sgd"}, "fine"))
+
+
+def test_trainer_splits_the_triplane_gradient_into_geometry_and_colour(subject, coarse_run):
+    """With the colour's share apart, E_f's gradient of the fine stage's loss is the geometry's share (planes.grad)
+    plus the colour's (the detached copy the colour field read); both are non-zero."""
+    from avatar.train.targets import load_targets
+
+    coarse_out, _ = coarse_run
+    coarse = {"model": coarse_out["model"], "mesh": str(subject / "coarse.ply"), "rig": str(subject / "rig_coarse.zarr")}
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    train = np.arange(10)
+    masks, normals, K, nw = load_targets(subject / "labels.zarr", frames, 1.0, "cpu", train)
+    grads = {}
+    for kind in ("shared", "adam"):
+        cfg = NJFConfig.from_dict({**FAST, "color_triplane_optimizer": kind}, "fine")
+        model = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
+        with torch.no_grad():
+            model.encoder.planes.normal_(0.0, 0.01, generator=torch.Generator().manual_seed(0))  # as after a few steps
+        trainer = njf.Trainer(model, cfg, njf.scaled_images(frames.images[train], 64, 64, "cpu"), masks, normals, K,
+                              torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32),
+                              torch.as_tensor(frames.rotations[train]), torch.as_tensor(frames.translation[train]),
+                              nw, njf.sdf_targets(model, *read_ply(subject / "coarse.ply")), None)
+        sum(trainer.step(torch.tensor([[2, 3]])).values()).backward()
+        grads[kind] = (model.encoder.planes.grad.clone(),
+                       None if trainer.color_planes is None else trainer.color_planes.grad.clone())
+    total, _ = grads["shared"]
+    geometry, colour = grads["adam"]
+    assert geometry.abs().sum() > 0 and colour.abs().sum() > 0
+    torch.testing.assert_close(geometry + colour, total, rtol=1e-4, atol=1e-9)
+
+
 def test_linear_schedule_falls_to_zero_and_sets_both_optimisers():
     cfg = NJFConfig.from_dict({"lr_schedule": "linear", "iterations": 10, "lr": 1e-3, "lr_triplane": 1e-2}, "fine")
     assert [njf.lr_factor(cfg, i) for i in (0, 5, 9)] == pytest.approx([1.0, 0.5, 0.1])

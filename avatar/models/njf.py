@@ -135,8 +135,8 @@ class NJFModel(nn.Module):
             for which, x in (("faces", self.centroids), ("verts", self.verts))
         }
 
-    def _encode(self, which: str) -> torch.Tensor:  # "faces" -> [F,D], "verts" -> [N,D]
-        z = self.encoder.features(self._interp["encoder", which])
+    def _encode(self, which: str, planes: torch.Tensor | None = None) -> torch.Tensor:  # "faces" -> [F,D], "verts" -> [N,D]
+        z = self.encoder.features(self._interp["encoder", which], planes)
         if self.coarse_encoder is not None:
             z = z + self.coarse_encoder.features(self._interp["coarse", which])
         return z
@@ -145,9 +145,9 @@ class NJFModel(nn.Module):
         """Per-face latent z [F,D] at the face centroids (eq. 4-5)."""
         return self._encode("faces")
 
-    def vertex_latent(self) -> torch.Tensor:
-        """Per-vertex latent [N,D]: the same encoder(s) sampled at the vertices."""
-        return self._encode("verts")
+    def vertex_latent(self, planes: torch.Tensor | None = None) -> torch.Tensor:
+        """Per-vertex latent [N,D]: the same encoder(s) sampled at the vertices (planes: see `colors`)."""
+        return self._encode("verts", planes)
 
     def jacobians(self, rotations: torch.Tensor) -> torch.Tensor:
         """rotations [B,J,3] -> J [B,F,3,3] (I for every face before training)."""
@@ -166,9 +166,12 @@ class NJFModel(nn.Module):
         """LBS(phi [B,N,3], theta) + translation -> world vertices [B,N,3] (rotations [B,J,3], translation [B,3])."""
         return lbs(phi, self.weights, rotations, translation, self.rest_joints, self.parents)
 
-    def colors(self, posed_verts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """posed_verts [B,N,3] (world) -> (c_b [N,3], c [B,N,3]), n = the posed world vertex normals."""
-        return self.color(self.vertex_latent(), vertex_normals(posed_verts, self.faces))
+    def colors(self, posed_verts: torch.Tensor, planes: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """posed_verts [B,N,3] (world) -> (c_b [N,3], c [B,N,3]), n = the posed world vertex normals.
+
+        planes (optional): the values of this level's tri-plane E to read, in place of E.planes (training
+        passes a detached copy to collect the colour's share of E's gradient apart)."""
+        return self.color(self.vertex_latent(planes), vertex_normals(posed_verts, self.faces))
 
 
 def save_njf(path: str | os.PathLike, model: NJFModel, meta: dict | None = None) -> None:

@@ -72,10 +72,14 @@ class TriPlane(nn.Module):
         m = sp.coo_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(3 * n, 3 * r * r))
         return SparseOperator(m, self.planes.device)
 
-    def features(self, interp: SparseOperator) -> torch.Tensor:
-        """Features [N, 3*channels] at the points an `interpolation` was built for (differentiable in the planes)."""
+    def features(self, interp: SparseOperator, planes: torch.Tensor | None = None) -> torch.Tensor:
+        """Features [N, 3*channels] at the points an `interpolation` was built for (differentiable in the planes).
+
+        planes [3,C,R,R] (optional): read these values instead of self.planes (e.g. a detached leaf copy
+        that collects one loss path's share of the gradient apart)."""
         n = interp.shape[0] // 3
-        flat = self.planes.permute(0, 2, 3, 1).reshape(-1, self.channels)  # [3 R^2, C], row k R^2 + row R + col
+        planes = self.planes if planes is None else planes
+        flat = planes.permute(0, 2, 3, 1).reshape(-1, self.channels)  # [3 R^2, C], row k R^2 + row R + col
         return interp(flat).reshape(3, n, self.channels).permute(1, 0, 2).reshape(n, self.dim)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:

@@ -82,6 +82,7 @@ log = logging.getLogger(__name__)
 
 STAGES = ("coarse", "fine")
 TRIPLANE_OPTIMIZERS = ("adam_uniform", "adam")
+COLOR_TRIPLANE_OPTIMIZERS = ("shared", "adam")
 LR_SCHEDULES = ("linear", "constant")
 TERMS = ("rgb", "ssim", "lpips", "mask", "normal", "residual", "sdf", "reg", "laplacian", "color_base", "color")
 
@@ -110,6 +111,12 @@ class NJFConfig:
     tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at
     most lr_triplane per step) or "adam" (torch Adam: every texel with any gradient moves about
     lr_triplane per step, however few faces read it)."""
+    color_triplane_optimizer: str = "shared"
+    """How the colour's share of the tri-plane gradient (through the colour field's vertex latents) steps:
+    "shared" (summed with the geometry's share and stepped by `triplane_optimizer`) or "adam" (stepped apart
+    by per-texel torch Adam at lr_triplane, the geometry's share by `triplane_optimizer`): a texture texel's
+    evidence is its own pixels, while AdamUniform's one scale per tensor, set by the largest gradient,
+    left the fine tri-plane's colour texels almost still."""
     resolution: int = 64
     """Tri-plane resolution (paper: 64 coarse, 128 fine)."""
     channels: int = 32
@@ -249,6 +256,7 @@ class Trainer:
         # image, grid_sample's convention), so w_residual means the same at any resolution.
         self.flow_unit = torch.tensor([2.0 / self.W, 2.0 / self.H], device=device)
         self.weights = {t: getattr(cfg, f"w_{t}") for t in TERMS}
+        self.color_planes = None  # the last step's detached copy of E's planes (colour's gradient share), if any
         if lpips_model is None:
             self.weights["lpips"] = 0.0
 
@@ -265,7 +273,10 @@ class Trainer:
         with _timed(timer, "lbs", dev):
             posed = lbs(phi, m.weights, self.rotations[ids], self.translation[ids], m.rest_joints, m.parents)
         with _timed(timer, "field", dev):
-            c_b, c = m.colors(posed)
+            # The colour's share of E's gradient collects in a detached copy when it steps apart (optimisers).
+            self.color_planes = (m.encoder.planes.detach().requires_grad_(True)
+                                 if cfg.color_triplane_optimizer == "adam" else None)
+            c_b, c = m.colors(posed, self.color_planes)
         with _timed(timer, "render", dev):
             out = render_mesh(posed, m.faces, self.K[ids], self.w2c[ids], self.H, self.W, attrs={"rgb": c})
         with _timed(timer, "losses", dev):
@@ -367,11 +378,31 @@ def sdf_targets(model: NJFModel, sdf_verts, sdf_faces) -> tuple[torch.Tensor, to
 
 
 def optimisers(planes: list, others: list, cfg: NJFConfig) -> list[torch.optim.Optimizer]:
-    """The tri-plane features' optimiser (cfg.triplane_optimizer, lr_triplane) and the MLPs' Adam (lr)."""
+    """The tri-plane features' optimiser (cfg.triplane_optimizer, lr_triplane), the MLPs' Adam (lr) and, with
+    color_triplane_optimizer "adam", a per-texel Adam (lr_triplane) of the same planes for the colour's share
+    of their gradient (`step_optimisers`)."""
     if cfg.triplane_optimizer not in TRIPLANE_OPTIMIZERS:
         raise ValueError(f"njf: triplane_optimizer must be one of {TRIPLANE_OPTIMIZERS}, got {cfg.triplane_optimizer!r}")
+    if cfg.color_triplane_optimizer not in COLOR_TRIPLANE_OPTIMIZERS:
+        raise ValueError(f"njf: color_triplane_optimizer must be one of {COLOR_TRIPLANE_OPTIMIZERS}, "
+                         f"got {cfg.color_triplane_optimizer!r}")
     kind = AdamUniform if cfg.triplane_optimizer == "adam_uniform" else torch.optim.Adam
-    return [kind(planes, lr=cfg.lr_triplane), torch.optim.Adam(others, lr=cfg.lr)]
+    opts = [kind(planes, lr=cfg.lr_triplane), torch.optim.Adam(others, lr=cfg.lr)]
+    if cfg.color_triplane_optimizer == "adam":
+        opts.append(torch.optim.Adam(planes, lr=cfg.lr_triplane))
+    return opts
+
+
+def step_optimisers(opts: list[torch.optim.Optimizer], planes: list, color_grad: torch.Tensor | None) -> None:
+    """One step of `optimisers` after backward: planes' .grad holds the geometry's share of their gradient,
+    color_grad (None when shared) the colour's share, stepped by the third optimiser (planes: one tensor)."""
+    for o in opts[:2]:
+        o.step()
+    if len(opts) > 2:
+        if len(planes) != 1:
+            raise ValueError(f"njf: the colour's tri-plane optimiser steps one plane tensor, got {len(planes)}")
+        planes[0].grad = color_grad
+        opts[2].step()
 
 
 def lr_factor(cfg: NJFConfig, iteration: int) -> float:
@@ -383,10 +414,10 @@ def lr_factor(cfg: NJFConfig, iteration: int) -> float:
 
 
 def set_learning_rates(opts: list[torch.optim.Optimizer], cfg: NJFConfig, iteration: int) -> None:
-    """Set the tri-plane and MLP learning rates (the order of `optimisers`) for `iteration`: a function of
+    """Set the tri-plane, MLP (and colour tri-plane) learning rates (the order of `optimisers`) for `iteration`: a function of
     the iteration alone, so a resumed run has the same rates."""
     f = lr_factor(cfg, iteration)
-    for o, lr in zip(opts, (cfg.lr_triplane, cfg.lr)):
+    for o, lr in zip(opts, (cfg.lr_triplane, cfg.lr, cfg.lr_triplane)):
         for group in o.param_groups:
             group["lr"] = lr * f
 
@@ -463,8 +494,7 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
         for o in opts:
             o.zero_grad()
         loss.backward()
-        for o in opts:
-            o.step()
+        step_optimisers(opts, planes, None if trainer.color_planes is None else trainer.color_planes.grad)
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
             bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
