@@ -207,6 +207,8 @@ njf:
     triplane_optimizer: adam
     # The colour's share of the tri-plane gradient: shared (stepped with the geometry's) or adam (per-texel Adam apart).
     color_triplane_optimizer: shared
+    # Fine stage on a coarse one: steps first fitting its base colours to the coarse ones carried to its vertices (0 = off).
+    color_init_steps: 0
     lr_schedule: constant
     # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
     resolution: 64
@@ -255,6 +257,8 @@ njf:
     triplane_optimizer: adam_uniform
     # The colour's share of the tri-plane gradient: shared (stepped with the geometry's) or adam (per-texel Adam apart).
     color_triplane_optimizer: shared
+    # Fine stage on a coarse one: steps first fitting its base colours to the coarse ones carried to its vertices (0 = off).
+    color_init_steps: 0
     lr_schedule: linear
     # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
     resolution: 128

@@ -62,7 +62,7 @@ from avatar.body.rig import read_rig
 from avatar.device import get_device
 from avatar.geometry.large_steps import AdamUniform
 from avatar.geometry.operators import dual_laplacian, to_torch_sparse, umbrella, uniform_laplacian
-from avatar.geometry.sdf import closest_normals
+from avatar.geometry.sdf import closest_normals, closest_point_weights
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply, write_ply
@@ -117,6 +117,11 @@ class NJFConfig:
     by per-texel torch Adam at lr_triplane, the geometry's share by `triplane_optimizer`): a texture texel's
     evidence is its own pixels, while AdamUniform's one scale per tensor, set by the largest gradient,
     left the fine tri-plane's colour texels almost still."""
+    color_init_steps: int = 0
+    """A fine stage built on a coarse one first fits its base colours c_b (E_f at lr_triplane, psi_b at lr:
+    Adam, L1) to the coarse stage's base colours carried to the fine vertices (`carried_base_colors`) for
+    this many steps, before the image steps; 0 = off. The coarse colour field was only seen at the coarse
+    vertices; read at the fine mesh's new vertices it is not what the coarse render interpolated there."""
     resolution: int = 64
     """Tri-plane resolution (paper: 64 coarse, 128 fine)."""
     channels: int = 32
@@ -369,6 +374,41 @@ def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | 
     return model
 
 
+def carried_base_colors(model: NJFModel, coarse: NJFModel, coarse_verts, coarse_faces) -> torch.Tensor:
+    """[N,3]: the coarse model's base colours c_b at its vertices, interpolated at each of `model`'s rest vertices'
+    closest point on the coarse canonical mesh (coarse_verts [Nc,3], coarse_faces [Fc,3]): the colours the
+    coarse render showed there (at the coarse vertices themselves, theirs; at a midpoint, its edge's mean)."""
+    weights = closest_point_weights(model.verts.double().cpu().numpy(), coarse_verts, coarse_faces)  # [N,Nc]
+    with torch.no_grad():
+        z = coarse.vertex_latent()
+        c_b, _ = coarse.color(z, torch.zeros(1, len(z), 3, device=z.device))
+    return torch.as_tensor(weights @ c_b.double().cpu().numpy(), dtype=torch.float32, device=model.verts.device)
+
+
+def fit_base_colors(model: NJFModel, target: torch.Tensor, cfg: NJFConfig) -> dict:
+    """cfg.color_init_steps Adam steps of model's base colours c_b [N,3] towards target [N,3] (mean L1) through
+    E_f (lr_triplane) and psi_b (lr) alone. Returns {"l1_before", "l1_after"}."""
+    planes, base = model.encoder.planes, list(model.color.base.parameters())
+    opts = [torch.optim.Adam([planes], lr=cfg.lr_triplane), torch.optim.Adam(base, lr=cfg.lr)]
+    zero = torch.zeros(1, len(target), 3, device=target.device)
+    out = {}
+    for it in range(cfg.color_init_steps + 1):
+        c_b, _ = model.color(model.vertex_latent(), zero)
+        loss = (c_b - target).abs().mean()
+        if it == 0:
+            out["l1_before"] = loss.item()
+        if it == cfg.color_init_steps:
+            out["l1_after"] = loss.item()
+            break
+        for o in opts:
+            o.zero_grad()
+        loss.backward()
+        for o in opts:
+            o.step()
+    model.zero_grad(set_to_none=True)
+    return out
+
+
 def sdf_targets(model: NJFModel, sdf_verts, sdf_faces) -> tuple[torch.Tensor, torch.Tensor]:
     """The SDF prior's unit normals (face [F,3], vertex [N,3]) at the model's rest face centres and
     vertices: the exact SDF gradient of the initial coarse mesh (sdf_verts, sdf_faces) there."""
@@ -453,6 +493,11 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
         raise ValueError(f"{frames_path}: the train split {train[:10].tolist()} has no two consecutive frames")
 
     model = build_model(mesh_path, rig_path, stage, cfg, coarse, device)
+    color_init = "off"
+    if coarse is not None and cfg.color_init_steps > 0:  # deterministic; a resumed run then loads its checkpoint
+        cv, cf = read_ply(coarse["mesh"])
+        trained = load_njf(coarse["model"], cv, cf, read_rig(coarse["rig"]), device=device)
+        color_init = fit_base_colors(model, carried_base_colors(model, trained, cv, cf), cfg)
     lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
     trainer = Trainer(
         model, cfg, scaled_images(frames.images[train], H, W, device), masks, normals, K,
@@ -511,7 +556,7 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
     report = {
         "stage": stage, "variant": variant, "iterations": cfg.iterations, "faces": int(model.faces.shape[0]),
         "vertices": int(model.verts.shape[0]), "train_frames": len(train), "pairs": int(len(pairs)),
-        "builds_on_coarse": coarse is not None, "lpips": "used" if lpips_model is not None else f"off: {lpips_reason}",
+        "builds_on_coarse": coarse is not None, "color_init": color_init, "lpips": "used" if lpips_model is not None else f"off: {lpips_reason}",
         "residual_flow": trainer.residual.provenance() if trainer.residual is not None else "off",
         "seconds_per_step": seconds / max(cfg.iterations - start, 1),
         "train_label_losses_before": before, "train_label_losses_after": after,
