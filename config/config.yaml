@@ -400,7 +400,7 @@ refinement:
   resolution_scale: 0.5
   # Optical-flow term over consecutive frames (each test frame and the one before it, held at its pose when it is
   # not refined, e.g. the last train frame): projected vertex motion against the images' flow (0 = off).
-  w_flow: 0.0
+  w_flow: 1.0
   # Steps between evaluations of a variant's pose-dependent canonical shape (NJF: Jacobian field and Poisson
   # solve) at the step's poses, held in between, the gradient through the skinning only (0 = evaluate and
   # differentiate it every step: ~2.5x the CPU time of njf_fine for the same test metrics; LBS: no change).

@@ -709,7 +709,7 @@ properties:
       smooth_frames: {description: Gaussian sigma in frames of the jitter prior's smoothing (as canonical.smooth_frames)., type: number, minimum: 0, default: 1.0}
       pose_joints: {description: 'Joints whose rotations are refined: "root", "major" or "all".', type: string, enum: [root, major, all], default: all}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
-      w_flow: {description: "Weight of the optical-flow term over consecutive frames (each test frame and the frame before it, that one held at its pose when not refined): per pair the mean L1 between the seen vertices' projected motion and the images' flow, in normalised image coordinates (0 = off).", type: number, minimum: 0, default: 0.0}
+      w_flow: {description: "Weight of the optical-flow term over consecutive frames (each test frame and the frame before it, that one held at its pose when not refined): per pair the mean L1 between the seen vertices' projected motion and the images' flow, in normalised image coordinates (0 = off).", type: number, minimum: 0, default: 1.0}
       deformation_every: {description: "Steps between evaluations of the variant's pose-dependent canonical shape (NJF field and Poisson solve) at the step's poses, held in between with the gradient through the skinning only (0 = evaluated and differentiated every step).", type: integer, minimum: 0, default: 5}
 
   evaluation:

@@ -178,6 +178,7 @@ def test_refine_test_poses_refines_only_test_frames(tmp_path):
     np.testing.assert_array_equal(out["rotations"][:3], fitted["rotations"][:3])
     np.testing.assert_array_equal(out["translation"][:3], fitted["translation"][:3])
     assert attrs["refinement"]["refined_frames"] == [3, 4] == summary["refined_frames"]
+    assert summary["flow_pairs"] == 2  # (2, 3) with train frame 2 held, and (3, 4): the flow term is on by default
     err = lambda r, t: vertex_error(v, r[3:], t[3:], rot[3:], trans[3:])  # noqa: E731
     assert (err(out["rotations"], out["translation"]) < 0.5 * err(noisy, noisy_t)).all()
     assert summary["loss_after"] < summary["loss_before"]

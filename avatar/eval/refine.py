@@ -93,7 +93,7 @@ class RefineConfig:
     """Joints whose rotations are refined: "root", "major" or "all" (avatar.train.poses.corrected_joints)."""
     resolution_scale: float = 0.5
     """Render and compare at this fraction of the frame resolution."""
-    w_flow: float = 0.0
+    w_flow: float = 1.0
     """Weight of the optical-flow term over consecutive frames (module docstring; 0 = off): per pair the mean
     L1 between the seen vertices' projected motion and the images' flow, in normalised image coordinates."""
     deformation_every: int = 5
