@@ -40,7 +40,11 @@ features, so the closest point at Phi(x) is that of x (train Chamfer 7.09 mm).
 
 The coarse stage trains (E_c, psi_c, psi_b, psi_r) on M_c; the fine stage trains (E_f, psi_f,
 psi_b, psi_r) on M_f with E_c frozen (z_f = E_f(x) + E_c(x), eq. 5), starting from the coarse stage's
-psi_c, psi_b, psi_r and E_f = 0 (`build_model`), or alone from scratch (njf_no_c2f).
+psi_c, psi_b, psi_r and E_f = 0 (`build_model`), or alone from scratch (njf_no_c2f). With
+color_init_steps > 0 its base colours are first fitted to the coarse stage's, carried to the fine
+vertices (`carried_base_colors`: read at the new vertices, the coarse field is not what the coarse render
+interpolated there). With color_triplane_optimizer "adam" the colour's share of the tri-plane gradient
+is stepped per texel apart from the geometry's (`optimisers`, `step_optimisers`).
 Only train frames are read (read_frames(gt=False), split["train"]); batches depend only on
 (seed, iteration), so a killed and resumed run equals an uninterrupted one.
 """
