@@ -259,6 +259,26 @@ def test_trainer_splits_the_triplane_gradient_into_geometry_and_colour(subject, 
     torch.testing.assert_close(geometry + colour, total, rtol=1e-4, atol=1e-9)
 
 
+def test_fine_colours_start_from_the_coarse_render(subject, coarse_run):
+    """color_init_steps: the carried targets are the coarse base colours at the coarse vertices and their edge's
+    mean at the new ones; fitting moves the fine base colours towards a target (through E_f and psi_b only)."""
+    coarse_out, _ = coarse_run
+    coarse = {"model": coarse_out["model"], "mesh": str(subject / "coarse.ply"), "rig": str(subject / "rig_coarse.zarr")}
+    cfg = NJFConfig.from_dict({**FAST, "color_init_steps": 20}, "fine")
+    fine = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
+    cv, cf = read_ply(subject / "coarse.ply")
+    trained = load_njf(coarse_out["model"], cv, cf, read_rig(subject / "rig_coarse.zarr"))
+    target = njf.carried_base_colors(fine, trained, cv, cf)  # [Nf,3]
+    with torch.no_grad():
+        z = trained.vertex_latent()
+        c_coarse, _ = trained.color(z, torch.zeros(1, len(z), 3))
+    torch.testing.assert_close(target[: len(cv)], c_coarse, atol=1e-5, rtol=0)  # midpoint subdivision: coarse vertices first
+    field = {k: p.clone() for k, p in fine.field.state_dict().items()}
+    fit = njf.fit_base_colors(fine, target.flip(-1), cfg)  # a target far from the start (channels swapped)
+    assert fit["l1_after"] < 0.7 * fit["l1_before"], fit
+    assert all(torch.equal(p, field[k]) for k, p in fine.field.state_dict().items())  # the Jacobian field untouched
+
+
 def test_linear_schedule_falls_to_zero_and_sets_both_optimisers():
     cfg = NJFConfig.from_dict({"lr_schedule": "linear", "iterations": 10, "lr": 1e-3, "lr_triplane": 1e-2}, "fine")
     assert [njf.lr_factor(cfg, i) for i in (0, 5, 9)] == pytest.approx([1.0, 0.5, 0.1])
