@@ -256,9 +256,9 @@ njf:
     # (per texel); learning-rate schedule of both optimisers: constant or linear (to 0 at the last step).
     triplane_optimizer: adam_uniform
     # The colour's share of the tri-plane gradient: shared (stepped with the geometry's) or adam (per-texel Adam apart).
-    color_triplane_optimizer: shared
+    color_triplane_optimizer: adam
     # Fine stage on a coarse one: steps first fitting its base colours to the coarse ones carried to its vertices (0 = off).
-    color_init_steps: 0
+    color_init_steps: 30
     lr_schedule: linear
     # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
     resolution: 128

@@ -197,11 +197,14 @@ class NJFConfig:
 # The fine tri-plane steps with AdamUniform (each texel by its evidence; per-texel Adam moved every read
 # texel by about lr and added high-frequency noise) and both rates fall linearly to 0, so the last
 # pairs' residuals do not stay in the weights (docs/architecture.md, "Pose dependence and the fine stage").
+# Its colour starts from the coarse render (color_init_steps) and its share of the tri-plane gradient steps
+# per texel (color_triplane_optimizer), so the fine tri-plane learns appearance (same docs, "mesh colours").
 STAGE_DEFAULTS = {
     "coarse": {},
     "fine": {"resolution": 128, "lam": 1.0, "w_residual": 20.0, "w_sdf": 0.1, "w_laplacian": 30000.0,
              "w_color_base": 0.1, "w_color": 0.1, "iterations": 60, "lr": 1e-3, "lr_triplane": 1e-2,
-             "checkpoint_every": 20, "triplane_optimizer": "adam_uniform", "lr_schedule": "linear"},
+             "checkpoint_every": 20, "triplane_optimizer": "adam_uniform", "lr_schedule": "linear",
+             "color_triplane_optimizer": "adam", "color_init_steps": 30},
 }
 
 
