@@ -188,7 +188,8 @@ def test_triplane_optimiser_moves_texels_by_their_evidence():
     moved = {}
     for kind in ("adam_uniform", "adam"):
         planes, other = torch.nn.Parameter(torch.zeros(3, 2, 4, 4)), torch.nn.Parameter(torch.zeros(2))
-        opts = njf.optimisers([planes], [other], NJFConfig.from_dict({"triplane_optimizer": kind, "lr_triplane": 0.01}, "fine"))
+        opts = njf.optimisers([planes], [other], NJFConfig.from_dict({"triplane_optimizer": kind, "color_triplane_optimizer": "shared",
+                                                                          "lr_triplane": 0.01}, "fine"))
         for _ in range(5):
             planes.grad, other.grad = grad.clone(), torch.ones(2)
             for o in opts:
