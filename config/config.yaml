@@ -205,6 +205,10 @@ njf:
     # Tri-plane optimiser: adam_uniform (one second-moment scale per plane: texels move by their evidence) or adam
     # (per texel); learning-rate schedule of both optimisers: constant or linear (to 0 at the last step).
     triplane_optimizer: adam
+    # The colour's share of the tri-plane gradient: shared (stepped with the geometry's) or adam (per-texel Adam apart).
+    color_triplane_optimizer: shared
+    # Fine stage on a coarse one: steps first fitting its base colours to the coarse ones carried to its vertices (0 = off).
+    color_init_steps: 0
     lr_schedule: constant
     # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
     resolution: 64
@@ -251,6 +255,10 @@ njf:
     # Tri-plane optimiser: adam_uniform (one second-moment scale per plane: texels move by their evidence) or adam
     # (per texel); learning-rate schedule of both optimisers: constant or linear (to 0 at the last step).
     triplane_optimizer: adam_uniform
+    # The colour's share of the tri-plane gradient: shared (stepped with the geometry's) or adam (per-texel Adam apart).
+    color_triplane_optimizer: adam
+    # Fine stage on a coarse one: steps first fitting its base colours to the coarse ones carried to its vertices (0 = off).
+    color_init_steps: 30
     lr_schedule: linear
     # Tri-plane resolution and channels, MLP widths, tri-plane box padding.
     resolution: 128
@@ -390,6 +398,9 @@ refinement:
   pose_joints: all
   # Render and compare at this fraction of the frame resolution.
   resolution_scale: 0.5
+  # Optical-flow term over consecutive frames (each test frame and the one before it, held at its pose when it is
+  # not refined, e.g. the last train frame): projected vertex motion against the images' flow (0 = off).
+  w_flow: 1.0
   # Steps between evaluations of a variant's pose-dependent canonical shape (NJF: Jacobian field and Poisson
   # solve) at the step's poses, held in between, the gradient through the skinning only (0 = evaluate and
   # differentiate it every step: ~2.5x the CPU time of njf_fine for the same test metrics; LBS: no change).

@@ -538,6 +538,8 @@ properties:
           lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.003}
           lr_triplane: {description: 'Learning rate of the tri-plane features (see triplane_optimizer).', type: number, minimum: 0, default: 0.03}
           triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (per-texel Adam: every texel with any gradient moves about lr_triplane per step).', type: string, enum: [adam_uniform, adam], default: "adam"}
+          color_triplane_optimizer: {description: 'How the colour''s share of the tri-plane gradient (through the colour field''s vertex latents) steps: "shared" (summed with the geometry''s share, stepped by triplane_optimizer) or "adam" (stepped apart by per-texel Adam at lr_triplane; the geometry''s share by triplane_optimizer).', type: string, enum: [shared, adam], default: "shared"}
+          color_init_steps: {description: "A fine stage built on a coarse one first fits its base colours (E_f and psi_b, Adam, L1) to the coarse stage's base colours carried to the fine vertices (interpolated at their closest points on the coarse mesh) for this many steps; 0 = off.", type: integer, minimum: 0, default: 0}
           lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", or "linear" (to 0 at the last step).', type: string, enum: [linear, constant], default: "constant"}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 64}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
@@ -576,6 +578,8 @@ properties:
           lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.001}
           lr_triplane: {description: 'Learning rate of the tri-plane features (see triplane_optimizer).', type: number, minimum: 0, default: 0.01}
           triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (per-texel Adam: every texel with any gradient moves about lr_triplane per step).', type: string, enum: [adam_uniform, adam], default: "adam_uniform"}
+          color_triplane_optimizer: {description: 'How the colour''s share of the tri-plane gradient (through the colour field''s vertex latents) steps: "shared" (summed with the geometry''s share, stepped by triplane_optimizer) or "adam" (stepped apart by per-texel Adam at lr_triplane; the geometry''s share by triplane_optimizer).', type: string, enum: [shared, adam], default: "adam"}
+          color_init_steps: {description: "A fine stage built on a coarse one first fits its base colours (E_f and psi_b, Adam, L1) to the coarse stage's base colours carried to the fine vertices (interpolated at their closest points on the coarse mesh) for this many steps; 0 = off.", type: integer, minimum: 0, default: 30}
           lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", or "linear" (to 0 at the last step).', type: string, enum: [linear, constant], default: "linear"}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 128}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
@@ -705,6 +709,7 @@ properties:
       smooth_frames: {description: Gaussian sigma in frames of the jitter prior's smoothing (as canonical.smooth_frames)., type: number, minimum: 0, default: 1.0}
       pose_joints: {description: 'Joints whose rotations are refined: "root", "major" or "all".', type: string, enum: [root, major, all], default: all}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+      w_flow: {description: "Weight of the optical-flow term over consecutive frames (each test frame and the frame before it, that one held at its pose when not refined): per pair the mean L1 between the seen vertices' projected motion and the images' flow, in normalised image coordinates (0 = off).", type: number, minimum: 0, default: 1.0}
       deformation_every: {description: "Steps between evaluations of the variant's pose-dependent canonical shape (NJF field and Poisson solve) at the step's poses, held in between with the gradient through the skinning only (0 = evaluated and differentiated every step).", type: integer, minimum: 0, default: 5}
 
   evaluation:

@@ -188,7 +188,8 @@ def test_triplane_optimiser_moves_texels_by_their_evidence():
     moved = {}
     for kind in ("adam_uniform", "adam"):
         planes, other = torch.nn.Parameter(torch.zeros(3, 2, 4, 4)), torch.nn.Parameter(torch.zeros(2))
-        opts = njf.optimisers([planes], [other], NJFConfig.from_dict({"triplane_optimizer": kind, "lr_triplane": 0.01}, "fine"))
+        opts = njf.optimisers([planes], [other], NJFConfig.from_dict({"triplane_optimizer": kind, "color_triplane_optimizer": "shared",
+                                                                          "lr_triplane": 0.01}, "fine"))
         for _ in range(5):
             planes.grad, other.grad = grad.clone(), torch.ones(2)
             for o in opts:
@@ -203,6 +204,80 @@ def test_triplane_optimiser_moves_texels_by_their_evidence():
         assert (m != 0).sum() == 2
     with pytest.raises(ValueError, match="triplane_optimizer"):
         njf.optimisers([planes], [other], NJFConfig.from_dict({"triplane_optimizer": "sgd"}, "fine"))
+
+
+def test_colour_share_of_the_triplane_gradient_is_stepped_per_texel():
+    """color_triplane_optimizer "adam": the geometry's share of the gradient keeps AdamUniform, the colour's
+    share is stepped by per-texel Adam, so a colour texel with a 100x weaker gradient than the strongest
+    geometry texel still moves by lr; shared, AdamUniform's one scale moves it 100x less."""
+    geo, col = torch.zeros(3, 2, 4, 4), torch.zeros(3, 2, 4, 4)
+    geo[0, 0, 1, 1], col[1, 1, 2, 3] = 1.0, 0.01
+    moved = {}
+    for kind in ("shared", "adam"):
+        cfg = NJFConfig.from_dict({"triplane_optimizer": "adam_uniform", "color_triplane_optimizer": kind, "lr_triplane": 0.01}, "fine")
+        planes, other = torch.nn.Parameter(torch.zeros(3, 2, 4, 4)), torch.nn.Parameter(torch.zeros(2))
+        opts = njf.optimisers([planes], [other], cfg)
+        assert len(opts) == (3 if kind == "adam" else 2)
+        for it in range(5):
+            njf.set_learning_rates(opts, cfg, 0)
+            other.grad = torch.ones(2)
+            planes.grad = geo.clone() if kind == "adam" else geo + col
+            njf.step_optimisers(opts, [planes], col.clone() if kind == "adam" else None)
+        moved[kind] = -planes.detach()
+    assert moved["shared"][1, 1, 2, 3].item() == pytest.approx(0.05 * 0.01, rel=1e-3)
+    assert moved["adam"][1, 1, 2, 3].item() == pytest.approx(0.05, rel=1e-3)
+    assert moved["adam"][0, 0, 1, 1].item() == pytest.approx(0.05, rel=1e-4)  # the geometry texel as before
+    with pytest.raises(ValueError, match="color_triplane_optimizer"):
+        njf.optimisers([planes], [other], NJFConfig.from_dict({"color_triplane_optimizer": "sgd"}, "fine"))
+
+
+def test_trainer_splits_the_triplane_gradient_into_geometry_and_colour(subject, coarse_run):
+    """With the colour's share apart, E_f's gradient of the fine stage's loss is the geometry's share (planes.grad)
+    plus the colour's (the detached copy the colour field read); both are non-zero."""
+    from avatar.train.targets import load_targets
+
+    coarse_out, _ = coarse_run
+    coarse = {"model": coarse_out["model"], "mesh": str(subject / "coarse.ply"), "rig": str(subject / "rig_coarse.zarr")}
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    train = np.arange(10)
+    masks, normals, K, nw = load_targets(subject / "labels.zarr", frames, 1.0, "cpu", train)
+    grads = {}
+    for kind in ("shared", "adam"):
+        cfg = NJFConfig.from_dict({**FAST, "color_triplane_optimizer": kind}, "fine")
+        model = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
+        with torch.no_grad():
+            model.encoder.planes.normal_(0.0, 0.01, generator=torch.Generator().manual_seed(0))  # as after a few steps
+        trainer = njf.Trainer(model, cfg, njf.scaled_images(frames.images[train], 64, 64, "cpu"), masks, normals, K,
+                              torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32),
+                              torch.as_tensor(frames.rotations[train]), torch.as_tensor(frames.translation[train]),
+                              nw, njf.sdf_targets(model, *read_ply(subject / "coarse.ply")), None)
+        sum(trainer.step(torch.tensor([[2, 3]])).values()).backward()
+        grads[kind] = (model.encoder.planes.grad.clone(),
+                       None if trainer.color_planes is None else trainer.color_planes.grad.clone())
+    total, _ = grads["shared"]
+    geometry, colour = grads["adam"]
+    assert geometry.abs().sum() > 0 and colour.abs().sum() > 0
+    torch.testing.assert_close(geometry + colour, total, rtol=1e-4, atol=1e-9)
+
+
+def test_fine_colours_start_from_the_coarse_render(subject, coarse_run):
+    """color_init_steps: the carried targets are the coarse base colours at the coarse vertices and their edge's
+    mean at the new ones; fitting moves the fine base colours towards a target (through E_f and psi_b only)."""
+    coarse_out, _ = coarse_run
+    coarse = {"model": coarse_out["model"], "mesh": str(subject / "coarse.ply"), "rig": str(subject / "rig_coarse.zarr")}
+    cfg = NJFConfig.from_dict({**FAST, "color_init_steps": 20}, "fine")
+    fine = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
+    cv, cf = read_ply(subject / "coarse.ply")
+    trained = load_njf(coarse_out["model"], cv, cf, read_rig(subject / "rig_coarse.zarr"))
+    target = njf.carried_base_colors(fine, trained, cv, cf)  # [Nf,3]
+    with torch.no_grad():
+        z = trained.vertex_latent()
+        c_coarse, _ = trained.color(z, torch.zeros(1, len(z), 3))
+    torch.testing.assert_close(target[: len(cv)], c_coarse, atol=1e-5, rtol=0)  # midpoint subdivision: coarse vertices first
+    field = {k: p.clone() for k, p in fine.field.state_dict().items()}
+    fit = njf.fit_base_colors(fine, target.flip(-1), cfg)  # a target far from the start (channels swapped)
+    assert fit["l1_after"] < 0.7 * fit["l1_before"], fit
+    assert all(torch.equal(p, field[k]) for k, p in fine.field.state_dict().items())  # the Jacobian field untouched
 
 
 def test_linear_schedule_falls_to_zero_and_sets_both_optimisers():

@@ -40,7 +40,11 @@ features, so the closest point at Phi(x) is that of x (train Chamfer 7.09 mm).
 
 The coarse stage trains (E_c, psi_c, psi_b, psi_r) on M_c; the fine stage trains (E_f, psi_f,
 psi_b, psi_r) on M_f with E_c frozen (z_f = E_f(x) + E_c(x), eq. 5), starting from the coarse stage's
-psi_c, psi_b, psi_r and E_f = 0 (`build_model`), or alone from scratch (njf_no_c2f).
+psi_c, psi_b, psi_r and E_f = 0 (`build_model`), or alone from scratch (njf_no_c2f). With
+color_init_steps > 0 its base colours are first fitted to the coarse stage's, carried to the fine
+vertices (`carried_base_colors`: read at the new vertices, the coarse field is not what the coarse render
+interpolated there). With color_triplane_optimizer "adam" the colour's share of the tri-plane gradient
+is stepped per texel apart from the geometry's (`optimisers`, `step_optimisers`).
 Only train frames are read (read_frames(gt=False), split["train"]); batches depend only on
 (seed, iteration), so a killed and resumed run equals an uninterrupted one.
 """
@@ -62,7 +66,7 @@ from avatar.body.rig import read_rig
 from avatar.device import get_device
 from avatar.geometry.large_steps import AdamUniform
 from avatar.geometry.operators import dual_laplacian, to_torch_sparse, umbrella, uniform_laplacian
-from avatar.geometry.sdf import closest_normals
+from avatar.geometry.sdf import closest_normals, closest_point_weights
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply, write_ply
@@ -82,6 +86,7 @@ log = logging.getLogger(__name__)
 
 STAGES = ("coarse", "fine")
 TRIPLANE_OPTIMIZERS = ("adam_uniform", "adam")
+COLOR_TRIPLANE_OPTIMIZERS = ("shared", "adam")
 LR_SCHEDULES = ("linear", "constant")
 TERMS = ("rgb", "ssim", "lpips", "mask", "normal", "residual", "sdf", "reg", "laplacian", "color_base", "color")
 
@@ -110,6 +115,17 @@ class NJFConfig:
     tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at
     most lr_triplane per step) or "adam" (torch Adam: every texel with any gradient moves about
     lr_triplane per step, however few faces read it)."""
+    color_triplane_optimizer: str = "shared"
+    """How the colour's share of the tri-plane gradient (through the colour field's vertex latents) steps:
+    "shared" (summed with the geometry's share and stepped by `triplane_optimizer`) or "adam" (stepped apart
+    by per-texel torch Adam at lr_triplane, the geometry's share by `triplane_optimizer`): a texture texel's
+    evidence is its own pixels, while AdamUniform's one scale per tensor, set by the largest gradient,
+    left the fine tri-plane's colour texels almost still."""
+    color_init_steps: int = 0
+    """A fine stage built on a coarse one first fits its base colours c_b (E_f at lr_triplane, psi_b at lr:
+    Adam, L1) to the coarse stage's base colours carried to the fine vertices (`carried_base_colors`) for
+    this many steps, before the image steps; 0 = off. The coarse colour field was only seen at the coarse
+    vertices; read at the fine mesh's new vertices it is not what the coarse render interpolated there."""
     resolution: int = 64
     """Tri-plane resolution (paper: 64 coarse, 128 fine)."""
     channels: int = 32
@@ -181,11 +197,14 @@ class NJFConfig:
 # The fine tri-plane steps with AdamUniform (each texel by its evidence; per-texel Adam moved every read
 # texel by about lr and added high-frequency noise) and both rates fall linearly to 0, so the last
 # pairs' residuals do not stay in the weights (docs/architecture.md, "Pose dependence and the fine stage").
+# Its colour starts from the coarse render (color_init_steps) and its share of the tri-plane gradient steps
+# per texel (color_triplane_optimizer), so the fine tri-plane learns appearance (same docs, "mesh colours").
 STAGE_DEFAULTS = {
     "coarse": {},
     "fine": {"resolution": 128, "lam": 1.0, "w_residual": 20.0, "w_sdf": 0.1, "w_laplacian": 30000.0,
              "w_color_base": 0.1, "w_color": 0.1, "iterations": 60, "lr": 1e-3, "lr_triplane": 1e-2,
-             "checkpoint_every": 20, "triplane_optimizer": "adam_uniform", "lr_schedule": "linear"},
+             "checkpoint_every": 20, "triplane_optimizer": "adam_uniform", "lr_schedule": "linear",
+             "color_triplane_optimizer": "adam", "color_init_steps": 30},
 }
 
 
@@ -249,6 +268,7 @@ class Trainer:
         # image, grid_sample's convention), so w_residual means the same at any resolution.
         self.flow_unit = torch.tensor([2.0 / self.W, 2.0 / self.H], device=device)
         self.weights = {t: getattr(cfg, f"w_{t}") for t in TERMS}
+        self.color_planes = None  # the last step's detached copy of E's planes (colour's gradient share), if any
         if lpips_model is None:
             self.weights["lpips"] = 0.0
 
@@ -265,7 +285,10 @@ class Trainer:
         with _timed(timer, "lbs", dev):
             posed = lbs(phi, m.weights, self.rotations[ids], self.translation[ids], m.rest_joints, m.parents)
         with _timed(timer, "field", dev):
-            c_b, c = m.colors(posed)
+            # The colour's share of E's gradient collects in a detached copy when it steps apart (optimisers).
+            self.color_planes = (m.encoder.planes.detach().requires_grad_(True)
+                                 if cfg.color_triplane_optimizer == "adam" else None)
+            c_b, c = m.colors(posed, self.color_planes)
         with _timed(timer, "render", dev):
             out = render_mesh(posed, m.faces, self.K[ids], self.w2c[ids], self.H, self.W, attrs={"rgb": c})
         with _timed(timer, "losses", dev):
@@ -358,6 +381,41 @@ def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | 
     return model
 
 
+def carried_base_colors(model: NJFModel, coarse: NJFModel, coarse_verts, coarse_faces) -> torch.Tensor:
+    """[N,3]: the coarse model's base colours c_b at its vertices, interpolated at each of `model`'s rest vertices'
+    closest point on the coarse canonical mesh (coarse_verts [Nc,3], coarse_faces [Fc,3]): the colours the
+    coarse render showed there (at the coarse vertices themselves, theirs; at a midpoint, its edge's mean)."""
+    weights = closest_point_weights(model.verts.double().cpu().numpy(), coarse_verts, coarse_faces)  # [N,Nc]
+    with torch.no_grad():
+        z = coarse.vertex_latent()
+        c_b, _ = coarse.color(z, torch.zeros(1, len(z), 3, device=z.device))
+    return torch.as_tensor(weights @ c_b.double().cpu().numpy(), dtype=torch.float32, device=model.verts.device)
+
+
+def fit_base_colors(model: NJFModel, target: torch.Tensor, cfg: NJFConfig) -> dict:
+    """cfg.color_init_steps Adam steps of model's base colours c_b [N,3] towards target [N,3] (mean L1) through
+    E_f (lr_triplane) and psi_b (lr) alone. Returns {"l1_before", "l1_after"}."""
+    planes, base = model.encoder.planes, list(model.color.base.parameters())
+    opts = [torch.optim.Adam([planes], lr=cfg.lr_triplane), torch.optim.Adam(base, lr=cfg.lr)]
+    zero = torch.zeros(1, len(target), 3, device=target.device)
+    out = {}
+    for it in range(cfg.color_init_steps + 1):
+        c_b, _ = model.color(model.vertex_latent(), zero)
+        loss = (c_b - target).abs().mean()
+        if it == 0:
+            out["l1_before"] = loss.item()
+        if it == cfg.color_init_steps:
+            out["l1_after"] = loss.item()
+            break
+        for o in opts:
+            o.zero_grad()
+        loss.backward()
+        for o in opts:
+            o.step()
+    model.zero_grad(set_to_none=True)
+    return out
+
+
 def sdf_targets(model: NJFModel, sdf_verts, sdf_faces) -> tuple[torch.Tensor, torch.Tensor]:
     """The SDF prior's unit normals (face [F,3], vertex [N,3]) at the model's rest face centres and
     vertices: the exact SDF gradient of the initial coarse mesh (sdf_verts, sdf_faces) there."""
@@ -367,11 +425,31 @@ def sdf_targets(model: NJFModel, sdf_verts, sdf_faces) -> tuple[torch.Tensor, to
 
 
 def optimisers(planes: list, others: list, cfg: NJFConfig) -> list[torch.optim.Optimizer]:
-    """The tri-plane features' optimiser (cfg.triplane_optimizer, lr_triplane) and the MLPs' Adam (lr)."""
+    """The tri-plane features' optimiser (cfg.triplane_optimizer, lr_triplane), the MLPs' Adam (lr) and, with
+    color_triplane_optimizer "adam", a per-texel Adam (lr_triplane) of the same planes for the colour's share
+    of their gradient (`step_optimisers`)."""
     if cfg.triplane_optimizer not in TRIPLANE_OPTIMIZERS:
         raise ValueError(f"njf: triplane_optimizer must be one of {TRIPLANE_OPTIMIZERS}, got {cfg.triplane_optimizer!r}")
+    if cfg.color_triplane_optimizer not in COLOR_TRIPLANE_OPTIMIZERS:
+        raise ValueError(f"njf: color_triplane_optimizer must be one of {COLOR_TRIPLANE_OPTIMIZERS}, "
+                         f"got {cfg.color_triplane_optimizer!r}")
     kind = AdamUniform if cfg.triplane_optimizer == "adam_uniform" else torch.optim.Adam
-    return [kind(planes, lr=cfg.lr_triplane), torch.optim.Adam(others, lr=cfg.lr)]
+    opts = [kind(planes, lr=cfg.lr_triplane), torch.optim.Adam(others, lr=cfg.lr)]
+    if cfg.color_triplane_optimizer == "adam":
+        opts.append(torch.optim.Adam(planes, lr=cfg.lr_triplane))
+    return opts
+
+
+def step_optimisers(opts: list[torch.optim.Optimizer], planes: list, color_grad: torch.Tensor | None) -> None:
+    """One step of `optimisers` after backward: planes' .grad holds the geometry's share of their gradient,
+    color_grad (None when shared) the colour's share, stepped by the third optimiser (planes: one tensor)."""
+    for o in opts[:2]:
+        o.step()
+    if len(opts) > 2:
+        if len(planes) != 1:
+            raise ValueError(f"njf: the colour's tri-plane optimiser steps one plane tensor, got {len(planes)}")
+        planes[0].grad = color_grad
+        opts[2].step()
 
 
 def lr_factor(cfg: NJFConfig, iteration: int) -> float:
@@ -383,10 +461,10 @@ def lr_factor(cfg: NJFConfig, iteration: int) -> float:
 
 
 def set_learning_rates(opts: list[torch.optim.Optimizer], cfg: NJFConfig, iteration: int) -> None:
-    """Set the tri-plane and MLP learning rates (the order of `optimisers`) for `iteration`: a function of
+    """Set the tri-plane, MLP (and colour tri-plane) learning rates (the order of `optimisers`) for `iteration`: a function of
     the iteration alone, so a resumed run has the same rates."""
     f = lr_factor(cfg, iteration)
-    for o, lr in zip(opts, (cfg.lr_triplane, cfg.lr)):
+    for o, lr in zip(opts, (cfg.lr_triplane, cfg.lr, cfg.lr_triplane)):
         for group in o.param_groups:
             group["lr"] = lr * f
 
@@ -422,6 +500,11 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
         raise ValueError(f"{frames_path}: the train split {train[:10].tolist()} has no two consecutive frames")
 
     model = build_model(mesh_path, rig_path, stage, cfg, coarse, device)
+    color_init = "off"
+    if coarse is not None and cfg.color_init_steps > 0:  # deterministic; a resumed run then loads its checkpoint
+        cv, cf = read_ply(coarse["mesh"])
+        trained = load_njf(coarse["model"], cv, cf, read_rig(coarse["rig"]), device=device)
+        color_init = fit_base_colors(model, carried_base_colors(model, trained, cv, cf), cfg)
     lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
     trainer = Trainer(
         model, cfg, scaled_images(frames.images[train], H, W, device), masks, normals, K,
@@ -463,8 +546,7 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
         for o in opts:
             o.zero_grad()
         loss.backward()
-        for o in opts:
-            o.step()
+        step_optimisers(opts, planes, None if trainer.color_planes is None else trainer.color_planes.grad)
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
             bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
@@ -481,7 +563,7 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
     report = {
         "stage": stage, "variant": variant, "iterations": cfg.iterations, "faces": int(model.faces.shape[0]),
         "vertices": int(model.verts.shape[0]), "train_frames": len(train), "pairs": int(len(pairs)),
-        "builds_on_coarse": coarse is not None, "lpips": "used" if lpips_model is not None else f"off: {lpips_reason}",
+        "builds_on_coarse": coarse is not None, "color_init": color_init, "lpips": "used" if lpips_model is not None else f"off: {lpips_reason}",
         "residual_flow": trainer.residual.provenance() if trainer.residual is not None else "off",
         "seconds_per_step": seconds / max(cfg.iterations - start, 1),
         "train_label_losses_before": before, "train_label_losses_after": after,
