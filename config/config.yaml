@@ -328,6 +328,9 @@ gaussians:
     thickness: 0.1
     size: 1.5
     upsample: 2
+    # A free RGB offset per Gaussian on top of the colour fields (zero-initialised), and its learning rate.
+    face_colors: false
+    lr_face_color: 0.01
     # Opacity-compensated low-pass filter (Mip-Splatting, gsplat's "antialiased" mode): sub-pixel Gaussians
     # keep their footprint instead of growing to the 0.3 px^2 dilation (silhouettes as sharp as the mesh's).
     antialiased: true
@@ -345,6 +348,12 @@ gaussians:
     # Residual flow estimator without a WAFT model; render resolution as a fraction of the frames'.
     residual_backend: opencv_dis
     resolution_scale: 1.0
+    # Per-train-frame pose corrections learned with the Gaussians (Adam learning rate, 0 = the train poses as
+    # given; L2 priors on rotation and translation corrections; corrected joints: root, major or all).
+    lr_pose: 0.0
+    w_pose: 1.0
+    w_trans: 10.0
+    pose_joints: all
     # Checkpoint and loss-curve intervals, pair-sampling seed.
     checkpoint_every: 50
     log_every: 10
@@ -362,9 +371,13 @@ rendering:
   # Evaluate every k-th frame of each split; frames rendered together.
   frame_stride: 1
   batch_frames: 4
-  # Test-time refinement of the test poses against RGB and label mask (Adam steps per chunk of frames,
-  # 0 = off; learning rate, chunks and priors from `refinement`) and its two loss weights.
+  # Test-time refinement of the test poses against RGB and label mask (Adam steps per chunk of frames and
+  # per level, 0 = off; learning rate, chunks and priors from `refinement`), its levels' resolutions (fractions
+  # of the evaluation resolution, coarse to fine), the steps between evaluations of the pose-dependent shape
+  # (held in between, 0 = every step), and its two loss weights.
   rgb_iterations: 10
+  rgb_scales: [1.0]
+  rgb_deformation_every: 0
   refine_w_rgb: 1.0
   refine_w_mask: 1.0
   # Write side-by-side PNGs of the test frames (input, the variant, error) to {variant}/eval/images/.

@@ -653,6 +653,8 @@ properties:
           size: {description: 'Initial in-plane scales as a fraction of the face''s (the triangle''s second moments).', type: number, exclusiveMinimum: 0, default: 1.5}
           antialiased: {description: 'Render with the opacity-compensated low-pass filter (Mip-Splatting, gsplat''s antialiased mode) so sub-pixel Gaussians do not grow to the dilation''s size.', type: boolean, default: true}
           upsample: {description: 'Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution).', type: integer, minimum: 1, default: 2}
+          face_colors: {description: 'Give every Gaussian a free RGB offset on top of the colour fields (zero-initialised).', type: boolean, default: false}
+          lr_face_color: {description: 'Adam learning rate of those per-Gaussian colour offsets.', type: number, minimum: 0, default: 0.01}
           w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
           w_ssim: {description: 'D-SSIM weight (paper 2).', type: number, minimum: 0, default: 2.0}
           w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
@@ -663,6 +665,10 @@ properties:
           w_residual: {description: 'Residual flow weight on the Gaussian flow map (paper 20), in normalised image coordinates ([-1, 1] across the image) as the NJF stages.', type: number, minimum: 0, default: 20.0}
           residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
           resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+          lr_pose: {description: 'Adam learning rate of per-train-frame pose corrections learned with the Gaussians (radians, metres; 0 = the train poses as given).', type: number, minimum: 0, default: 0.0}
+          w_pose: {description: 'L2 prior on those rotation corrections (radians squared, summed over joints, mean over frames).', type: number, minimum: 0, default: 1.0}
+          w_trans: {description: 'L2 prior on those translation corrections (metres squared, mean over frames).', type: number, minimum: 0, default: 10.0}
+          pose_joints: {description: 'Joints whose train rotations are corrected: root, major or all (avatar.train.poses).', type: string, enum: [root, major, all], default: all}
           checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 50}
           log_every: {description: 'Record the loss curve every this many steps.', type: integer, minimum: 1, default: 10}
           seed: {description: 'Seed of the pair sampling.', type: integer, default: 0}
@@ -683,7 +689,9 @@ properties:
       resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
       frame_stride: {description: 'Evaluate every k-th frame of each split.', type: integer, minimum: 1, default: 1}
       batch_frames: {description: 'Frames rendered together.', type: integer, minimum: 1, default: 4}
-      rgb_iterations: {description: 'Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames, from the variant''s refined poses (0 = measure at those poses).', type: integer, minimum: 0, default: 10}
+      rgb_iterations: {description: 'Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames and per level of rgb_scales, from the variant''s refined poses (0 = measure at those poses).', type: integer, minimum: 0, default: 10}
+      rgb_scales: {description: 'Resolutions (fractions of the evaluation resolution) of that refinement''s levels, coarse to fine.', type: array, items: {type: number, exclusiveMinimum: 0, maximum: 1}, minItems: 1, default: [1.0]}
+      rgb_deformation_every: {description: 'refinement.deformation_every of that refinement: steps between evaluations of the variant''s pose-dependent shape, held in between (0 = the full variant at every step).', type: integer, minimum: 0, default: 0}
       refine_w_rgb: {description: 'Weight of the composited-RGB L1 in that refinement.', type: number, minimum: 0, default: 1.0}
       refine_w_mask: {description: 'Weight of the mask L1 in that refinement.', type: number, minimum: 0, default: 1.0}
       save_images: {description: 'Write the side-by-side PNGs of the test frames (input, the variant, error).', type: boolean, default: true}

@@ -61,7 +61,7 @@ def njf_of(subject):
 def outputs(d):
     d.mkdir(parents=True, exist_ok=True)
     names = {"model": "model.pt", "ply": "canonical.ply", "curves_csv": "curves.csv", "curves_png": "curves.png",
-             "report": "report.json", "checkpoint": "checkpoint.pt"}
+             "report": "report.json", "checkpoint": "checkpoint.pt", "poses": "poses.zarr"}
     return {k: str(d / v) for k, v in names.items()}
 
 
@@ -140,6 +140,30 @@ def test_train_gaussians_beats_its_start_and_exports(subject, tmp_path):
     assert json.loads((tmp_path / "a" / "report.json").read_text())["geometry"] == "frozen njf_fine"
 
 
+def test_train_pose_corrections_undo_a_known_misalignment(subject, tmp_path):
+    """Train poses shifted by a different 3 cm per frame: learned with the Gaussians (lr_pose > 0), the
+    corrections move the written train poses toward the truth and the RGB loss ends lower than with the
+    shifted poses held."""
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    train = np.asarray(frames.split["train"])
+    shift = np.zeros_like(frames.translation)
+    shift[train, :2] = 0.03 * np.where(np.random.default_rng(1).random((len(train), 2)) < 0.5, -1.0, 1.0)
+    write_group(tmp_path / "shifted.zarr", {"rotations": frames.rotations, "translation": frames.translation + shift}, {})
+    runs = {}
+    for lr_pose in (0.0, 0.02):
+        out = outputs(tmp_path / f"lr{lr_pose}")
+        report = train_gaussians(subject / "frames.zarr", subject / "labels.zarr", subject / "njf.pt", subject / "fine.ply",
+                                 subject / "rig_fine.zarr", tmp_path / "shifted.zarr", out,
+                                 {**FAST, "w_residual": 0.0, "lr_pose": lr_pose, "pose_joints": "root", "w_trans": 0.0})
+        fitted, _ = read_group(out["poses"])
+        err = np.abs(fitted["translation"] - frames.translation)[train, :2].mean()
+        rgb = pd.read_csv(out["curves_csv"])["rgb"].iloc[-3:].mean()
+        runs[lr_pose] = (err, rgb, report["train_poses"])
+    (err0, rgb0, how0), (err1, rgb1, how1) = runs[0.0], runs[0.02]
+    assert err0 == pytest.approx(0.03, rel=1e-4) and how0 == "as given" and how1 == "corrected with the Gaussians"
+    assert err1 < 0.7 * err0 and rgb1 < rgb0, runs
+
+
 class _ConstantResidual:
     """A residual flow estimator stub: the same fraction `c` of the image width everywhere (pixels [P,H,W,2])."""
 
@@ -161,7 +185,8 @@ def test_residual_flow_term_is_resolution_independent(subject):
     frames = read_frames(subject / "frames.zarr", gt=False)
     ids = np.arange(4)
     rot, trans = torch.as_tensor(frames.rotations[ids]), torch.as_tensor(frames.translation[ids])
-    posed = model.posed_mesh(rot, trans)
+    shape = njf.deform(rot).detach()
+    poses = gtrain.TrainPoses(rot, trans, read_rig(subject / "rig_fine.zarr"))
     w2c = torch.as_tensor(frames.world_to_cam[ids])
     cfg = gtrain.GaussianConfig(w_residual=20.0, w_lpips=0.0)
     pairs = torch.tensor([[0, 1], [2, 3]])
@@ -170,14 +195,14 @@ def test_residual_flow_term_is_resolution_independent(subject):
         K = torch.as_tensor(scale_intrinsics(frames.K[ids], (frames.H, frames.W), (size, size)), dtype=torch.float32)
         images = scaled_images(frames.images[ids], size, size, "cpu")
         masks = torch.ones(len(ids), size, size)
-        trainer = gtrain.GaussianTrainer(model, cfg, images, masks, K, w2c, rot, posed, _ConstantResidual(0.01))
+        trainer = gtrain.GaussianTrainer(model, cfg, images, masks, K, w2c, shape, poses, _ConstantResidual(0.01))
         with torch.no_grad():
             terms.append(trainer.step(pairs, torch.zeros(4, 3))["residual"].item())
     assert terms[0] == pytest.approx(terms[1], rel=1e-5) and terms[0] == pytest.approx(20.0 * 2 * 0.02, rel=1e-5), terms
 
 
 def test_killed_training_resumes_from_checkpoint(subject, tmp_path, monkeypatch):
-    full, _ = run(subject, tmp_path / "full", iterations=12, w_residual=0.0)
+    full, _ = run(subject, tmp_path / "full", iterations=12, w_residual=0.0, lr_pose=0.01)
     calls = {"n": 0}
     real = gtrain.render_gaussians
 
@@ -189,14 +214,16 @@ def test_killed_training_resumes_from_checkpoint(subject, tmp_path, monkeypatch)
 
     monkeypatch.setattr(gtrain, "render_gaussians", dying)
     with pytest.raises(KeyboardInterrupt):
-        run(subject, tmp_path / "resumed", iterations=12, w_residual=0.0)
+        run(subject, tmp_path / "resumed", iterations=12, w_residual=0.0, lr_pose=0.01)
     assert torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["iteration"] == 8
     assert not (tmp_path / "resumed" / "model.pt").exists()
     monkeypatch.setattr(gtrain, "render_gaussians", real)
-    resumed, _ = run(subject, tmp_path / "resumed", iterations=12, w_residual=0.0)
+    resumed, _ = run(subject, tmp_path / "resumed", iterations=12, w_residual=0.0, lr_pose=0.01)
     a, b = read_gaussian_ply(full["ply"]), read_gaussian_ply(resumed["ply"])
     for k in a:
         assert np.allclose(a[k], b[k], atol=1e-5), k
+    pa, pb = read_group(full["poses"])[0], read_group(resumed["poses"])[0]
+    assert np.allclose(pa["rotations"], pb["rotations"], atol=1e-6) and np.allclose(pa["translation"], pb["translation"], atol=1e-6)
 
 
 def test_composite_over_the_background():
@@ -258,6 +285,50 @@ def test_rgb_refinement_recovers_a_shifted_pose(subject, tmp_path):
     err_after = np.abs(trans - frames.translation[ids])[:, 0]
     assert np.all(np.array(info["loss_after"]) < np.array(info["loss_before"])), info
     assert np.all(err_after < 0.6 * err_before), (err_before, err_after)
+
+
+def test_coarse_to_fine_rgb_refinement_beats_one_scale(subject, tmp_path):
+    """Gaussians with a random colour per face (texture as fine as the faces) render the target at the true
+    pose; from a root shifted by ~5 pixels, 3 levels x 4 steps (images area-averaged at the coarse levels)
+    end closer to the truth than 12 steps at the full resolution, whose RGB loss is dominated by the
+    texture's pixel-scale ripples."""
+    from types import SimpleNamespace
+
+    from avatar.io.video import scale_intrinsics
+    from avatar.models.gaussians import save_gaussians
+
+    torch.manual_seed(0)
+    njf = njf_of(subject)
+    model = GaussianModel(njf, hidden=8, face_colors=True, antialiased=True)
+    with torch.no_grad():
+        model.color.residual_out.weight.zero_()
+        model.color.residual_out.bias.zero_()
+        model.face_color.copy_(torch.rand_like(model.face_color) - model.color(model.latent(), torch.zeros(1, len(model.faces), 3))[0])
+    save_gaussians(tmp_path / "random.pt", model)
+    paths = {"model": str(subject / "njf.pt"), "mesh": str(subject / "fine.ply"), "rig": str(subject / "rig_fine.zarr"),
+             "gaussians": str(tmp_path / "random.pt")}
+    render = _Renderer("gaussians", paths, "ours", "cpu")
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    ids, H, W = np.array([8, 9]), 96, 96
+    K = scale_intrinsics(frames.K, (frames.H, frames.W), (H, W)).astype(np.float32)
+    rot, trans = frames.rotations[ids], frames.translation[ids]
+    f32 = dict(dtype=torch.float32)
+    with torch.no_grad():
+        rgb, alpha = render(torch.as_tensor(rot), torch.as_tensor(trans), torch.as_tensor(K[ids]),
+                            torch.as_tensor(frames.world_to_cam[ids], **f32), H, W)
+    images = np.zeros((frames.T, H, W, 3), np.uint8)
+    images[ids] = (composite(rgb, alpha, torch.ones(3)).numpy() * 255 + 0.5).astype(np.uint8)
+    target = SimpleNamespace(images=images, K=K, world_to_cam=frames.world_to_cam, H=H, W=W)
+    shifted = trans + np.array([0.08, -0.06, 0.0], np.float32)  # ~ 5 px at 96 px
+    refinement = {"lr_pose": 0.01, "pose_joints": "root", "w_trans": 0.0, "w_pose": 0.0}
+    errors = {}
+    for scales in ([1.0], [0.25, 0.5, 1.0]):
+        cfg = RenderingConfig(rgb_iterations=12 if len(scales) == 1 else 4, rgb_scales=scales, refine_w_mask=0.0)
+        _, out, info = refine_rgb(render, target, ids, rot, shifted, alpha.clamp(0, 1), H, W, torch.ones(3), cfg, refinement)
+        errors[len(scales)] = np.linalg.norm((out - trans)[:, :2], axis=1).mean()
+        assert len(info["levels"]) == len(scales)
+    start = np.linalg.norm((shifted - trans)[:, :2], axis=1).mean()
+    assert errors[3] < 0.5 * start and errors[3] < 0.6 * errors[1], (start, errors)
 
 
 def test_config_schema_and_dataclass_defaults_agree():

@@ -25,6 +25,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
+from torch.nn import functional as F
 
 from avatar.device import get_device
 from avatar.eval.refine import refine_poses
@@ -61,8 +62,13 @@ class RenderingConfig:
     batch_frames: int = 4
     """Frames rendered together."""
     rgb_iterations: int = 10
-    """Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames,
-    from the variant's refined poses (0 = measure at those poses)."""
+    """Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames
+    and per level of rgb_scales, from the variant's refined poses (0 = measure at those poses)."""
+    rgb_scales: tuple = (1.0,)
+    """Resolutions (fractions of the evaluation resolution) of that refinement's levels, coarse to fine."""
+    rgb_deformation_every: int = 0
+    """refinement.deformation_every of that refinement: steps between evaluations of the variant's
+    pose-dependent shape, held in between (0 = the full variant at every step)."""
     refine_w_rgb: float = 1.0
     """Weight of the composited-RGB L1 in that refinement."""
     refine_w_mask: float = 1.0
@@ -75,6 +81,8 @@ class RenderingConfig:
         cfg = settings_from_dict(cls, d, "rendering")
         if len(cfg.background) != 3:
             raise ValueError(f"rendering.background must be 3 values in [0, 1], got {cfg.background}")
+        if not cfg.rgb_scales or not all(0 < s <= 1 for s in cfg.rgb_scales):
+            raise ValueError(f"rendering.rgb_scales must be a non-empty list of fractions in (0, 1], got {cfg.rgb_scales}")
         return cfg
 
 
@@ -101,14 +109,25 @@ class _Renderer:
         if kind == "gaussians":
             self.gaussians = load_gaussians(paths["gaussians"], self.variant.model).eval().requires_grad_(False)
 
-    def __call__(self, rot, trans, K, w2c, H, W, posed=None):
-        """posed (optional): the variant's world vertices [B,N,3] at (rot, trans), when already computed."""
+    def __call__(self, rot, trans, K, w2c, H, W, posed=None, held=None):
+        """posed (optional): the variant's world vertices [B,N,3] at (rot, trans), when already computed;
+        held (optional, Gaussians): appearance(...) of the same frames, reused (GaussianModel's `held`)."""
         posed = self.variant.posed(rot, trans) if posed is None else posed
         if self.gaussians is None:
             out = render_mesh(posed, self.variant.faces, K, w2c, H, W, attrs={"rgb": self.variant.colors(posed)})
             return out["rgb"], out["mask"]
-        out = render_gaussians(self.gaussians(rot, posed), K, w2c, H, W, antialiased=self.gaussians.config["antialiased"])
+        out = render_gaussians(self.gaussians(rot, posed, held=held), K, w2c, H, W,
+                               antialiased=self.gaussians.config["antialiased"])
         return out["color"], out["alpha"]
+
+    @torch.no_grad()
+    def appearance(self, rot, posed) -> dict | None:
+        """The Gaussians' pose-dependent appearance (psi_G's offsets and log-scales, colours) at rotations
+        [B,J,3] and posed vertices [B,N,3], to hold; None for mesh colours (they are cheap)."""
+        if self.gaussians is None:
+            return None
+        gs = self.gaussians(rot, posed)
+        return {k: gs[k] for k in ("offsets", "log_scales", "colors")}
 
 
 def refine_rgb(render: _Renderer, frames, ids, rotations, translation, masks, H, W, background, cfg, refinement):
@@ -117,27 +136,50 @@ def refine_rgb(render: _Renderer, frames, ids, rotations, translation, masks, H,
     Starts from rotations [B,J,3] and translation [B,3] (the variant's refined poses); per frame the loss is
     w_rgb |composite(render) - composite(image, label mask)|_1 + w_mask |alpha - mask|_1 (means over
     pixels), through avatar.eval.refine.refine_poses (its pose priors, chunks and learning rate,
-    `refinement` settings, with `rgb_iterations` steps). masks [B,H,W] in [0,1] (labels).
-    Returns refined (rotations, translation) numpy and the per-frame loss before and after.
+    `refinement` settings), `rgb_iterations` steps at each resolution of `rgb_scales` (fractions of H, W),
+    coarse to fine: a sharp texture's loss has a basin about as wide as its pattern, so the coarse levels
+    (images and masks area-averaged) bring it within the finer levels' reach. Each level restarts Adam and
+    the pose priors at the previous level's poses; `rgb_deformation_every` is refine_poses' deformation_every,
+    and the Gaussians' pose-dependent appearance (psi_G, colour field) is held on the same schedule (evaluated
+    every that many loss evaluations, at the poses of the time, without gradient).
+    masks [B,H,W] in [0,1] (labels). Returns refined (rotations, translation) numpy and info: per level
+    (scale, per-frame loss before and after) and loss_before / loss_after, the finest level's.
     """
     dev = masks.device
     f32 = dict(dtype=torch.float32, device=dev)
-    K = torch.as_tensor(scale_intrinsics(frames.K[ids], (frames.H, frames.W), (H, W)), **f32)
     w2c = torch.as_tensor(frames.world_to_cam[ids], **f32)
-    target = composite(scaled_images(frames.images[ids], H, W, dev) * masks[..., None], masks, background)
+    images = scaled_images(frames.images[ids], H, W, dev).permute(0, 3, 1, 2)  # [B,3,H,W]
+    options = {**dict(refinement or {}), "iterations": cfg.rgb_iterations, "deformation_every": cfg.rgb_deformation_every}
+    rot, trans = np.asarray(rotations, np.float32), np.asarray(translation, np.float32)
+    levels = []
+    for scale in cfg.rgb_scales:
+        h, w = max(int(round(H * scale)), 1), max(int(round(W * scale)), 1)
+        K = torch.as_tensor(scale_intrinsics(frames.K[ids], (frames.H, frames.W), (h, w)), **f32)
+        m = F.interpolate(masks[:, None], size=(h, w), mode="area")[:, 0]  # [B,h,w]
+        rgb = F.interpolate(images, size=(h, w), mode="area").permute(0, 2, 3, 1)  # [B,h,w,3]
+        target = composite(rgb * m[..., None], m, background)
+        normals = torch.zeros(len(ids), h, w, 3, **f32)  # unused: frame_loss replaces the mask and normal terms
 
-    def frame_loss(posed, rot, trans, rows):
-        rgb, alpha = render(rot, trans, K[rows], w2c[rows], H, W, posed=posed)
-        pred = composite(rgb, alpha, background)
-        return (cfg.refine_w_rgb * (pred - target[rows]).abs().mean((1, 2, 3))
-                + cfg.refine_w_mask * (alpha - masks[rows]).abs().mean((1, 2)))
+        held = {}  # rows -> [calls, appearance]: this level's held Gaussian appearance per chunk
 
-    # Its few steps all differentiate the full variant (deformation_every, the mask-and-normal refinement's saving, is off).
-    options = {**dict(refinement or {}), "iterations": cfg.rgb_iterations, "deformation_every": 0}
-    normals = torch.zeros(*masks.shape, 3, **f32)  # unused: frame_loss replaces the mask and normal terms
-    rot, trans, info = refine_poses(render.variant, rotations, translation, K, w2c, masks, normals, options=options,
-                                    progress=f"refine rgb {render.variant.name}", frame_loss=frame_loss)
-    return rot, trans, info
+        def frame_loss(posed, rot, trans, rows, K=K, m=m, target=target, h=h, w=w, held=held):  # [b]
+            app = None
+            if cfg.rgb_deformation_every > 0:
+                state = held.setdefault(tuple(rows.tolist()), [0, None])
+                if state[0] % cfg.rgb_deformation_every == 0:
+                    state[1] = render.appearance(rot.detach(), posed.detach())
+                state[0] += 1
+                app = state[1]
+            out, alpha = render(rot, trans, K[rows], w2c[rows], h, w, posed=posed, held=app)
+            pred = composite(out, alpha, background)
+            return (cfg.refine_w_rgb * (pred - target[rows]).abs().mean((1, 2, 3))
+                    + cfg.refine_w_mask * (alpha - m[rows]).abs().mean((1, 2)))
+
+        rot, trans, step = refine_poses(render.variant, rot, trans, K, w2c, m, normals, options=options,
+                                        progress=f"refine rgb {render.variant.name} x{scale:g}", frame_loss=frame_loss)
+        levels.append({"scale": float(scale), **step})
+    return rot, trans, {"levels": levels, "loss_before": levels[-1]["loss_before"],
+                        "loss_after": levels[-1]["loss_after"]}
 
 
 def side_by_side(target: np.ndarray, pred: np.ndarray) -> np.ndarray:
@@ -152,7 +194,8 @@ def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict,
     """One row per evaluated frame (variant, split, frame, psnr, ssim, lpips, mask_source) -> out_csv.
 
     kind: "njf" or "gaussians"; variant_paths: model, mesh, rig (the NJF model; njf_fine's for the
-    gaussians kind) and, for the gaussians kind, gaussians (its model.pt); poses_path: the poses.zarr
+    gaussians kind) and, for the gaussians kind, gaussians (its model.pt) and optionally train_poses
+    (train_gaussians' poses.zarr, whose train rows replace poses_path's); poses_path: the poses.zarr
     the variant is driven by (refine_test_poses); its test rows are refined further against the test
     frames' RGB and label masks (refine_rgb, `refinement`: the config's test-time refinement settings).
     images_dir: where the test frames' side-by-side PNGs go.
@@ -167,6 +210,10 @@ def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict,
     masks_np, mask_source = evaluation_masks(frames, labels_path)
     rotations, translation = variant_poses(frames, poses_path)
     rotations, translation = rotations.copy(), translation.copy()
+    train = np.asarray(frames.split.get("train", []), dtype=np.int64)
+    if variant_paths.get("train_poses") and len(train):  # ours: the train poses corrected with the Gaussians
+        fitted = variant_poses(frames, variant_paths["train_poses"])
+        rotations[train], translation[train] = fitted[0][train], fitted[1][train]
     render = _Renderer(kind, variant_paths, variant, device)
     lpips_model = load_lpips(device)
     if lpips_model is None:

@@ -12,7 +12,10 @@ model: Jacobian field, Poisson solve, LBS):
     scales         = face_scales(V_t)_f * (size, size, 1) * exp(s_f)   size: a config factor
     opacity        = sigmoid(w_f), one free logit per Gaussian
     colour         = c_b + c_r = ColorField(z_f, n_f): the colour fields (eq. 6) sampled at the face's
-                     own latent and posed face normal (the same field the mesh stage samples at vertices)
+                     own latent and posed face normal (the same field the mesh stage samples at vertices),
+                     plus, with face_colors, a free per-Gaussian RGB offset d_f (zero-initialised): the
+                     tri-plane latent blurs texture finer than its texels and mixes surfaces sharing a
+                     projection, while one Gaussian per fine face can hold the texture at the face size
 
 delta mu = Fr_f (o_f * a_f) is the offset eq. 8 regularises; the losses see o_f and s_f (dimensionless:
 face sizes and log scales) so their weights mean the same at any mesh resolution.
@@ -51,11 +54,11 @@ class GaussianModel(nn.Module):
     fraction of the face's (face_scales); thickness: initial normal scale as a fraction of the face's
     in-plane ones; antialiased: render with the opacity-compensated low-pass filter
     (avatar.render.gaussians.rasterize_gaussians); upsample: refinement factor of the copied
-    appearance tri-planes (1 = njf_fine's resolution).
+    appearance tri-planes (1 = njf_fine's resolution); face_colors: add a free RGB offset per Gaussian.
     """
 
     def __init__(self, njf: NJFModel, hidden: int = 64, opacity: float = 0.95, thickness: float = 0.1,
-                 upsample: int = 1, size: float = 1.0, antialiased: bool = False):
+                 upsample: int = 1, size: float = 1.0, antialiased: bool = False, face_colors: bool = False):
         super().__init__()
         if not 0 < opacity < 1:
             raise ValueError(f"GaussianModel: initial opacity must lie in (0, 1), got {opacity}")
@@ -64,7 +67,7 @@ class GaussianModel(nn.Module):
         if not size > 0:
             raise ValueError(f"GaussianModel: size must be positive, got {size}")
         self.config = dict(hidden=int(hidden), opacity=float(opacity), thickness=float(thickness), upsample=int(upsample),
-                           size=float(size), antialiased=bool(antialiased),
+                           size=float(size), antialiased=bool(antialiased), face_colors=bool(face_colors),
                            njf_mesh=njf.config["mesh"], n_faces=int(njf.faces.shape[0]))
         self.njf = njf.requires_grad_(False).eval()
         self.encoder = refined_triplane(njf.encoder, int(upsample))
@@ -76,6 +79,7 @@ class GaussianModel(nn.Module):
         F = njf.faces.shape[0]
         logit = torch.logit(torch.tensor(float(opacity)))
         self.opacity_logit = nn.Parameter(torch.full((F,), float(logit), device=dev))
+        self.face_color = nn.Parameter(torch.zeros(F, 3, device=dev)) if face_colors else None
         sd = face_scales(njf.verts, njf.faces, thickness)  # [F,3]
         self.register_buffer("face_size", sd[:, :2].mean(-1), persistent=False)  # [F]
         self._build_interpolation()
@@ -100,20 +104,27 @@ class GaussianModel(nn.Module):
         """The frozen geometry: posed fine vertices [B,N,3] (world) for rotations [B,J,3], translation [B,3]."""
         return self.njf.posed(rotations, translation)[0]
 
-    def forward(self, rotations: torch.Tensor, posed: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, rotations: torch.Tensor, posed: torch.Tensor, held: dict | None = None) -> dict[str, torch.Tensor]:
         """Gaussians of B frames: rotations [B,J,3] (the pose psi_G reads), posed [B,N,3] (posed_mesh).
 
         Returns means [B,F,3], quats [B,F,4] (w, x, y, z), scales [B,F,3], opacities [F], colors [B,F,3],
         offsets o [B,F,3] and log_scales s [B,F,3] (psi_G's outputs, for the regularisers).
+        held (optional): an earlier output of the same B frames whose offsets, log_scales and colors are
+        reused (psi_G and the colour field not evaluated): the Gaussians follow `posed` with that appearance.
         """
-        z = self.latent()  # [F,D]
-        raw = self.head(z, self.njf.pose_code(rotations))  # [B,F,6]
-        o, s = raw[..., :3], raw[..., 3:]
         centre, frame = face_frames(posed, self.faces)  # [B,F,3], [B,F,3,3]
+        if held is None:
+            z = self.latent()  # [F,D]
+            raw = self.head(z, self.njf.pose_code(rotations))  # [B,F,6]
+            o, s = raw[..., :3], raw[..., 3:]
+            _, colors = self.color(z, frame[..., 2])
+            if self.face_color is not None:
+                colors = colors + self.face_color
+        else:
+            o, s, colors = held["offsets"], held["log_scales"], held["colors"]
         means = centre + (frame @ (o * self.face_size[:, None])[..., None])[..., 0]
         size = posed.new_tensor([self.config["size"]] * 2 + [1.0])  # in-plane factor; thickness: of the face's size
         scales = face_scales(posed, self.faces, self.config["thickness"]) * size * torch.exp(s)
-        _, colors = self.color(z, frame[..., 2])
         return {"means": means, "quats": matrix_to_quaternion(frame), "scales": scales,
                 "opacities": torch.sigmoid(self.opacity_logit), "colors": colors, "offsets": o, "log_scales": s}
 
@@ -157,7 +168,7 @@ def load_gaussians(path: str | os.PathLike, njf: NJFModel) -> GaussianModel:
                          f"got {digest} ({njf.faces.shape[0]} faces)")
     model = GaussianModel(njf, hidden=cfg["hidden"], opacity=cfg["opacity"], thickness=cfg["thickness"],
                           upsample=cfg.get("upsample", 1), size=cfg.get("size", 1.0),
-                          antialiased=cfg.get("antialiased", False))
+                          antialiased=cfg.get("antialiased", False), face_colors=cfg.get("face_colors", False))
     missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
     missing = [k for k in missing if not k.startswith("njf.")]
     if missing or unexpected:

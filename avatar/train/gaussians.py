@@ -32,6 +32,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from torch import nn
 from tqdm import tqdm
 
 from avatar.body.rig import read_rig
@@ -42,6 +43,7 @@ from avatar.io.frames import read_frames
 from avatar.io.gaussian_ply import write_gaussian_ply
 from avatar.io.ply import read_ply
 from avatar.io.poses import variant_poses
+from avatar.io.store import write_group
 from avatar.labels.residual import ResidualFlow
 from avatar.models.gaussians import GaussianModel, load_gaussians, save_gaussians
 from avatar.models.njf import load_njf
@@ -52,11 +54,12 @@ from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
 from avatar.train.losses import laplacian_loss, masked_rgb, projected_flow, residual_flow_loss, rgb_l1_loss
 from avatar.train.njf import consecutive_pairs, sample_pairs, scaled_images
+from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen
 from avatar.train.targets import load_targets
 
 log = logging.getLogger(__name__)
 
-TERMS = ("rgb", "ssim", "lpips", "scale", "offset", "scale_lap", "offset_lap", "residual")
+TERMS = ("rgb", "ssim", "lpips", "scale", "offset", "scale_lap", "offset_lap", "residual", "pose")
 
 
 @dataclasses.dataclass
@@ -86,6 +89,10 @@ class GaussianConfig:
     sub-pixel Gaussians do not grow to the dilation's size, so silhouettes stay as sharp as the mesh's."""
     upsample: int = 2
     """Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution)."""
+    face_colors: bool = False
+    """Give every Gaussian a free RGB offset on top of the colour fields (avatar.models.gaussians)."""
+    lr_face_color: float = 0.01
+    """Adam learning rate of those per-Gaussian colour offsets."""
     w_rgb: float = 10.0
     """RGB L1 weight (paper 10)."""
     w_ssim: float = 2.0
@@ -106,6 +113,15 @@ class GaussianConfig:
     """Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback"."""
     resolution_scale: float = 1.0
     """Render and compare at this fraction of the frame resolution."""
+    lr_pose: float = 0.0
+    """Adam learning rate of per-train-frame pose corrections learned with the Gaussians (radians, metres;
+    0 = the train poses as given)."""
+    w_pose: float = 1.0
+    """L2 prior on those rotation corrections (radians squared, summed over joints, mean over frames)."""
+    w_trans: float = 10.0
+    """L2 prior on those translation corrections (metres squared, mean over frames)."""
+    pose_joints: str = "all"
+    """Joints whose train rotations are corrected: "root", "major" or "all" (avatar.train.poses)."""
     checkpoint_every: int = 50
     """Save a resumable checkpoint every this many steps."""
     log_every: int = 10
@@ -131,17 +147,42 @@ def load_geometry(njf_model, mesh_path, rig_path, device):
     return load_njf(njf_model, verts, faces, read_rig(rig_path), device=device)
 
 
+class TrainPoses(nn.Module):
+    """Per-train-frame pose corrections around the input poses (avatar.train.poses' parameterisation:
+    rotations [T',J,3], translation [T',3]; corrected joints per `joints`, "root" | "major" | "all")."""
+
+    def __init__(self, rotations: torch.Tensor, translation: torch.Tensor, rig, joints: str = "all"):
+        super().__init__()
+        f32 = dict(dtype=torch.float32, device=rotations.device)
+        self.register_buffer("rot0", rotations)
+        self.register_buffer("trans0", translation)
+        self.register_buffer("mask", torch.as_tensor(corrected_joints(rig, joints), **f32)[:, None])  # [J,1]
+        self.register_buffer("axes", torch.as_tensor(bone_axes(rig), **f32))  # [J,3]
+        self.d_rot = nn.Parameter(torch.zeros_like(rotations))
+        self.d_trans = nn.Parameter(torch.zeros_like(translation))
+
+    def forward(self, ids: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Corrected poses of rows ids [b]: rotations [b,J,3], translation [b,3]."""
+        rot = corrected_rotations(self.rot0[ids], self.d_rot[ids], self.mask, self.axes)
+        return rot, self.trans0[ids] + self.d_trans[ids]
+
+    def prior(self, ids: torch.Tensor, w_pose: float, w_trans: float) -> torch.Tensor:
+        """w_pose |d_rot|^2 (summed over joints) + w_trans |d_trans|^2, means over the rows ids."""
+        return w_pose * self.d_rot[ids].pow(2).sum((1, 2)).mean() + w_trans * self.d_trans[ids].pow(2).sum(1).mean()
+
+
 class GaussianTrainer:
     """Data and loss of the stage; `step(pairs)` is one differentiable evaluation of L_GS.
 
-    images [T',H,W,3] in [0,1], masks [T',H,W], K [T',3,3], w2c [T',4,4], rotations [T',J,3] and posed
-    [T',N,3] (the frozen posed fine meshes): the train frames' rows at the training resolution.
+    images [T',H,W,3] in [0,1], masks [T',H,W], K [T',3,3], w2c [T',4,4]: the train frames' rows at the
+    training resolution; shape [T',N,3]: the frozen model's canonical shape at each frame's input pose
+    (NJFModel.deform, held), posed by the njf skinning at the TrainPoses' corrected poses `poses`.
     """
 
-    def __init__(self, model: GaussianModel, cfg: GaussianConfig, images, masks, K, w2c, rotations, posed,
+    def __init__(self, model: GaussianModel, cfg: GaussianConfig, images, masks, K, w2c, shape, poses: TrainPoses,
                  residual: ResidualFlow | None, lpips_model=None):
         self.model, self.cfg = model, cfg
-        self.images, self.masks, self.K, self.w2c, self.rotations, self.posed = images, masks, K, w2c, rotations, posed
+        self.images, self.masks, self.K, self.w2c, self.shape, self.poses = images, masks, K, w2c, shape, poses
         self.residual, self.lpips = residual, lpips_model
         self.H, self.W = masks.shape[1:]
         dev = model.faces.device
@@ -155,13 +196,15 @@ class GaussianTrainer:
             self.weights["lpips"] = 0.0
         if residual is None:
             self.weights["residual"] = 0.0
+        self.weights["pose"] = 1.0  # TrainPoses.prior carries w_pose and w_trans
 
     def step(self, pairs: torch.Tensor, background: torch.Tensor) -> dict[str, torch.Tensor]:
         """pairs [P,2] rows of the data tensors holding frames (t-1, t), background [2P,3] one colour per
         rendered frame (t-1 frames first) -> weighted loss terms (scalars)."""
         ids = torch.cat([pairs[:, 0], pairs[:, 1]])  # [2P]: all t-1 frames, then all t frames
         P = len(pairs)
-        gs = self.model(self.rotations[ids], self.posed[ids])
+        rot, trans = self.poses(ids)
+        gs = self.model(rot, self.model.njf.skin(self.shape[ids], rot, trans))
         du = projected_flow(gs["means"][:P], gs["means"][P:], self.K[pairs[:, 0]], self.K[pairs[:, 1]],
                             self.w2c[pairs[:, 0]], self.w2c[pairs[:, 1]])  # [P,F,2]
         flow_attr = torch.cat([du, torch.zeros_like(du)])  # rendered on the t-1 frames only
@@ -182,6 +225,7 @@ class GaussianTrainer:
             # laplacian_loss sums over its columns: divide by their count for a mean over entries.
             "scale_lap": laplacian_loss(self.dual, per_face(s)) / (3 * len(ids)),
             "offset_lap": laplacian_loss(self.dual, per_face(o)) / (3 * len(ids)),
+            "pose": self.poses.prior(ids, self.cfg.w_pose, self.cfg.w_trans),
         }
         if self.weights["residual"] > 0:
             W = out["attrs"][:P]  # [P,H,W,2] on frame t-1's grid
@@ -230,8 +274,8 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
 
     njf_model, mesh_path, rig_path: njf_fine's model.pt and its canonical fine mesh and rig;
     poses_path: canonical/poses.zarr (the train poses). outputs keys: model (model.pt), ply (canonical
-    Gaussians, 3DGS PLY), curves_csv, curves_png, report (report.json), checkpoint (kept only while
-    unfinished).
+    Gaussians, 3DGS PLY), poses (poses.zarr: every frame, the train rows corrected when lr_pose > 0),
+    curves_csv, curves_png, report (report.json), checkpoint (kept only while unfinished).
     """
     cfg = GaussianConfig.from_dict(options)
     device = get_device()
@@ -247,27 +291,31 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
     njf = load_geometry(njf_model, mesh_path, rig_path, device)
     rotations = torch.as_tensor(rot_np[train], dtype=torch.float32, device=device)
     translation = torch.as_tensor(trans_np[train], dtype=torch.float32, device=device)
-    with torch.no_grad():  # the frozen geometry, posed once per train frame
-        posed = torch.cat([njf.posed(rotations[a : a + 8], translation[a : a + 8])[0] for a in range(0, len(train), 8)])
+    with torch.no_grad():  # the frozen geometry's canonical shape at each train frame's input pose, held
+        shape = torch.cat([njf.deform(rotations[a : a + 8]) for a in range(0, len(train), 8)])
+    poses = TrainPoses(rotations, translation, read_rig(rig_path), cfg.pose_joints).requires_grad_(cfg.lr_pose > 0)
     torch.manual_seed(cfg.seed)
     model = GaussianModel(njf, hidden=cfg.hidden, opacity=cfg.opacity, thickness=cfg.thickness, upsample=cfg.upsample,
-                          size=cfg.size, antialiased=cfg.antialiased)
+                          size=cfg.size, antialiased=cfg.antialiased, face_colors=cfg.face_colors)
     lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
     residual = None
     if cfg.w_residual > 0:
         residual = ResidualFlow("onnx", model=waft_model) if waft_model else ResidualFlow(cfg.residual_backend)
     trainer = GaussianTrainer(
         model, cfg, scaled_images(frames.images[train], H, W, device), masks, K,
-        torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32, device=device), rotations, posed,
+        torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32, device=device), shape, poses,
         residual, lpips_model)
 
-    groups = {"planes": [], "opacity": [model.opacity_logit], "mlp": []}
+    groups = {"planes": [], "opacity": [model.opacity_logit], "mlp": [],
+              "face_color": [model.face_color] if model.face_color is not None else []}
     for n, p in model.named_parameters():
-        if p.requires_grad and n != "opacity_logit":
+        if p.requires_grad and n not in ("opacity_logit", "face_color"):
             groups["planes" if "encoder." in n else "mlp"].append(p)
     opt = torch.optim.Adam([{"params": groups["planes"], "lr": cfg.lr_triplane},
                             {"params": groups["mlp"], "lr": cfg.lr},
-                            {"params": groups["opacity"], "lr": cfg.lr_opacity}])
+                            {"params": groups["opacity"], "lr": cfg.lr_opacity},
+                            {"params": groups["face_color"], "lr": cfg.lr_face_color}])
+    opt_pose = torch.optim.Adam(poses.parameters(), lr=cfg.lr_pose) if cfg.lr_pose > 0 else None
     inputs = {"frames": frames_path, "labels": labels_path, "njf_model": njf_model, "mesh": mesh_path,
               "rig": rig_path, "poses": poses_path}
     if waft_model:
@@ -278,6 +326,9 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
     if state is not None:
         model.load_state_dict(state["model"], strict=False)
         opt.load_state_dict(state["opt"])
+        poses.load_state_dict(state["poses"])
+        if opt_pose is not None:
+            opt_pose.load_state_dict(state["opt_pose"])
         start, curves = state["iteration"], state["curves"]
 
     t0 = time.perf_counter()
@@ -290,15 +341,25 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
             raise FloatingPointError(f"train_gaussians: loss became {loss.item()} at iteration {it}: "
                                      f"{ {k: v.item() for k, v in terms.items()} }")
         opt.zero_grad()
+        if opt_pose is not None:
+            opt_pose.zero_grad()
         loss.backward()
         opt.step()
+        if opt_pose is not None:
+            # Only the batch's frames have a gradient: Adam's momentum must not move the others.
+            step_frozen(opt_pose, [poses.d_rot, poses.d_trans], np.setdiff1d(np.arange(len(train)), batch.cpu().numpy()))
         if it % cfg.log_every == 0 or it == cfg.iterations - 1:
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
             bar.set_postfix(loss=f"{loss.item():.4f}", rgb=f"{terms['rgb'].item():.4f}")
         if (it + 1) % cfg.checkpoint_every == 0 and it + 1 < cfg.iterations:
-            ckpt.save({"iteration": it + 1, "curves": curves, "model": model.trainable_state(), "opt": opt.state_dict()})
+            ckpt.save({"iteration": it + 1, "curves": curves, "model": model.trainable_state(), "opt": opt.state_dict(),
+                       "poses": poses.state_dict(), "opt_pose": opt_pose.state_dict() if opt_pose is not None else None})
     seconds = time.perf_counter() - t0
 
+    with torch.no_grad():
+        rot_fit, trans_fit = poses(torch.arange(len(train), device=device))
+    rot_np, trans_np = rot_np.astype(np.float32).copy(), trans_np.astype(np.float32).copy()
+    rot_np[train], trans_np[train] = rot_fit.cpu().numpy(), trans_fit.cpu().numpy()
     canonical = canonical_gaussians(model)
     lpips_reason = lpips_unavailable_reason() if cfg.w_lpips > 0 else "weight 0"
     report = {
@@ -308,12 +369,19 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
         "residual_flow": residual.provenance() if residual is not None else "off",
         "seconds_per_step": seconds / max(cfg.iterations - start, 1),
         "mean_opacity": float(canonical["opacities"].mean()),
+        "train_poses": "corrected with the Gaussians" if opt_pose is not None else "as given",
+        "pose_correction_deg": float(torch.rad2deg(poses.d_rot.detach().norm(dim=-1)).mean()),
+        "translation_correction_cm": float(100 * poses.d_trans.detach().norm(dim=-1).mean()),
         "final_loss": curves[-1] if curves else None,
     }
     log.info("train_gaussians report: %s", json.dumps(report))
     meta = {"config": dataclasses.asdict(cfg), "njf_model": str(njf_model), "mesh": str(mesh_path), "poses": str(poses_path)}
     save_gaussians(outputs["model"], model, meta)
     write_gaussians_ply(outputs["ply"], canonical)
+    write_group(outputs["poses"], {"rotations": rot_np, "translation": trans_np}, attrs={
+        "provenance": {"stage": "train_gaussians", "poses": str(poses_path), "config": dataclasses.asdict(cfg)},
+        "layout": "rotations [T,J,3] axis-angle local; translation [T,3] metres; train rows corrected with the "
+                  "Gaussians (lr_pose > 0), the others as in the input poses"})
     write_curves(curves, outputs["curves_csv"], outputs["curves_png"], "train_gaussians")
     with atomic_path(outputs["report"]) as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2))

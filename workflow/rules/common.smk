@@ -228,6 +228,9 @@ GAUSSIAN_OUTPUTS = {
     "curves_png": "results/{dataset}/{subject}/gaussians/curves.png",
     "report": "results/{dataset}/{subject}/gaussians/report.json",
 }
+# Every frame's poses as train_gaussians leaves them: the train rows corrected with the Gaussians
+# (gaussians.train.lr_pose > 0, else as given); they drive `ours` on the train frames.
+GAUSSIAN_POSES = "results/{dataset}/{subject}/gaussians/poses.zarr"
 
 
 def gaussian_geometry_files(wildcards):
@@ -238,8 +241,8 @@ def gaussian_geometry_files(wildcards):
 
 
 def rendering_files(wildcards):
-    """evaluate_rendering's variant inputs: the NJF model files, the Gaussians for `ours`, and the
-    refined poses of the variant's geometry."""
+    """evaluate_rendering's variant inputs: the NJF model files, the Gaussians and their train poses for
+    `ours`, and the refined poses of the variant's geometry."""
     root = f"results/{wildcards.dataset}/{wildcards.subject}"
     base = geometry_variant(wildcards.variant)
     files = {k: p.format(dataset=wildcards.dataset, subject=wildcards.subject)
@@ -247,6 +250,7 @@ def rendering_files(wildcards):
     files["poses"] = f"{root}/{base}/eval/poses.zarr"
     if wildcards.variant == GAUSSIAN_VARIANT:
         files["gaussians"] = GAUSSIAN_OUTPUTS["model"].format(dataset=wildcards.dataset, subject=wildcards.subject)
+        files["train_poses"] = GAUSSIAN_POSES.format(dataset=wildcards.dataset, subject=wildcards.subject)
     return files
 
 

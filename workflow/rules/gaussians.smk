@@ -14,6 +14,7 @@ rule train_gaussians:
         models=flow_model_files,
     output:
         **GAUSSIAN_OUTPUTS,
+        poses=directory(GAUSSIAN_POSES),
     params:
         options=config["gaussians"]["train"],
         waft=lambda wildcards: label_models(wildcards).get("waft", ""),

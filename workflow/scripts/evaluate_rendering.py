@@ -13,7 +13,7 @@ with stage_logging(snakemake.log[0], "evaluate_rendering", snakemake.threads):
         frames_path=snakemake.input.frames,
         labels_path=snakemake.input.labels,
         kind=snakemake.params.kind,
-        variant_paths={k: snakemake.input[k] for k in ("model", "mesh", "rig", "gaussians") if k in snakemake.input.keys()},
+        variant_paths={k: snakemake.input[k] for k in ("model", "mesh", "rig", "gaussians", "train_poses") if k in snakemake.input.keys()},
         variant=snakemake.wildcards.variant,
         poses_path=snakemake.input.poses,
         out_csv=snakemake.output.csv,
