@@ -328,9 +328,6 @@ gaussians:
     thickness: 0.1
     size: 1.5
     upsample: 2
-    # A free RGB offset per Gaussian on top of the colour fields (zero-initialised), and its learning rate.
-    face_colors: false
-    lr_face_color: 0.01
     # Opacity-compensated low-pass filter (Mip-Splatting, gsplat's "antialiased" mode): sub-pixel Gaussians
     # keep their footprint instead of growing to the 0.3 px^2 dilation (silhouettes as sharp as the mesh's).
     antialiased: true

@@ -96,6 +96,13 @@ def test_gaussians_start_on_the_faces_and_follow_the_pose(subject):
     # Colours are the colour field at the face latents, with the posed face normals.
     _, c = model.color(model.latent(), n)
     assert torch.allclose(gs["colors"], c, atol=1e-6)
+    # A held appearance (test-time refinement) reproduces the Gaussians at its own pose and, at another
+    # pose, keeps offsets, log-scales and colours while the Gaussians follow the mesh.
+    again = model(rot, posed, held=gs)
+    assert all(torch.allclose(again[k], gs[k]) for k in gs)
+    moved = model(rot, posed + torch.tensor([0.1, 0.0, 0.0]), held=gs)
+    assert torch.allclose(moved["means"], gs["means"] + torch.tensor([0.1, 0.0, 0.0]), atol=1e-6)
+    assert moved["colors"] is gs["colors"] and moved["offsets"] is gs["offsets"]
     # Refined appearance tri-planes (3x the texels a side) hold the same features: the same colours at step 0.
     # `size` scales the in-plane extent only (the normal one stays `thickness` times the face's).
     small = GaussianModel(njf, hidden=8, thickness=0.2, size=0.5)
@@ -297,17 +304,19 @@ def test_coarse_to_fine_rgb_refinement_beats_one_scale(subject, tmp_path):
     from avatar.io.video import scale_intrinsics
     from avatar.models.gaussians import save_gaussians
 
-    torch.manual_seed(0)
-    njf = njf_of(subject)
-    model = GaussianModel(njf, hidden=8, face_colors=True, antialiased=True)
-    with torch.no_grad():
-        model.color.residual_out.weight.zero_()
-        model.color.residual_out.bias.zero_()
-        model.face_color.copy_(torch.rand_like(model.face_color) - model.color(model.latent(), torch.zeros(1, len(model.faces), 3))[0])
-    save_gaussians(tmp_path / "random.pt", model)
+    class RandomColors(torch.nn.Module):  # a colour field with an independent random colour per face
+        def __init__(self, n):
+            super().__init__()
+            self.register_buffer("c", torch.rand(n, 3, generator=torch.Generator().manual_seed(0)))
+
+        def forward(self, z, normals):  # [F,D], [B,F,3] -> c_b [F,3], c [B,F,3]
+            return self.c, self.c.expand(normals.shape[0], -1, -1)
+
+    save_gaussians(tmp_path / "gs.pt", GaussianModel(njf_of(subject), hidden=8, antialiased=True))
     paths = {"model": str(subject / "njf.pt"), "mesh": str(subject / "fine.ply"), "rig": str(subject / "rig_fine.zarr"),
-             "gaussians": str(tmp_path / "random.pt")}
+             "gaussians": str(tmp_path / "gs.pt")}
     render = _Renderer("gaussians", paths, "ours", "cpu")
+    render.gaussians.color = RandomColors(len(render.gaussians.faces))
     frames = read_frames(subject / "frames.zarr", gt=False)
     ids, H, W = np.array([8, 9]), 96, 96
     K = scale_intrinsics(frames.K, (frames.H, frames.W), (H, W)).astype(np.float32)

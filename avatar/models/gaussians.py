@@ -12,10 +12,7 @@ model: Jacobian field, Poisson solve, LBS):
     scales         = face_scales(V_t)_f * (size, size, 1) * exp(s_f)   size: a config factor
     opacity        = sigmoid(w_f), one free logit per Gaussian
     colour         = c_b + c_r = ColorField(z_f, n_f): the colour fields (eq. 6) sampled at the face's
-                     own latent and posed face normal (the same field the mesh stage samples at vertices),
-                     plus, with face_colors, a free per-Gaussian RGB offset d_f (zero-initialised): the
-                     tri-plane latent blurs texture finer than its texels and mixes surfaces sharing a
-                     projection, while one Gaussian per fine face can hold the texture at the face size
+                     own latent and posed face normal (the same field the mesh stage samples at vertices)
 
 delta mu = Fr_f (o_f * a_f) is the offset eq. 8 regularises; the losses see o_f and s_f (dimensionless:
 face sizes and log scales) so their weights mean the same at any mesh resolution.
@@ -54,11 +51,11 @@ class GaussianModel(nn.Module):
     fraction of the face's (face_scales); thickness: initial normal scale as a fraction of the face's
     in-plane ones; antialiased: render with the opacity-compensated low-pass filter
     (avatar.render.gaussians.rasterize_gaussians); upsample: refinement factor of the copied
-    appearance tri-planes (1 = njf_fine's resolution); face_colors: add a free RGB offset per Gaussian.
+    appearance tri-planes (1 = njf_fine's resolution).
     """
 
     def __init__(self, njf: NJFModel, hidden: int = 64, opacity: float = 0.95, thickness: float = 0.1,
-                 upsample: int = 1, size: float = 1.0, antialiased: bool = False, face_colors: bool = False):
+                 upsample: int = 1, size: float = 1.0, antialiased: bool = False):
         super().__init__()
         if not 0 < opacity < 1:
             raise ValueError(f"GaussianModel: initial opacity must lie in (0, 1), got {opacity}")
@@ -67,7 +64,7 @@ class GaussianModel(nn.Module):
         if not size > 0:
             raise ValueError(f"GaussianModel: size must be positive, got {size}")
         self.config = dict(hidden=int(hidden), opacity=float(opacity), thickness=float(thickness), upsample=int(upsample),
-                           size=float(size), antialiased=bool(antialiased), face_colors=bool(face_colors),
+                           size=float(size), antialiased=bool(antialiased),
                            njf_mesh=njf.config["mesh"], n_faces=int(njf.faces.shape[0]))
         self.njf = njf.requires_grad_(False).eval()
         self.encoder = refined_triplane(njf.encoder, int(upsample))
@@ -79,7 +76,6 @@ class GaussianModel(nn.Module):
         F = njf.faces.shape[0]
         logit = torch.logit(torch.tensor(float(opacity)))
         self.opacity_logit = nn.Parameter(torch.full((F,), float(logit), device=dev))
-        self.face_color = nn.Parameter(torch.zeros(F, 3, device=dev)) if face_colors else None
         sd = face_scales(njf.verts, njf.faces, thickness)  # [F,3]
         self.register_buffer("face_size", sd[:, :2].mean(-1), persistent=False)  # [F]
         self._build_interpolation()
@@ -118,8 +114,6 @@ class GaussianModel(nn.Module):
             raw = self.head(z, self.njf.pose_code(rotations))  # [B,F,6]
             o, s = raw[..., :3], raw[..., 3:]
             _, colors = self.color(z, frame[..., 2])
-            if self.face_color is not None:
-                colors = colors + self.face_color
         else:
             o, s, colors = held["offsets"], held["log_scales"], held["colors"]
         means = centre + (frame @ (o * self.face_size[:, None])[..., None])[..., 0]
@@ -168,7 +162,7 @@ def load_gaussians(path: str | os.PathLike, njf: NJFModel) -> GaussianModel:
                          f"got {digest} ({njf.faces.shape[0]} faces)")
     model = GaussianModel(njf, hidden=cfg["hidden"], opacity=cfg["opacity"], thickness=cfg["thickness"],
                           upsample=cfg.get("upsample", 1), size=cfg.get("size", 1.0),
-                          antialiased=cfg.get("antialiased", False), face_colors=cfg.get("face_colors", False))
+                          antialiased=cfg.get("antialiased", False))
     missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
     missing = [k for k in missing if not k.startswith("njf.")]
     if missing or unexpected:

@@ -89,10 +89,6 @@ class GaussianConfig:
     sub-pixel Gaussians do not grow to the dilation's size, so silhouettes stay as sharp as the mesh's."""
     upsample: int = 2
     """Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution)."""
-    face_colors: bool = False
-    """Give every Gaussian a free RGB offset on top of the colour fields (avatar.models.gaussians)."""
-    lr_face_color: float = 0.01
-    """Adam learning rate of those per-Gaussian colour offsets."""
     w_rgb: float = 10.0
     """RGB L1 weight (paper 10)."""
     w_ssim: float = 2.0
@@ -296,7 +292,7 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
     poses = TrainPoses(rotations, translation, read_rig(rig_path), cfg.pose_joints).requires_grad_(cfg.lr_pose > 0)
     torch.manual_seed(cfg.seed)
     model = GaussianModel(njf, hidden=cfg.hidden, opacity=cfg.opacity, thickness=cfg.thickness, upsample=cfg.upsample,
-                          size=cfg.size, antialiased=cfg.antialiased, face_colors=cfg.face_colors)
+                          size=cfg.size, antialiased=cfg.antialiased)
     lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
     residual = None
     if cfg.w_residual > 0:
@@ -306,15 +302,13 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
         torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32, device=device), shape, poses,
         residual, lpips_model)
 
-    groups = {"planes": [], "opacity": [model.opacity_logit], "mlp": [],
-              "face_color": [model.face_color] if model.face_color is not None else []}
+    groups = {"planes": [], "opacity": [model.opacity_logit], "mlp": []}
     for n, p in model.named_parameters():
-        if p.requires_grad and n not in ("opacity_logit", "face_color"):
+        if p.requires_grad and n != "opacity_logit":
             groups["planes" if "encoder." in n else "mlp"].append(p)
     opt = torch.optim.Adam([{"params": groups["planes"], "lr": cfg.lr_triplane},
                             {"params": groups["mlp"], "lr": cfg.lr},
-                            {"params": groups["opacity"], "lr": cfg.lr_opacity},
-                            {"params": groups["face_color"], "lr": cfg.lr_face_color}])
+                            {"params": groups["opacity"], "lr": cfg.lr_opacity}])
     opt_pose = torch.optim.Adam(poses.parameters(), lr=cfg.lr_pose) if cfg.lr_pose > 0 else None
     inputs = {"frames": frames_path, "labels": labels_path, "njf_model": njf_model, "mesh": mesh_path,
               "rig": rig_path, "poses": poses_path}
