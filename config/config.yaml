@@ -347,7 +347,7 @@ gaussians:
     resolution_scale: 1.0
     # Per-train-frame pose corrections learned with the Gaussians (Adam learning rate, 0 = the train poses as
     # given; L2 priors on rotation and translation corrections; corrected joints: root, major or all).
-    lr_pose: 0.0
+    lr_pose: 0.003
     w_pose: 1.0
     w_trans: 10.0
     pose_joints: all
@@ -373,8 +373,8 @@ rendering:
   # of the evaluation resolution, coarse to fine), the steps between evaluations of the pose-dependent shape
   # (held in between, 0 = every step), and its two loss weights.
   rgb_iterations: 10
-  rgb_scales: [1.0]
-  rgb_deformation_every: 0
+  rgb_scales: [0.25, 0.5, 1.0]
+  rgb_deformation_every: 5
   refine_w_rgb: 1.0
   refine_w_mask: 1.0
   # Write side-by-side PNGs of the test frames (input, the variant, error) to {variant}/eval/images/.

@@ -50,7 +50,11 @@ gaussians:
     upsample: 2
     antialiased: true
     size: 1.5
+    lr_pose: 0.003
     checkpoint_every: 50
-# Test-time RGB refinement of the rendering evaluation: 10 steps per chunk of test frames.
+# Test-time RGB refinement of the rendering evaluation: 10 steps per chunk of test frames at each of 3
+# resolutions (coarse to fine), the shape and the Gaussians' appearance held for 5 steps.
 rendering:
   rgb_iterations: 10
+  rgb_scales: [0.25, 0.5, 1.0]
+  rgb_deformation_every: 5

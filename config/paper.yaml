@@ -45,6 +45,6 @@ gaussians:
     lr_opacity: 0.05
     upsample: 1
     checkpoint_every: 500
-# Test-time RGB refinement of the rendering evaluation: 20 steps per chunk of test frames.
+# Test-time RGB refinement of the rendering evaluation: 20 steps per chunk of test frames at each level.
 rendering:
   rgb_iterations: 20

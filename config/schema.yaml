@@ -663,7 +663,7 @@ properties:
           w_residual: {description: 'Residual flow weight on the Gaussian flow map (paper 20), in normalised image coordinates ([-1, 1] across the image) as the NJF stages.', type: number, minimum: 0, default: 20.0}
           residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
           resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
-          lr_pose: {description: 'Adam learning rate of per-train-frame pose corrections learned with the Gaussians (radians, metres; 0 = the train poses as given).', type: number, minimum: 0, default: 0.0}
+          lr_pose: {description: 'Adam learning rate of per-train-frame pose corrections learned with the Gaussians (radians, metres; 0 = the train poses as given).', type: number, minimum: 0, default: 0.003}
           w_pose: {description: 'L2 prior on those rotation corrections (radians squared, summed over joints, mean over frames).', type: number, minimum: 0, default: 1.0}
           w_trans: {description: 'L2 prior on those translation corrections (metres squared, mean over frames).', type: number, minimum: 0, default: 10.0}
           pose_joints: {description: 'Joints whose train rotations are corrected: root, major or all (avatar.train.poses).', type: string, enum: [root, major, all], default: all}
@@ -688,8 +688,8 @@ properties:
       frame_stride: {description: 'Evaluate every k-th frame of each split.', type: integer, minimum: 1, default: 1}
       batch_frames: {description: 'Frames rendered together.', type: integer, minimum: 1, default: 4}
       rgb_iterations: {description: 'Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames and per level of rgb_scales, from the variant''s refined poses (0 = measure at those poses).', type: integer, minimum: 0, default: 10}
-      rgb_scales: {description: 'Resolutions (fractions of the evaluation resolution) of that refinement''s levels, coarse to fine.', type: array, items: {type: number, exclusiveMinimum: 0, maximum: 1}, minItems: 1, default: [1.0]}
-      rgb_deformation_every: {description: 'refinement.deformation_every of that refinement: steps between evaluations of the variant''s pose-dependent shape, held in between (0 = the full variant at every step).', type: integer, minimum: 0, default: 0}
+      rgb_scales: {description: 'Resolutions (fractions of the evaluation resolution) of that refinement''s levels, coarse to fine.', type: array, items: {type: number, exclusiveMinimum: 0, maximum: 1}, minItems: 1, default: [0.25, 0.5, 1.0]}
+      rgb_deformation_every: {description: 'refinement.deformation_every of that refinement: steps between evaluations of the variant''s pose-dependent shape, held in between (0 = the full variant at every step).', type: integer, minimum: 0, default: 5}
       refine_w_rgb: {description: 'Weight of the composited-RGB L1 in that refinement.', type: number, minimum: 0, default: 1.0}
       refine_w_mask: {description: 'Weight of the mask L1 in that refinement.', type: number, minimum: 0, default: 1.0}
       save_images: {description: 'Write the side-by-side PNGs of the test frames (input, the variant, error).', type: boolean, default: true}

@@ -75,4 +75,5 @@ gaussians:
     size: 1.5
     checkpoint_every: 20
 rendering:
-  rgb_iterations: 5
+  rgb_iterations: 3
+  rgb_scales: [0.5, 1.0]

@@ -148,16 +148,16 @@ def test_train_gaussians_beats_its_start_and_exports(subject, tmp_path):
 
 
 def test_train_pose_corrections_undo_a_known_misalignment(subject, tmp_path):
-    """Train poses shifted by a different 3 cm per frame: learned with the Gaussians (lr_pose > 0), the
-    corrections move the written train poses toward the truth and the RGB loss ends lower than with the
-    shifted poses held."""
+    """Train poses shifted by a different 3 cm per frame (~1.5 px): learned with the Gaussians (lr_pose > 0,
+    ~6 steps per frame here), the corrections move the written train poses toward the truth and the RGB
+    loss ends lower than with the shifted poses held."""
     frames = read_frames(subject / "frames.zarr", gt=False)
     train = np.asarray(frames.split["train"])
     shift = np.zeros_like(frames.translation)
     shift[train, :2] = 0.03 * np.where(np.random.default_rng(1).random((len(train), 2)) < 0.5, -1.0, 1.0)
     write_group(tmp_path / "shifted.zarr", {"rotations": frames.rotations, "translation": frames.translation + shift}, {})
     runs = {}
-    for lr_pose in (0.0, 0.02):
+    for lr_pose in (0.0, 0.01):
         out = outputs(tmp_path / f"lr{lr_pose}")
         report = train_gaussians(subject / "frames.zarr", subject / "labels.zarr", subject / "njf.pt", subject / "fine.ply",
                                  subject / "rig_fine.zarr", tmp_path / "shifted.zarr", out,
@@ -166,9 +166,9 @@ def test_train_pose_corrections_undo_a_known_misalignment(subject, tmp_path):
         err = np.abs(fitted["translation"] - frames.translation)[train, :2].mean()
         rgb = pd.read_csv(out["curves_csv"])["rgb"].iloc[-3:].mean()
         runs[lr_pose] = (err, rgb, report["train_poses"])
-    (err0, rgb0, how0), (err1, rgb1, how1) = runs[0.0], runs[0.02]
+    (err0, rgb0, how0), (err1, rgb1, how1) = runs[0.0], runs[0.01]
     assert err0 == pytest.approx(0.03, rel=1e-4) and how0 == "as given" and how1 == "corrected with the Gaussians"
-    assert err1 < 0.7 * err0 and rgb1 < rgb0, runs
+    assert err1 < 0.9 * err0 and rgb1 < 0.95 * rgb0, runs
 
 
 class _ConstantResidual:

@@ -64,9 +64,9 @@ class RenderingConfig:
     rgb_iterations: int = 10
     """Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames
     and per level of rgb_scales, from the variant's refined poses (0 = measure at those poses)."""
-    rgb_scales: tuple = (1.0,)
+    rgb_scales: tuple = (0.25, 0.5, 1.0)
     """Resolutions (fractions of the evaluation resolution) of that refinement's levels, coarse to fine."""
-    rgb_deformation_every: int = 0
+    rgb_deformation_every: int = 5
     """refinement.deformation_every of that refinement: steps between evaluations of the variant's
     pose-dependent shape, held in between (0 = the full variant at every step)."""
     refine_w_rgb: float = 1.0

@@ -1,7 +1,15 @@
 """Stage train_gaussians: face-anchored 3D Gaussians on the frozen njf_fine geometry (paper Sec. 3.3, eq. 8).
 
 Per train frame t (pose theta_t from canonical/poses.zarr, the poses njf_fine was trained with) the
-frozen njf_fine model poses the fine mesh once (precomputed: the geometry does not train here), the
+frozen njf_fine model's canonical shape at theta_t (Jacobian field and Poisson solve) is computed once
+(the geometry does not train here) and posed by its LBS at the frame's CORRECTED pose: per-train-frame
+corrections d_rot, d_trans (TrainPoses, avatar.train.poses' parameterisation, L2 priors w_pose, w_trans)
+learned with the Gaussians by their own Adam (lr_pose; only the batch's frames step). The fitted train
+poses are still ~2.5 degrees off per major joint, and a 1-2 cm texture learned from frames that disagree
+by about that much is averaged away; corrected against the RGB (and through the flow map, the
+residual flow), 00000_random's train PSNR rises 22.39 -> 23.75 and its test PSNR 21.64 -> 21.99 (same
+test-time protocol). The corrected poses are written to `outputs["poses"]` and drive `ours` on the
+train frames (evaluate_rendering's train_poses); the geometry rows stay njf_fine's. The
 GaussianModel (avatar.models.gaussians) puts one Gaussian on each face and the rasteriser
 (avatar.render.gaussians) renders colour, alpha and the flow map. The loss L_GS (eq. 8, the paper's
 GS column) on pairs of consecutive train frames (t-1, t):
@@ -13,6 +21,8 @@ GS column) on pairs of consecutive train frames (t-1, t):
     + w_residual |W - stopgrad(W + dW)|_1                     W: each Gaussian's projected displacement
                                                               t-1 -> t alpha-blended on frame t-1's grid,
                                                               dW from ResidualFlow (as the mesh stage)
+    + w_pose mean |d_rot|^2 + w_trans mean |d_trans|^2        the batch's pose corrections (summed over
+                                                              joints / components)
 
 Normalisation as in the NJF stages (avatar.train.njf), the scale the paper's weights assume: every
 regulariser is a mean over its entries (Gaussians, components, frames), and the flows are in normalised
@@ -20,7 +30,8 @@ image coordinates ([-1, 1] across the image), so w_residual means the same at an
 
 Geometry frozen (documented choice): `ours` keeps njf_fine's geometry exactly, so its geometry
 rows are njf_fine's and only appearance is compared; the stage is also far cheaper (no Poisson solve
-per step). Only train frames are read (read_frames(gt=False), split["train"]); batches depend only on
+per step; the pose dependence of the shape is held at the input pose, as test-time refinement's
+deformation_every holds it). Only train frames are read (read_frames(gt=False), split["train"]); batches depend only on
 (seed, iteration), so a killed and resumed run equals an uninterrupted one.
 """
 
@@ -109,7 +120,7 @@ class GaussianConfig:
     """Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback"."""
     resolution_scale: float = 1.0
     """Render and compare at this fraction of the frame resolution."""
-    lr_pose: float = 0.0
+    lr_pose: float = 3e-3
     """Adam learning rate of per-train-frame pose corrections learned with the Gaussians (radians, metres;
     0 = the train poses as given)."""
     w_pose: float = 1.0
