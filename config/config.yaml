@@ -372,7 +372,7 @@ rendering:
   # per level, 0 = off; learning rate, chunks and priors from `refinement`), its levels' resolutions (fractions
   # of the evaluation resolution, coarse to fine), the steps between evaluations of the pose-dependent shape
   # (held in between, 0 = every step), and its two loss weights.
-  rgb_iterations: 10
+  rgb_iterations: 6
   rgb_scales: [0.25, 0.5, 1.0]
   rgb_deformation_every: 5
   refine_w_rgb: 1.0

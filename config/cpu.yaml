@@ -52,9 +52,10 @@ gaussians:
     size: 1.5
     lr_pose: 0.003
     checkpoint_every: 50
-# Test-time RGB refinement of the rendering evaluation: 10 steps per chunk of test frames at each of 3
-# resolutions (coarse to fine), the shape and the Gaussians' appearance held for 5 steps.
+# Test-time RGB refinement of the rendering evaluation: 6 steps per chunk of test frames at each of 3
+# resolutions (coarse to fine), the shape and the Gaussians' appearance held for 5 steps (the CPU time
+# of the former 10 full-resolution steps for ours; 10 per level: +0.08 dB for ours, +0.11 for njf_fine).
 rendering:
-  rgb_iterations: 10
+  rgb_iterations: 6
   rgb_scales: [0.25, 0.5, 1.0]
   rgb_deformation_every: 5

@@ -687,7 +687,7 @@ properties:
       resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
       frame_stride: {description: 'Evaluate every k-th frame of each split.', type: integer, minimum: 1, default: 1}
       batch_frames: {description: 'Frames rendered together.', type: integer, minimum: 1, default: 4}
-      rgb_iterations: {description: 'Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames and per level of rgb_scales, from the variant''s refined poses (0 = measure at those poses).', type: integer, minimum: 0, default: 10}
+      rgb_iterations: {description: 'Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames and per level of rgb_scales, from the variant''s refined poses (0 = measure at those poses).', type: integer, minimum: 0, default: 6}
       rgb_scales: {description: 'Resolutions (fractions of the evaluation resolution) of that refinement''s levels, coarse to fine.', type: array, items: {type: number, exclusiveMinimum: 0, maximum: 1}, minItems: 1, default: [0.25, 0.5, 1.0]}
       rgb_deformation_every: {description: 'refinement.deformation_every of that refinement: steps between evaluations of the variant''s pose-dependent shape, held in between (0 = the full variant at every step).', type: integer, minimum: 0, default: 5}
       refine_w_rgb: {description: 'Weight of the composited-RGB L1 in that refinement.', type: number, minimum: 0, default: 1.0}

@@ -61,7 +61,7 @@ class RenderingConfig:
     """Evaluate every k-th frame of each split."""
     batch_frames: int = 4
     """Frames rendered together."""
-    rgb_iterations: int = 10
+    rgb_iterations: int = 6
     """Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames
     and per level of rgb_scales, from the variant's refined poses (0 = measure at those poses)."""
     rgb_scales: tuple = (0.25, 0.5, 1.0)
