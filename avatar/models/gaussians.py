@@ -100,20 +100,25 @@ class GaussianModel(nn.Module):
         """The frozen geometry: posed fine vertices [B,N,3] (world) for rotations [B,J,3], translation [B,3]."""
         return self.njf.posed(rotations, translation)[0]
 
-    def forward(self, rotations: torch.Tensor, posed: torch.Tensor) -> dict[str, torch.Tensor]:
+    def forward(self, rotations: torch.Tensor, posed: torch.Tensor, held: dict | None = None) -> dict[str, torch.Tensor]:
         """Gaussians of B frames: rotations [B,J,3] (the pose psi_G reads), posed [B,N,3] (posed_mesh).
 
         Returns means [B,F,3], quats [B,F,4] (w, x, y, z), scales [B,F,3], opacities [F], colors [B,F,3],
         offsets o [B,F,3] and log_scales s [B,F,3] (psi_G's outputs, for the regularisers).
+        held (optional): an earlier output of the same B frames whose offsets, log_scales and colors are
+        reused (psi_G and the colour field not evaluated): the Gaussians follow `posed` with that appearance.
         """
-        z = self.latent()  # [F,D]
-        raw = self.head(z, self.njf.pose_code(rotations))  # [B,F,6]
-        o, s = raw[..., :3], raw[..., 3:]
         centre, frame = face_frames(posed, self.faces)  # [B,F,3], [B,F,3,3]
+        if held is None:
+            z = self.latent()  # [F,D]
+            raw = self.head(z, self.njf.pose_code(rotations))  # [B,F,6]
+            o, s = raw[..., :3], raw[..., 3:]
+            _, colors = self.color(z, frame[..., 2])
+        else:
+            o, s, colors = held["offsets"], held["log_scales"], held["colors"]
         means = centre + (frame @ (o * self.face_size[:, None])[..., None])[..., 0]
         size = posed.new_tensor([self.config["size"]] * 2 + [1.0])  # in-plane factor; thickness: of the face's size
         scales = face_scales(posed, self.faces, self.config["thickness"]) * size * torch.exp(s)
-        _, colors = self.color(z, frame[..., 2])
         return {"means": means, "quats": matrix_to_quaternion(frame), "scales": scales,
                 "opacities": torch.sigmoid(self.opacity_logit), "colors": colors, "offsets": o, "log_scales": s}
 
