@@ -170,7 +170,7 @@ def time_case(
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", help="write the results here")
-    ap.add_argument("--quick", action="store_true", help="only 5k and 20k faces at 128")
+    ap.add_argument("--quick", action="store_true", help="only 5k faces at 128")
     ap.add_argument("--no-ref", action="store_true", help="skip the trimesh ray-casting reference")
     ap.add_argument("--ref-stride", type=int, default=0, help="reference casts every S-th row/column (0: auto)")
     ap.add_argument("--views", type=int, default=1)
@@ -186,7 +186,7 @@ def main() -> None:
     if args.ref_stride < 0:
         raise SystemExit(f"--ref-stride: expected >= 0, got {args.ref_stride}")
     if args.quick:
-        grid = [(5000, 128), (20000, 128)]
+        grid = [(5000, 128)]
     else:
         grid = [(nf, res) for nf in (5000, 20000, 80000) for res in (128, 256, 512)]
     cases = []

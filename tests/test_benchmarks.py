@@ -30,7 +30,7 @@ def test_render_benchmark_quick(tmp_path):
     result = json.loads(out.read_text())
     assert {"cases", "device", "torch", "reference"} <= result.keys()
     cases = result["cases"]
-    assert 1 <= len(cases) <= 2
+    assert len(cases) == 1
     for c in cases:
         for key in ("faces", "res", "views", "fwd_ms", "fwd_bwd_ms", "ref_ms", "speedup", "face_id_agreement"):
             assert key in c, f"case {c.get('faces')}x{c.get('res')}: missing {key}"

@@ -129,7 +129,7 @@ def test_fine_stage_starts_from_the_coarse_deformation(subject, coarse_run):
     coarse_out, _ = coarse_run
     coarse = {"model": coarse_out["model"], "mesh": str(subject / "coarse.ply"), "rig": str(subject / "rig_coarse.zarr")}
     cfg = NJFConfig.from_dict({**FAST, "lam": 5.0}, "fine")  # the coarse stage's screening, to compare like with like
-    fine = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
+    fine, _ = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
     cv, cf = read_ply(subject / "coarse.ply")
     coarse_model = load_njf(coarse_out["model"], cv, cf, read_rig(subject / "rig_coarse.zarr"))
     assert not fine.encoder.planes.any()
@@ -145,8 +145,22 @@ def test_fine_stage_starts_from_the_coarse_deformation(subject, coarse_run):
                         NJFConfig.from_dict({**FAST, "hidden": 16}, "fine"), coarse, "cpu")
 
 
-def test_killed_run_resumes_to_the_same_result(subject, tmp_path, monkeypatch):
-    full, _ = run(subject, tmp_path / "full", iterations=6, checkpoint_every=3)
+def test_killed_fine_run_resumes_to_the_same_result(subject, coarse_run, tmp_path, monkeypatch):
+    """The fine stage (three optimisers, base colours first fitted to the coarse stage's), killed in step 4:
+    the rerun resumes from the checkpoint at step 3 without refitting the colours, and ends where an
+    uninterrupted run ends, with the same report."""
+    coarse = {"model": coarse_run[0]["model"], "mesh": str(subject / "coarse.ply"), "rig": str(subject / "rig_coarse.zarr")}
+    settings = {"iterations": 6, "checkpoint_every": 3, "color_init_steps": 3}
+    fits = {"n": 0}
+    real_fit = njf.fit_base_colors
+
+    def counted_fit(*args, **kwargs):
+        fits["n"] += 1
+        return real_fit(*args, **kwargs)
+
+    monkeypatch.setattr(njf, "fit_base_colors", counted_fit)
+    full, full_report = run(subject, tmp_path / "full", stage="fine", coarse=coarse, **settings)
+    assert set(full_report["color_init"]) == {"l1_before", "l1_after"}
     calls = {"n": 0}
     real = njf.render_mesh
 
@@ -158,18 +172,22 @@ def test_killed_run_resumes_to_the_same_result(subject, tmp_path, monkeypatch):
 
     monkeypatch.setattr(njf, "render_mesh", dying_render)
     with pytest.raises(KeyboardInterrupt):
-        run(subject, tmp_path / "resumed", iterations=6, checkpoint_every=3)
+        run(subject, tmp_path / "resumed", stage="fine", coarse=coarse, **settings)
     state = torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)
-    assert state["iteration"] == 3
+    assert state["iteration"] == 3 and len(state["opt"]) == 3
     assert not (tmp_path / "resumed" / "mesh.ply").exists()
     monkeypatch.setattr(njf, "render_mesh", real)
-    resumed, _ = run(subject, tmp_path / "resumed", iterations=6, checkpoint_every=3)
+    assert fits["n"] == 2
+    resumed, resumed_report = run(subject, tmp_path / "resumed", stage="fine", coarse=coarse, **settings)
+    assert fits["n"] == 2  # resumed: the colour fit is in the checkpoint
     a, _ = read_ply(full["mesh"])
     b, _ = read_ply(resumed["mesh"])
     assert np.allclose(a, b, atol=1e-6)
     ca = np.genfromtxt(full["curves_csv"], delimiter=",", names=True)
     cb = np.genfromtxt(resumed["curves_csv"], delimiter=",", names=True)
     assert np.allclose(ca["total"], cb["total"], rtol=1e-5)
+    for key in ("color_init", "train_label_losses_before"):
+        assert resumed_report[key] == pytest.approx(full_report[key], rel=1e-6), key
 
 
 def test_pairs_come_from_consecutive_train_frames_only():
@@ -244,7 +262,7 @@ def test_trainer_splits_the_triplane_gradient_into_geometry_and_colour(subject, 
     grads = {}
     for kind in ("shared", "adam"):
         cfg = NJFConfig.from_dict({**FAST, "color_triplane_optimizer": kind}, "fine")
-        model = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
+        model, _ = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
         with torch.no_grad():
             model.encoder.planes.normal_(0.0, 0.01, generator=torch.Generator().manual_seed(0))  # as after a few steps
         trainer = njf.Trainer(model, cfg, njf.scaled_images(frames.images[train], 64, 64, "cpu"), masks, normals, K,
@@ -266,7 +284,7 @@ def test_fine_colours_start_from_the_coarse_render(subject, coarse_run):
     coarse_out, _ = coarse_run
     coarse = {"model": coarse_out["model"], "mesh": str(subject / "coarse.ply"), "rig": str(subject / "rig_coarse.zarr")}
     cfg = NJFConfig.from_dict({**FAST, "color_init_steps": 20}, "fine")
-    fine = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
+    fine, _ = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
     cv, cf = read_ply(subject / "coarse.ply")
     trained = load_njf(coarse_out["model"], cv, cf, read_rig(subject / "rig_coarse.zarr"))
     target = njf.carried_base_colors(fine, trained, cv, cf)  # [Nf,3]

@@ -174,8 +174,10 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
     Returns (rotations [B,J,3], translation [B,3] float32 numpy, info) with info["loss_before"],
     info["loss_after"]: the per-frame image loss (mask + weighted normal terms) [B] lists.
     frame_loss (optional): callable (posed world vertices [b,N,3], rotations [b,J,3], translation [b,3],
-    rows [b] into the B frames) -> per-frame image loss [b], used instead of the mask and normal terms
-    (e.g. RGB and mask for the rendering evaluation); the pose priors and chunking stay as they are.
+    rows [b] into the B frames, refresh: bool) -> per-frame image loss [b], used instead of the mask and normal
+    terms (e.g. RGB and mask for the rendering evaluation); the pose priors and chunking stay as they are.
+    refresh is True where the deformation is re-evaluated (every `deformation_every` steps of a chunk, and
+    for the before / after losses): what frame_loss holds between steps, it recomputes then.
     flow (optional, `flow_term`; used when w_flow > 0): the optical-flow term over the refined frames and
     the frames before them; the frames must then be in time order, so an earlier chunk is refined first.
     """
@@ -227,9 +229,9 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
             return flow.pairs.pair_losses(pair_rows, both[prev_at], posed[next_at], flow.K[prev_e], flow.K[next_e],
                                           flow.world_to_cam[prev_e], flow.world_to_cam[next_e])
 
-        def image_loss(posed, rot, trans):  # per frame [b]
+        def image_loss(posed, rot, trans, refresh=True):  # per frame [b]
             if frame_loss is not None:
-                return frame_loss(posed, rot, trans, idx_t)
+                return frame_loss(posed, rot, trans, idx_t, refresh)
             out = render_mesh(posed, variant.faces, K[idx_t], w2c[idx_t], H, W)
             m, n = frame_losses(out, masks[idx_t], normals[idx_t])
             return cfg.w_mask * m + w_normal * n
@@ -237,14 +239,15 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
         for it in range(cfg.iterations):
             rot = corrected_rotations(rot0[idx_t], d_rot, pose_mask, axes)
             trans = trans0[idx_t] + d_trans
+            refresh = cfg.deformation_every == 0 or it % cfg.deformation_every == 0
             if cfg.deformation_every == 0:
                 posed = variant.posed(rot, trans)
             else:
-                if it % cfg.deformation_every == 0:
+                if refresh:
                     with torch.no_grad():
                         shape = variant.deformation(rot)  # [b,N,3] at this step's poses, then held
                 posed = variant.skin(shape, rot, trans)
-            image = image_loss(posed, rot, trans)
+            image = image_loss(posed, rot, trans, refresh)
             if it == 0:  # at the initial poses (d_rot = d_trans = 0)
                 before[idx] = image.detach().cpu()
             per_frame = image + cfg.w_pose * d_rot.pow(2).sum((1, 2)) + cfg.w_trans * d_trans.pow(2).sum(1)

@@ -160,16 +160,12 @@ def refine_rgb(render: _Renderer, frames, ids, rotations, translation, masks, H,
         target = composite(rgb * m[..., None], m, background)
         normals = torch.zeros(len(ids), h, w, 3, **f32)  # unused: frame_loss replaces the mask and normal terms
 
-        held = {}  # rows -> [calls, appearance]: this level's held Gaussian appearance per chunk
+        held = [None]  # this level's Gaussian appearance, refreshed on refine_poses' deformation schedule
 
-        def frame_loss(posed, rot, trans, rows, K=K, m=m, target=target, h=h, w=w, held=held):  # [b]
-            app = None
-            if cfg.rgb_deformation_every > 0:
-                state = held.setdefault(tuple(rows.tolist()), [0, None])
-                if state[0] % cfg.rgb_deformation_every == 0:
-                    state[1] = render.appearance(rot.detach(), posed.detach())
-                state[0] += 1
-                app = state[1]
+        def frame_loss(posed, rot, trans, rows, refresh, K=K, m=m, target=target, h=h, w=w, held=held):  # [b]
+            if cfg.rgb_deformation_every > 0 and refresh:
+                held[0] = render.appearance(rot.detach(), posed.detach())
+            app = held[0] if cfg.rgb_deformation_every > 0 else None
             out, alpha = render(rot, trans, K[rows], w2c[rows], h, w, posed=posed, held=app)
             pred = composite(out, alpha, background)
             return (cfg.refine_w_rgb * (pred - target[rows]).abs().mean((1, 2, 3))

@@ -19,6 +19,7 @@ def write_curves(rows: list[dict], csv_path: str | Path, png_path: str | Path, t
         df.to_csv(tmp, index=False, float_format="%.6g")
     terms = [c for c in df.columns if c != "iteration"]
     fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    fig.subplots_adjust(left=0.11, right=0.97, bottom=0.12, top=0.92)  # fixed margins: tight_layout costs ~1 s
     for term in terms:
         values = df[term].clip(lower=1e-12)
         ax.plot(df["iteration"], values, label=term)
@@ -28,7 +29,6 @@ def write_curves(rows: list[dict], csv_path: str | Path, png_path: str | Path, t
     ax.set_title(title)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
     with atomic_path(png_path) as tmp:
         fig.savefig(tmp, format="png")
     plt.close(fig)

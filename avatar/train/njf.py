@@ -342,8 +342,10 @@ def mean_pose(rotations: np.ndarray, ids) -> np.ndarray:
     return rotations[np.asarray(ids)].mean(0, keepdims=True)
 
 
-def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | None, device) -> NJFModel:
-    """The NJFModel this stage starts from, on its mesh (initialised from cfg.seed).
+def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | None,
+                device) -> tuple[NJFModel, NJFModel | None]:
+    """(the NJFModel this stage starts from, on its mesh (initialised from cfg.seed), the trained coarse model
+    it builds on or None).
 
     coarse = {"model", "mesh", "rig"} paths of the trained coarse stage the fine stage builds on, or
     None (the coarse stage; njf_no_c2f: the fine mesh alone, initialised like a coarse stage).
@@ -378,7 +380,7 @@ def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | 
         model.color.load_state_dict(trained.color.state_dict())
         with torch.no_grad():
             model.encoder.planes.zero_()
-    return model
+    return model, trained
 
 
 def carried_base_colors(model: NJFModel, coarse: NJFModel, coarse_verts, coarse_faces) -> torch.Tensor:
@@ -499,12 +501,7 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
     if len(pairs) == 0:
         raise ValueError(f"{frames_path}: the train split {train[:10].tolist()} has no two consecutive frames")
 
-    model = build_model(mesh_path, rig_path, stage, cfg, coarse, device)
-    color_init = "off"
-    if coarse is not None and cfg.color_init_steps > 0:  # deterministic; a resumed run then loads its checkpoint
-        cv, cf = read_ply(coarse["mesh"])
-        trained = load_njf(coarse["model"], cv, cf, read_rig(coarse["rig"]), device=device)
-        color_init = fit_base_colors(model, carried_base_colors(model, trained, cv, cf), cfg)
+    model, trained = build_model(mesh_path, rig_path, stage, cfg, coarse, device)
     lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
     trainer = Trainer(
         model, cfg, scaled_images(frames.images[train], H, W, device), masks, normals, K,
@@ -524,14 +521,18 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
         inputs["waft"] = waft_model
     ckpt = Checkpoint(outputs["checkpoint"], fingerprint(inputs, {"stage": stage, **dataclasses.asdict(cfg)}),
                       stage=f"train_njf_{stage}")
-    before = trainer.label_losses(np.arange(len(train)))  # J = I: the canonical mesh posed by LBS alone
     start, curves = 0, []
     state = ckpt.load()
-    if state is not None:
+    if state is not None:  # the colour fit and the starting losses were done before its first step
         model.load_state_dict(state["model"])
         for o, o_state in zip(opts, state["opt"]):
             o.load_state_dict(o_state)
-        start, curves = state["iteration"], state["curves"]
+        start, curves, color_init, before = state["iteration"], state["curves"], state["color_init"], state["before"]
+    else:
+        color_init = "off"
+        if trained is not None and cfg.color_init_steps > 0:  # deterministic, from the seed and the coarse model
+            color_init = fit_base_colors(model, carried_base_colors(model, trained, *read_ply(coarse["mesh"])), cfg)
+        before = trainer.label_losses(np.arange(len(train)))  # the model the steps start from
 
     t0 = time.perf_counter()
     bar = tqdm(range(start, cfg.iterations), desc=f"train_njf_{stage}", initial=start, total=cfg.iterations)
@@ -551,7 +552,8 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
             curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
             bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
         if (it + 1) % cfg.checkpoint_every == 0 and it + 1 < cfg.iterations:
-            ckpt.save({"iteration": it + 1, "curves": curves, "model": model.state_dict(), "opt": [o.state_dict() for o in opts]})
+            ckpt.save({"iteration": it + 1, "curves": curves, "color_init": color_init, "before": before,
+                       "model": model.state_dict(), "opt": [o.state_dict() for o in opts]})
     seconds = time.perf_counter() - t0
 
     after = trainer.label_losses(np.arange(len(train)))
