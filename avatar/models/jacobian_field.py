@@ -13,6 +13,19 @@ Local pose conditioning (`mask` [F,K], avatar.models.pose_code.joint_influence):
 joint k's block of the pose code scaled by mask[f,k], i.e. the first layer's pose part is
 sum_k mask[f,k] W_k theta_k (W_k: joint k's columns of the same weight). mask = 1 everywhere is the
 global code; the parameters are the same either way.
+
+Pose-linear head (`pose_rank` r > 0, `PoseBilinear`): the raw heads get a term linear in the pose
+code with latent-dependent coefficients,
+
+    heads(z, theta) = MLP(z, theta) + V((U z_f) * sum_k mask[f,k] P_k theta_k)     (* elementwise, rank r)
+
+(U [r,D] and V [12,r] linear maps, P_k [r,6] per joint). It is part of psi(z, theta): the same inputs,
+another layer shape. Why: a pose-dependent fold is a product of a function of the pose (the bend) and
+a function of position (the fold pattern); the MLP, whose pose enters its first layer additively,
+must build that product from ReLUs and learned it at a tenth of the rate (benchmarks/njf_pose_direct_fit.py,
+docs/architecture.md "What limits the pose dependence"). V is zero-initialised (J = I at step 0
+still) and P starts small and random (std `POSE_INIT`), so V's first gradient (U z) * (P theta) is
+not zero: two zero-initialised factors would stall at the saddle.
 """
 
 import torch
@@ -49,17 +62,40 @@ class SplitMLP(nn.Module):
         return self.out(h)  # [B,F,out]
 
 
+POSE_INIT = 0.1  # std of P_k at init (PoseBilinear)
+
+
+class PoseBilinear(nn.Module):
+    """V((U z_f) * sum_k mask[f,k] P_k p_k) -> [B,F,out] for z [F,D], p [B,6K], mask [F,K] or None (all 1); V zero at init."""
+
+    def __init__(self, latent_dim: int, joints: int, rank: int, out: int, block: int = 6):
+        super().__init__()
+        self.block = block
+        self.latent = nn.Linear(latent_dim, rank)
+        self.pose = nn.Parameter(torch.randn(joints, rank, block) * POSE_INIT)  # P [K,r,6]
+        self.out = nn.Linear(rank, out)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, z: torch.Tensor, p: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        q = torch.einsum("krc,bkc->bkr", self.pose, p.reshape(len(p), -1, self.block))  # [B,K,r]
+        q = q.sum(1, keepdim=True) if mask is None else torch.einsum("fk,bkr->bfr", mask, q)  # [B,1|F,r]
+        return self.out(self.latent(z)[None] * q)  # [B,F,out]
+
+
 class JacobianField(nn.Module):
     """psi(z, theta) -> J [B,F,3,3]: rotation, scale and shear MLPs composed in the face frames."""
 
-    def __init__(self, latent_dim: int, pose_dim: int, hidden: int = 128):
+    def __init__(self, latent_dim: int, pose_dim: int, hidden: int = 128, pose_rank: int = 0):
         super().__init__()
-        if latent_dim < 1 or pose_dim < 0 or hidden < 1:
-            raise ValueError(f"JacobianField: bad sizes latent_dim={latent_dim}, pose_dim={pose_dim}, hidden={hidden}")
+        if latent_dim < 1 or pose_dim < 0 or hidden < 1 or pose_rank < 0 or pose_dim % 6:
+            raise ValueError(f"JacobianField: bad sizes latent_dim={latent_dim}, pose_dim={pose_dim} (6 per joint), "
+                             f"hidden={hidden}, pose_rank={pose_rank}")
         self.latent_dim, self.pose_dim = latent_dim, pose_dim
         self.rotation = SplitMLP(latent_dim, pose_dim, hidden, 6)
         self.scale = SplitMLP(latent_dim, pose_dim, hidden, 3)
         self.shear = SplitMLP(latent_dim, pose_dim, hidden, 3)
+        self.pose_linear = PoseBilinear(latent_dim, pose_dim // 6, pose_rank, 12) if pose_rank and pose_dim else None
 
     def heads(self, z: torch.Tensor, pose: torch.Tensor, mask: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Raw heads (rot6d [B,F,6], scale [B,F,3], shear [B,F,3]) for z [F,D], pose [B,P], mask [F,K] or None (SplitMLP)."""
@@ -69,7 +105,11 @@ class JacobianField(nn.Module):
             raise ValueError(f"JacobianField: pose must be [B,{self.pose_dim}], got {tuple(pose.shape)}")
         if mask is not None and (mask.shape[0] != len(z) or self.pose_dim % mask.shape[1]):
             raise ValueError(f"JacobianField: mask must be [{len(z)},K] with K dividing {self.pose_dim}, got {tuple(mask.shape)}")
-        return self.rotation(z, pose, mask), self.scale(z, pose, mask), self.shear(z, pose, mask)
+        heads = self.rotation(z, pose, mask), self.scale(z, pose, mask), self.shear(z, pose, mask)
+        if self.pose_linear is None:
+            return heads
+        extra = self.pose_linear(z, pose, mask)  # [B,F,12]
+        return heads[0] + extra[..., :6], heads[1] + extra[..., 6:9], heads[2] + extra[..., 9:]
 
     def forward(self, z: torch.Tensor, pose: torch.Tensor, face_frames: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         """z [F,D], pose [B,P], face_frames [F,3,3] (columns t, b, n), mask [F,K] or None -> J [B,F,3,3]."""

@@ -60,7 +60,8 @@ class NJFModel(nn.Module):
     lam = 0 is plain Poisson). joints: the pose code's joints (avatar.models.pose_code).
     pose_conditioning: "local" (each face reads the joints that bend its skin, weighted by
     pose_code.joint_influence of its vertices' skinning weights, averaged over the face) or "global"
-    (every face reads the whole pose code).
+    (every face reads the whole pose code). pose_rank: rank of the Jacobian field's pose-linear head
+    (avatar.models.jacobian_field.PoseBilinear; 0 = none, the plain MLPs).
     """
 
     def __init__(
@@ -79,6 +80,7 @@ class NJFModel(nn.Module):
         coarse_encoder: TriPlane | None = None,
         joints=MAJOR_JOINTS,
         pose_conditioning: str = "local",
+        pose_rank: int = 0,
         device: torch.device | str = "cpu",
     ):
         super().__init__()
@@ -97,7 +99,7 @@ class NJFModel(nn.Module):
         self.config = dict(
             level=level, resolution=int(resolution), channels=int(channels), hidden=int(hidden),
             color_hidden=int(color_hidden), lam=float(lam), screen=str(screen), padding=float(padding),
-            joints=list(joints), pose_conditioning=str(pose_conditioning), n_verts=len(v), n_faces=len(f), mesh=mesh_digest(v, f),
+            joints=list(joints), pose_conditioning=str(pose_conditioning), pose_rank=int(pose_rank), n_verts=len(v), n_faces=len(f), mesh=mesh_digest(v, f),
         )
         self.poisson = ScreenedPoisson(v.double(), f, lam, screen=screen, device=device)
         self.register_buffer("verts", v, persistent=False)
@@ -123,7 +125,7 @@ class NJFModel(nn.Module):
         if pose_conditioning == "local":  # [F,K]: the face's mean vertex influence of each pose-code joint
             mask = joint_influence(rig.weights, rig.parents, self.pose_code.joint_ids.cpu()).to(device)[f].mean(1)
         self.register_buffer("pose_mask", mask, persistent=False)
-        self.field = JacobianField(self.encoder.dim, self.pose_code.dim, hidden).to(device)
+        self.field = JacobianField(self.encoder.dim, self.pose_code.dim, hidden, pose_rank).to(device)
         self.color = ColorField(self.encoder.dim, color_hidden).to(device)
 
     def _build_interpolation(self) -> None:
@@ -202,6 +204,7 @@ def load_njf(path: str | os.PathLike, verts, faces, rig: Rig, device: torch.devi
         coarse = TriPlane(torch.zeros(3), torch.ones(3), cfg["coarse"]["resolution"], cfg["coarse"]["channels"])
     kwargs = {k: cfg[k] for k in ("level", "resolution", "channels", "hidden", "color_hidden", "lam", "screen", "padding", "joints")}
     kwargs["pose_conditioning"] = cfg.get("pose_conditioning", "global")  # files from before the key were global
+    kwargs["pose_rank"] = cfg.get("pose_rank", 0)  # files from before the pose-linear head had none
     model = NJFModel(verts, faces, rig, coarse_encoder=coarse, device=device, **kwargs)
     model.load_state_dict(blob["state_dict"])
     return model

@@ -143,6 +143,12 @@ class NJFConfig:
     pose_conditioning: str = "local"
     """What each face's Jacobian field reads of the pose code: "local" (the joints that bend its skin, by
     the skinning weights: avatar.models.pose_code.joint_influence) or "global" (all 21 major joints)."""
+    lr_pose: float = 1e-2
+    """Adam learning rate of the pose-linear head (`pose_rank`; falls with the schedule like `lr`)."""
+    pose_rank: int = 0
+    """Rank of the Jacobian field's pose-linear head (avatar.models.jacobian_field.PoseBilinear: coefficients
+    from the latent times the pose code, added to the MLPs' heads); 0 = none. A fine stage built on a coarse
+    one without the head starts its head at its own initialisation (J unchanged at step 0)."""
     w_rgb: float = 10.0
     """RGB L1 weight (paper 10)."""
     w_ssim: float = 2.0
@@ -204,7 +210,7 @@ STAGE_DEFAULTS = {
     "fine": {"resolution": 128, "lam": 1.0, "w_residual": 20.0, "w_sdf": 0.1, "w_laplacian": 30000.0,
              "w_color_base": 0.1, "w_color": 0.1, "iterations": 60, "lr": 1e-3, "lr_triplane": 1e-2,
              "checkpoint_every": 20, "triplane_optimizer": "adam_uniform", "lr_schedule": "linear",
-             "color_triplane_optimizer": "adam", "color_init_steps": 30},
+             "color_triplane_optimizer": "adam", "color_init_steps": 30, "pose_rank": 16},  # pose_rank: "What limits the pose dependence"
 }
 
 
@@ -354,7 +360,9 @@ def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | 
     paper: "the network structure is same as the coarse MLP") and E_f from zero, so z_f = E_c(x) and
     J_f = psi_c(E_c(x), theta) at the fine face centroids: Phi_f is the coarse deformation resolved on
     M_f. The paper leaves this initialisation open; a zero-initialised psi_f would discard the coarse
-    stage's deformation (Phi_f = V_f) and spend the fine stage's steps learning it again.
+    stage's deformation (Phi_f = V_f) and spend the fine stage's steps learning it again. A pose-linear
+    head the coarse field lacks (njf.fine.pose_rank > njf.coarse.pose_rank = 0) keeps its own initialisation,
+    whose zero last layer leaves J unchanged.
     """
     verts, faces = read_ply(mesh_path)
     rig = read_rig(rig_path)
@@ -373,10 +381,13 @@ def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | 
         torch.manual_seed(cfg.seed)
         model = NJFModel(verts, faces, rig, level=level, resolution=cfg.resolution, channels=cfg.channels,
                          hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.lam, screen=cfg.screen,
-                         padding=cfg.padding, pose_conditioning=cfg.pose_conditioning, coarse_encoder=trained.encoder if trained is not None else None,
+                         padding=cfg.padding, pose_conditioning=cfg.pose_conditioning, pose_rank=cfg.pose_rank, coarse_encoder=trained.encoder if trained is not None else None,
                          device=device)
     if trained is not None:
-        model.field.load_state_dict(trained.field.state_dict())
+        missing, unexpected = model.field.load_state_dict(trained.field.state_dict(), strict=False)
+        if unexpected or any(not k.startswith("pose_linear.") for k in missing):
+            raise ValueError(f"train_njf: the coarse model {coarse['model']}'s Jacobian field does not match the fine one's "
+                             f"(missing {missing}, unexpected {unexpected}): njf.fine.pose_rank must equal njf.coarse.pose_rank where the coarse field has a pose-linear head")
         model.color.load_state_dict(trained.color.state_dict())
         with torch.no_grad():
             model.encoder.planes.zero_()
@@ -426,17 +437,27 @@ def sdf_targets(model: NJFModel, sdf_verts, sdf_faces) -> tuple[torch.Tensor, to
     return n[: len(model.centroids)], n[len(model.centroids):]
 
 
-def optimisers(planes: list, others: list, cfg: NJFConfig) -> list[torch.optim.Optimizer]:
-    """The tri-plane features' optimiser (cfg.triplane_optimizer, lr_triplane), the MLPs' Adam (lr) and, with
-    color_triplane_optimizer "adam", a per-texel Adam (lr_triplane) of the same planes for the colour's share
-    of their gradient (`step_optimisers`)."""
+def trainable(model: NJFModel) -> tuple[list, list, list]:
+    """model's trainable parameters as (tri-plane features, MLPs, pose-linear head): `optimisers`' groups."""
+    groups = ([], [], [])
+    for name, p in model.named_parameters():
+        if p.requires_grad:
+            groups[0 if name.startswith("encoder.") else 2 if name.startswith("field.pose_linear.") else 1].append(p)
+    return groups
+
+
+def optimisers(planes: list, others: list, cfg: NJFConfig, pose_head: list = ()) -> list[torch.optim.Optimizer]:
+    """The tri-plane features' optimiser (cfg.triplane_optimizer, lr_triplane), the MLPs' Adam (lr; the
+    pose-linear head `pose_head` in a second group at lr_pose) and, with color_triplane_optimizer "adam", a
+    per-texel Adam (lr_triplane) of the same planes for the colour's share of their gradient (`step_optimisers`)."""
     if cfg.triplane_optimizer not in TRIPLANE_OPTIMIZERS:
         raise ValueError(f"njf: triplane_optimizer must be one of {TRIPLANE_OPTIMIZERS}, got {cfg.triplane_optimizer!r}")
     if cfg.color_triplane_optimizer not in COLOR_TRIPLANE_OPTIMIZERS:
         raise ValueError(f"njf: color_triplane_optimizer must be one of {COLOR_TRIPLANE_OPTIMIZERS}, "
                          f"got {cfg.color_triplane_optimizer!r}")
     kind = AdamUniform if cfg.triplane_optimizer == "adam_uniform" else torch.optim.Adam
-    opts = [kind(planes, lr=cfg.lr_triplane), torch.optim.Adam(others, lr=cfg.lr)]
+    groups = [{"params": list(others), "lr": cfg.lr}] + ([{"params": list(pose_head), "lr": cfg.lr_pose}] if pose_head else [])
+    opts = [kind(planes, lr=cfg.lr_triplane), torch.optim.Adam(groups)]
     if cfg.color_triplane_optimizer == "adam":
         opts.append(torch.optim.Adam(planes, lr=cfg.lr_triplane))
     return opts
@@ -466,8 +487,8 @@ def set_learning_rates(opts: list[torch.optim.Optimizer], cfg: NJFConfig, iterat
     """Set the tri-plane, MLP (and colour tri-plane) learning rates (the order of `optimisers`) for `iteration`: a function of
     the iteration alone, so a resumed run has the same rates."""
     f = lr_factor(cfg, iteration)
-    for o, lr in zip(opts, (cfg.lr_triplane, cfg.lr, cfg.lr_triplane)):
-        for group in o.param_groups:
+    for o, rates in zip(opts, ((cfg.lr_triplane,), (cfg.lr, cfg.lr_pose), (cfg.lr_triplane,))):
+        for group, lr in zip(o.param_groups, rates):
             group["lr"] = lr * f
 
 
@@ -510,9 +531,8 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
         torch.as_tensor(trans_np[train], dtype=torch.float32, device=device),
         normal_weight, sdf_targets(model, *read_ply(sdf_mesh_path)), residual_estimator(cfg, waft_model) if cfg.w_residual > 0 else None, lpips_model)
 
-    planes = [p for n, p in model.named_parameters() if p.requires_grad and n.startswith("encoder.")]
-    others = [p for n, p in model.named_parameters() if p.requires_grad and not n.startswith("encoder.")]
-    opts = optimisers(planes, others, cfg)
+    planes, others, pose_head = trainable(model)
+    opts = optimisers(planes, others, cfg, pose_head)
     inputs = {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path,
               "poses": poses_path, "sdf_mesh": sdf_mesh_path}
     if coarse is not None:
