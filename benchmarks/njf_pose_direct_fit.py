@@ -1,14 +1,18 @@
 """Can the fine Jacobian field learn the wrinkles when it is given them? (issue 9 pose dependence)
 
     python benchmarks/njf_pose_direct_fit.py /work/scratch/oracle/labels --iterations 600 --lr 3e-3 --lr-triplane 3e-2
+    python benchmarks/njf_pose_direct_fit.py results/synwild/00000_random --loss gradient --pose-rank 16
 
 Starts from a results folder's njf_fine model (e.g. benchmarks/njf_pose_oracle.py's `labels`
 setting) and fits its deformation directly, without rendering, to
     Phi_t = Phi_static + n d_t
-(vertex L2; Phi_static the model's own mean over the train frames, n the rest normals, d_t the
-ground truth's wrinkle displacement at the true poses, centred over the train frames, at each
-vertex's nearest ground-truth vertex), two random train frames per step, the fine stage's
-optimisers and linear schedule. Prints njf_pose_dependence's wrinkle correlation (train, test)
+(Phi_static the model's own mean over the train frames, n the rest normals, d_t the ground truth's
+wrinkle displacement at the true poses, centred over the train frames, at each vertex's nearest
+ground-truth vertex), two random train frames per step, the fine stage's optimisers and linear
+schedule. --loss vertex: L2 on the vertices; gradient: L2 on the faces' edge vectors (what normals
+and shading see). Through the Poisson solve a vertex loss reaches the Jacobians low-passed (a
+5 cm fold's gradient is attenuated against the body-scale residual's), an edge loss does not.
+--pose-rank R gives a model without a pose-linear head a fresh one of rank R (seeded, J unchanged). Prints njf_pose_dependence's wrinkle correlation (train, test)
 every quarter of the run (cpu_s counts the evaluations too).
 A diagnostic: it reads ground truth.
 """
@@ -26,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 from avatar.models.njf import load_njf  # noqa: E402
-from avatar.train.njf import NJFConfig, optimisers, set_learning_rates  # noqa: E402
+from avatar.models.jacobian_field import PoseBilinear  # noqa: E402
+from avatar.train.njf import NJFConfig, optimisers, set_learning_rates, trainable  # noqa: E402
 import njf_pose_dependence as bench  # noqa: E402
 
 
@@ -36,12 +41,18 @@ def main(argv=None):
     ap.add_argument("--iterations", type=int, default=60)
     ap.add_argument("--lr", type=float, default=1e-3)
     ap.add_argument("--lr-triplane", type=float, default=1e-2)
+    ap.add_argument("--lr-pose", type=float, default=1e-2)
+    ap.add_argument("--loss", choices=("vertex", "gradient"), default="vertex")
+    ap.add_argument("--pose-rank", type=int, default=0)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     frames = bench.read_frames(args.results / "frames.zarr", gt=True)
     gt_canon, gt_d, region, wrinkles = bench.ground_truth_wrinkles(frames)
     verts, faces = bench.read_ply(args.results / "canonical" / "fine.ply")
     model = load_njf(args.results / "njf_fine" / "model.pt", verts, faces, bench.read_rig(args.results / "canonical" / "rig_fine.zarr"))
+    if args.pose_rank and model.field.pose_linear is None:
+        torch.manual_seed(args.seed)
+        model.field.pose_linear = PoseBilinear(model.field.latent_dim, model.field.pose_dim // 6, args.pose_rank, 12)
     dist, match = bench.cKDTree(gt_canon).query(verts)
     keep = region[match] & (dist < 0.03)
     n = bench.vertex_normals(model.verts, model.faces)  # [N,3]
@@ -59,9 +70,13 @@ def main(argv=None):
         return {split: bench.pooled_correlation(s[ids][:, keep], gt_d[ids][:, match[keep]]) for split, ids in (("train", train), ("test", test))}
 
     static = deform_all()[train].mean(0)  # [N,3]
-    cfg = NJFConfig.from_dict({"lr": args.lr, "lr_triplane": args.lr_triplane, "iterations": args.iterations}, "fine")
-    params = [(name, p) for name, p in model.named_parameters() if p.requires_grad]
-    opts = optimisers([p for name, p in params if name.startswith("encoder.")], [p for name, p in params if not name.startswith("encoder.")], cfg)
+    cfg = NJFConfig.from_dict({"lr": args.lr, "lr_triplane": args.lr_triplane, "lr_pose": args.lr_pose, "iterations": args.iterations}, "fine")
+    opts = optimisers(*trainable(model), cfg)
+    f = model.faces
+
+    def edges(x: torch.Tensor) -> torch.Tensor:  # [B,N,3] -> [B,F,2,3]
+        return torch.stack([x[:, f[:, 1]] - x[:, f[:, 0]], x[:, f[:, 2]] - x[:, f[:, 0]]], 2)
+
     rng = np.random.default_rng(args.seed)
     rows = [{"iteration": 0, **correlations()}]
     print(json.dumps(rows[-1]), flush=True)
@@ -69,7 +84,11 @@ def main(argv=None):
     for it in range(args.iterations):
         set_learning_rates(opts, cfg, it)
         ids = torch.as_tensor(rng.choice(train, 2, replace=False))
-        loss = 1e4 * ((model.deform(rot[ids]) - static - n * d[ids][..., None]) ** 2).sum(-1).mean()  # cm^2
+        phi, target = model.deform(rot[ids]), static + n * d[ids][..., None]
+        if args.loss == "vertex":
+            loss = 1e4 * ((phi - target) ** 2).sum(-1).mean()  # cm^2
+        else:
+            loss = 3e5 * ((edges(phi) - edges(target)) ** 2).sum(-1).mean()  # cm^2 x 30 (1 cm edges)
         for o in opts:
             o.zero_grad()
         loss.backward()

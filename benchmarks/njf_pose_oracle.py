@@ -9,6 +9,10 @@ plus --set overrides):
   fitted: the pipeline's own inputs (fitted train poses, inferred labels): the real method.
   poses:  the true poses (gt/rotations, gt/translation) instead of the fitted ones.
   labels: the true poses and the ground truth's masks and normals as labels (normal_loss_weight 1).
+  normals: the fitted poses and inferred masks, the ground truth's normals (normal_loss_weight 1): the
+          method with a normal estimator that sees the folds (the cpu preset's silhouette-inflation
+          prior knows nothing inside the silhouette, avatar.labels.classical_normals).
+--reuse-coarse copies the results folder's njf_coarse instead of training it (only the fine stage runs).
 The fitted canonical meshes and rigs are kept (so shape error remains). Only this diagnostic reads
 ground truth; the method's stages are called exactly as the rules call them.
 """
@@ -31,7 +35,7 @@ from avatar.io.store import read_group, write_group  # noqa: E402
 from avatar.train.njf import train_njf  # noqa: E402
 import njf_pose_dependence  # noqa: E402
 
-SETTINGS = ("fitted", "poses", "labels")
+SETTINGS = ("fitted", "poses", "labels", "normals")
 
 
 def prepare(src: Path, dst: Path, setting: str) -> None:
@@ -45,7 +49,7 @@ def prepare(src: Path, dst: Path, setting: str) -> None:
         (dst / "frames.zarr").symlink_to((src / "frames.zarr").resolve())
     frames = read_frames(src / "frames.zarr", gt=True)
     poses, attrs = read_group(src / "canonical" / "poses.zarr")
-    if setting != "fitted":
+    if setting in ("poses", "labels"):
         poses = {"rotations": frames.gt.rotations.astype(np.float32), "translation": frames.gt.translation.astype(np.float32)}
         attrs = {"provenance": {"stage": "njf_pose_oracle", "poses": "ground truth"}}
     write_group(dst / "canonical" / "poses.zarr", poses, attrs)
@@ -53,13 +57,18 @@ def prepare(src: Path, dst: Path, setting: str) -> None:
     if setting == "labels":
         labels = {"masks": frames.gt.masks, "normals": frames.gt.normals.astype(np.float32)}
         lattrs = {"normal_loss_weight": 1.0, "provenance": {"stage": "njf_pose_oracle", "labels": "ground truth"}}
+    if setting == "normals":
+        labels = {**labels, "normals": frames.gt.normals.astype(np.float32)}
+        lattrs = {**lattrs, "normal_loss_weight": 1.0, "provenance": {"stage": "njf_pose_oracle", "labels": "ground-truth normals"}}
     write_group(dst / "labels.zarr", labels, lattrs)
 
 
-def train(dst: Path, options: dict) -> dict:
-    """Train njf_coarse then njf_fine into dst (the rules' inputs); -> seconds per stage."""
+def train(dst: Path, options: dict, reuse_coarse: Path | None = None) -> dict:
+    """Train njf_coarse (or copy reuse_coarse/njf_coarse) then njf_fine into dst (the rules' inputs); -> seconds per stage."""
     seconds = {}
-    for stage, coarse in (("coarse", None), ("fine", "njf_coarse")):
+    if reuse_coarse is not None:
+        shutil.copytree(reuse_coarse / "njf_coarse", dst / "njf_coarse", dirs_exist_ok=True)
+    for stage, coarse in (("coarse", None), ("fine", "njf_coarse"))[reuse_coarse is not None:]:
         out = dst / f"njf_{stage}"
         out.mkdir(exist_ok=True)
         outputs = {"model": out / "model.pt", "mesh": out / "mesh.ply", "curves_csv": out / "curves.csv",
@@ -92,6 +101,7 @@ def main(argv=None):
     ap.add_argument("--config", type=Path, nargs="+", default=[ROOT / "config" / "config.yaml"])
     ap.add_argument("--set", nargs="*", help="njf option overrides, e.g. fine.iterations=120")
     ap.add_argument("--tag", default="", help="suffix of the subfolders (to keep several override sets)")
+    ap.add_argument("--reuse-coarse", action="store_true", help="copy the results folder's njf_coarse, train only the fine stage")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
     options = {"coarse": {}, "fine": {}}
@@ -106,7 +116,7 @@ def main(argv=None):
     for setting in args.oracle:
         dst = args.scratch / f"{setting}{args.tag}"
         prepare(args.results, dst, setting)
-        seconds = train(dst, options)
+        seconds = train(dst, options, args.results if args.reuse_coarse else None)
         bench = njf_pose_dependence.measure(dst)
         result["settings"][setting] = {"cpu_seconds": seconds, **bench}
         print(json.dumps({setting: result["settings"][setting]}, indent=1), flush=True)

@@ -278,3 +278,46 @@ def test_save_load_round_trip(body, tmp_path):
     other[0] += 0.01
     with pytest.raises(ValueError, match="trained on another mesh"):
         load_njf(tmp_path / "model.pt", other, f, rig)
+    del blob["config"]["pose_rank"]  # a file from before the pose-linear head
+    torch.save(blob, tmp_path / "old.pt")
+    assert load_njf(tmp_path / "old.pt", v, f, rig).field.pose_linear is None
+    headed = make_model(body, pose_rank=3)
+    with torch.no_grad():
+        headed.field.pose_linear.out.weight.normal_()
+    save_njf(tmp_path / "headed.pt", headed)
+    torch.testing.assert_close(load_njf(tmp_path / "headed.pt", v, f, rig).jacobians(rot), headed.jacobians(rot))
+
+
+def test_pose_linear_head_matches_reference_starts_at_identity_and_learns_a_pose_linear_target():
+    torch.manual_seed(0)
+    field = JacobianField(latent_dim=6, pose_dim=12, hidden=16, pose_rank=4)
+    z, frames = torch.randn(40, 6), torch.linalg.qr(torch.randn(40, 3, 3))[0]
+    pose, mask = torch.randn(5, 12), torch.rand(40, 2)
+    j = field(z, pose, frames, mask)
+    assert torch.equal(j, torch.eye(3).expand_as(j))  # zero last layer: J = I at step 0
+    head = field.pose_linear
+    with torch.no_grad():
+        head.out.weight.normal_()
+        ref = torch.zeros(5, 40, 12)
+        for f in range(40):  # slow reference: V((U z_f) * sum_k mask[f,k] P_k p_k)
+            q = sum(mask[f, k] * head.pose[k] @ pose[:, 6 * k: 6 * k + 6].T for k in range(2)).T  # [B,r]
+            ref[:, f] = head.out(head.latent(z[f]) * q)
+        torch.testing.assert_close(head(z, pose, mask), ref, atol=1e-5, rtol=0)
+        torch.testing.assert_close(head(z, pose), head(z, pose, torch.ones(40, 2)), atol=1e-5, rtol=0)
+    # A pose-linear target, heads = (A z_f) (w . p): the head learns it, the MLPs alone (same steps) do not.
+    g = torch.Generator().manual_seed(1)
+    a, w = torch.randn(12, 6, generator=g), torch.randn(12, generator=g)
+    poses = torch.randn(16, 12, generator=g)
+    target = (z @ a.T)[None] * (poses @ w)[:, None, None]  # [T,F,12]
+    errors = {}
+    for rank in (0, 4):
+        torch.manual_seed(0)
+        net = JacobianField(latent_dim=6, pose_dim=12, hidden=16, pose_rank=rank)
+        opt = torch.optim.Adam(net.parameters(), lr=2e-2)
+        for _ in range(60):
+            opt.zero_grad()
+            loss = (torch.cat(net.heads(z, poses), -1) - target).square().mean()
+            loss.backward()
+            opt.step()
+        errors[rank] = loss.item() / target.square().mean().item()
+    assert errors[4] < 0.06 and errors[0] > 3 * errors[4], errors  # 0.027 against 0.12
