@@ -71,7 +71,8 @@ def main(argv=None):
 
     static = deform_all()[train].mean(0)  # [N,3]
     cfg = NJFConfig.from_dict({"lr": args.lr, "lr_triplane": args.lr_triplane, "lr_pose": args.lr_pose, "iterations": args.iterations}, "fine")
-    opts = optimisers(*trainable(model), cfg)
+    planes, others, pose_head = trainable(model)
+    opts = optimisers(planes, others, cfg, pose_head)
     f = model.faces
 
     def edges(x: torch.Tensor) -> torch.Tensor:  # [B,N,3] -> [B,F,2,3]
