@@ -274,8 +274,9 @@ njf:
     # skinning weights) or global (all 21 major joints; the global code lets the field fit each train frame's residual).
     pose_conditioning: local
     # Rank of the Jacobian field's pose-linear head (latent-dependent coefficients times the pose code; 0 = none):
-    # a fold's bend-times-pattern product, which the MLPs learn slowly (docs/architecture.md, "What limits the pose dependence").
-    pose_rank: 16
+    # a fold's bend-times-pattern product, which the MLPs learn slowly. Off in the cpu preset: 16 learns the folds
+    # when fitted to them directly, but not from this preset's images (docs/architecture.md, "What limits the pose dependence").
+    pose_rank: 0
     # Adam learning rate of the pose-linear head (falls with lr_schedule like lr).
     lr_pose: 0.01
     # Screened Poisson: lambda_Phi (0 = plain Poisson) and the screening matrix (normalized: same meaning at any face count).

@@ -591,7 +591,7 @@ properties:
           screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: "normalized"}
           padding: {description: 'Tri-plane box padding, as a fraction of the mesh''s extent per side.', type: number, minimum: 0, default: 0.1}
           pose_conditioning: {description: 'What each face''s Jacobian field reads of the pose code: "local" (the joints that bend its skin, by the skinning weights: avatar.models.pose_code.joint_influence) or "global" (all 21 major joints).', type: string, enum: [local, global], default: "local"}
-          pose_rank: {description: 'Rank of the Jacobian field''s pose-linear head (avatar.models.jacobian_field.PoseBilinear: coefficients from the latent times the pose code, added to the MLPs'' heads); 0 = none.', type: integer, minimum: 0, default: 16}
+          pose_rank: {description: 'Rank of the Jacobian field''s pose-linear head (avatar.models.jacobian_field.PoseBilinear: coefficients from the latent times the pose code, added to the MLPs'' heads); 0 = none.', type: integer, minimum: 0, default: 0}
           lr_pose: {description: 'Adam learning rate of the pose-linear head (pose_rank; falls with the schedule like lr).', type: number, minimum: 0, default: 0.01}
           w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
           w_ssim: {description: 'D-SSIM (1 - SSIM) weight (paper 2).', type: number, minimum: 0, default: 2.0}

@@ -210,7 +210,7 @@ STAGE_DEFAULTS = {
     "fine": {"resolution": 128, "lam": 1.0, "w_residual": 20.0, "w_sdf": 0.1, "w_laplacian": 30000.0,
              "w_color_base": 0.1, "w_color": 0.1, "iterations": 60, "lr": 1e-3, "lr_triplane": 1e-2,
              "checkpoint_every": 20, "triplane_optimizer": "adam_uniform", "lr_schedule": "linear",
-             "color_triplane_optimizer": "adam", "color_init_steps": 30, "pose_rank": 16},  # pose_rank: "What limits the pose dependence"
+             "color_triplane_optimizer": "adam", "color_init_steps": 30},
 }
 
 
