@@ -140,8 +140,8 @@ def test_fine_stage_starts_from_the_coarse_deformation(subject, coarse_run):
     assert d_c.norm(dim=-1).mean() > 1e-4  # the coarse stage did deform
     cos = (d_c * d_f).sum() / (d_c.norm() * d_f.norm())
     assert cos > 0.9 and 0.7 < d_f.norm() / d_c.norm() < 1.4, (cos, d_f.norm() / d_c.norm())
-    headed = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine",
-                             NJFConfig.from_dict({**FAST, "lam": 5.0, "pose_rank": 4}, "fine"), coarse, "cpu")
+    headed, _ = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine",
+                                NJFConfig.from_dict({**FAST, "lam": 5.0, "pose_rank": 4}, "fine"), coarse, "cpu")
     assert headed.field.pose_linear is not None  # a fresh pose-linear head on the coarse field: J unchanged
     torch.testing.assert_close(headed.jacobians(rot), fine.jacobians(rot))
     with pytest.raises(ValueError, match="njf.fine.hidden"):

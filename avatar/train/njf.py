@@ -381,13 +381,14 @@ def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | 
         torch.manual_seed(cfg.seed)
         model = NJFModel(verts, faces, rig, level=level, resolution=cfg.resolution, channels=cfg.channels,
                          hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.lam, screen=cfg.screen,
-                         padding=cfg.padding, pose_conditioning=cfg.pose_conditioning, pose_rank=cfg.pose_rank, coarse_encoder=trained.encoder if trained is not None else None,
-                         device=device)
+                         padding=cfg.padding, pose_conditioning=cfg.pose_conditioning, pose_rank=cfg.pose_rank,
+                         coarse_encoder=trained.encoder if trained is not None else None, device=device)
     if trained is not None:
         missing, unexpected = model.field.load_state_dict(trained.field.state_dict(), strict=False)
         if unexpected or any(not k.startswith("pose_linear.") for k in missing):
             raise ValueError(f"train_njf: the coarse model {coarse['model']}'s Jacobian field does not match the fine one's "
-                             f"(missing {missing}, unexpected {unexpected}): njf.fine.pose_rank must equal njf.coarse.pose_rank where the coarse field has a pose-linear head")
+                             f"(missing {missing}, unexpected {unexpected}): njf.fine.pose_rank must equal "
+                             "njf.coarse.pose_rank where the coarse field has a pose-linear head")
         model.color.load_state_dict(trained.color.state_dict())
         with torch.no_grad():
             model.encoder.planes.zero_()
