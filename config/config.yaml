@@ -342,7 +342,7 @@ gaussians:
     # factor k of the appearance tri-planes copied from njf_fine (R -> (R - 1) k + 1 texels a side, same
     # features at step 0; 1 = njf_fine's resolution).
     hidden: 64
-    opacity: 0.95
+    opacity: 0.99
     thickness: 0.1
     size: 1.5
     upsample: 2
@@ -355,6 +355,10 @@ gaussians:
     w_rgb: 10.0
     w_ssim: 2.0
     w_lpips: 2.0
+    # Coverage term (not in the paper's table): mean |alpha - label mask|_1 on the rendered train frames, so the
+    # splats cover the person opaquely (with the random backgrounds alone a 0.95-opaque single layer of sub-pixel
+    # splats stayed ~5% see-through inside the silhouette).
+    w_mask: 10.0
     w_scale: 10.0
     w_offset: 1.0
     w_scale_lap: 5000.0

@@ -50,6 +50,8 @@ gaussians:
     upsample: 2
     antialiased: true
     size: 1.5
+    opacity: 0.99
+    w_mask: 10.0
     lr_pose: 0.003
     checkpoint_every: 50
 # Test-time RGB refinement of the rendering evaluation: 6 steps per chunk of test frames at each of 3

@@ -656,7 +656,7 @@ properties:
           lr_triplane: {description: 'Adam learning rate of the appearance tri-plane features.', type: number, minimum: 0, default: 0.05}
           lr_opacity: {description: 'Adam learning rate of the opacity logits.', type: number, minimum: 0, default: 0.03}
           hidden: {description: 'Hidden width of psi_G.', type: integer, minimum: 1, default: 64}
-          opacity: {description: 'Initial opacity of every Gaussian.', type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.95}
+          opacity: {description: 'Initial opacity of every Gaussian.', type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.99}
           thickness: {description: 'Initial normal-direction scale as a fraction of the face''s in-plane scales.', type: number, minimum: 0, default: 0.1}
           size: {description: 'Initial in-plane scales as a fraction of the face''s (the triangle''s second moments).', type: number, exclusiveMinimum: 0, default: 1.5}
           antialiased: {description: 'Render with the opacity-compensated low-pass filter (Mip-Splatting, gsplat''s antialiased mode) so sub-pixel Gaussians do not grow to the dilation''s size.', type: boolean, default: true}
@@ -664,6 +664,7 @@ properties:
           w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
           w_ssim: {description: 'D-SSIM weight (paper 2).', type: number, minimum: 0, default: 2.0}
           w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
+          w_mask: {description: 'Weight of the coverage term: mean |alpha - label mask|_1 over the rendered train frames (0 = off).', type: number, minimum: 0, default: 10.0}
           w_scale: {description: 'L2 weight on psi_G''s log-scale changes s, mean over entries (paper 10).', type: number, minimum: 0, default: 10.0}
           w_offset: {description: 'L2 weight on psi_G''s offsets o, in face sizes, mean over entries (paper 1).', type: number, minimum: 0, default: 1.0}
           w_scale_lap: {description: 'Weight of the umbrella dual Laplacian of s over the face adjacency, squared and averaged over entries as in the NJF stages (paper 5000).', type: number, minimum: 0, default: 5000.0}

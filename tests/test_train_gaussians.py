@@ -208,6 +208,34 @@ def test_residual_flow_term_is_resolution_independent(subject):
     assert terms[0] == pytest.approx(terms[1], rel=1e-5) and terms[0] == pytest.approx(20.0 * 2 * 0.02, rel=1e-5), terms
 
 
+def test_coverage_term_is_the_alpha_mask_l1(subject):
+    """w_mask |alpha - mask|_1 (mean over pixels): against an empty mask it is w_mask times the mean coverage
+    and pushes every opacity down; against a full mask, w_mask times the mean uncovered fraction."""
+    njf = njf_of(subject)
+    model = GaussianModel(njf, hidden=8, opacity=0.5)
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    ids = np.arange(2)
+    rot, trans = torch.as_tensor(frames.rotations[ids]), torch.as_tensor(frames.translation[ids])
+    shape = njf.deform(rot).detach()
+    poses = gtrain.TrainPoses(rot, trans, read_rig(subject / "rig_fine.zarr"))
+    K, w2c = torch.as_tensor(frames.K[ids]), torch.as_tensor(frames.world_to_cam[ids])
+    images = torch.as_tensor(frames.images[ids], dtype=torch.float32) / 255.0
+    cfg = gtrain.GaussianConfig(w_mask=3.0, w_lpips=0.0, w_residual=0.0)
+    with torch.no_grad():
+        alpha = render_gaussians(model(rot, njf.skin(shape, rot, trans)), K, w2c, frames.H, frames.W)["alpha"]
+    assert 0.01 < alpha.mean() < 0.99
+    pairs = torch.tensor([[0, 1]])
+    for fill, expected in ((0.0, alpha.mean()), (1.0, (1.0 - alpha).mean())):
+        masks = torch.full((2, frames.H, frames.W), fill)
+        trainer = gtrain.GaussianTrainer(model, cfg, images, masks, K, w2c, shape, poses, None)
+        model.zero_grad()
+        term = trainer.step(pairs, torch.zeros(2, 3))["mask"]
+        assert term.item() == pytest.approx(3.0 * expected.item(), rel=1e-4)
+        term.backward()
+        grad = model.opacity_logit.grad[model.opacity_logit.grad != 0]
+        assert len(grad) > 0 and bool((grad > 0).all() if fill == 0.0 else (grad < 0).all())
+
+
 def test_killed_training_resumes_from_checkpoint(subject, tmp_path, monkeypatch):
     full, _ = run(subject, tmp_path / "full", iterations=12, w_residual=0.0, lr_pose=0.01)
     calls = {"n": 0}

@@ -16,6 +16,8 @@ GS column) on pairs of consecutive train frames (t-1, t):
 
     w_rgb L1 + w_ssim D-SSIM + w_lpips LPIPS                 images over a random background colour per
                                                               frame and step (label mask)
+    + w_mask mean |alpha - mask|                              coverage against the label mask (not in the
+                                                              paper's table: keeps the interior opaque)
     + w_scale mean s^2 + w_offset mean o^2                    psi_G's log-scale changes and face-frame offsets
     + w_scale_lap mean|U s|^2 + w_offset_lap mean|U o|^2      U: the umbrella dual Laplacian (face adjacency)
     + w_residual |W - stopgrad(W + dW)|_1                     W: each Gaussian's projected displacement
@@ -70,7 +72,7 @@ from avatar.train.targets import load_targets
 
 log = logging.getLogger(__name__)
 
-TERMS = ("rgb", "ssim", "lpips", "scale", "offset", "scale_lap", "offset_lap", "residual", "pose")
+TERMS = ("rgb", "ssim", "lpips", "mask", "scale", "offset", "scale_lap", "offset_lap", "residual", "pose")
 
 
 @dataclasses.dataclass
@@ -89,7 +91,7 @@ class GaussianConfig:
     """Adam learning rate of the opacity logits."""
     hidden: int = 64
     """Hidden width of psi_G."""
-    opacity: float = 0.95
+    opacity: float = 0.99
     """Initial opacity of every Gaussian."""
     thickness: float = 0.1
     """Initial normal-direction scale as a fraction of the face's in-plane scales."""
@@ -106,6 +108,9 @@ class GaussianConfig:
     """D-SSIM weight (paper 2)."""
     w_lpips: float = 2.0
     """LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine."""
+    w_mask: float = 10.0
+    """Weight of the coverage term: mean |alpha - label mask|_1 over the rendered train frames (0 = off):
+    opaque splats inside the silhouette, whatever the background colour."""
     w_scale: float = 10.0
     """L2 weight on psi_G's log-scale changes s, a mean over entries (paper 10)."""
     w_offset: float = 1.0
@@ -227,6 +232,7 @@ class GaussianTrainer:
             "rgb": rgb_l1_loss(rgb, target),
             "ssim": dssim_loss(rgb, target),
             "lpips": lpips_loss(self.lpips, rgb, target) if self.weights["lpips"] > 0 else rgb.sum() * 0.0,
+            "mask": (out["alpha"] - self.masks[ids]).abs().mean(),
             "scale": s.pow(2).mean(),
             "offset": o.pow(2).mean(),
             # laplacian_loss sums over its columns: divide by their count for a mean over entries.
