@@ -40,7 +40,8 @@ njf:
 # global opacity lowered at train silhouettes leaves holes at test poses); the appearance tri-planes refined
 # 2x. Antialiased splats 1.5x the face size: with the classic dilation the sub-pixel Gaussians made the
 # silhouettes fatter than the mesh's (IoU 0.887 vs 0.921 on the test frames at step 0, PSNR 18.96 vs
-# 20.46); antialiased at 1.5x: 0.915, 20.29. Loss weights: the paper's (residual flow normalised).
+# 20.46); antialiased at 1.5x: 0.915, 20.29. Loss weights: the paper's (residual flow normalised), plus a
+# coverage term |alpha - label mask| from opacity 0.99 (an opaque interior; PSNR within +-0.06 dB).
 gaussians:
   train:
     iterations: 150
