@@ -8,7 +8,7 @@ from avatar.eval.collect import METRIC_COLUMNS, collect_metrics
 from avatar.eval.stage import evaluation_frames
 from avatar.io import frames as fr
 from avatar.io.poses import variant_poses
-from avatar.io.store import MissingArtifactError, write_group
+from avatar.io.store import MissingArtifactError, read_group, write_group
 
 
 def _frames(T=5, J=3, source="synthetic_fallback"):
@@ -42,6 +42,17 @@ def test_variant_poses_input_refined_and_bad(tmp_path):
     rot, trans = variant_poses(f, tmp_path / "poses.zarr")
     np.testing.assert_array_equal(rot, refined["rotations"])
     np.testing.assert_array_equal(trans, refined["translation"])
+    # ours: the train rows come from the corrected train poses, the test rows from the refined ones
+    corrected = {"rotations": f.rotations - 0.3, "translation": f.translation + 0.4}
+    write_group(tmp_path / "train_poses.zarr", corrected)
+    rot, trans = variant_poses(f, tmp_path / "poses.zarr", tmp_path / "train_poses.zarr")
+    train, test = f.split["train"], f.split["test"]
+    assert len(train) and len(test)
+    np.testing.assert_array_equal(rot[train], corrected["rotations"][train])
+    np.testing.assert_array_equal(trans[train], corrected["translation"][train])
+    np.testing.assert_array_equal(rot[test], refined["rotations"][test])
+    np.testing.assert_array_equal(trans[test], refined["translation"][test])
+    np.testing.assert_array_equal(read_group(tmp_path / "poses.zarr")[0]["rotations"], refined["rotations"])  # not written into
     write_group(tmp_path / "short.zarr", {"rotations": f.rotations[:4], "translation": f.translation[:4]})
     with pytest.raises(ValueError, match=r"short\.zarr: rotations \[4, 3, 3\] / translation \[4, 3\] do not match"):
         variant_poses(f, tmp_path / "short.zarr")

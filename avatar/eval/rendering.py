@@ -204,12 +204,9 @@ def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict,
     device = get_device()
     frames = read_frames(frames_path, gt=True)
     masks_np, mask_source = evaluation_masks(frames, labels_path)
-    rotations, translation = variant_poses(frames, poses_path)
+    # ours: the train rows are the train poses corrected with the Gaussians
+    rotations, translation = variant_poses(frames, poses_path, variant_paths.get("train_poses") or None)
     rotations, translation = rotations.copy(), translation.copy()
-    train = np.asarray(frames.split.get("train", []), dtype=np.int64)
-    if variant_paths.get("train_poses") and len(train):  # ours: the train poses corrected with the Gaussians
-        fitted = variant_poses(frames, variant_paths["train_poses"])
-        rotations[train], translation[train] = fitted[0][train], fitted[1][train]
     render = _Renderer(kind, variant_paths, variant, device)
     lpips_model = load_lpips(device)
     if lpips_model is None:

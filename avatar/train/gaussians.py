@@ -401,15 +401,17 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
 
 
 def export_gaussians(gaussians_model, njf_model, mesh_path, rig_path, frames_path, poses_path, frame: int,
-                     out_canonical, out_posed) -> dict:
+                     out_canonical, out_posed, train_poses_path=None) -> dict:
     """The trained Gaussians as reference 3DGS PLYs: at the rest pose (out_canonical) and posed at `frame`
-    (out_posed) with the poses of poses_path (the geometry variant's refined poses). Returns a summary."""
+    (out_posed) with the poses `ours` is evaluated with: poses_path's (the geometry variant's refined
+    poses), their train rows replaced by train_poses_path's (train_gaussians' corrected train poses), if
+    given. Returns a summary."""
     device = get_device()
     frames = read_frames(frames_path, gt=False)
     if not 0 <= frame < frames.T:
         raise ValueError(f"gaussians.export_frame: frame {frame} is outside {frames_path}'s {frames.T} frames")
     model = load_gaussians(gaussians_model, load_geometry(njf_model, mesh_path, rig_path, device)).eval()
-    rot, trans = variant_poses(frames, poses_path)
+    rot, trans = variant_poses(frames, poses_path, train_poses_path)
     f32 = dict(dtype=torch.float32, device=device)
     posed = posed_gaussians(model, torch.as_tensor(rot[frame : frame + 1], **f32), torch.as_tensor(trans[frame : frame + 1], **f32))
     write_gaussians_ply(out_canonical, canonical_gaussians(model))

@@ -36,6 +36,7 @@ rule export_gaussians:
         gaussians=rules.train_gaussians.output.model,
         frames=rules.ingest_subject.output.frames,
         poses=f"results/{{dataset}}/{{subject}}/{GS_GEOMETRY}/eval/poses.zarr",
+        train_poses=rules.train_gaussians.output.poses,
     output:
         canonical="results/{dataset}/{subject}/export/gaussians_canonical.ply",
         posed=f"results/{{dataset}}/{{subject}}/export/gaussians_frame_{config['gaussians']['export_frame']}.ply",

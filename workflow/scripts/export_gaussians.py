@@ -11,4 +11,4 @@ if TYPE_CHECKING:
 with stage_logging(snakemake.log[0], "export_gaussians", snakemake.threads):
     inp = snakemake.input
     export_gaussians(inp.gaussians, inp.model, inp.mesh, inp.rig, inp.frames, inp.poses, snakemake.params.frame,
-                     snakemake.output.canonical, snakemake.output.posed)
+                     snakemake.output.canonical, snakemake.output.posed, train_poses_path=inp.train_poses)
