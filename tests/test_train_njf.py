@@ -291,7 +291,7 @@ def test_fine_colours_start_from_the_coarse_render(subject, coarse_run):
     fine, _ = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
     cv, cf = read_ply(subject / "coarse.ply")
     trained = load_njf(coarse_out["model"], cv, cf, read_rig(subject / "rig_coarse.zarr"))
-    target = njf.carried_base_colors(fine, trained, cv, cf)  # [Nf,3]
+    target = njf.carried_base_colors(fine, trained)  # [Nf,3]
     with torch.no_grad():
         z = trained.vertex_latent()
         c_coarse, _ = trained.color(z, torch.zeros(1, len(z), 3))

@@ -302,15 +302,19 @@ def refine_test_poses(frames_path, labels_path, kind: str, variant_paths: dict, 
     test = np.sort(np.asarray(frames.split.get("test", []), dtype=np.int64))  # time order (the flow's chunks)
     summary = {"variant": variant, "train_poses": source, "refined_frames": test.tolist()}
     if len(test):
-        masks, normals, K, normal_weight = load_targets(labels_path, frames, cfg.resolution_scale, model.device, test)
+        # The test frames' targets and, for the flow term, those of the frame before each (held at its pose
+        # when not refined), read once.
+        ids = np.union1d(test, test[test > 0] - 1) if cfg.w_flow > 0 else test
+        all_masks, all_normals, all_K, normal_weight = load_targets(labels_path, frames, cfg.resolution_scale,
+                                                                    model.device, ids)
+        at = torch.as_tensor(np.searchsorted(ids, test), device=model.device)
+        masks, normals, K = all_masks[at], all_normals[at], all_K[at]
         w2c = frames.world_to_cam[test]
         flow = None
-        if cfg.w_flow > 0:  # the test frames and the frame before each, held at its pose when not refined
-            ids = np.union1d(test, test[test > 0] - 1)
-            flow_masks, _, flow_K, _ = load_targets(labels_path, frames, cfg.resolution_scale, model.device, ids)
-            H, W = flow_masks.shape[1:]
-            flow = flow_term(model, ids, test, scaled_images(frames.images[ids], H, W, model.device), flow_masks,
-                             rotations[ids], translation[ids], flow_K, frames.world_to_cam[ids],
+        if cfg.w_flow > 0:
+            H, W = all_masks.shape[1:]
+            flow = flow_term(model, ids, test, scaled_images(frames.images[ids], H, W, model.device), all_masks,
+                             rotations[ids], translation[ids], all_K, frames.world_to_cam[ids],
                              flow_estimator(waft_model), cfg.batch_frames)
             summary["flow_pairs"] = int(len(flow.pairs))
         rot, trans, info = refine_poses(model, rotations[test], translation[test], K, w2c, masks, normals,

@@ -140,8 +140,8 @@ def refine_rgb(render: _Renderer, frames, ids, rotations, translation, masks, H,
     coarse to fine: a sharp texture's loss has a basin about as wide as its pattern, so the coarse levels
     (images and masks area-averaged) bring it within the finer levels' reach. Each level restarts Adam and
     the pose priors at the previous level's poses; `rgb_deformation_every` is refine_poses' deformation_every,
-    and the Gaussians' pose-dependent appearance (psi_G, colour field) is held on the same schedule (evaluated
-    every that many loss evaluations, at the poses of the time, without gradient).
+    and the Gaussians' pose-dependent appearance (psi_G, colour field) is held on the same schedule (re-evaluated
+    where refine_poses refreshes the shape, at the poses of the time, without gradient).
     masks [B,H,W] in [0,1] (labels). Returns refined (rotations, translation) numpy and info: per level
     (scale, per-frame loss before and after) and loss_before / loss_after, the finest level's.
     """

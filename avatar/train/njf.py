@@ -395,11 +395,12 @@ def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | 
     return model, trained
 
 
-def carried_base_colors(model: NJFModel, coarse: NJFModel, coarse_verts, coarse_faces) -> torch.Tensor:
+def carried_base_colors(model: NJFModel, coarse: NJFModel) -> torch.Tensor:
     """[N,3]: the coarse model's base colours c_b at its vertices, interpolated at each of `model`'s rest vertices'
-    closest point on the coarse canonical mesh (coarse_verts [Nc,3], coarse_faces [Fc,3]): the colours the
-    coarse render showed there (at the coarse vertices themselves, theirs; at a midpoint, its edge's mean)."""
-    weights = closest_point_weights(model.verts.double().cpu().numpy(), coarse_verts, coarse_faces)  # [N,Nc]
+    closest point on the coarse canonical mesh (coarse.verts, coarse.faces): the colours the coarse render
+    showed there (at the coarse vertices themselves, theirs; at a midpoint, its edge's mean)."""
+    weights = closest_point_weights(model.verts.double().cpu().numpy(), coarse.verts.double().cpu().numpy(),
+                                    coarse.faces.cpu().numpy())  # [N,Nc]
     with torch.no_grad():
         z = coarse.vertex_latent()
         c_b, _ = coarse.color(z, torch.zeros(1, len(z), 3, device=z.device))
@@ -552,7 +553,7 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
     else:
         color_init = "off"
         if trained is not None and cfg.color_init_steps > 0:  # deterministic, from the seed and the coarse model
-            color_init = fit_base_colors(model, carried_base_colors(model, trained, *read_ply(coarse["mesh"])), cfg)
+            color_init = fit_base_colors(model, carried_base_colors(model, trained), cfg)
         before = trainer.label_losses(np.arange(len(train)))  # the model the steps start from
 
     t0 = time.perf_counter()
