@@ -330,6 +330,16 @@ gaussians:
   geometry: njf_fine
   # Frame at which export_gaussians writes the posed Gaussians (export/gaussians_frame_{t}.ply).
   export_frame: 0
+  # align_train_poses: the train poses aligned against the train frames' RGB and label masks with the
+  # geometry's mesh colours before the Gaussians learn from them (refine_rgb, as at test time; learning
+  # rate, chunks, joints and priors from `refinement`): Adam steps per chunk and level (0 = off), the
+  # levels' resolutions (fractions of the frame resolution, coarse to fine), loss weights, background.
+  align:
+    iterations: 6
+    scales: [0.25, 0.5]
+    w_rgb: 1.0
+    w_mask: 1.0
+    background: [1.0, 1.0, 1.0]
   train:
     # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-planes, opacities).
     iterations: 150

@@ -644,6 +644,17 @@ properties:
     properties:
       geometry: {description: 'The fine NJF variant whose frozen geometry carries the Gaussians (and whose refined poses drive `ours`).', type: string, default: njf_fine}
       export_frame: {description: 'Frame at which export_gaussians writes the posed Gaussians (export/gaussians_frame_{t}.ply).', type: integer, minimum: 0, default: 0}
+      align:
+        description: align_train_poses (avatar.eval.rgb_refine.AlignConfig) - the train poses aligned against the train frames' RGB and label masks with the geometry's mesh colours before train_gaussians (learning rate, chunks, joints and priors from `refinement`).
+        type: object
+        default: {}
+        additionalProperties: false
+        properties:
+          iterations: {description: 'Adam steps per chunk of train frames and per level (0 = off - the train poses as fitted).', type: integer, minimum: 0, default: 6}
+          scales: {description: 'Resolutions of the levels, fractions of the frame resolution, coarse to fine.', type: array, items: {type: number, exclusiveMinimum: 0, maximum: 1}, minItems: 1, default: [0.25, 0.5]}
+          w_rgb: {description: 'Weight of the L1 between the composited render and the masked frame.', type: number, minimum: 0, default: 1.0}
+          w_mask: {description: 'Weight of the L1 between the rendered coverage and the label mask.', type: number, minimum: 0, default: 1.0}
+          background: {description: 'Constant RGB (0..1) both the render and the masked frame are composited onto.', type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3, default: [1.0, 1.0, 1.0]}
       train:
         description: train_gaussians (avatar.train.gaussians.GaussianConfig; loss weights the paper's GS column).
         type: object

@@ -12,7 +12,8 @@ from plyfile import PlyData
 from avatar.body.rig import Rig, read_rig, write_rig
 from avatar.body.template import export_template
 from avatar.render.image import psnr
-from avatar.eval.rendering import RenderingConfig, _Renderer, composite, evaluate_rendering, evaluation_masks, refine_rgb
+from avatar.eval.rendering import evaluate_rendering, evaluation_masks
+from avatar.eval.rgb_refine import VariantRenderer, composite, refine_rgb
 from avatar.geometry.subdivide import subdivide
 from avatar.io.frames import read_frames, write_frames
 from avatar.io.gaussian_ply import read_gaussian_ply
@@ -171,6 +172,45 @@ def test_train_pose_corrections_undo_a_known_misalignment(subject, tmp_path):
     assert err1 < 0.9 * err0 and rgb1 < 0.95 * rgb0, runs
 
 
+def test_align_train_poses_undoes_a_known_misalignment(subject, tmp_path):
+    """Frames rendered by the frozen NJF variant's mesh colours at the true poses; the train poses
+    shifted by a different 6 cm per frame (~3 px): align_train_poses (coarse to fine, root only) moves
+    them toward the truth, lowers the RGB + mask loss at every level and leaves the test rows as given;
+    with 0 iterations it writes the poses unchanged."""
+    from dataclasses import replace
+
+    from avatar.eval.rgb_refine import align_train_poses
+
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    paths = {"model": str(subject / "njf.pt"), "mesh": str(subject / "fine.ply"), "rig": str(subject / "rig_fine.zarr")}
+    render = VariantRenderer("njf", paths, "njf_fine", "cpu")
+    with torch.no_grad():
+        rgb, alpha = render(torch.as_tensor(frames.rotations), torch.as_tensor(frames.translation),
+                            torch.as_tensor(frames.K), torch.as_tensor(frames.world_to_cam), frames.H, frames.W)
+    images = (composite(rgb, alpha, torch.ones(3)).numpy() * 255 + 0.5).astype(np.uint8)
+    write_frames(tmp_path / "frames.zarr", replace(frames, images=images))
+    write_group(tmp_path / "labels.zarr", {"masks": (alpha.numpy() > 0.5).astype(np.uint8) * 255}, {})
+    train, test = np.asarray(frames.split["train"]), np.asarray(frames.split["test"])
+    shift = np.zeros_like(frames.translation)
+    shift[train, :2] = 0.06 * np.where(np.random.default_rng(2).random((len(train), 2)) < 0.5, -1.0, 1.0)
+    write_group(tmp_path / "shifted.zarr", {"rotations": frames.rotations, "translation": frames.translation + shift}, {})
+    refinement = {"lr_pose": 0.01, "pose_joints": "root", "w_trans": 0.0, "batch_frames": 4}
+    out = {}
+    for iterations in (0, 10):
+        out[iterations] = tmp_path / f"aligned{iterations}.zarr"
+        summary = align_train_poses(tmp_path / "frames.zarr", tmp_path / "labels.zarr", paths, "njf_fine",
+                                    tmp_path / "shifted.zarr", out[iterations],
+                                    {"iterations": iterations, "scales": [0.5, 1.0]}, refinement)
+    off, _ = read_group(out[0])
+    aligned, attrs = read_group(out[10])
+    assert np.array_equal(off["translation"], frames.translation + shift) and np.array_equal(off["rotations"], frames.rotations)
+    err = lambda t: np.abs(t - frames.translation)[train, :2].mean()  # noqa: E731
+    assert err(aligned["translation"]) < 0.25 * err(frames.translation + shift), err(aligned["translation"])
+    assert np.array_equal(aligned["translation"][test], frames.translation[test])
+    assert attrs["alignment"]["aligned_frames"] == train.tolist() and len(summary["levels"]) == 2
+    assert all(lv["loss_after"] < lv["loss_before"] for lv in summary["levels"]), summary
+
+
 class _ConstantResidual:
     """A residual flow estimator stub: the same fraction `c` of the image width everywhere (pixels [P,H,W,2])."""
 
@@ -308,14 +348,14 @@ def test_rgb_refinement_recovers_a_shifted_pose(subject, tmp_path):
     out, _ = run(subject, tmp_path / "gs", iterations=2)
     paths = {"model": str(subject / "njf.pt"), "mesh": str(subject / "fine.ply"), "rig": str(subject / "rig_fine.zarr"),
              "gaussians": out["model"]}
-    render = _Renderer("gaussians", paths, "ours", "cpu")
+    render = VariantRenderer("gaussians", paths, "ours", "cpu")
     frames = read_frames(subject / "frames.zarr", gt=True)
     ids = np.array([8, 9])
     masks = torch.as_tensor(frames.gt.masks[ids] / 255.0, dtype=torch.float32)
     shifted = frames.translation[ids] + np.array([0.04, 0.0, 0.0], np.float32)
-    cfg = RenderingConfig(rgb_iterations=15)
     rot, trans, info = refine_rgb(render, frames, ids, frames.rotations[ids], shifted, masks, frames.H, frames.W,
-                                  torch.ones(3), cfg, {"lr_pose": 0.005, "pose_joints": "root", "w_trans": 0.0})
+                                  torch.ones(3), {"lr_pose": 0.005, "pose_joints": "root", "w_trans": 0.0}, 15,
+                                  (0.25, 0.5, 1.0))
     err_before = np.abs(shifted - frames.translation[ids])[:, 0]
     err_after = np.abs(trans - frames.translation[ids])[:, 0]
     assert np.all(np.array(info["loss_after"]) < np.array(info["loss_before"])), info
@@ -343,7 +383,7 @@ def test_coarse_to_fine_rgb_refinement_beats_one_scale(subject, tmp_path):
     save_gaussians(tmp_path / "gs.pt", GaussianModel(njf_of(subject), hidden=8, antialiased=True))
     paths = {"model": str(subject / "njf.pt"), "mesh": str(subject / "fine.ply"), "rig": str(subject / "rig_fine.zarr"),
              "gaussians": str(tmp_path / "gs.pt")}
-    render = _Renderer("gaussians", paths, "ours", "cpu")
+    render = VariantRenderer("gaussians", paths, "ours", "cpu")
     render.gaussians.color = RandomColors(len(render.gaussians.faces))
     frames = read_frames(subject / "frames.zarr", gt=False)
     ids, H, W = np.array([8, 9]), 96, 96
@@ -360,8 +400,8 @@ def test_coarse_to_fine_rgb_refinement_beats_one_scale(subject, tmp_path):
     refinement = {"lr_pose": 0.01, "pose_joints": "root", "w_trans": 0.0, "w_pose": 0.0}
     errors = {}
     for scales in ([1.0], [0.25, 0.5, 1.0]):
-        cfg = RenderingConfig(rgb_iterations=12 if len(scales) == 1 else 4, rgb_scales=scales, refine_w_mask=0.0)
-        _, out, info = refine_rgb(render, target, ids, rot, shifted, alpha.clamp(0, 1), H, W, torch.ones(3), cfg, refinement)
+        _, out, info = refine_rgb(render, target, ids, rot, shifted, alpha.clamp(0, 1), H, W, torch.ones(3), refinement,
+                                  12 if len(scales) == 1 else 4, scales, w_mask=0.0)
         errors[len(scales)] = np.linalg.norm((out - trans)[:, :2], axis=1).mean()
         assert len(info["levels"]) == len(scales)
     start = np.linalg.norm((shifted - trans)[:, :2], axis=1).mean()

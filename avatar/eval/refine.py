@@ -165,7 +165,8 @@ def flow_term(variant: Variant, frame_ids, refined, images, masks, rotations, tr
 
 def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, masks, normals,
                  normal_weight: float = 1.0, options: dict | None = None, progress: str | None = None,
-                 frame_loss=None, flow: FlowTerm | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+                 frame_loss=None, flow: FlowTerm | None = None,
+                 shapes: torch.Tensor | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Refine the poses of B frames against their labels with the variant frozen.
 
     rotations [B,J,3] and translation [B,3]: the initial poses; K [B,3,3] (at the labels'
@@ -193,6 +194,8 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
         raise ValueError(f"refine_poses: {B} poses but K {tuple(K.shape)}, world_to_cam {tuple(w2c.shape)}, "
                          f"masks {tuple(masks.shape)}, normals {tuple(normals.shape)}, translation {tuple(trans0.shape)}")
     H, W = masks.shape[1:]
+    if shapes is not None and shapes.shape != (B, variant.num_verts, 3):
+        raise ValueError(f"refine_poses: shapes must be [{B},{variant.num_verts},3], got {tuple(shapes.shape)}")
     pose_mask = torch.as_tensor(corrected_joints(variant.rig, cfg.pose_joints), **f32)[:, None]  # [J,1]
     axes = torch.as_tensor(bone_axes(variant.rig), **f32)  # [J,3]
     w_normal = cfg.w_normal * normal_weight
@@ -236,12 +239,15 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
             m, n = frame_losses(out, masks[idx_t], normals[idx_t])
             return cfg.w_mask * m + w_normal * n
 
+        def pose(rot, trans):  # posed world vertices [b,N,3], the chunk's shapes held when given
+            return variant.posed(rot, trans) if shapes is None else variant.skin(shapes[idx_t], rot, trans)
+
         for it in range(cfg.iterations):
             rot = corrected_rotations(rot0[idx_t], d_rot, pose_mask, axes)
             trans = trans0[idx_t] + d_trans
             refresh = cfg.deformation_every == 0 or it % cfg.deformation_every == 0
-            if cfg.deformation_every == 0:
-                posed = variant.posed(rot, trans)
+            if cfg.deformation_every == 0 or shapes is not None:
+                posed = pose(rot, trans)
             else:
                 if refresh:
                     with torch.no_grad():
@@ -266,8 +272,8 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
             rot = corrected_rotations(rot0[idx_t], d_rot, pose_mask, axes)
             trans = trans0[idx_t] + d_trans
             if cfg.iterations == 0:
-                before[idx] = image_loss(variant.posed(rot0[idx_t], trans0[idx_t]), rot0[idx_t], trans0[idx_t]).cpu()
-            after[idx] = image_loss(variant.posed(rot, trans), rot, trans).cpu()
+                before[idx] = image_loss(pose(rot0[idx_t], trans0[idx_t]), rot0[idx_t], trans0[idx_t]).cpu()
+            after[idx] = image_loss(pose(rot, trans), rot, trans).cpu()
             out_rot[idx_t], out_trans[idx_t] = rot, trans
             if use_flow:
                 held_rot[flow.rows[idx]], held_trans[flow.rows[idx]] = rot, trans

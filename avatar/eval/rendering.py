@@ -25,27 +25,21 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import torch
-from torch.nn import functional as F
 
 from avatar.device import get_device
-from avatar.eval.refine import refine_poses
+from avatar.eval.rgb_refine import KINDS, VariantRenderer, composite, label_masks, refine_rgb
 from avatar.eval.stage import evaluation_frames
-from avatar.eval.variants import load_variant
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.poses import variant_poses
 from avatar.io.store import read_group
 from avatar.io.video import scale_intrinsics
-from avatar.models.gaussians import load_gaussians
 from avatar.render.image import load_lpips, lpips_unavailable_reason, psnr, ssim
-from avatar.render.mesh import render_mesh
 from avatar.settings import settings_from_dict
-from avatar.train.gaussians import render_gaussians
 from avatar.train.njf import scaled_images
 
 log = logging.getLogger(__name__)
 
-KINDS = ("njf", "gaussians")
 COLUMNS = ["variant", "split", "frame", "psnr", "ssim", "lpips", "mask_source"]
 
 
@@ -86,96 +80,12 @@ class RenderingConfig:
         return cfg
 
 
-def composite(rgb: torch.Tensor, alpha: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
-    """Premultiplied colour [B,H,W,3] and coverage [B,H,W] over a constant background [3] -> [B,H,W,3] in [0,1]."""
-    return (rgb + (1.0 - alpha)[..., None] * background).clamp(0.0, 1.0)
-
-
 def evaluation_masks(frames, labels_path) -> tuple[np.ndarray, str]:
     """uint8 masks [T,H,W]: the ground truth's when the frames carry it, else the labels'; and which ("gt" | "labels")."""
     if frames.gt is not None and frames.gt.masks is not None:
         return frames.gt.masks, "gt"
     labels, _ = read_group(labels_path)
     return labels["masks"], "labels"
-
-
-class _Renderer:
-    """The frozen variant's image at given poses: rgb (premultiplied) [B,H,W,3] and coverage [B,H,W],
-    differentiable in the poses."""
-
-    def __init__(self, kind: str, paths: dict, name: str, device):
-        self.variant = load_variant("njf", paths, name=name, device=device)
-        self.gaussians = None
-        if kind == "gaussians":
-            self.gaussians = load_gaussians(paths["gaussians"], self.variant.model).eval().requires_grad_(False)
-
-    def __call__(self, rot, trans, K, w2c, H, W, posed=None, held=None):
-        """posed (optional): the variant's world vertices [B,N,3] at (rot, trans), when already computed;
-        held (optional, Gaussians): appearance(...) of the same frames, reused (GaussianModel's `held`)."""
-        posed = self.variant.posed(rot, trans) if posed is None else posed
-        if self.gaussians is None:
-            out = render_mesh(posed, self.variant.faces, K, w2c, H, W, attrs={"rgb": self.variant.colors(posed)})
-            return out["rgb"], out["mask"]
-        out = render_gaussians(self.gaussians(rot, posed, held=held), K, w2c, H, W,
-                               antialiased=self.gaussians.config["antialiased"])
-        return out["color"], out["alpha"]
-
-    @torch.no_grad()
-    def appearance(self, rot, posed) -> dict | None:
-        """The Gaussians' pose-dependent appearance (psi_G's offsets and log-scales, colours) at rotations
-        [B,J,3] and posed vertices [B,N,3], to hold; None for mesh colours (they are cheap)."""
-        if self.gaussians is None:
-            return None
-        gs = self.gaussians(rot, posed)
-        return {k: gs[k] for k in ("offsets", "log_scales", "colors")}
-
-
-def refine_rgb(render: _Renderer, frames, ids, rotations, translation, masks, H, W, background, cfg, refinement):
-    """Test-time refinement of frames `ids`' poses against their RGB and label mask, the variant frozen.
-
-    Starts from rotations [B,J,3] and translation [B,3] (the variant's refined poses); per frame the loss is
-    w_rgb |composite(render) - composite(image, label mask)|_1 + w_mask |alpha - mask|_1 (means over
-    pixels), through avatar.eval.refine.refine_poses (its pose priors, chunks and learning rate,
-    `refinement` settings), `rgb_iterations` steps at each resolution of `rgb_scales` (fractions of H, W),
-    coarse to fine: a sharp texture's loss has a basin about as wide as its pattern, so the coarse levels
-    (images and masks area-averaged) bring it within the finer levels' reach. Each level restarts Adam and
-    the pose priors at the previous level's poses; `rgb_deformation_every` is refine_poses' deformation_every,
-    and the Gaussians' pose-dependent appearance (psi_G, colour field) is held on the same schedule (re-evaluated
-    where refine_poses refreshes the shape, at the poses of the time, without gradient).
-    masks [B,H,W] in [0,1] (labels). Returns refined (rotations, translation) numpy and info: per level
-    (scale, per-frame loss before and after) and loss_before / loss_after, the finest level's.
-    """
-    dev = masks.device
-    f32 = dict(dtype=torch.float32, device=dev)
-    w2c = torch.as_tensor(frames.world_to_cam[ids], **f32)
-    images = scaled_images(frames.images[ids], H, W, dev).permute(0, 3, 1, 2)  # [B,3,H,W]
-    options = {**dict(refinement or {}), "iterations": cfg.rgb_iterations, "deformation_every": cfg.rgb_deformation_every}
-    rot, trans = np.asarray(rotations, np.float32), np.asarray(translation, np.float32)
-    levels = []
-    for scale in cfg.rgb_scales:
-        h, w = max(int(round(H * scale)), 1), max(int(round(W * scale)), 1)
-        K = torch.as_tensor(scale_intrinsics(frames.K[ids], (frames.H, frames.W), (h, w)), **f32)
-        m = F.interpolate(masks[:, None], size=(h, w), mode="area")[:, 0]  # [B,h,w]
-        rgb = F.interpolate(images, size=(h, w), mode="area").permute(0, 2, 3, 1)  # [B,h,w,3]
-        target = composite(rgb * m[..., None], m, background)
-        normals = torch.zeros(len(ids), h, w, 3, **f32)  # unused: frame_loss replaces the mask and normal terms
-
-        held = [None]  # this level's Gaussian appearance, refreshed on refine_poses' deformation schedule
-
-        def frame_loss(posed, rot, trans, rows, refresh, K=K, m=m, target=target, h=h, w=w, held=held):  # [b]
-            if cfg.rgb_deformation_every > 0 and refresh:
-                held[0] = render.appearance(rot.detach(), posed.detach())
-            app = held[0] if cfg.rgb_deformation_every > 0 else None
-            out, alpha = render(rot, trans, K[rows], w2c[rows], h, w, posed=posed, held=app)
-            pred = composite(out, alpha, background)
-            return (cfg.refine_w_rgb * (pred - target[rows]).abs().mean((1, 2, 3))
-                    + cfg.refine_w_mask * (alpha - m[rows]).abs().mean((1, 2)))
-
-        rot, trans, step = refine_poses(render.variant, rot, trans, K, w2c, m, normals, options=options,
-                                        progress=f"refine rgb {render.variant.name} x{scale:g}", frame_loss=frame_loss)
-        levels.append({"scale": float(scale), **step})
-    return rot, trans, {"levels": levels, "loss_before": levels[-1]["loss_before"],
-                        "loss_after": levels[-1]["loss_after"]}
 
 
 def side_by_side(target: np.ndarray, pred: np.ndarray) -> np.ndarray:
@@ -207,7 +117,7 @@ def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict,
     # ours: the train rows are the train poses corrected with the Gaussians
     rotations, translation = variant_poses(frames, poses_path, variant_paths.get("train_poses") or None)
     rotations, translation = rotations.copy(), translation.copy()
-    render = _Renderer(kind, variant_paths, variant, device)
+    render = VariantRenderer(kind, variant_paths, variant, device)
     lpips_model = load_lpips(device)
     if lpips_model is None:
         log.warning("%s: LPIPS column left empty: %s", variant, lpips_unavailable_reason())
@@ -219,10 +129,10 @@ def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict,
     splits = evaluation_frames(frames.split, cfg.frame_stride)
     test = np.asarray(splits.get("test", []), dtype=np.int64)
     if cfg.rgb_iterations > 0 and len(test):
-        labels, _ = read_group(labels_path)
-        label_masks = scaled_images(labels["masks"][test][..., None].repeat(3, -1), H, W, device)[..., 0]
-        rot, trans, info = refine_rgb(render, frames, test, rotations[test], translation[test], label_masks, H, W, bg,
-                                      cfg, refinement)
+        rot, trans, info = refine_rgb(render, frames, test, rotations[test], translation[test],
+                                      label_masks(labels_path, test, H, W, device), H, W, bg, refinement,
+                                      cfg.rgb_iterations, cfg.rgb_scales, cfg.rgb_deformation_every, cfg.refine_w_rgb,
+                                      cfg.refine_w_mask)
         rotations[test], translation[test] = rot, trans
         log.info("%s: test poses refined against RGB and label masks: loss %.4g -> %.4g", variant,
                  np.mean(info["loss_before"]), np.mean(info["loss_after"]))

@@ -286,9 +286,10 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
     """Train the Gaussians on the train frames; write every artifact named in `outputs`.
 
     njf_model, mesh_path, rig_path: njf_fine's model.pt and its canonical fine mesh and rig;
-    poses_path: canonical/poses.zarr (the train poses). outputs keys: model (model.pt), ply (canonical
-    Gaussians, 3DGS PLY), poses (poses.zarr: every frame, the train rows corrected when lr_pose > 0),
-    curves_csv, curves_png, report (report.json), checkpoint (kept only while unfinished).
+    poses_path: the train poses (align_train_poses' aligned_poses.zarr, or canonical/poses.zarr).
+    outputs keys: model (model.pt), ply (canonical Gaussians, 3DGS PLY), poses (poses.zarr: every frame,
+    the train rows corrected when lr_pose > 0), curves_csv, curves_png, report (report.json), checkpoint
+    (kept only while unfinished).
     """
     cfg = GaussianConfig.from_dict(options)
     device = get_device()

@@ -2,7 +2,7 @@
 # as reference-layout 3DGS PLY files.
 
 
-rule train_gaussians:
+rule align_train_poses:
     threads: 1
     resources:
         gpu=1,
@@ -11,6 +11,31 @@ rule train_gaussians:
         frames=rules.ingest_subject.output.frames,
         labels=rules.infer_labels.output.labels,
         poses=rules.fit_canonical.output.poses,
+    output:
+        poses=directory("results/{dataset}/{subject}/gaussians/aligned_poses.zarr"),
+    params:
+        options=config["gaussians"]["align"],
+        refinement=config["refinement"],
+        variant=GS_GEOMETRY,
+    log:
+        "results/{dataset}/{subject}/logs/align_train_poses.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/align_train_poses.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/align_train_poses.py"
+
+
+rule train_gaussians:
+    threads: 1
+    resources:
+        gpu=1,
+    input:
+        unpack(gaussian_geometry_files),
+        frames=rules.ingest_subject.output.frames,
+        labels=rules.infer_labels.output.labels,
+        poses=rules.align_train_poses.output.poses,
         models=flow_model_files,
     output:
         **GAUSSIAN_OUTPUTS,
