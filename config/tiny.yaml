@@ -64,6 +64,9 @@ njf:
     checkpoint_every: 10
 # Gaussians: the cpu preset's learning rates and refinement (see cpu.yaml), the paper's weights, at toy sizes.
 gaussians:
+  align:
+    iterations: 3
+    scales: [0.5, 1.0]
   train:
     iterations: 60
     hidden: 16

@@ -415,13 +415,15 @@ def test_config_schema_and_dataclass_defaults_agree():
     import yaml
 
     from avatar.eval.rendering import RenderingConfig
+    from avatar.eval.rgb_refine import AlignConfig
     from avatar.train.gaussians import GaussianConfig
 
     root = Path(__file__).resolve().parents[1] / "config"
     schema = yaml.safe_load((root / "schema.yaml").read_text())["properties"]
     config = yaml.safe_load((root / "config.yaml").read_text())
     pairs = [(GaussianConfig, schema["gaussians"]["properties"]["train"]["properties"], config["gaussians"]["train"]),
-             (RenderingConfig, schema["rendering"]["properties"], config["rendering"])]
+             (RenderingConfig, schema["rendering"]["properties"], config["rendering"]),
+             (AlignConfig, schema["gaussians"]["properties"]["align"]["properties"], config["gaussians"]["align"])]
     for cls, props, values in pairs:
         for f in dataclasses.fields(cls):
             default = list(f.default) if isinstance(f.default, tuple) else f.default

@@ -56,8 +56,8 @@ def test_metrics_target_plans_every_stage(metrics_dag):
     assert res.returncode == 0, res.stderr
     out = res.stdout
     for rule in ["ingest_subject", "build_template", "infer_labels", "fit_body_shape", "fit_canonical",
-                 "refine_test_poses", "evaluate_geometry", "train_gaussians", "evaluate_rendering",
-                 "collect_metrics"]:
+                 "refine_test_poses", "evaluate_geometry", "align_train_poses", "train_gaussians",
+                 "evaluate_rendering", "collect_metrics"]:
         assert rule in out, f"{rule} missing from the dry run"
 
 
@@ -259,8 +259,8 @@ def test_tiny_end_to_end(workdir):
                  "template/shaped.ply", "template/shape_report.json",
                  *(f"{v}/eval/poses.zarr" for v in variants if v != "ours"),
                  *(f"{v}/eval/rendering.csv" for v in rendered), "ours/eval/images",
-                 "gaussians/model.pt", "gaussians/canonical.ply", "gaussians/curves.png", "gaussians/report.json",
-                 "export/gaussians_canonical.ply", "export/gaussians_frame_0.ply"]:
+                 "gaussians/aligned_poses.zarr", "gaussians/model.pt", "gaussians/canonical.ply",
+                 "gaussians/curves.png", "gaussians/report.json", "export/gaussians_canonical.ply", "export/gaussians_frame_0.ply"]:
         assert (base / name).exists(), name
     assert not (base / "canonical/fit_checkpoint.pt").exists()
     assert not (base / "template/shape_checkpoint.pt").exists()
@@ -271,7 +271,8 @@ def test_tiny_end_to_end(workdir):
     assert quality["chamfer_fitted_mm"] < quality["chamfer_template_mm"]
     for rule in ["ingest_subject", "build_template", "infer_labels", "infer_flow", "fit_body_shape", "fit_canonical",
                  "subdivide_canonical", "evaluate_fit", "collect_metrics",
-                 "train_gaussians", "export_gaussians", *(f"evaluate_rendering_{v}" for v in rendered),
+                 "align_train_poses", "train_gaussians", "export_gaussians",
+                 *(f"evaluate_rendering_{v}" for v in rendered),
                  *(f"{r}_{v}" for v in variants[:-1] for r in ("refine_test_poses", "evaluate_geometry"))]:
         assert (base / "benchmarks" / f"{rule}.tsv").exists()
         assert (base / "logs" / f"{rule}.log").stat().st_size > 0
