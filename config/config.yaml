@@ -330,11 +330,13 @@ gaussians:
   geometry: njf_fine
   # Frame at which export_gaussians writes the posed Gaussians (export/gaussians_frame_{t}.ply).
   export_frame: 0
-  # align_train_poses: the train poses aligned against the train frames' RGB and label masks with the
-  # geometry's mesh colours before the Gaussians learn from them (refine_rgb, as at test time; learning
-  # rate, chunks, joints and priors from `refinement`): Adam steps per chunk and level (0 = off), the
-  # levels' resolutions (fractions of the frame resolution, coarse to fine), loss weights, background.
+  # align_train_poses: the train poses aligned against the train frames' RGB and label masks with an NJF
+  # variant's mesh colours before the Gaussians learn from them (refine_rgb, as at test time; learning
+  # rate, chunks, joints and priors from `refinement`): the variant (njf_coarse: the alignment runs beside
+  # train_njf_fine; njf_fine's colours gave the same test PSNR), Adam steps per chunk and level (0 = off),
+  # the levels' resolutions (fractions of the frame resolution, coarse to fine), loss weights, background.
   align:
+    variant: njf_coarse
     iterations: 6
     scales: [0.25, 0.5]
     w_rgb: 1.0

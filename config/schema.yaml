@@ -645,11 +645,12 @@ properties:
       geometry: {description: 'The fine NJF variant whose frozen geometry carries the Gaussians (and whose refined poses drive `ours`).', type: string, default: njf_fine}
       export_frame: {description: 'Frame at which export_gaussians writes the posed Gaussians (export/gaussians_frame_{t}.ply).', type: integer, minimum: 0, default: 0}
       align:
-        description: align_train_poses (avatar.eval.rgb_refine.AlignConfig) - the train poses aligned against the train frames' RGB and label masks with the geometry's mesh colours before train_gaussians (learning rate, chunks, joints and priors from `refinement`).
+        description: align_train_poses (avatar.eval.rgb_refine.AlignConfig) - the train poses aligned against the train frames' RGB and label masks with an NJF variant's mesh colours before train_gaussians (learning rate, chunks, joints and priors from `refinement`).
         type: object
         default: {}
         additionalProperties: false
         properties:
+          variant: {description: 'The NJF variant (njf.variants) whose frozen mesh colours the train frames are compared with (njf_coarse - the alignment runs beside train_njf_fine).', type: string, default: njf_coarse}
           iterations: {description: 'Adam steps per chunk of train frames and per level (0 = off - the train poses as fitted).', type: integer, minimum: 0, default: 6}
           scales: {description: 'Resolutions of the levels, fractions of the frame resolution, coarse to fine.', type: array, items: {type: number, exclusiveMinimum: 0, maximum: 1}, minItems: 1, default: [0.25, 0.5]}
           w_rgb: {description: 'Weight of the L1 between the composited render and the masked frame.', type: number, minimum: 0, default: 1.0}

@@ -198,9 +198,9 @@ def test_align_train_poses_undoes_a_known_misalignment(subject, tmp_path):
     out = {}
     for iterations in (0, 10):
         out[iterations] = tmp_path / f"aligned{iterations}.zarr"
-        summary = align_train_poses(tmp_path / "frames.zarr", tmp_path / "labels.zarr", paths, "njf_fine",
-                                    tmp_path / "shifted.zarr", out[iterations],
-                                    {"iterations": iterations, "scales": [0.5, 1.0]}, refinement)
+        summary = align_train_poses(tmp_path / "frames.zarr", tmp_path / "labels.zarr", paths, tmp_path / "shifted.zarr",
+                                    out[iterations], {"variant": "njf_fine", "iterations": iterations,
+                                                      "scales": [0.5, 1.0]}, refinement)
     off, _ = read_group(out[0])
     aligned, attrs = read_group(out[10])
     assert np.array_equal(off["translation"], frames.translation + shift) and np.array_equal(off["rotations"], frames.rotations)

@@ -4,8 +4,8 @@ frames' images and label masks, and the stage align_train_poses.
 Two uses, one procedure (refine_rgb):
 - test time (evaluate_rendering): each variant's test poses, refined against the test frames;
 - train time (align_train_poses, before train_gaussians): the train poses the canonical fit left, refined
-  with njf_fine's mesh colours against the train frames, so the Gaussians learn their appearance from
-  frames that agree with the geometry. A 1-2 cm texture seen at poses that are ~2.5 degrees off per joint
+  with an NJF variant's mesh colours (njf_coarse: the alignment then runs beside train_njf_fine) against
+  the train frames, so the Gaussians learn their appearance from frames that agree with the geometry. A 1-2 cm texture seen at poses that are ~2.5 degrees off per joint
   is averaged away; aligned, it stays.
 """
 
@@ -136,6 +136,8 @@ def refine_rgb(render: VariantRenderer, frames, ids, rotations, translation, mas
 class AlignConfig:
     """Settings of align_train_poses (config key `gaussians.align`)."""
 
+    variant: str = "njf_coarse"
+    """The NJF variant (njf.variants) whose frozen mesh colours the frames are compared with."""
     iterations: int = 6
     """Adam steps per chunk of train frames and per level of `scales` (0 = off: the train poses as fitted)."""
     scales: tuple = (0.25, 0.5)
@@ -157,18 +159,19 @@ class AlignConfig:
         return cfg
 
 
-def align_train_poses(frames_path, labels_path, variant_paths: dict, variant: str, poses_path, out_poses,
+def align_train_poses(frames_path, labels_path, variant_paths: dict, poses_path, out_poses,
                       options: dict | None = None, refinement: dict | None = None) -> dict:
     """The train poses of poses_path aligned against the train frames' RGB and label masks -> out_poses.
 
-    variant_paths: model, mesh, rig of the frozen NJF variant (njf_fine) whose mesh colours are compared
-    with the frames; its canonical shape is evaluated once per train frame at the fitted pose and held
+    variant_paths: model, mesh, rig of the frozen NJF variant (`options` variant) whose mesh colours are
+    compared with the frames; its canonical shape is evaluated once per train frame at the fitted pose and held
     (as train_gaussians holds it), the poses refined around it by refine_rgb (`options`: AlignConfig;
     learning rate, chunks, joints and priors from `refinement`). Reads frames without ground truth.
     out_poses (poses.zarr, every frame): train rows aligned, the others as in poses_path. Returns a
     summary (frames, per-level mean loss before and after).
     """
     cfg = AlignConfig.from_dict(options)
+    variant = cfg.variant
     device = get_device()
     frames = read_frames(frames_path, gt=False)
     rotations, translation = variant_poses(frames, poses_path)

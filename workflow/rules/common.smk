@@ -30,6 +30,7 @@ RENDERING_VARIANTS = list(config["rendering"]["variants"])
 # geometry rows and refined poses are that variant's.
 GAUSSIAN_VARIANT = "ours"
 GS_GEOMETRY = config["gaussians"]["geometry"]
+GS_ALIGN = config["gaussians"]["align"]["variant"]
 
 # What each variant is made of (avatar.eval.variants.load_variant): its kind and files. "poses" are
 # the variant's train poses (the ones fitted with the canonical shape); without them a variant is
@@ -61,6 +62,8 @@ def _check_variants():
     if unknown:
         raise ValueError(f"config evaluation: variants {unknown} are neither {list(LBS_VARIANTS)}, "
                          f"{GAUSSIAN_VARIANT} nor in njf.variants")
+    if GS_ALIGN not in NJF_VARIANTS:
+        raise ValueError(f"config gaussians.align.variant: {GS_ALIGN!r} is not in njf.variants")
     if NJF_VARIANTS.get(GS_GEOMETRY, {}).get("stage") != "fine":
         raise ValueError(f"config gaussians.geometry: {GS_GEOMETRY!r} is not a fine-stage variant of njf.variants")
     bad = [v for v in RENDERING_VARIANTS if v not in NJF_VARIANTS and v != GAUSSIAN_VARIANT]
@@ -233,11 +236,21 @@ GAUSSIAN_OUTPUTS = {
 GAUSSIAN_POSES = "results/{dataset}/{subject}/gaussians/poses.zarr"
 
 
-def gaussian_geometry_files(wildcards):
-    """The frozen NJF model (GS_GEOMETRY) the Gaussians sit on: model, fine mesh and rig."""
-    files = njf_variant_files(GS_GEOMETRY)
+def njf_model_files(variant, wildcards):
+    """An NJF variant's model, canonical mesh and rig."""
+    files = njf_variant_files(variant)
     files.pop("poses")
     return {k: p.format(dataset=wildcards.dataset, subject=wildcards.subject) for k, p in files.items()}
+
+
+def gaussian_geometry_files(wildcards):
+    """The frozen NJF model (GS_GEOMETRY) the Gaussians sit on: model, fine mesh and rig."""
+    return njf_model_files(GS_GEOMETRY, wildcards)
+
+
+def align_variant_files(wildcards):
+    """The NJF variant (GS_ALIGN) whose mesh colours align_train_poses compares with the train frames."""
+    return njf_model_files(GS_ALIGN, wildcards)
 
 
 def rendering_files(wildcards):

@@ -7,7 +7,7 @@ rule align_train_poses:
     resources:
         gpu=1,
     input:
-        unpack(gaussian_geometry_files),
+        unpack(align_variant_files),
         frames=rules.ingest_subject.output.frames,
         labels=rules.infer_labels.output.labels,
         poses=rules.fit_canonical.output.poses,
@@ -16,7 +16,6 @@ rule align_train_poses:
     params:
         options=config["gaussians"]["align"],
         refinement=config["refinement"],
-        variant=GS_GEOMETRY,
     log:
         "results/{dataset}/{subject}/logs/align_train_poses.log",
     benchmark:
