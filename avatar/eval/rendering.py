@@ -32,7 +32,7 @@ from avatar.eval.stage import evaluation_frames
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.poses import variant_poses
-from avatar.io.store import read_group
+from avatar.io.store import read_array
 from avatar.io.video import scale_intrinsics
 from avatar.render.image import load_lpips, lpips_unavailable_reason, psnr, ssim
 from avatar.settings import settings_from_dict
@@ -84,8 +84,7 @@ def evaluation_masks(frames, labels_path) -> tuple[np.ndarray, str]:
     """uint8 masks [T,H,W]: the ground truth's when the frames carry it, else the labels'; and which ("gt" | "labels")."""
     if frames.gt is not None and frames.gt.masks is not None:
         return frames.gt.masks, "gt"
-    labels, _ = read_group(labels_path)
-    return labels["masks"], "labels"
+    return read_array(labels_path, "masks"), "labels"
 
 
 def side_by_side(target: np.ndarray, pred: np.ndarray) -> np.ndarray:

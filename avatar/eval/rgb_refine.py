@@ -21,7 +21,7 @@ from avatar.eval.refine import refine_poses
 from avatar.eval.variants import load_variant
 from avatar.io.frames import read_frames
 from avatar.io.poses import variant_poses
-from avatar.io.store import read_group, write_group
+from avatar.io.store import read_array, write_group
 from avatar.io.video import scale_intrinsics
 from avatar.models.gaussians import load_gaussians
 from avatar.render.mesh import render_mesh
@@ -75,8 +75,8 @@ def composite(rgb: torch.Tensor, alpha: torch.Tensor, background: torch.Tensor) 
 
 def label_masks(labels_path, ids, H: int, W: int, device) -> torch.Tensor:
     """The label masks of frames ids [B] at H x W (area-resampled), floats [B,H,W] in [0,1]."""
-    labels, _ = read_group(labels_path)
-    return scaled_images(labels["masks"][ids][..., None].repeat(3, -1), H, W, device)[..., 0]
+    masks = read_array(labels_path, "masks")[ids]  # the masks alone, not the labels' normals
+    return scaled_images(masks[..., None].repeat(3, -1), H, W, device)[..., 0]
 
 
 def refine_rgb(render: VariantRenderer, frames, ids, rotations, translation, masks, H, W, background, refinement,
