@@ -404,8 +404,9 @@ rendering:
   batch_frames: 4
   # Test-time refinement of the test poses against RGB and label mask (Adam steps per chunk of frames and
   # per level, 0 = off; learning rate, chunks and priors from `refinement`), its levels' resolutions (fractions
-  # of the evaluation resolution, coarse to fine), the steps between evaluations of the pose-dependent shape
-  # (held in between, 0 = every step), and its two loss weights.
+  # of the evaluation resolution, coarse to fine), the steps between evaluations of the Gaussians' pose-dependent
+  # appearance (held in between, 0 = every step; the pose-dependent shape is evaluated once, at the starting
+  # poses, and held through the refinement), and its two loss weights.
   rgb_iterations: 6
   rgb_scales: [0.25, 0.5, 1.0]
   rgb_deformation_every: 5

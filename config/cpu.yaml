@@ -56,7 +56,7 @@ gaussians:
     lr_pose: 0.003
     checkpoint_every: 50
 # Test-time RGB refinement of the rendering evaluation: 6 steps per chunk of test frames at each of 3
-# resolutions (coarse to fine), the shape and the Gaussians' appearance held for 5 steps (the CPU time
+# resolutions (coarse to fine), the shape held, the Gaussians' appearance for 5 steps (the CPU time
 # of the former 10 full-resolution steps for ours; 10 per level: +0.08 dB for ours, +0.11 for njf_fine).
 rendering:
   rgb_iterations: 6

@@ -710,7 +710,7 @@ properties:
       batch_frames: {description: 'Frames rendered together.', type: integer, minimum: 1, default: 4}
       rgb_iterations: {description: 'Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames and per level of rgb_scales, from the variant''s refined poses (0 = measure at those poses).', type: integer, minimum: 0, default: 6}
       rgb_scales: {description: 'Resolutions (fractions of the evaluation resolution) of that refinement''s levels, coarse to fine.', type: array, items: {type: number, exclusiveMinimum: 0, maximum: 1}, minItems: 1, default: [0.25, 0.5, 1.0]}
-      rgb_deformation_every: {description: 'refinement.deformation_every of that refinement: steps between evaluations of the variant''s pose-dependent shape, held in between (0 = the full variant at every step).', type: integer, minimum: 0, default: 5}
+      rgb_deformation_every: {description: 'refinement.deformation_every of that refinement: steps between evaluations of the Gaussians'' pose-dependent appearance (psi_G, colour field), held in between (0 = every step). The variant''s pose-dependent shape is evaluated once, at the starting poses, and held through the refinement.', type: integer, minimum: 0, default: 5}
       refine_w_rgb: {description: 'Weight of the composited-RGB L1 in that refinement.', type: number, minimum: 0, default: 1.0}
       refine_w_mask: {description: 'Weight of the mask L1 in that refinement.', type: number, minimum: 0, default: 1.0}
       save_images: {description: 'Write the side-by-side PNGs of the test frames (input, the variant, error).', type: boolean, default: true}

@@ -5,7 +5,8 @@ poses; test rows: refined at test time against the labels' masks and normals, ev
 `ours` (the Gaussians) has njf_fine's geometry exactly (train_gaussians freezes it), so it starts from
 njf_fine's refined poses. The test rows are then refined once more, per frame, against the frame's RGB
 and label mask with the variant's own renderer (refine_rgb; networks frozen), as the paper's protocol
-refines against the image.
+refines against the image; the variant's pose-dependent shape is held there at the starting poses (the
+images are then rendered with the full variant at the refined poses).
 Images are compared over a declared background: the person composited onto the constant colour
 `background`, both in the prediction (colour + (1 - alpha) * background) and in the target
 (image * m + (1 - m) * background). m is the ground-truth mask where the source has one, else the
@@ -27,7 +28,7 @@ import pandas as pd
 import torch
 
 from avatar.device import get_device
-from avatar.eval.rgb_refine import KINDS, VariantRenderer, composite, label_masks, refine_rgb
+from avatar.eval.rgb_refine import KINDS, VariantRenderer, composite, held_shapes, label_masks, refine_rgb
 from avatar.eval.stage import evaluation_frames
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
@@ -61,8 +62,9 @@ class RenderingConfig:
     rgb_scales: tuple = (0.25, 0.5, 1.0)
     """Resolutions (fractions of the evaluation resolution) of that refinement's levels, coarse to fine."""
     rgb_deformation_every: int = 5
-    """refinement.deformation_every of that refinement: steps between evaluations of the variant's
-    pose-dependent shape, held in between (0 = the full variant at every step)."""
+    """refinement.deformation_every of that refinement: steps between evaluations of the Gaussians'
+    pose-dependent appearance (psi_G, colour field), held in between (0 = every step). The variant's
+    pose-dependent shape is evaluated once, at the starting poses, and held through the refinement."""
     refine_w_rgb: float = 1.0
     """Weight of the composited-RGB L1 in that refinement."""
     refine_w_mask: float = 1.0
@@ -131,7 +133,7 @@ def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict,
         rot, trans, info = refine_rgb(render, frames, test, rotations[test], translation[test],
                                       label_masks(labels_path, test, H, W, device), H, W, bg, refinement,
                                       cfg.rgb_iterations, cfg.rgb_scales, cfg.rgb_deformation_every, cfg.refine_w_rgb,
-                                      cfg.refine_w_mask)
+                                      cfg.refine_w_mask, shapes=held_shapes(render.variant, torch.as_tensor(rotations[test], **f32)))
         rotations[test], translation[test] = rot, trans
         log.info("%s: test poses refined against RGB and label masks: loss %.4g -> %.4g", variant,
                  np.mean(info["loss_before"]), np.mean(info["loss_after"]))

@@ -79,6 +79,13 @@ def label_masks(labels_path, ids, H: int, W: int, device) -> torch.Tensor:
     return scaled_images(masks[..., None].repeat(3, -1), H, W, device)[..., 0]
 
 
+@torch.no_grad()
+def held_shapes(variant, rotations: torch.Tensor, chunk: int = 8) -> torch.Tensor:
+    """The variant's canonical shapes [B,N,3] at rotations [B,J,3], evaluated once (`chunk` frames at a time)
+    to be held while the poses are refined (refine_rgb's `shapes`)."""
+    return torch.cat([variant.deformation(rotations[a : a + chunk]) for a in range(0, len(rotations), chunk)])
+
+
 def refine_rgb(render: VariantRenderer, frames, ids, rotations, translation, masks, H, W, background, refinement,
                iterations: int, scales, deformation_every: int = 5, w_rgb: float = 1.0, w_mask: float = 1.0,
                shapes: torch.Tensor | None = None):
@@ -181,9 +188,7 @@ def align_train_poses(frames_path, labels_path, variant_paths: dict, poses_path,
     if cfg.iterations > 0 and len(train):
         render = VariantRenderer("njf", variant_paths, variant, device)
         f32 = dict(dtype=torch.float32, device=device)
-        rot_t = torch.as_tensor(rotations[train], **f32)
-        with torch.no_grad():
-            shapes = torch.cat([render.variant.deformation(rot_t[a : a + 8]) for a in range(0, len(train), 8)])
+        shapes = held_shapes(render.variant, torch.as_tensor(rotations[train], **f32))
         masks = label_masks(labels_path, train, frames.H, frames.W, device)
         rot, trans, info = refine_rgb(render, frames, train, rotations[train], translation[train], masks, frames.H,
                                       frames.W, torch.as_tensor(cfg.background, **f32), refinement, cfg.iterations,

@@ -2,6 +2,7 @@
 
 
 rule fit_canonical:
+    priority: CHAIN_PRIORITY
     threads: 1
     resources:
         gpu=1,

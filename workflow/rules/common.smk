@@ -16,6 +16,13 @@ validate(config, schema="../../config/schema.yaml")
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
+# Scheduling priorities. With 2 cores the main command's time is its longest chain: frames, labels, body
+# shape, canonical fit, coarse and fine NJF, Gaussians, ours' rendering evaluation. Those jobs go first
+# whenever a core frees; align_train_poses ranks next, so it runs beside train_njf_fine (unranked, it
+# ran before it and held it 35 s at 720c09f); the evaluations of the other variants fill the gaps.
+CHAIN_PRIORITY = 50
+ALIGN_PRIORITY = 40
+
 SUBJECTS = [
     (dataset, subject)
     for dataset, dcfg in config["datasets"].items()

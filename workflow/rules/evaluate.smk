@@ -71,6 +71,7 @@ rule evaluate_geometry:
 
 
 rule evaluate_rendering:
+    priority: lambda wildcards: CHAIN_PRIORITY if wildcards.variant == GAUSSIAN_VARIANT else 0
     threads: 1
     resources:
         gpu=1,

@@ -2,6 +2,7 @@
 
 
 rule ingest_subject:
+    priority: CHAIN_PRIORITY
     threads: 1
     input:
         folder=subject_folder,

@@ -3,6 +3,7 @@
 
 
 rule align_train_poses:
+    priority: ALIGN_PRIORITY
     threads: 1
     resources:
         gpu=1,
@@ -27,6 +28,7 @@ rule align_train_poses:
 
 
 rule train_gaussians:
+    priority: CHAIN_PRIORITY
     threads: 1
     resources:
         gpu=1,

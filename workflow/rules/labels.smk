@@ -3,6 +3,7 @@
 
 
 rule infer_labels:
+    priority: CHAIN_PRIORITY
     threads: 1
     input:
         frames=rules.ingest_subject.output.frames,

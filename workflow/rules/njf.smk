@@ -4,6 +4,7 @@
 
 
 rule train_njf_coarse:
+    priority: CHAIN_PRIORITY
     threads: 1
     resources:
         gpu=1,
@@ -34,6 +35,7 @@ rule train_njf_coarse:
 
 
 rule train_njf_fine:
+    priority: CHAIN_PRIORITY
     threads: 1
     resources:
         gpu=1,

@@ -2,6 +2,7 @@
 
 
 rule fit_body_shape:
+    priority: CHAIN_PRIORITY
     threads: 1
     resources:
         gpu=1,
