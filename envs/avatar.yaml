@@ -20,6 +20,7 @@ dependencies:
       - libigl>=2.6.1
       - cholespy>=2.0
       - opencv-contrib-python-headless>=4.8
+      - imageio-ffmpeg>=0.5
       - onnxruntime>=1.17
       - onnx>=1.15
       - anny>=0.6

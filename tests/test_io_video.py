@@ -1,3 +1,5 @@
+import subprocess
+
 import cv2
 import numpy as np
 import pytest
@@ -77,6 +79,42 @@ def _write_folder(folder, n=T, ext="png", names=None):
     for i, name in enumerate(names):
         assert cv2.imwrite(str(folder / name), frame_bgr(i))
     return folder
+
+
+def test_video_writer_writes_h264_that_reads_back(tmp_path):
+    """VideoWriter: an H.264 (avc1) yuv420p MP4 that OpenCV decodes to the frames written (lossy, small
+    error); an odd width is padded by one column; a failing block leaves no file."""
+    import imageio_ffmpeg
+
+    h, w, n = 32, 45, 8
+    frames = [np.full((h, w, 3), (20 * i, 120, 240 - 25 * i), np.uint8) for i in range(n)]
+    frames[3][:, :10] = 255  # an edge, so the frames differ in structure too
+    path = tmp_path / "clip.mp4"
+    with video.VideoWriter(path, 12, h, w) as out:
+        for f in frames:
+            out.write(f)
+    assert out.count == n
+    cap = cv2.VideoCapture(str(path))
+    codec = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode().lower()
+    assert codec in ("avc1", "h264") and cap.get(cv2.CAP_PROP_FPS) == pytest.approx(12)
+    got = []
+    while True:
+        ok, im = cap.read()
+        if not ok:
+            break
+        got.append(im[..., ::-1])
+    assert len(got) == n and got[0].shape == (h, w + 1, 3)  # padded to an even width
+    for f, g in zip(frames, got):
+        assert np.abs(g[:, :w].astype(int) - f).mean() < 4
+    probe = subprocess.run([imageio_ffmpeg.get_ffmpeg_exe(), "-hide_banner", "-i", str(path)], capture_output=True, text=True)
+    assert "h264" in probe.stderr and "yuv420p" in probe.stderr
+
+    bad = tmp_path / "bad.mp4"
+    with pytest.raises(ValueError, match="expected uint8"):
+        with video.VideoWriter(bad, 12, h, w) as out:
+            out.write(frames[0])
+            out.write(frames[0][:, :-2])
+    assert not bad.exists() and not list(tmp_path.glob(".tmp-*"))
 
 
 @pytest.mark.parametrize("ext", ["png", "jpg"])

@@ -33,7 +33,7 @@ class Page(HTMLParser):
 
     def __init__(self):
         super().__init__()
-        self.images, self.links, self.tables, self.stack = [], [], {}, []
+        self.images, self.links, self.videos, self.tables, self.stack = [], [], [], {}, []
         self._table = self._row = None
 
     def handle_starttag(self, tag, attrs):
@@ -44,6 +44,8 @@ class Page(HTMLParser):
             self.images.append(a["src"])
         elif tag == "a":
             self.links.append(a["href"])
+        elif tag == "video":
+            self.videos.append(a["src"])
         elif tag == "table":
             self._table = self.tables.setdefault(a.get("class") or f"t{len(self.tables)}", [])
         elif tag == "tr":
@@ -154,6 +156,7 @@ def test_report_parses_and_matches_metrics(subject_dir, avatar_and_frames):
     assert shapes[1][:2] == (24, 20) and shapes[-3][:2] == (32, 3 * 32)
     assert shapes[-1][:2] == (16, 6 * 24)  # 6 of the 10 frames side by side
     assert page.links and all((subject_dir / href).exists() for href in page.links)
+    assert page.videos == ["animation/walk.mp4", "animation/walk_normals.mp4"]  # players of the H.264 files
     # The metrics table is metrics.csv: same rows and columns, values as formatted; empty columns dropped.
     metrics = pd.read_csv(subject_dir / "metrics.csv")
     header, *rows = page.tables["metrics"]

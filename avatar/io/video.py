@@ -168,8 +168,10 @@ def extract_frames(source, stride: int = 1, max_frames: int | None = None, resiz
 
 
 class VideoWriter:
-    """Write RGB uint8 [H,W,3] frames to an MP4 (OpenCV's bundled FFmpeg, codec mp4v), atomically.
+    """Write RGB uint8 [H,W,3] frames to an H.264 MP4 (yuv420p, faststart: browsers play it), atomically.
 
+    Encoded by the FFmpeg binary the `imageio-ffmpeg` wheel bundles (OpenCV's wheels have no H.264
+    encoder). yuv420p needs an even size: an odd width or height is padded by one black column or row.
     Use as a context manager; the file appears at `path` only when the block succeeds.
     """
 
@@ -180,10 +182,17 @@ class VideoWriter:
     def __enter__(self):
         self._atomic = atomic_path(self.path)
         tmp = self._atomic.__enter__()
-        self._writer = cv2.VideoWriter(str(tmp), cv2.VideoWriter_fourcc(*"mp4v"), self.fps, self.size)
-        if not self._writer.isOpened():
-            self._atomic.__exit__(None, None, None)
-            raise OSError(f"{self.path}: OpenCV cannot open an mp4v video writer")
+        import imageio_ffmpeg
+
+        self._writer = imageio_ffmpeg.write_frames(
+            str(tmp), self.size, fps=self.fps, codec="libx264", pix_fmt_out="yuv420p", quality=None,
+            macro_block_size=1, ffmpeg_log_level="error",
+            output_params=["-crf", "18", "-movflags", "+faststart", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2"])
+        try:
+            self._writer.send(None)  # starts ffmpeg
+        except BaseException as exc:
+            self._atomic.__exit__(type(exc), exc, exc.__traceback__)
+            raise OSError(f"{self.path}: cannot start the H.264 encoder (imageio-ffmpeg): {exc}") from exc
         return self
 
     def write(self, rgb: np.ndarray) -> None:
@@ -191,9 +200,13 @@ class VideoWriter:
         if rgb.dtype != np.uint8 or rgb.shape != (self.size[1], self.size[0], 3):
             raise ValueError(f"{self.path}: frame {self.count} is {rgb.dtype} {list(rgb.shape)}, "
                              f"expected uint8 [{self.size[1]},{self.size[0]},3]")
-        self._writer.write(np.ascontiguousarray(rgb[..., ::-1]))
+        self._writer.send(np.ascontiguousarray(rgb))
         self.count += 1
 
     def __exit__(self, exc_type, exc, tb):
-        self._writer.release()
+        try:
+            self._writer.close()  # waits for ffmpeg to finish the file
+        except BaseException as err:
+            self._atomic.__exit__(type(err), err, err.__traceback__)  # nothing lands at `path`
+            raise OSError(f"{self.path}: the H.264 encoder failed: {err}") from err
         return self._atomic.__exit__(exc_type, exc, tb)

@@ -24,6 +24,7 @@ img { max-width: 100%; image-rendering: auto; }
 img.frame { height: 220px; width: auto; max-width: none; image-rendering: pixelated; }
 figure:has(img.strip) { display: block; }
 img.strip { width: 100%; height: auto; border: 1px solid #ddd; }
+.videos video { height: 256px; margin: 0.3em; border: 1px solid #ddd; }
 details { margin: 0.3em 0; font-size: 0.85em; } pre { white-space: pre-wrap; background: #f7f7f7; padding: 0.5em; }
 """
 

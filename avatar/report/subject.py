@@ -253,8 +253,14 @@ def outputs_section(subject_dir: Path) -> str:
                      "out_of_range_frames": len(s["out_of_range_frames"]), "videos": videos})
     if rows:
         parts.append(table(pd.DataFrame(rows), "animations", raw=("videos",)))
-        parts.append('<p class="note">The videos are MPEG-4 Part 2 (mp4v, OpenCV\'s bundled encoder): VLC, mpv or '
-                     'ffplay play them, a browser does not. Frames of each:</p>')
+        players = "".join(
+            f'<video controls loop muted preload="metadata" src="animation/{esc(summary.stem)}{suffix}.mp4" '
+            f'title="{esc(summary.stem)} {what}"></video>'
+            for summary in sorted((subject_dir / "animation").glob("*.json"))
+            for suffix, what in (("", "RGB"), ("_normals", "normals")))
+        parts.append(f'<div class="videos">{players}</div>')
+        parts.append('<p class="note">The videos are H.264 MP4 (they play in the page and in any player). '
+                     'Frames of each:</p>')
     for summary in sorted((subject_dir / "animation").glob("*.json")):
         total = int(_json(summary)["frames"])
         for suffix, what in (("", "RGB"), ("_normals", "normals")):
