@@ -242,11 +242,12 @@ def outputs_section(subject_dir: Path) -> str:
             parts.append(f"<p>GLB skinning (top-4 weights) vs our full-weight LBS on {esc(export['motion'])}: "
                          f"max {err['max_mm']} mm, mean {err['mean_mm']} mm.</p>")
         parts.append(f'<p class="note">{esc(export["note"])}.</p>')
+    summaries = sorted((subject_dir / "animation").glob("*.json"))
+    kinds = (("", "RGB"), ("_normals", "normals"))  # each motion's two videos: file suffix, what they show
     rows = []
-    for summary in sorted((subject_dir / "animation").glob("*.json")):
+    for summary in summaries:
         s = _json(summary)
-        videos = (link(f"animation/{summary.stem}.mp4", "RGB") + " · "
-                  + link(f"animation/{summary.stem}_normals.mp4", "normals"))
+        videos = " · ".join(link(f"animation/{summary.stem}{suffix}.mp4", what) for suffix, what in kinds)
         rows.append({"motion": summary.stem, "source": s["motion"], "frames": s["frames"],
                      "s_per_frame": s["seconds_per_frame"],
                      "cpu_s_per_frame": s.get("cpu_seconds_per_frame", np.nan), "device": s["device"],
@@ -256,16 +257,14 @@ def outputs_section(subject_dir: Path) -> str:
         players = "".join(
             f'<video controls loop muted preload="metadata" src="animation/{esc(summary.stem)}{suffix}.mp4" '
             f'title="{esc(summary.stem)} {what}"></video>'
-            for summary in sorted((subject_dir / "animation").glob("*.json"))
-            for suffix, what in (("", "RGB"), ("_normals", "normals")))
+            for summary in summaries for suffix, what in kinds)
         parts.append(f'<div class="videos">{players}</div>')
         parts.append('<p class="note">The videos are H.264 MP4 (they play in the page and in any player). '
                      'Frames of each:</p>')
-    for summary in sorted((subject_dir / "animation").glob("*.json")):
-        total = int(_json(summary)["frames"])
-        for suffix, what in (("", "RGB"), ("_normals", "normals")):
+    for summary, row in zip(summaries, rows):
+        for suffix, what in kinds:
             frames = video_frames(subject_dir / "animation" / f"{summary.stem}{suffix}.mp4", ANIMATION_STRIP_FRAMES,
-                                  total)
+                                  int(row["frames"]))
             if frames:
                 parts.append(figure(np.concatenate(frames, 1), f"{summary.stem}: {len(frames)} frames of the "
                                     f"{what} video, evenly spread", cls="strip"))
