@@ -106,6 +106,12 @@ labels:
     # foreground is kept when it is the closer to the projected body (GrabCut fails on clothes coloured
     # like the background).
     grabcut_min_agreement: 0.8
+    # Background-model samples within this of the projected silhouette (times its height) are left out;
+    # nearer pixels are background whenever the body is farther away (the scale is estimated without it).
+    exclude_fraction: 0.02
+    # Spatial prior: P(foreground) from the signed distance to the projected silhouette (tanh over this
+    # width, times its height), multiplying the colour model's odds in the zone (0 = none).
+    prior_width_fraction: 0.03
   # Seed of OpenCV's random state (GrabCut) for the classical masks: the same masks in any process.
   seed: 0
 

@@ -31,7 +31,7 @@ template is not the subject's shape):
 """
 
 import logging
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import cv2
 import numpy as np
@@ -64,6 +64,16 @@ class GuideParams:
     """Sure-foreground erosion of the projected silhouette, times its bounding-box height."""
     dilate_fraction: float = 0.12
     """Extent of the probable zone around the projected silhouette, times its bounding-box height."""
+    prior_width_fraction: float = 0.03
+    """Width of the spatial prior around the projected silhouette, times its bounding-box height: P(foreground)
+    goes from prior_confidence deep inside to 1 - prior_confidence far outside, 0.5 on the silhouette (tanh of
+    the signed distance over this width); 0 = no prior (the colour model alone decides the zone)."""
+    prior_confidence: float = 0.8
+    """The spatial prior's P(foreground) far inside the projected silhouette (and 1 - it far outside)."""
+    exclude_fraction: float = 0.02
+    """Background-model samples within this of the projected silhouette (times its bounding-box height) are left
+    out: pixels near the body are background in the frames the body is farther away (a person who turns in place
+    always keeps the zone over the same pixels). The template's scale is estimated with dilate_fraction."""
     grabcut_iters: int = 3
     """GrabCut iterations per frame."""
     grabcut_min_agreement: float = 0.8
@@ -142,15 +152,27 @@ def colour_model(images, cores: np.ndarray, zones: np.ndarray, frames: np.ndarra
     return fg / (fg + bg)
 
 
+def spatial_prior(sil: np.ndarray, width: float, confidence: float) -> np.ndarray:
+    """P(foreground) float [H,W] from the projected silhouette bool [H,W]: 0.5 - (confidence - 0.5) tanh(d / width)
+    with d the signed distance to its boundary in pixels (positive outside); 0.5 everywhere for width <= 0."""
+    if width <= 0:
+        return np.full(sil.shape, 0.5, np.float32)
+    s = sil.astype(np.uint8)
+    d = cv2.distanceTransform(1 - s, cv2.DIST_L2, 5) - cv2.distanceTransform(s, cv2.DIST_L2, 5)
+    return (0.5 - (confidence - 0.5) * np.tanh(d / width)).astype(np.float32)
+
+
 def guided_trimap(sil: np.ndarray, core: np.ndarray, zone: np.ndarray, p_fg: np.ndarray, z: np.ndarray,
-                  confident: np.ndarray, params: MaskParams) -> np.ndarray:
+                  confident: np.ndarray, params: MaskParams, prior: np.ndarray | None = None) -> np.ndarray:
     """GrabCut trimap uint8 [H,W] (cv2.GC_*) from the projected silhouette sil, its eroded core and dilated zone
-    (bool [H,W]), the colour model's P(foreground) per pixel p_fg (float [H,W]), the background model's score z
-    (float [H,W]) and confidence (bool [H,W]); see the module docstring, step 2."""
+    (bool [H,W]), the colour model's P(foreground) per pixel p_fg (float [H,W], equal class priors), the
+    background model's score z (float [H,W]) and confidence (bool [H,W]), and the spatial prior P(foreground)
+    (float [H,W], `spatial_prior`; None = 0.5); see the module docstring, step 2."""
     fg = confident & (z > params.threshold)
     bg = confident & (z < params.low_threshold)
+    post = p_fg if prior is None else p_fg * prior / np.maximum(p_fg * prior + (1 - p_fg) * (1 - prior), 1e-12)
     tri = np.full(sil.shape, cv2.GC_BGD, np.uint8)
-    tri[zone] = np.where(p_fg[zone] > 0.5, cv2.GC_PR_FGD, cv2.GC_PR_BGD)
+    tri[zone] = np.where(post[zone] > 0.5, cv2.GC_PR_FGD, cv2.GC_PR_BGD)
     tri[core] = cv2.GC_FGD
     tri[zone & bg] = cv2.GC_BGD
     tri[zone & fg] = cv2.GC_FGD
@@ -189,19 +211,22 @@ def template_masks(images, verts, faces, rig: Rig, rotations, translation, K, wo
         return project_silhouettes(verts, faces, rig, rotations[idx], translation[idx], K[idx], world_to_cam[idx],
                                    H, W, guide.batch_frames, s)
 
-    scale, tried = 1.0, [1.0]
-    for n in range(guide.rescale_passes + 1):
-        masks, prov = pose_guided_masks(images, project(np.arange(T), scale), params, guide, progress, warn=False)
-        if n == guide.rescale_passes:
-            break
+    # The spatial prior and the narrow exclusion tie the masks to the projected body, so the scale is
+    # estimated from masks made without them (else a template of the wrong size keeps its size).
+    unbiased = replace(guide, prior_width_fraction=0.0, exclude_fraction=guide.dilate_fraction)
+    scale, tried, masks = 1.0, [1.0], None
+    for n in range(guide.rescale_passes):
+        masks, prov = pose_guided_masks(images, project(np.arange(T), scale), params, unbiased, progress, warn=False)
         m = masks[ids] > 127
         ious = [float(np.mean([(a & b).sum() / max(1, (a | b).sum()) for a, b in zip(m, project(ids, s))])) for s in scales]
         best = float(scales[int(np.argmax(ious))])
         log.info("pose-guided masks: template scale %.3f fits the pass-%d masks best (IoU %.3f)", best, n + 1, max(ious))
         if abs(best - scale) < guide.rescale_tolerance:
             break
-        scale = best
+        scale, masks = best, None
         tried.append(scale)
+    if masks is None or unbiased != guide:
+        masks, prov = pose_guided_masks(images, project(np.arange(T), scale), params, guide, progress, warn=False)
     for msg in prov["warnings"]:
         log.warning(msg)
     prov["template_scale"], prov["template_scales_tried"] = scale, tried
@@ -231,7 +256,12 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
     erode = np.maximum(1, np.round(guide.erode_fraction * heights)).astype(int)
     zone = np.stack([cv2.dilate(s.astype(np.uint8), _disk(int(d))).astype(bool) for s, d in zip(silhouettes, dilate)])
     core = np.stack([cv2.erode(s.astype(np.uint8), _disk(int(e))).astype(bool) for s, e in zip(silhouettes, erode)])
-    med, sigma, share, idx = background_model(images, params, exclude=zone)
+    if guide.exclude_fraction == guide.dilate_fraction:
+        exclude = zone
+    else:
+        grow = np.maximum(1, np.round(guide.exclude_fraction * heights)).astype(int)
+        exclude = np.stack([cv2.dilate(s.astype(np.uint8), _disk(int(g))).astype(bool) for s, g in zip(silhouettes, grow)])
+    med, sigma, share, idx = background_model(images, params, exclude=exclude)
     confident = share >= params.min_reliability
     p_fg = colour_model(images, core, zone, idx)  # [COLOUR_LEVELS^3]
     masks = np.zeros(shape[:3], np.uint8)
@@ -245,7 +275,8 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
         z = foreground_score(image, med, sigma, params)
         fg_fraction[t] = (z > params.threshold).mean()
         prob = cv2.blur(p_fg[colour_bins(image)].astype(np.float32), (3, 3))
-        tri = guided_trimap(silhouettes[t], core[t], zone[t], prob, z, confident, params)
+        prior = spatial_prior(silhouettes[t], guide.prior_width_fraction * heights[t], guide.prior_confidence)
+        tri = guided_trimap(silhouettes[t], core[t], zone[t], prob, z, confident, params, prior)
         trimap_fg = keep_components(np.isin(tri, (cv2.GC_FGD, cv2.GC_PR_FGD)), params)
         m = grabcut_trimap(image, tri, zone[t], int(dilate[t]), guide.grabcut_iters)
         m = None if m is None else keep_components(m, params)
