@@ -12,7 +12,7 @@ from avatar.io.store import read_group
 from avatar.labels.classical_masks import MaskParams, classical_masks
 from avatar.labels.pose_guided_masks import (
     COLOUR_LEVELS, colour_bins, colour_model, guided_trimap, implausible_frames, GuideParams, pose_guided_masks,
-    project_silhouettes,
+    project_silhouettes, spatial_prior,
 )
 from avatar.labels.checks import LabelError
 from avatar.labels.stage import infer_labels
@@ -37,6 +37,68 @@ def test_trimap_known_answer():
     assert tri[20, 22] == cv2.GC_FGD  # core
     assert tri[20, 31] == cv2.GC_PR_FGD and tri[33, 20] == cv2.GC_PR_BGD  # the colour model decides in the zone
     assert tri[20, 20 + 15] == cv2.GC_BGD  # outside the zone
+
+
+def test_spatial_prior_known_answer():
+    H = W = 40
+    sil = disk(H, W, 20, 20, 10)
+    p = spatial_prior(sil, 3.0, 0.8)
+    assert p[20, 20] == pytest.approx(0.8, abs=1e-3) and p[0, 0] == pytest.approx(0.2, abs=1e-3)
+    # The signed distance is -1 and +1 px on either side of the boundary: 0.5 -+ 0.3 tanh(1 / 3).
+    assert p[20, 30] == pytest.approx(0.5 + 0.3 * np.tanh(1 / 3), abs=1e-3)
+    assert p[20, 31] == pytest.approx(0.5 - 0.3 * np.tanh(1 / 3), abs=1e-3)
+    row = p[20, 20:]
+    assert np.all(np.diff(row) <= 1e-6)  # falls from the centre outwards
+    assert np.all(spatial_prior(sil, 0.0, 0.8) == 0.5)
+
+
+def test_prior_decides_where_the_colour_is_ambiguous():
+    H = W = 40
+    sil, core, zone = disk(H, W, 20, 20, 10), disk(H, W, 20, 20, 4), disk(H, W, 20, 20, 16)
+    p_fg = np.full((H, W), 0.4)  # a colour seen a little more often in the background
+    p_fg[20, 35] = 0.7  # a background colour a little like the person's, 5 px out
+    z, confident = np.zeros((H, W)), np.zeros((H, W), bool)
+    plain = guided_trimap(sil, core, zone, p_fg, z, confident, MaskParams())
+    tri = guided_trimap(sil, core, zone, p_fg, z, confident, MaskParams(), spatial_prior(sil, 3.0, 0.8))
+    assert plain[20, 27] == cv2.GC_PR_BGD and tri[20, 27] == cv2.GC_PR_FGD  # 3 px inside the silhouette
+    assert plain[20, 35] == cv2.GC_PR_FGD and tri[20, 35] == cv2.GC_PR_BGD
+    assert tri[20, 22] == cv2.GC_FGD and tri[0, 0] == cv2.GC_BGD
+
+
+def turning_in_place(T=12, H=96, W=96):
+    """A person who turns in place (the torso's width changes, the head stays) in front of a background disc of
+    the head's colour that shows beside the head, on a noisy static background -> (uint8 images [T,H,W,3],
+    bool masks [T,H,W], the disc's pixels at least 3 px from the head bool [H,W])."""
+    rng = np.random.default_rng(0)
+    bg = np.clip(rng.normal([60, 140, 70], 12, (H, W, 3)), 0, 255)
+    head = disk(H, W, 16, 48, 8)
+    disc = disk(H, W, 16, 60, 5)
+    bg[disc] = [205, 150, 120]
+    images, masks = [], []
+    for t in range(T):
+        half = int(round(8 + 6 * np.cos(np.pi * t / (T - 1))))
+        torso = np.zeros((H, W), bool)
+        torso[25:88, 48 - half : 48 + half + 1] = True
+        img = bg.copy()
+        img[torso] = [40, 40, 200]
+        img[head] = [205, 150, 120]
+        images.append(img.astype(np.uint8))
+        masks.append(head | torso)
+    away = disc & ~cv2.dilate(head.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    return np.stack(images), np.stack(masks), away
+
+
+def test_pixels_near_a_body_that_turns_in_place_get_a_background_model():
+    """A background disc coloured like the head, always inside the probable zone: with samples near the body left
+    out of the background model (exclude_fraction = the zone's 0.12) nothing says it is background, and the
+    colour model (the head's colour is the person's) takes it; with the narrow exclusion it is background."""
+    images, truth, disc = turning_in_place()
+    wide, _ = pose_guided_masks(images, truth, guide=GuideParams(exclude_fraction=0.12, prior_width_fraction=0.0),
+                                progress=False)
+    narrow, _ = pose_guided_masks(images, truth, progress=False)
+    assert (wide > 127)[:, disc].mean() > 0.5  # the failure this guards against
+    assert (narrow > 127)[:, disc].mean() < 0.05
+    assert iou(narrow, truth).mean() > 0.95 and iou(narrow, truth).mean() > iou(wide, truth).mean()
 
 
 def test_colour_model_separates_two_colours():

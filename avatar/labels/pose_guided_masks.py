@@ -6,13 +6,18 @@ Poses and cameras are known when labels are made, so each frame has a projected 
 bounding box (margins follow the silhouette's size, since the input poses are noisy and the
 template is not the subject's shape):
 
-1. Background model (classical_masks.background_model) with every sample inside the dilated P
-   excluded: a person who stands still is never taken for the background; pixels the body always
-   covers get no reliable background.
+1. Background model (classical_masks.background_model) with every sample within exclude_fraction * h
+   of P excluded: a person who stands still is never taken for the background; pixels the body always
+   covers get no reliable background. The exclusion is narrow (0.02 h): a pixel beside a person who
+   turns in place is background in the frames the body is narrower there, so it gets a background
+   model (left out up to the zone's width, a background disc of the head's colour beside the head
+   was taken for the person: mask IoU 0.875 -> 0.964 on a child, 0.844 -> 0.886 on a still person).
 2. Colour model: P(foreground | RGB bin) from the histograms of the cores (P eroded by erode_fraction * h)
    and of everything outside the zones (P dilated by dilate_fraction * h) over the background frames.
-   Trimap: sure foreground in the core; in the zone, probable foreground where the colour model says
-   so (P(fg) > 0.5, 3x3 averaged), probable background elsewhere; sure background outside.
+   Trimap: sure foreground in the core; in the zone, probable foreground where the colour model's odds
+   (3x3 averaged) times a spatial prior's (spatial_prior: from prior_confidence deep inside P to
+   1 - prior_confidence far outside, over prior_width_fraction * h) favour it, probable background
+   elsewhere; sure background outside.
    Where the background model is confident (reliability >= MaskParams.min_reliability) it wins in the
    zone: z > threshold is sure foreground, z < low_threshold sure background.
 3. GrabCut from that trimap on the zone's box (padded by the dilation), then components and holes
@@ -25,7 +30,9 @@ template is not the subject's shape):
    listed in the provenance as "grabcut_rejected_frames").
 4. template_masks adapts the template's size: after a first pass, the global scale whose projection
    best matches the masks is found by a grid search and the masks are made again with the scaled
-   template (a child or a very tall subject is far outside any fixed margin).
+   template (a child or a very tall subject is far outside any fixed margin). The passes that estimate
+   the scale use neither the prior nor the narrow exclusion (both tie the masks to the projected body,
+   so a template of the wrong size kept its size: a still, tall subject's IoU fell to 0.49).
 5. A frame whose mask is almost empty (< warn_min_fraction of the image) or far from the projected
    body (IoU < warn_min_iou) is logged as a warning naming the frames, and listed in the provenance.
 """
@@ -154,7 +161,8 @@ def colour_model(images, cores: np.ndarray, zones: np.ndarray, frames: np.ndarra
 
 def spatial_prior(sil: np.ndarray, width: float, confidence: float) -> np.ndarray:
     """P(foreground) float [H,W] from the projected silhouette bool [H,W]: 0.5 - (confidence - 0.5) tanh(d / width)
-    with d the signed distance to its boundary in pixels (positive outside); 0.5 everywhere for width <= 0."""
+    with d the signed distance in pixels to the nearest pixel of the other side (positive outside, so +-1 on
+    either side of the boundary); 0.5 everywhere for width <= 0."""
     if width <= 0:
         return np.full(sil.shape, 0.5, np.float32)
     s = sil.astype(np.uint8)
