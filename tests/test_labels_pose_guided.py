@@ -192,3 +192,11 @@ def test_clothes_coloured_like_the_background_keep_the_body():
     covered, lost = (((m > 127) & body).sum((1, 2)) / body.sum((1, 2)) for m in (masks, grabcut_only))
     assert covered.min() > 0.88 and lost.mean() < 0.8  # (about 0.92-1.0 against 0.42-0.75)
     assert prov["grabcut_rejected_frames"]
+
+
+def test_a_frame_mask_does_not_depend_on_the_other_frames_segmented():
+    images, truth, _ = turning_in_place(T=6)
+    full, _ = pose_guided_masks(images, truth, progress=False)
+    part, _ = pose_guided_masks(images, truth, progress=False, frames=[4, 1])
+    np.testing.assert_array_equal(part[[1, 4]], full[[1, 4]])
+    assert not part[[0, 2, 3, 5]].any()

@@ -221,20 +221,20 @@ def template_masks(images, verts, faces, rig: Rig, rotations, translation, K, wo
 
     # The spatial prior and the narrow exclusion tie the masks to the projected body, so the scale is
     # estimated from masks made without them (else a template of the wrong size keeps its size).
+    # Those passes segment only the frames the scale is estimated on.
     unbiased = replace(guide, prior_width_fraction=0.0, exclude_fraction=guide.dilate_fraction)
-    scale, tried, masks = 1.0, [1.0], None
+    scale, tried = 1.0, [1.0]
     for n in range(guide.rescale_passes):
-        masks, prov = pose_guided_masks(images, project(np.arange(T), scale), params, unbiased, progress, warn=False)
+        masks, _ = pose_guided_masks(images, project(np.arange(T), scale), params, unbiased, False, warn=False, frames=ids)
         m = masks[ids] > 127
         ious = [float(np.mean([(a & b).sum() / max(1, (a | b).sum()) for a, b in zip(m, project(ids, s))])) for s in scales]
         best = float(scales[int(np.argmax(ious))])
         log.info("pose-guided masks: template scale %.3f fits the pass-%d masks best (IoU %.3f)", best, n + 1, max(ious))
         if abs(best - scale) < guide.rescale_tolerance:
             break
-        scale, masks = best, None
+        scale = best
         tried.append(scale)
-    if masks is None or unbiased != guide:
-        masks, prov = pose_guided_masks(images, project(np.arange(T), scale), params, guide, progress, warn=False)
+    masks, prov = pose_guided_masks(images, project(np.arange(T), scale), params, guide, progress, warn=False)
     for msg in prov["warnings"]:
         log.warning(msg)
     prov["template_scale"], prov["template_scales_tried"] = scale, tried
@@ -249,9 +249,12 @@ def implausible_messages(bad: dict[str, list[int]], T: int) -> list[str]:
 
 
 def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None = None,
-                      guide: GuideParams | None = None, progress: bool = True, warn: bool = True) -> tuple[np.ndarray, dict]:
+                      guide: GuideParams | None = None, progress: bool = True, warn: bool = True,
+                      frames=None) -> tuple[np.ndarray, dict]:
     """uint8 RGB frames [T,H,W,3] (numpy or lazy) and projected silhouettes bool [T,H,W] -> (uint8 masks [T,H,W]
-    0/255, provenance with "warnings" and "implausible_frames"; logged when `warn`)."""
+    0/255, provenance with "warnings" and "implausible_frames"; logged when `warn`). `frames`: the indices of
+    the frames to segment (default all; the others stay empty). The background and colour models use every
+    frame, and each frame's GrabCut is seeded by its index, so a frame's mask does not depend on the others."""
     params, guide = params or MaskParams(), guide or GuideParams()
     shape = tuple(images.shape)
     if len(shape) != 4 or shape[-1] != 3 or images.dtype != np.uint8:
@@ -275,10 +278,11 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
     masks = np.zeros(shape[:3], np.uint8)
     fg_fraction = np.zeros(T)
     rejected = []  # frames whose GrabCut mask was replaced by the trimap's foreground
-    cv2.setRNGSeed(0)  # GrabCut's GMM initialisation draws from OpenCV's RNG
-    for t in tqdm(range(T), desc="pose-guided masks", unit="frame", disable=not progress):
+    todo = np.arange(T) if frames is None else np.asarray(frames, dtype=np.int64)
+    for t in tqdm(todo.tolist(), desc="pose-guided masks", unit="frame", disable=not progress):
         if heights[t] == 0:
             continue
+        cv2.setRNGSeed(int(t))  # GrabCut's GMM initialisation draws from OpenCV's RNG
         image = np.asarray(images[t])
         z = foreground_score(image, med, sigma, params)
         fg_fraction[t] = (z > params.threshold).mean()
