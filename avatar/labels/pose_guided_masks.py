@@ -11,7 +11,7 @@ template is not the subject's shape):
    covers get no reliable background. The exclusion is narrow (0.02 h): a pixel beside a person who
    turns in place is background in the frames the body is narrower there, so it gets a background
    model (left out up to the zone's width, a background disc of the head's colour beside the head
-   was taken for the person: mask IoU 0.875 -> 0.964 on a child, 0.844 -> 0.886 on a still person).
+   was taken for the person: mask IoU 0.875 -> 0.966 on a child, 0.844 -> 0.890 on a still person).
 2. Colour model: P(foreground | RGB bin) from the histograms of the cores (P eroded by erode_fraction * h)
    and of everything outside the zones (P dilated by dilate_fraction * h) over the background frames.
    Trimap: sure foreground in the core; in the zone, probable foreground where the colour model's odds
