@@ -263,15 +263,17 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
         raise ValueError(f"pose-guided masks: silhouettes {list(silhouettes.shape)} do not match frames {list(shape[:3])}")
     T = shape[0]
     heights = np.array([silhouette_height(s) for s in silhouettes])  # [T]
-    dilate = np.maximum(2, np.round(guide.dilate_fraction * heights)).astype(int)
-    erode = np.maximum(1, np.round(guide.erode_fraction * heights)).astype(int)
-    zone = np.stack([cv2.dilate(s.astype(np.uint8), _disk(int(d))).astype(bool) for s, d in zip(silhouettes, dilate)])
-    core = np.stack([cv2.erode(s.astype(np.uint8), _disk(int(e))).astype(bool) for s, e in zip(silhouettes, erode)])
-    if guide.exclude_fraction == guide.dilate_fraction:
-        exclude = zone
-    else:
-        grow = np.maximum(1, np.round(guide.exclude_fraction * heights)).astype(int)
-        exclude = np.stack([cv2.dilate(s.astype(np.uint8), _disk(int(g))).astype(bool) for s, g in zip(silhouettes, grow)])
+
+    def radii(fraction: float, at_least: int) -> np.ndarray:  # [T] pixels, relative to each silhouette's height
+        return np.maximum(at_least, np.round(fraction * heights)).astype(int)
+
+    def grown(op, r: np.ndarray) -> np.ndarray:  # bool [T,H,W]: each silhouette dilated or eroded by r[t]
+        return np.stack([op(s.astype(np.uint8), _disk(int(k))).astype(bool) for s, k in zip(silhouettes, r)])
+
+    dilate = radii(guide.dilate_fraction, 2)
+    zone, core = grown(cv2.dilate, dilate), grown(cv2.erode, radii(guide.erode_fraction, 1))
+    exclude = (zone if guide.exclude_fraction == guide.dilate_fraction
+               else grown(cv2.dilate, radii(guide.exclude_fraction, 1)))
     med, sigma, share, idx = background_model(images, params, exclude=exclude)
     confident = share >= params.min_reliability
     p_fg = colour_model(images, core, zone, idx)  # [COLOUR_LEVELS^3]
