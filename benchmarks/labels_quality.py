@@ -76,12 +76,13 @@ def compare_masks(frames, template, motion: str) -> dict:
     """Classical vs pose-guided mask IoU on one synthetic subject (keys suffixed with the motion)."""
     truth = frames.gt.masks > 127
     out = {}
+    train = frames.split["train"]  # the label models learn from the train split, as infer_labels' do
     t0 = time.perf_counter()
-    classical, _ = classical_masks(frames.images, progress=False)
+    classical, _ = classical_masks(frames.images, progress=False, frames=train)
     out[f"mask_seconds_classical_{motion}"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     guided, prov = template_masks(frames.images, template.verts, template.faces, template.rig, frames.rotations,
-                                  frames.translation, frames.K, frames.world_to_cam, progress=False)
+                                  frames.translation, frames.K, frames.world_to_cam, progress=False, model_frames=train)
     out[f"mask_seconds_pose_guided_{motion}"] = time.perf_counter() - t0
     for name, m in (("classical", classical), ("pose_guided", guided)):
         iou = mask_iou(m, truth)
@@ -123,7 +124,7 @@ def main():
     truth = gt.masks > 127
 
     t0 = time.perf_counter()
-    masks, mprov = classical_masks(images, progress=False)
+    masks, mprov = classical_masks(images, progress=False, frames=frames.split["train"])
     out["mask_seconds"] = time.perf_counter() - t0
     est = masks > 127
     iou = mask_iou(masks, truth)

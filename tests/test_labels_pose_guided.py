@@ -1,5 +1,6 @@
 """Pose-guided classical masks: trimap and colour model known answers, a still subject, the stage, warnings."""
 
+from collections import Counter
 import logging
 
 import cv2
@@ -14,7 +15,6 @@ from avatar.labels.pose_guided_masks import (
     COLOUR_LEVELS, colour_bins, colour_model, guided_trimap, implausible_frames, GuideParams, pose_guided_masks,
     project_silhouettes, spatial_prior,
 )
-from avatar.labels.checks import LabelError
 from avatar.labels.stage import infer_labels
 from avatar.synth.subject import SynthConfig, generate_subject
 
@@ -137,24 +137,27 @@ def iou(masks, truth):
     return (m & truth).sum((1, 2)) / np.maximum((m | truth).sum((1, 2)), 1)
 
 
-def test_still_subject_guided_beats_unguided_and_stage_uses_it(still, tmp_path):
+def test_still_subject_guided_beats_unguided_and_stage_uses_it(still, tmp_path, caplog):
     root, frames = still
     truth = frames.gt.masks > 127
-    unguided, _ = classical_masks(frames.images, progress=False)
+    unguided, _ = classical_masks(frames.images, progress=False, frames=frames.split["train"])
     out = infer_labels(root / "frames.zarr", tmp_path / "labels.zarr", {}, {"progress": False},
                        template={"mesh": root / "mesh.ply", "rig": root / "rig.zarr"})
     arrays, attrs = read_group(out)
     prov = attrs["provenance"]["masks"]
     assert prov["method"] == "opencv:pose_guided_trimap+background+grabcut"
+    assert prov["model_frames"] == "train split (8 of 10 frames)" and prov["background_frames"] == list(range(7))
     assert 1.0 <= prov["template_scale"] <= 1.15  # the subject is 1.75 m, the template 1.63 m
     guided = iou(arrays["masks"], truth)
     assert iou(unguided, truth).mean() < 0.5  # the background model absorbs a still person
     assert guided.mean() > 0.75 and guided.min() > 0.65  # (about 0.92 at 128 px and 24 frames: benchmarks/labels_quality.py)
-    # Unguided, the still person is absorbed by the background in every frame: a clear error, nothing written.
-    with pytest.raises(LabelError, match="no person in any"):
-        infer_labels(root / "frames.zarr", tmp_path / "off.zarr", {}, {"progress": False, "pose_guided": {"enabled": False}},
-                     template={"mesh": root / "mesh.ply", "rig": root / "rig.zarr"})
-    assert not (tmp_path / "off.zarr").exists()
+    # Unguided, the still person is absorbed by the background: every frame but a speck or two is empty, and the
+    # check names them (all empty would be an error: test_labels_stage::test_no_person_and_all_foreground_masks_are_errors).
+    with caplog.at_level(logging.WARNING, logger="avatar.labels.checks"):
+        off = infer_labels(root / "frames.zarr", tmp_path / "off.zarr", {}, {"progress": False, "pose_guided": {"enabled": False}},
+                           template={"mesh": root / "mesh.ply", "rig": root / "rig.zarr"})
+    empty = read_group(off)[1]["provenance"]["mask_check"]["empty_frames"]
+    assert len(empty) >= 8 and any("empty (under 0.1% of the frame)" in r.getMessage() for r in caplog.records)
 
 
 def test_wrong_pose_is_warned_with_its_frame(still, caplog):
@@ -200,3 +203,39 @@ def test_a_frame_mask_does_not_depend_on_the_other_frames_segmented():
     part, _ = pose_guided_masks(images, truth, progress=False, frames=[4, 1])
     np.testing.assert_array_equal(part[[1, 4]], full[[1, 4]])
     assert not part[[0, 2, 3, 5]].any()
+
+
+class ReadLog:
+    """A lazy frame array (as FramesReader.images) that records which frames are read."""
+
+    def __init__(self, images):
+        self.images, self.reads = images, Counter()
+        self.shape, self.dtype = images.shape, images.dtype
+
+    def __getitem__(self, t):
+        self.reads[int(t)] += 1
+        return self.images[t]
+
+    @property
+    def read(self) -> set:
+        return set(self.reads)
+
+
+def test_label_models_read_only_their_frames():
+    """infer_labels' held-out protocol: the background and colour models (and the static-camera check) read only
+    model_frames (the train split), so segmenting the train frames reads no test image at all; with every frame
+    feeding the models, they are read. The masks stay as good."""
+    images, truth, _ = turning_in_place(T=10)
+    train = np.arange(8)
+    held = ReadLog(images)
+    masks, _ = pose_guided_masks(held, truth, progress=False, frames=train, model_frames=train)
+    assert held.read == set(train.tolist())
+    shared = ReadLog(images)
+    pose_guided_masks(shared, truth, progress=False, frames=train)
+    assert {8, 9} <= shared.read
+    assert iou(masks[train], truth[train]).mean() > 0.95
+    # The unguided masks segment every frame: a test frame is read once, for its own mask.
+    held, shared = ReadLog(images), ReadLog(images)
+    classical_masks(held, progress=False, frames=train)
+    classical_masks(shared, progress=False)
+    assert held.reads[8] == held.reads[9] == 1 and shared.reads[8] > 1

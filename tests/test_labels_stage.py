@@ -28,7 +28,8 @@ def _texture(h, w, seed, sigma):
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    """A textured static background and a rigidly moving textured ellipse; written as frames.zarr."""
+    """A textured static background and a rigidly moving textured ellipse; written as frames.zarr. Every frame
+    is a train frame: the label models learn from the train split, and 8 frames are few enough already."""
     bg = _texture(H, W, 0, 3.0)
     tex = _texture(H + 60, W + 60, 1, 1.5)
     yy, xx = np.mgrid[:H, :W].astype(np.float32)
@@ -42,7 +43,7 @@ def scene(tmp_path_factory):
     K = np.tile(np.float32([[100, 0, W / 2], [0, 100, H / 2], [0, 0, 1]]), (T, 1, 1))
     frames = Frames(images=images, K=K, world_to_cam=np.tile(np.eye(4, dtype=np.float32), (T, 1, 1)),
                     rotations=np.zeros((T, 2, 3), np.float32), translation=np.zeros((T, 3), np.float32),
-                    split=default_split(T), provenance={"source": "test blob"})  # fmt: skip
+                    split=default_split(T, 1.0), provenance={"source": "test blob"})  # fmt: skip
     path = tmp_path_factory.mktemp("stage") / "frames.zarr"
     write_frames(path, frames)
     return path, images, masks

@@ -69,11 +69,23 @@ def sample_indices(T: int, k: int) -> np.ndarray:
     return np.unique(np.linspace(0, T - 1, min(T, max(1, k))).round().astype(int))
 
 
+def allowed_frames(T: int, frames=None) -> np.ndarray:
+    """The sorted frame indices [n] a label model may learn from: `frames` (e.g. the train split) or all T."""
+    if frames is None:
+        return np.arange(T)
+    allowed = np.unique(np.asarray(frames, dtype=np.int64))
+    if len(allowed) == 0 or allowed[0] < 0 or allowed[-1] >= T:
+        raise ValueError(f"label models: the frames they learn from must be a non-empty subset of 0..{T - 1}, "
+                         f"got {list(frames)[:10]}")
+    return allowed
+
+
 def background_model(images: np.ndarray, params: MaskParams, background: np.ndarray | None = None,
-                     exclude: np.ndarray | None = None):
+                     exclude: np.ndarray | None = None, frames=None):
     """-> (background Lab [H,W,3], sigma [H,W,3], reliability [H,W], sampled frame indices).
 
-    Per pixel, over sampled frames t whose next frame t+1 is also read:
+    `frames`: the frames the model may read (default all; the train split keeps test images out of
+    every frame's labels). Per pixel, over sampled frames t whose next frame t+1 among them is also read:
     - a sample is *stable* when the pixel keeps its colour from t to t+1 (within half of
       `cluster_radius`); a moving, textured person changes a pixel from frame to frame, the
       background does not;
@@ -86,13 +98,14 @@ def background_model(images: np.ndarray, params: MaskParams, background: np.ndar
     With a `background` plate (uint8 [H,W,3]) the plate is the background. `exclude` (bool [T,H,W], e.g.
     where a projected body may be) marks samples that never count as stable: a person who stands still
     there is not taken for the background."""
-    T = int(images.shape[0])
-    idx = sample_indices(max(1, T - 1), params.max_background_frames)
+    allowed = allowed_frames(int(images.shape[0]), frames)
+    pick = sample_indices(max(1, len(allowed) - 1), params.max_background_frames)
+    idx, after = allowed[pick], allowed[np.minimum(pick + 1, len(allowed) - 1)]  # t and the next frame read
     lab = to_lab(np.stack([np.asarray(images[int(i)]) for i in idx]))  # [S,H,W,3]; images may be lazy
-    nxt = to_lab(np.stack([np.asarray(images[min(int(i) + 1, T - 1)]) for i in idx]))
+    nxt = to_lab(np.stack([np.asarray(images[int(i)]) for i in after]))
     S, H, W, _ = lab.shape
     if exclude is not None:
-        ex = np.stack([np.asarray(exclude[int(i)]) | np.asarray(exclude[min(int(i) + 1, T - 1)]) for i in idx]).reshape(S, H * W)
+        ex = np.stack([np.asarray(exclude[int(i)]) | np.asarray(exclude[int(j)]) for i, j in zip(idx, after)]).reshape(S, H * W)
     wl = np.float32([params.luminance_weight, 1.0, 1.0])
     x, y = lab.reshape(S, H * W, 3), nxt.reshape(S, H * W, 3)
     r2 = params.cluster_radius**2
@@ -103,7 +116,7 @@ def background_model(images: np.ndarray, params: MaskParams, background: np.ndar
     step = max(1, (1 << 22) // (S * S))  # pixels per chunk: the [S,S,P] test stays ~4 M entries
     for a in range(0, H * W, step):
         c = x[:, a : a + step]  # [S,P,3]
-        stable = (((c - y[:, a : a + step]) * wl) ** 2).sum(-1) < r2 / 4 if T > 1 else np.ones(c.shape[:2], bool)
+        stable = (((c - y[:, a : a + step]) * wl) ** 2).sum(-1) < r2 / 4 if len(allowed) > 1 else np.ones(c.shape[:2], bool)
         if exclude is not None:
             stable &= ~ex[:, a : a + step]
         if plate is None:
@@ -206,13 +219,14 @@ def global_shift(a: np.ndarray, b: np.ndarray, max_side: int = 256) -> float:
     return float(np.hypot(*np.median(flow.reshape(-1, 2), 0)) / s)
 
 
-def static_camera_check(images: np.ndarray, fg_fraction: np.ndarray, params: MaskParams) -> dict:
+def static_camera_check(images: np.ndarray, fg_fraction: np.ndarray, params: MaskParams, frames=None) -> dict:
     """Does a static background model hold? fg_fraction: per-frame fraction of pixels with z > threshold.
 
-    Also measures the global shift (global_shift) between consecutive frames at up to
-    `max_background_frames` evenly spaced positions."""
-    T = int(images.shape[0])
-    shifts = [global_shift(images[int(t)], images[int(t) + 1]) for t in sample_indices(T - 1, params.max_background_frames)] if T >= 2 else []
+    Also measures the global shift (global_shift) between consecutive frames of `frames` (default all; the
+    frames the background model learns from) at up to `max_background_frames` evenly spaced positions."""
+    allowed = allowed_frames(int(images.shape[0]), frames)
+    pick = sample_indices(len(allowed) - 1, params.max_background_frames) if len(allowed) >= 2 else []
+    shifts = [global_shift(images[int(allowed[k])], images[int(allowed[k + 1])]) for k in pick]
     frac = float(np.median(fg_fraction)) if len(fg_fraction) else 0.0
     shift = float(np.median(shifts)) if shifts else 0.0
     reasons = []
@@ -225,9 +239,10 @@ def static_camera_check(images: np.ndarray, fg_fraction: np.ndarray, params: Mas
 
 def classical_masks(
     images: np.ndarray, params: MaskParams | None = None, background: np.ndarray | None = None, progress: bool = True,
-    seed: int = 0,
+    seed: int = 0, frames=None,
 ) -> tuple[np.ndarray, dict]:
     """uint8 RGB frames [T,H,W,3] (numpy or a lazy array) -> (uint8 masks [T,H,W] 0/255, provenance).
+    `frames`: the frames the background model learns from (default all; infer_labels: the train split).
 
     GrabCut draws from OpenCV's global random state: it is seeded with `seed` first, so two calls
     in one process give the same masks (seed 0 is the state of a fresh process)."""
@@ -238,7 +253,7 @@ def classical_masks(
     if background is not None and (background.shape != shape[1:] or background.dtype != np.uint8):
         raise ValueError(f"classical masks: background plate must be uint8 {list(shape[1:])}, got {background.dtype} {list(background.shape)}")
     cv2.setRNGSeed(int(seed))
-    med, sigma, share, idx = background_model(images, params, background)
+    med, sigma, share, idx = background_model(images, params, background, frames=frames)
     unreliable = share < params.min_reliability
     masks = np.zeros(shape[:3], np.uint8)
     fg_fraction = np.zeros(shape[0], np.float64)
@@ -253,7 +268,7 @@ def classical_masks(
         m = grabcut_refine(image, m, z, params)
         m = keep_components(m, params, unreliable)
         masks[t] = np.where(m, 255, 0)
-    check = static_camera_check(images, fg_fraction, params)
+    check = static_camera_check(images, fg_fraction, params, frames)
     warnings = []
     if not check["static"]:
         msg = (

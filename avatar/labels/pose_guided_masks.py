@@ -49,8 +49,8 @@ from avatar.body.lbs import lbs
 from avatar.body.rig import Rig
 from avatar.device import get_device
 from avatar.labels.classical_masks import (
-    MaskParams, _disk, background_model, foreground_score, grabcut_trimap, keep_components, sample_indices,
-    static_camera_check,
+    MaskParams, _disk, allowed_frames, background_model, foreground_score, grabcut_trimap, keep_components,
+    sample_indices, static_camera_check,
 )
 from avatar.render.camera import world_to_camera
 from avatar.render.raster import rasterize
@@ -204,15 +204,18 @@ def implausible_frames(masks: np.ndarray, silhouettes: np.ndarray, guide: GuideP
 
 def template_masks(images, verts, faces, rig: Rig, rotations, translation, K, world_to_cam,
                    params: MaskParams | None = None, guide: GuideParams | None = None,
-                   progress: bool = True) -> tuple[np.ndarray, dict]:
+                   progress: bool = True, model_frames=None) -> tuple[np.ndarray, dict]:
     """Pose-guided masks from the template (verts [N,3], faces [F,3], rig) posed with rotations [T,J,3] and
     translation [T,3], with its size adapted to the subject: after a pass with the template as it is, the
     global scale whose projection best matches the masks (IoU, grid over [scale_min, scale_max] on
     scale_frames frames) is taken and the masks are made again, up to rescale_passes times, until the scale
-    changes by less than rescale_tolerance. -> (uint8 masks [T,H,W], provenance with "template_scale")."""
+    changes by less than rescale_tolerance. `model_frames`: the frames the scale and the colour and
+    background models learn from (default all; infer_labels: the train split); every frame is segmented.
+    -> (uint8 masks [T,H,W], provenance with "template_scale")."""
     guide = guide or GuideParams()
     T, H, W = (int(n) for n in images.shape[:3])
-    ids = sample_indices(T, guide.scale_frames)
+    allowed = allowed_frames(T, model_frames)
+    ids = allowed[sample_indices(len(allowed), guide.scale_frames)]
     scales = np.linspace(guide.scale_min, guide.scale_max, guide.scale_candidates)
 
     def project(idx, s):
@@ -225,7 +228,8 @@ def template_masks(images, verts, faces, rig: Rig, rotations, translation, K, wo
     unbiased = replace(guide, prior_width_fraction=0.0, exclude_fraction=guide.dilate_fraction)
     scale, tried = 1.0, [1.0]
     for n in range(guide.rescale_passes):
-        masks, _ = pose_guided_masks(images, project(np.arange(T), scale), params, unbiased, False, warn=False, frames=ids)
+        masks, _ = pose_guided_masks(images, project(np.arange(T), scale), params, unbiased, False, warn=False, frames=ids,
+                                     model_frames=allowed)
         m = masks[ids] > 127
         ious = [float(np.mean([(a & b).sum() / max(1, (a | b).sum()) for a, b in zip(m, project(ids, s))])) for s in scales]
         best = float(scales[int(np.argmax(ious))])
@@ -234,7 +238,8 @@ def template_masks(images, verts, faces, rig: Rig, rotations, translation, K, wo
             break
         scale = best
         tried.append(scale)
-    masks, prov = pose_guided_masks(images, project(np.arange(T), scale), params, guide, progress, warn=False)
+    masks, prov = pose_guided_masks(images, project(np.arange(T), scale), params, guide, progress, warn=False,
+                                    model_frames=allowed)
     for msg in prov["warnings"]:
         log.warning(msg)
     prov["template_scale"], prov["template_scales_tried"] = scale, tried
@@ -250,11 +255,12 @@ def implausible_messages(bad: dict[str, list[int]], T: int) -> list[str]:
 
 def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None = None,
                       guide: GuideParams | None = None, progress: bool = True, warn: bool = True,
-                      frames=None) -> tuple[np.ndarray, dict]:
+                      frames=None, model_frames=None) -> tuple[np.ndarray, dict]:
     """uint8 RGB frames [T,H,W,3] (numpy or lazy) and projected silhouettes bool [T,H,W] -> (uint8 masks [T,H,W]
     0/255, provenance with "warnings" and "implausible_frames"; logged when `warn`). `frames`: the indices of
-    the frames to segment (default all; the others stay empty). The background and colour models use every
-    frame, and each frame's GrabCut is seeded by its index, so a frame's mask does not depend on the others."""
+    the frames to segment (default all; the others stay empty). The background and colour models learn
+    from `model_frames` (default all), and each frame's GrabCut is seeded by its index, so a frame's mask
+    depends on no other frame outside `model_frames`."""
     params, guide = params or MaskParams(), guide or GuideParams()
     shape = tuple(images.shape)
     if len(shape) != 4 or shape[-1] != 3 or images.dtype != np.uint8:
@@ -274,7 +280,7 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
     zone, core = grown(cv2.dilate, dilate), grown(cv2.erode, radii(guide.erode_fraction, 1))
     exclude = (zone if guide.exclude_fraction == guide.dilate_fraction
                else grown(cv2.dilate, radii(guide.exclude_fraction, 1)))
-    med, sigma, share, idx = background_model(images, params, exclude=exclude)
+    med, sigma, share, idx = background_model(images, params, exclude=exclude, frames=model_frames)
     confident = share >= params.min_reliability
     p_fg = colour_model(images, core, zone, idx)  # [COLOUR_LEVELS^3]
     masks = np.zeros(shape[:3], np.uint8)
@@ -301,7 +307,7 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
         masks[t] = np.where(m, 255, 0)
     bad = implausible_frames(masks > 127, silhouettes, guide)
     warnings = implausible_messages(bad, T)
-    check = static_camera_check(images, fg_fraction, params)
+    check = static_camera_check(images, fg_fraction, params, model_frames)
     if not check["static"]:
         warnings.append("pose-guided masks: the static-camera background model does not hold ("
                         + "; ".join(check["reasons"]) + "): only the projected body and GrabCut guide these masks.")

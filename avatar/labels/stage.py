@@ -6,7 +6,9 @@ guided by the template posed with the frames' poses when a template is given); a
 but does not exist raises FileNotFoundError, and a file whose signature does not fit raises
 SignatureError (no silent fallback). Given the template rig, both stages first check the poses'
 joint count and order against it (avatar.body.rig.check_pose_joints), before any expensive work.
-Masks and normals are checked before they are written (avatar.labels.checks).
+Masks and normals are checked before they are written (avatar.labels.checks). The classical masks'
+models (background, colours, the template's scale) learn from the train split only, so no test image
+shapes another frame's labels; each frame is still segmented from its own image.
 
 labels.zarr: masks uint8 [T,H,W] (0/255), normals float32 [T,H,W,3] (OpenCV camera frame, 0 off
 the mask); attrs: provenance {"masks": {...}, "normals": {...}, "mask_check": {...} (implausible
@@ -138,13 +140,15 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
     else:
         params = _params(MaskParams, opt["masks"], "labels.masks")
         guide = GuideParams.from_dict(opt["pose_guided"])
+        train = learning_frames(reader)
         if template is not None and guide.enabled:
             cv2.setRNGSeed(int(opt["seed"]))  # GrabCut's random state
-            masks, mask_prov = template_guided_masks(reader, template, params, guide, opt["progress"])
+            masks, mask_prov = template_guided_masks(reader, template, params, guide, opt["progress"], train)
             mask_method = "the pose-guided classical fallback (opencv:template trimap+grabcut)"
         else:
-            masks, mask_prov = classical_masks(reader.images, params, progress=opt["progress"], seed=opt["seed"])
+            masks, mask_prov = classical_masks(reader.images, params, progress=opt["progress"], seed=opt["seed"], frames=train)
             mask_method = "the classical fallback (opencv:median_background+grabcut)"
+        mask_prov["model_frames"] = "all" if train is None else f"train split ({len(train)} of {T} frames)"
     mask_check = check_masks(masks, mask_method)
 
     if normal_path is not None:
@@ -177,14 +181,23 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
     return write_group(out_path, {"masks": masks, "normals": normals}, attrs)
 
 
-def template_guided_masks(reader, template: dict, params: MaskParams, guide: GuideParams, progress: bool):
-    """Pose-guided masks of the frames with the template (mesh.ply, rig.zarr) posed by the frames' poses."""
+def learning_frames(reader) -> list[int] | None:
+    """The frames the classical label models (background, colours, template scale) learn from: the train
+    split, so that no test image shapes another frame's labels; None (all) without a split."""
+    split = reader.split or {}
+    return sorted(int(t) for t in split["train"]) if split.get("train") else None
+
+
+def template_guided_masks(reader, template: dict, params: MaskParams, guide: GuideParams, progress: bool,
+                          model_frames=None):
+    """Pose-guided masks of the frames with the template (mesh.ply, rig.zarr) posed by the frames' poses;
+    model_frames: the frames its models learn from (learning_frames)."""
     verts, faces = read_ply(template["mesh"])
     rig = read_rig(template["rig"])
     if rig.num_joints != reader.J:
         raise ValueError(f"{reader.path}: poses have {reader.J} joints but {template['rig']} has {rig.num_joints}")
     return template_masks(reader.images, verts, faces, rig, reader.rotations, reader.translation, reader.K,
-                          reader.world_to_cam, params, guide, progress)
+                          reader.world_to_cam, params, guide, progress, model_frames)
 
 
 def infer_flow(frames_path, out_path, models: dict | None = None, options: dict | None = None,
