@@ -12,7 +12,7 @@ from avatar.io.frames import write_frames
 from avatar.io.store import read_group
 from avatar.labels.classical_masks import MaskParams, classical_masks
 from avatar.labels.pose_guided_masks import (
-    COLOUR_LEVELS, colour_bins, colour_model, guided_trimap, implausible_frames, GuideParams, pose_guided_masks,
+    COLOUR_LEVELS, colour_bins, colour_model, frame_seed, guided_trimap, implausible_frames, GuideParams, pose_guided_masks,
     project_silhouettes, spatial_prior,
 )
 from avatar.labels.stage import infer_labels
@@ -239,3 +239,12 @@ def test_label_models_read_only_their_frames():
     classical_masks(held, progress=False, frames=train)
     classical_masks(shared, progress=False)
     assert held.reads[8] == held.reads[9] == 1 and shared.reads[8] > 1
+
+
+def test_labels_seed_reaches_each_frames_grabcut(monkeypatch):
+    """labels.seed moves every frame's GrabCut start (seed 0: the frame index, as before), per frame."""
+    images, truth, _ = turning_in_place(T=6)
+    seeds = []
+    monkeypatch.setattr(cv2, "setRNGSeed", seeds.append)
+    _, prov = pose_guided_masks(images, truth, progress=False, frames=[1, 4], seed=2)
+    assert seeds == [frame_seed(2, 1), frame_seed(2, 4)] == [2_000_007, 2_000_010] and prov["seed"] == 2

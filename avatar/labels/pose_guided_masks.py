@@ -204,13 +204,14 @@ def implausible_frames(masks: np.ndarray, silhouettes: np.ndarray, guide: GuideP
 
 def template_masks(images, verts, faces, rig: Rig, rotations, translation, K, world_to_cam,
                    params: MaskParams | None = None, guide: GuideParams | None = None,
-                   progress: bool = True, model_frames=None) -> tuple[np.ndarray, dict]:
+                   progress: bool = True, model_frames=None, seed: int = 0) -> tuple[np.ndarray, dict]:
     """Pose-guided masks from the template (verts [N,3], faces [F,3], rig) posed with rotations [T,J,3] and
     translation [T,3], with its size adapted to the subject: after a pass with the template as it is, the
     global scale whose projection best matches the masks (IoU, grid over [scale_min, scale_max] on
     scale_frames frames) is taken and the masks are made again, up to rescale_passes times, until the scale
     changes by less than rescale_tolerance. `model_frames`: the frames the scale and the colour and
     background models learn from (default all; infer_labels: the train split); every frame is segmented.
+    `seed`: pose_guided_masks' GrabCut seed.
     -> (uint8 masks [T,H,W], provenance with "template_scale")."""
     guide = guide or GuideParams()
     T, H, W = (int(n) for n in images.shape[:3])
@@ -229,7 +230,7 @@ def template_masks(images, verts, faces, rig: Rig, rotations, translation, K, wo
     scale, tried = 1.0, [1.0]
     for n in range(guide.rescale_passes):
         masks, _ = pose_guided_masks(images, project(np.arange(T), scale), params, unbiased, False, warn=False, frames=ids,
-                                     model_frames=allowed)
+                                     model_frames=allowed, seed=seed)
         m = masks[ids] > 127
         ious = [float(np.mean([(a & b).sum() / max(1, (a | b).sum()) for a, b in zip(m, project(ids, s))])) for s in scales]
         best = float(scales[int(np.argmax(ious))])
@@ -239,7 +240,7 @@ def template_masks(images, verts, faces, rig: Rig, rotations, translation, K, wo
         scale = best
         tried.append(scale)
     masks, prov = pose_guided_masks(images, project(np.arange(T), scale), params, guide, progress, warn=False,
-                                    model_frames=allowed)
+                                    model_frames=allowed, seed=seed)
     for msg in prov["warnings"]:
         log.warning(msg)
     prov["template_scale"], prov["template_scales_tried"] = scale, tried
@@ -253,14 +254,19 @@ def implausible_messages(bad: dict[str, list[int]], T: int) -> list[str]:
             for kind, frames in bad.items() if frames]
 
 
+def frame_seed(seed: int, t: int) -> int:
+    """OpenCV's RNG state for frame t's GrabCut under the labels' seed (seed 0: the frame index)."""
+    return int(seed) * 1_000_003 + int(t)
+
+
 def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None = None,
                       guide: GuideParams | None = None, progress: bool = True, warn: bool = True,
-                      frames=None, model_frames=None) -> tuple[np.ndarray, dict]:
+                      frames=None, model_frames=None, seed: int = 0) -> tuple[np.ndarray, dict]:
     """uint8 RGB frames [T,H,W,3] (numpy or lazy) and projected silhouettes bool [T,H,W] -> (uint8 masks [T,H,W]
     0/255, provenance with "warnings" and "implausible_frames"; logged when `warn`). `frames`: the indices of
     the frames to segment (default all; the others stay empty). The background and colour models learn
-    from `model_frames` (default all), and each frame's GrabCut is seeded by its index, so a frame's mask
-    depends on no other frame outside `model_frames`."""
+    from `model_frames` (default all), and frame t's GrabCut is seeded by frame_seed(seed, t), so a frame's
+    mask depends on no other frame outside `model_frames`."""
     params, guide = params or MaskParams(), guide or GuideParams()
     shape = tuple(images.shape)
     if len(shape) != 4 or shape[-1] != 3 or images.dtype != np.uint8:
@@ -290,7 +296,7 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
     for t in tqdm(todo.tolist(), desc="pose-guided masks", unit="frame", disable=not progress):
         if heights[t] == 0:
             continue
-        cv2.setRNGSeed(int(t))  # GrabCut's GMM initialisation draws from OpenCV's RNG
+        cv2.setRNGSeed(frame_seed(seed, t))  # GrabCut's GMM initialisation draws from OpenCV's RNG
         image = np.asarray(images[t])
         z = foreground_score(image, med, sigma, params)
         fg_fraction[t] = (z > params.threshold).mean()
@@ -313,6 +319,7 @@ def pose_guided_masks(images, silhouettes: np.ndarray, params: MaskParams | None
                         + "; ".join(check["reasons"]) + "): only the projected body and GrabCut guide these masks.")
     prov = {
         "method": "opencv:pose_guided_trimap+background+grabcut",
+        "seed": int(seed),
         "kind": "classical",
         "params": asdict(params),
         "guide": asdict(guide),

@@ -24,7 +24,6 @@ import logging
 import os
 from pathlib import Path
 
-import cv2
 import numpy as np
 from tqdm import tqdm
 
@@ -142,8 +141,7 @@ def infer_labels(frames_path, out_path, models: dict | None = None, options: dic
         guide = GuideParams.from_dict(opt["pose_guided"])
         train = learning_frames(reader)
         if template is not None and guide.enabled:
-            cv2.setRNGSeed(int(opt["seed"]))  # GrabCut's random state
-            masks, mask_prov = template_guided_masks(reader, template, params, guide, opt["progress"], train)
+            masks, mask_prov = template_guided_masks(reader, template, params, guide, opt["progress"], train, opt["seed"])
             mask_method = "the pose-guided classical fallback (opencv:template trimap+grabcut)"
         else:
             masks, mask_prov = classical_masks(reader.images, params, progress=opt["progress"], seed=opt["seed"], frames=train)
@@ -189,15 +187,15 @@ def learning_frames(reader) -> list[int] | None:
 
 
 def template_guided_masks(reader, template: dict, params: MaskParams, guide: GuideParams, progress: bool,
-                          model_frames=None):
+                          model_frames=None, seed: int = 0):
     """Pose-guided masks of the frames with the template (mesh.ply, rig.zarr) posed by the frames' poses;
-    model_frames: the frames its models learn from (learning_frames)."""
+    model_frames: the frames its models learn from (learning_frames); seed: GrabCut's (labels.seed)."""
     verts, faces = read_ply(template["mesh"])
     rig = read_rig(template["rig"])
     if rig.num_joints != reader.J:
         raise ValueError(f"{reader.path}: poses have {reader.J} joints but {template['rig']} has {rig.num_joints}")
     return template_masks(reader.images, verts, faces, rig, reader.rotations, reader.translation, reader.K,
-                          reader.world_to_cam, params, guide, progress, model_frames)
+                          reader.world_to_cam, params, guide, progress, model_frames, seed)
 
 
 def infer_flow(frames_path, out_path, models: dict | None = None, options: dict | None = None,
