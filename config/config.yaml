@@ -112,7 +112,8 @@ labels:
     # Spatial prior: P(foreground) from the signed distance to the projected silhouette (tanh over this
     # width, times its height), multiplying the colour model's odds in the zone (0 = none).
     prior_width_fraction: 0.03
-  # Seed of OpenCV's random state (GrabCut) for the classical masks: the same masks in any process.
+  # Seed of OpenCV's random state (GrabCut) for the classical masks: the same masks in any process
+  # (pose-guided: frame t's GrabCut starts from seed * 1000003 + t, so a frame's mask is its own).
   seed: 0
 
 # infer_flow options.
@@ -364,6 +365,10 @@ gaussians:
     thickness: 0.1
     size: 1.5
     upsample: 2
+    # Samples per pixel side the Gaussians are rendered with and averaged, in training and wherever they are
+    # drawn (1 = one at each pixel centre): 2 x 2, as a camera integrates over its pixels, so the 0.3 px^2
+    # dilation acts at the samples' size and edges and texture stay sharper.
+    supersample: 2
     # Opacity-compensated low-pass filter (Mip-Splatting, gsplat's "antialiased" mode): sub-pixel Gaussians
     # keep their footprint instead of growing to the 0.3 px^2 dilation (silhouettes as sharp as the mesh's).
     antialiased: true

@@ -42,6 +42,8 @@ njf:
 # silhouettes fatter than the mesh's (IoU 0.887 vs 0.921 on the test frames at step 0, PSNR 18.96 vs
 # 20.46); antialiased at 1.5x: 0.915, 20.29. Loss weights: the paper's (residual flow normalised), plus a
 # coverage term |alpha - label mask| from opacity 0.99 (an opaque interior; PSNR within +-0.06 dB).
+# Rendered with 2 x 2 samples per pixel (00000_random test PSNR of ours 22.04 -> 22.48, train 23.86 ->
+# 24.39; 3 x 3: 22.52, at 1.5x the step time of 2 x 2).
 gaussians:
   train:
     iterations: 150
@@ -50,6 +52,7 @@ gaussians:
     lr_opacity: 0.03
     upsample: 2
     antialiased: true
+    supersample: 2
     size: 1.5
     opacity: 0.99
     w_mask: 10.0

@@ -372,7 +372,7 @@ properties:
           smooth_sigma: {description: Gaussian sigma in pixels on the height field; 0 = no smoothing (default 1.5)., type: number, minimum: 0}
           max_radius_px: {description: 'Largest disk tried for the local tube radius, in pixels (default 512).', type: integer, minimum: 1}
       seed:
-        description: Seed of OpenCV's random state (GrabCut) for the classical masks; 0 is the state of a fresh process.
+        description: Seed of OpenCV's random state (GrabCut) for the classical masks; 0 is the state of a fresh process (pose-guided masks seed frame t's GrabCut with seed * 1000003 + t).
         type: integer
         minimum: 0
         default: 0
@@ -674,6 +674,7 @@ properties:
           opacity: {description: 'Initial opacity of every Gaussian.', type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.99}
           thickness: {description: 'Initial normal-direction scale as a fraction of the face''s in-plane scales.', type: number, minimum: 0, default: 0.1}
           size: {description: 'Initial in-plane scales as a fraction of the face''s (the triangle''s second moments).', type: number, exclusiveMinimum: 0, default: 1.5}
+          supersample: {description: 'Samples per pixel side the Gaussians are rendered with and averaged, in training and wherever they are drawn (1 = one at each pixel centre).', type: integer, minimum: 1, maximum: 4, default: 2}
           antialiased: {description: 'Render with the opacity-compensated low-pass filter (Mip-Splatting, gsplat''s antialiased mode) so sub-pixel Gaussians do not grow to the dilation''s size.', type: boolean, default: true}
           upsample: {description: 'Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution).', type: integer, minimum: 1, default: 2}
           w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}

@@ -340,3 +340,36 @@ def test_antialiased_mode_keeps_the_mass_of_a_subpixel_splat():
             assert mass[False] == pytest.approx(mass[True], rel=0.05)
         else:
             assert mass[False] == pytest.approx(0.5 * 2 * math.pi * (sigma_px**2 + 0.3), rel=0.05) and mass[False] > 5 * mass[True]
+
+
+def test_supersampling_averages_samples_at_the_finer_grid():
+    """supersample s: s x s samples per pixel, averaged. The classic dilation then acts at the samples' size,
+    so a sub-pixel splat's alpha mass is o 2 pi (sigma^2 + 0.3 / s^2) in output pixels (1.07 at s = 1, 0.36 at
+    s = 2 for sigma 0.2 px); the mean stays where it projects, depth and attributes are averaged with the
+    alpha, and the image equals the fine render pooled by hand."""
+    K = torch.tensor([[[100.0, 0.0, 15.5], [0.0, 100.0, 16.0], [0.0, 0.0, 1.0]]])
+    w2c = torch.eye(4)[None]
+    means, quats = torch.tensor([[0.01, -0.02, 2.0]]), torch.tensor([[1.0, 0.0, 0.0, 0.0]])
+    opac, colors = torch.tensor([0.5]), torch.ones(1, 3)
+    scales = torch.tensor([[0.2 * 2.0 / 100.0] * 2 + [1e-4]])
+    ones = torch.ones(1, 1)
+    for s in (1, 2, 3):
+        out = rasterize_gaussians(means, quats, scales, opac, colors, K, w2c, 32, 32, attrs=ones, supersample=s)
+        assert out["alpha"].sum().item() == pytest.approx(0.5 * 2 * math.pi * (0.04 + 0.3 / s**2), rel=0.05)
+        assert torch.allclose(out["means2d"][0, 0], torch.tensor([15.5 + 0.5, 16.0 - 1.0]), atol=1e-4)
+        assert torch.allclose(out["attrs"][..., 0], out["alpha"], atol=1e-6)
+        covered = out["alpha"] > 1e-3
+        assert torch.allclose(out["depth"][covered], torch.tensor(2.0), atol=1e-4)
+    scene, H, W = small_scene(dtype=torch.float32)
+    K2 = scene["K"].clone()
+    K2[:, :2] *= 2
+    K2[:, :2, 2] += 0.5  # sample centres of output pixel u at 2u and 2u + 1
+    fine = rasterize_gaussians(**{**scene, "K": K2}, H=2 * H, W=2 * W)
+    coarse = rasterize_gaussians(**scene, H=H, W=W, supersample=2, background=torch.tensor([0.2, 0.3, 0.4]))
+    B = coarse["alpha"].shape[0]
+    pooled = fine["color"].reshape(B, H, 2, W, 2, 3).mean((2, 4))
+    alpha = fine["alpha"].reshape(B, H, 2, W, 2).mean((2, 4))
+    assert torch.allclose(coarse["alpha"], alpha, atol=1e-6)
+    assert torch.allclose(coarse["color"], pooled + (1 - alpha)[..., None] * torch.tensor([0.2, 0.3, 0.4]), atol=1e-6)
+    with pytest.raises(ValueError, match="supersample must be an integer >= 1"):
+        rasterize_gaussians(**scene, H=H, W=W, supersample=0)

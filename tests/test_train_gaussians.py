@@ -25,7 +25,7 @@ from avatar.render.gaussians import face_scales
 from avatar.synth.subject import SynthConfig, generate_subject
 from avatar.train import gaussians as gtrain
 from avatar.train.canonical import prepare_mesh
-from avatar.train.gaussians import posed_gaussians, render_gaussians, train_gaussians
+from avatar.train.gaussians import GaussianConfig, posed_gaussians, render_gaussians, train_gaussians
 
 FAST = {"iterations": 24, "hidden": 16, "w_lpips": 0.0, "checkpoint_every": 8, "log_every": 4, "lr": 0.01,
         "lr_triplane": 0.05, "upsample": 2}
@@ -119,6 +119,7 @@ def test_train_gaussians_beats_its_start_and_exports(subject, tmp_path):
     assert report["lpips"].startswith("off") and report["gaussians"] == len(read_ply(subject / "fine.ply")[1])
     njf = njf_of(subject)
     trained = load_gaussians(out["model"], njf)
+    assert trained.config["supersample"] == GaussianConfig().supersample == 2  # drawn as trained, 2 x 2 samples
     start = GaussianModel(njf, hidden=16)
     frames = read_frames(subject / "frames.zarr", gt=True)
     ids = frames.split["train"]
@@ -130,7 +131,7 @@ def test_train_gaussians_beats_its_start_and_exports(subject, tmp_path):
     with torch.no_grad():
         for model in (start, trained):
             posed = model.posed_mesh(rot, trans)
-            o = render_gaussians(model(rot, posed), K, w2c, frames.H, frames.W)
+            o = render_gaussians(model(rot, posed), K, w2c, frames.H, frames.W, supersample=model.config["supersample"])
             scores.append(psnr(o["color"].clamp(0, 1), target).mean().item())
     assert scores[1] > scores[0] + 1.0, scores
     # The canonical PLY is the model at the rest pose, in the reference 3DGS layout.

@@ -28,7 +28,7 @@ def render_views(
     W: int,
     background=(1.0, 1.0, 1.0),
     antialias: bool = True,
-    splats: dict | None = None,  # the frames' Gaussians (means [B,G,3], quats, scales, opacities, colors; antialiased)
+    splats: dict | None = None,  # the frames' Gaussians (means [B,G,3], quats, scales, opacities, colors; antialiased, supersample)
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(rgb uint8 [B,H,W,3], normal map uint8 [B,H,W,3], the RGB's coverage float32 [B,H,W]) over `background`.
     RGB is the mesh with `colors` (coverage: the mesh's), or the Gaussians `splats` when given (coverage:
@@ -39,7 +39,8 @@ def render_views(
         if splats is not None:
             gs = rasterize_gaussians(splats["means"], splats["quats"], splats["scales"], splats["opacities"],
                                      splats["colors"].clamp(0, 1), K, world_to_cam, H, W, background=bg,
-                                     antialiased=bool(splats.get("antialiased", False)))
+                                     antialiased=bool(splats.get("antialiased", False)),
+                                     supersample=int(splats.get("supersample", 1)))
     m = out["mask"][..., None]
     rgb = out["color"] + (1 - m) * bg if splats is None else gs["color"]  # the attribute is premultiplied by coverage
     nrm = normal_colors(out["normals"]) * m + (1 - m) * bg

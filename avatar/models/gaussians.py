@@ -55,7 +55,7 @@ class GaussianModel(nn.Module):
     """
 
     def __init__(self, njf: NJFModel, hidden: int = 64, opacity: float = 0.95, thickness: float = 0.1,
-                 upsample: int = 1, size: float = 1.0, antialiased: bool = False):
+                 upsample: int = 1, size: float = 1.0, antialiased: bool = False, supersample: int = 1):
         super().__init__()
         if not 0 < opacity < 1:
             raise ValueError(f"GaussianModel: initial opacity must lie in (0, 1), got {opacity}")
@@ -64,7 +64,7 @@ class GaussianModel(nn.Module):
         if not size > 0:
             raise ValueError(f"GaussianModel: size must be positive, got {size}")
         self.config = dict(hidden=int(hidden), opacity=float(opacity), thickness=float(thickness), upsample=int(upsample),
-                           size=float(size), antialiased=bool(antialiased),
+                           size=float(size), antialiased=bool(antialiased), supersample=int(supersample),
                            njf_mesh=njf.config["mesh"], n_faces=int(njf.faces.shape[0]))
         self.njf = njf.requires_grad_(False).eval()
         self.encoder = refined_triplane(njf.encoder, int(upsample))
@@ -162,7 +162,7 @@ def load_gaussians(path: str | os.PathLike, njf: NJFModel) -> GaussianModel:
                          f"got {digest} ({njf.faces.shape[0]} faces)")
     model = GaussianModel(njf, hidden=cfg["hidden"], opacity=cfg["opacity"], thickness=cfg["thickness"],
                           upsample=cfg.get("upsample", 1), size=cfg.get("size", 1.0),
-                          antialiased=cfg.get("antialiased", False))
+                          antialiased=cfg.get("antialiased", False), supersample=cfg.get("supersample", 1))
     missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
     missing = [k for k in missing if not k.startswith("njf.")]
     if missing or unexpected:

@@ -311,6 +311,7 @@ def rasterize_gaussians(
     max_saved: int = 1 << 23,
     backend: str = "auto",
     antialiased: bool = False,
+    supersample: int = 1,
 ) -> dict:
     """Render B views of G Gaussians. Returns "color" [B,H,W,3], "alpha" [B,H,W], "depth" [B,H,W] (expected
     camera z, sum w z / alpha), "attrs" [B,H,W,C] (sum w a, when attrs is given) and "means2d" [B,G,2].
@@ -321,10 +322,22 @@ def rasterize_gaussians(
     tensors are on CUDA and gsplat imports, else torch). antialiased: scale each opacity by
     sqrt(det Sigma_2D / det(Sigma_2D + 0.3 I)) (Mip-Splatting's compensated low-pass filter, gsplat's
     "antialiased" mode): splats smaller than a pixel keep their energy instead of growing to the dilation's
-    size, so silhouettes stay as sharp as the surface's.
+    size, so silhouettes stay as sharp as the surface's. supersample s > 1: render s x s samples per pixel
+    (the cameras' pixel grid refined, the dilation at the samples') and average them, as a camera
+    integrates over its pixels; "means2d" stays in the output pixels.
     """
     if backend not in ("auto", "torch", "gsplat"):
         raise ValueError(f"rasterize_gaussians: backend must be 'auto', 'torch' or 'gsplat', got {backend!r}")
+    if int(supersample) != supersample or supersample < 1:
+        raise ValueError(f"rasterize_gaussians: supersample must be an integer >= 1, got {supersample}")
+    if supersample > 1:
+        s = int(supersample)
+        fine = rasterize_gaussians(means, quats, scales, opacities, colors, supersampled_intrinsics(K, s), world_to_cam,
+                                   H * s, W * s, attrs, None, near, tile, max_elems, max_saved, backend, antialiased)
+        pool = lambda x: x.reshape(x.shape[0], H, s, W, s, *x.shape[3:]).mean((2, 4))  # noqa: E731
+        img = torch.cat([pool(fine["color"]), pool(fine["depth"] * fine["alpha"])[..., None], pool(fine["alpha"])[..., None]]
+                        + ([pool(fine["attrs"])] if attrs is not None else []), -1)
+        return _outputs(img, attrs is not None, background, (fine["means2d"] + 0.5) / s - 0.5)
     if backend == "gsplat" or (backend == "auto" and means.is_cuda and gsplat_available()):
         return _rasterize_gsplat(means, quats, scales, opacities, colors, K, world_to_cam, H, W, attrs, background, near,
                                  antialiased)
@@ -351,6 +364,15 @@ def rasterize_gaussians(
     nty, ntx = -(-H // tile), -(-W // tile)
     img = img.reshape(B, nty, ntx, tile, tile, -1).permute(0, 1, 3, 2, 4, 5).reshape(B, nty * tile, ntx * tile, -1)
     return _outputs(img[:, :H, :W], attrs is not None, background, proj.means2d)
+
+
+def supersampled_intrinsics(K: torch.Tensor, s: int) -> torch.Tensor:
+    """K [B,3,3] of an image -> the K of the same camera sampled s times finer per side: the pixel centre
+    u maps to s (u + 1/2) - 1/2 (OpenCV centres at integers), so every pixel holds s x s sample centres."""
+    Ks = K.clone()
+    Ks[:, :2] = K[:, :2] * s
+    Ks[:, :2, 2] += (s - 1) / 2
+    return Ks
 
 
 def _outputs(img: torch.Tensor, has_attrs: bool, background, means2d) -> dict:

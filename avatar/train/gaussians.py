@@ -97,6 +97,9 @@ class GaussianConfig:
     """Initial normal-direction scale as a fraction of the face's in-plane scales."""
     size: float = 1.5
     """Initial in-plane scales as a fraction of the face's (the triangle's second moments)."""
+    supersample: int = 2
+    """Samples per pixel side the Gaussians are rendered with and averaged, in training and wherever they are
+    drawn (1 = one at each pixel centre): the 0.3 px^2 dilation then acts at the samples' size."""
     antialiased: bool = True
     """Render with the opacity-compensated low-pass filter (Mip-Splatting, gsplat's "antialiased" mode):
     sub-pixel Gaussians do not grow to the dilation's size, so silhouettes stay as sharp as the mesh's."""
@@ -147,10 +150,10 @@ class GaussianConfig:
 
 
 def render_gaussians(gs: dict, K: torch.Tensor, w2c: torch.Tensor, H: int, W: int, attrs=None, background=None,
-                     antialiased: bool = False) -> dict:
+                     antialiased: bool = False, supersample: int = 1) -> dict:
     """Rasterise a GaussianModel output `gs` (B frames) into cameras K [B,3,3], w2c [B,4,4]."""
     return rasterize_gaussians(gs["means"], gs["quats"], gs["scales"], gs["opacities"], gs["colors"], K, w2c, H, W,
-                               attrs=attrs, background=background, antialiased=antialiased)
+                               attrs=attrs, background=background, antialiased=antialiased, supersample=supersample)
 
 
 def load_geometry(njf_model, mesh_path, rig_path, device):
@@ -221,7 +224,7 @@ class GaussianTrainer:
                             self.w2c[pairs[:, 0]], self.w2c[pairs[:, 1]])  # [P,F,2]
         flow_attr = torch.cat([du, torch.zeros_like(du)])  # rendered on the t-1 frames only
         out = render_gaussians(gs, self.K[ids], self.w2c[ids], self.H, self.W, attrs=flow_attr,
-                               antialiased=self.model.config["antialiased"])
+                               antialiased=self.model.config["antialiased"], supersample=self.model.config["supersample"])
         bg = background[:, None, None, :]  # [2P,1,1,3]
         rgb = (out["color"] + (1.0 - out["alpha"])[..., None] * bg).clamp(0.0, 1.0)
         m = self.masks[ids][..., None]
@@ -310,7 +313,7 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
     poses = TrainPoses(rotations, translation, read_rig(rig_path), cfg.pose_joints).requires_grad_(cfg.lr_pose > 0)
     torch.manual_seed(cfg.seed)
     model = GaussianModel(njf, hidden=cfg.hidden, opacity=cfg.opacity, thickness=cfg.thickness, upsample=cfg.upsample,
-                          size=cfg.size, antialiased=cfg.antialiased)
+                          size=cfg.size, antialiased=cfg.antialiased, supersample=cfg.supersample)
     lpips_model = load_lpips(device) if cfg.w_lpips > 0 else None
     residual = None
     if cfg.w_residual > 0:
