@@ -351,7 +351,7 @@ gaussians:
     background: [1.0, 1.0, 1.0]
   train:
     # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-planes, opacities).
-    iterations: 150
+    iterations: 100
     batch_pairs: 1
     lr: 0.005
     lr_triplane: 0.05

@@ -35,18 +35,19 @@ njf:
     hidden: 64
     resolution_scale: 0.5
     checkpoint_every: 20
-# Gaussians at CPU size: one Gaussian per fine face (24k), full-resolution renders, 150 steps, so
+# Gaussians at CPU size: one Gaussian per fine face (24k), full-resolution renders, 100 steps, so
 # learning rates 5x (psi_G, colour field, tri-planes) paper.yaml's; opacities at 0.03 (a
 # global opacity lowered at train silhouettes leaves holes at test poses); the appearance tri-planes refined
 # 2x. Antialiased splats 1.5x the face size: with the classic dilation the sub-pixel Gaussians made the
 # silhouettes fatter than the mesh's (IoU 0.887 vs 0.921 on the test frames at step 0, PSNR 18.96 vs
 # 20.46); antialiased at 1.5x: 0.915, 20.29. Loss weights: the paper's (residual flow normalised), plus a
 # coverage term |alpha - label mask| from opacity 0.99 (an opaque interior; PSNR within +-0.06 dB).
-# Rendered with 2 x 2 samples per pixel (00000_random test PSNR of ours 22.04 -> 22.48, train 23.86 ->
-# 24.39; 3 x 3: 22.52, at 1.5x the step time of 2 x 2).
+# Rendered with 2 x 2 samples per pixel (00000_random test PSNR of ours 22.04 -> 22.48 at 150 steps, train
+# 23.86 -> 24.39; 3 x 3: 22.52, at 1.5x the step time of 2 x 2), and 100 steps instead of 150 pay for the
+# samples' time (22.44; 100 steps without them cost 0.02 dB before).
 gaussians:
   train:
-    iterations: 150
+    iterations: 100
     lr: 0.005
     lr_triplane: 0.05
     lr_opacity: 0.03

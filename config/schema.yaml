@@ -665,7 +665,7 @@ properties:
         default: {}
         additionalProperties: false
         properties:
-          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 150}
+          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 100}
           batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 1}
           lr: {description: 'Adam learning rate of psi_G and the colour field.', type: number, minimum: 0, default: 0.005}
           lr_triplane: {description: 'Adam learning rate of the appearance tri-plane features.', type: number, minimum: 0, default: 0.05}

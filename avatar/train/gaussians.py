@@ -79,7 +79,7 @@ TERMS = ("rgb", "ssim", "lpips", "mask", "scale", "offset", "scale_lap", "offset
 class GaussianConfig:
     """Settings of train_gaussians (config key `gaussians`). Loss weights: the paper's GS column."""
 
-    iterations: int = 150
+    iterations: int = 100
     """Optimisation steps (one mini-batch of consecutive train-frame pairs each)."""
     batch_pairs: int = 1
     """Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair)."""
