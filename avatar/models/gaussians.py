@@ -49,9 +49,10 @@ class GaussianModel(nn.Module):
 
     hidden: width of psi_G; opacity: initial opacity of every Gaussian; size: initial in-plane scales as a
     fraction of the face's (face_scales); thickness: initial normal scale as a fraction of the face's
-    in-plane ones; antialiased: render with the opacity-compensated low-pass filter
-    (avatar.render.gaussians.rasterize_gaussians); upsample: refinement factor of the copied
-    appearance tri-planes (1 = njf_fine's resolution).
+    in-plane ones; antialiased: render with the opacity-compensated low-pass filter and supersample: with
+    that many samples per pixel side (avatar.render.gaussians.rasterize_gaussians; every renderer reads
+    both from `config`); upsample: refinement factor of the copied appearance tri-planes (1 = njf_fine's
+    resolution).
     """
 
     def __init__(self, njf: NJFModel, hidden: int = 64, opacity: float = 0.95, thickness: float = 0.1,
