@@ -80,6 +80,14 @@ def allowed_frames(T: int, frames=None) -> np.ndarray:
     return allowed
 
 
+def sampled_pairs(T: int, frames, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Up to k evenly spaced pairs (t, next) of consecutive frames among allowed_frames(T, frames): ([n], [n]);
+    one frame pairs with itself."""
+    allowed = allowed_frames(T, frames)
+    pick = sample_indices(max(1, len(allowed) - 1), k)
+    return allowed[pick], allowed[np.minimum(pick + 1, len(allowed) - 1)]
+
+
 def background_model(images: np.ndarray, params: MaskParams, background: np.ndarray | None = None,
                      exclude: np.ndarray | None = None, frames=None):
     """-> (background Lab [H,W,3], sigma [H,W,3], reliability [H,W], sampled frame indices).
@@ -98,9 +106,8 @@ def background_model(images: np.ndarray, params: MaskParams, background: np.ndar
     With a `background` plate (uint8 [H,W,3]) the plate is the background. `exclude` (bool [T,H,W], e.g.
     where a projected body may be) marks samples that never count as stable: a person who stands still
     there is not taken for the background."""
-    allowed = allowed_frames(int(images.shape[0]), frames)
-    pick = sample_indices(max(1, len(allowed) - 1), params.max_background_frames)
-    idx, after = allowed[pick], allowed[np.minimum(pick + 1, len(allowed) - 1)]  # t and the next frame read
+    idx, after = sampled_pairs(int(images.shape[0]), frames, params.max_background_frames)  # t, the next frame read
+    paired = bool((idx != after).any())  # else one frame: every sample is stable
     lab = to_lab(np.stack([np.asarray(images[int(i)]) for i in idx]))  # [S,H,W,3]; images may be lazy
     nxt = to_lab(np.stack([np.asarray(images[int(i)]) for i in after]))
     S, H, W, _ = lab.shape
@@ -116,7 +123,7 @@ def background_model(images: np.ndarray, params: MaskParams, background: np.ndar
     step = max(1, (1 << 22) // (S * S))  # pixels per chunk: the [S,S,P] test stays ~4 M entries
     for a in range(0, H * W, step):
         c = x[:, a : a + step]  # [S,P,3]
-        stable = (((c - y[:, a : a + step]) * wl) ** 2).sum(-1) < r2 / 4 if len(allowed) > 1 else np.ones(c.shape[:2], bool)
+        stable = (((c - y[:, a : a + step]) * wl) ** 2).sum(-1) < r2 / 4 if paired else np.ones(c.shape[:2], bool)
         if exclude is not None:
             stable &= ~ex[:, a : a + step]
         if plate is None:
@@ -224,9 +231,8 @@ def static_camera_check(images: np.ndarray, fg_fraction: np.ndarray, params: Mas
 
     Also measures the global shift (global_shift) between consecutive frames of `frames` (default all; the
     frames the background model learns from) at up to `max_background_frames` evenly spaced positions."""
-    allowed = allowed_frames(int(images.shape[0]), frames)
-    pick = sample_indices(len(allowed) - 1, params.max_background_frames) if len(allowed) >= 2 else []
-    shifts = [global_shift(images[int(allowed[k])], images[int(allowed[k + 1])]) for k in pick]
+    pairs = zip(*sampled_pairs(int(images.shape[0]), frames, params.max_background_frames))
+    shifts = [global_shift(images[int(t)], images[int(u)]) for t, u in pairs if t != u]
     frac = float(np.median(fg_fraction)) if len(fg_fraction) else 0.0
     shift = float(np.median(shifts)) if shifts else 0.0
     reasons = []

@@ -228,8 +228,9 @@ def template_masks(images, verts, faces, rig: Rig, rotations, translation, K, wo
     # Those passes segment only the frames the scale is estimated on.
     unbiased = replace(guide, prior_width_fraction=0.0, exclude_fraction=guide.dilate_fraction)
     scale, tried = 1.0, [1.0]
+    sil = project(np.arange(T), scale)  # every frame's silhouette at the current scale, projected once per scale
     for n in range(guide.rescale_passes):
-        masks, _ = pose_guided_masks(images, project(np.arange(T), scale), params, unbiased, False, warn=False, frames=ids,
+        masks, _ = pose_guided_masks(images, sil, params, unbiased, False, warn=False, frames=ids,
                                      model_frames=allowed, seed=seed)
         m = masks[ids] > 127
         ious = [float(np.mean([(a & b).sum() / max(1, (a | b).sum()) for a, b in zip(m, project(ids, s))])) for s in scales]
@@ -239,8 +240,8 @@ def template_masks(images, verts, faces, rig: Rig, rotations, translation, K, wo
             break
         scale = best
         tried.append(scale)
-    masks, prov = pose_guided_masks(images, project(np.arange(T), scale), params, guide, progress, warn=False,
-                                    model_frames=allowed, seed=seed)
+        sil = project(np.arange(T), scale)
+    masks, prov = pose_guided_masks(images, sil, params, guide, progress, warn=False, model_frames=allowed, seed=seed)
     for msg in prov["warnings"]:
         log.warning(msg)
     prov["template_scale"], prov["template_scales_tried"] = scale, tried
