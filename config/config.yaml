@@ -350,12 +350,15 @@ gaussians:
     w_mask: 1.0
     background: [1.0, 1.0, 1.0]
   train:
-    # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-planes, opacities).
+    # Steps, pairs of consecutive train frames per step, Adam learning rates (MLPs, tri-planes, opacities, and
+    # the inset: how deep the layer sits below the mesh surface, in face sizes, learned so the splats' silhouette
+    # meets the images').
     iterations: 100
     batch_pairs: 1
     lr: 0.005
     lr_triplane: 0.05
     lr_opacity: 0.03
+    lr_inset: 0.03
     # Width of psi_G; initial opacity; initial normal scale as a fraction of the face's in-plane ones;
     # initial in-plane scales as a fraction of the face's (its second moments); refinement
     # factor k of the appearance tri-planes copied from njf_fine (R -> (R - 1) k + 1 texels a side, same

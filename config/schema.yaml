@@ -670,6 +670,7 @@ properties:
           lr: {description: 'Adam learning rate of psi_G and the colour field.', type: number, minimum: 0, default: 0.005}
           lr_triplane: {description: 'Adam learning rate of the appearance tri-plane features.', type: number, minimum: 0, default: 0.05}
           lr_opacity: {description: 'Adam learning rate of the opacity logits.', type: number, minimum: 0, default: 0.03}
+          lr_inset: {description: 'Adam learning rate of the inset of the Gaussian layer below the mesh surface, in face sizes (0 = the layer stays on the surface).', type: number, minimum: 0, default: 0.03}
           hidden: {description: 'Hidden width of psi_G.', type: integer, minimum: 1, default: 64}
           opacity: {description: 'Initial opacity of every Gaussian.', type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.99}
           thickness: {description: 'Initial normal-direction scale as a fraction of the face''s in-plane scales.', type: number, minimum: 0, default: 0.1}

@@ -114,6 +114,45 @@ def test_gaussians_start_on_the_faces_and_follow_the_pose(subject):
     assert torch.allclose(finer(rot, posed)["colors"], model.color(model.latent(), n)[1], atol=1e-5)
 
 
+def test_inset_sinks_the_layer_and_is_learned_from_the_silhouette(subject):
+    """The inset d moves every mean by -d a_f along its face normal (0 at the start); trained on the coverage
+    term alone against the coverage of the same layer sunk by 2 face sizes, it is recovered from 0."""
+    from avatar.geometry.rotations import quaternion_to_matrix
+
+    njf = njf_of(subject)
+    model = GaussianModel(njf, hidden=8, supersample=2)
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    ids = np.arange(2)
+    rot, trans = torch.as_tensor(frames.rotations[ids]), torch.as_tensor(frames.translation[ids])
+    posed = model.posed_mesh(rot, trans)
+    assert model.inset.item() == 0.0
+    with torch.no_grad():
+        on_surface = model(rot, posed)
+        model.inset.fill_(0.7)
+        sunk = model(rot, posed)
+    n = quaternion_to_matrix(on_surface["quats"])[..., 2]
+    assert torch.allclose(sunk["means"], on_surface["means"] - 0.7 * model.face_size[:, None] * n, atol=1e-6)
+    assert torch.equal(sunk["scales"], on_surface["scales"]) and torch.equal(sunk["colors"], on_surface["colors"])
+
+    K, w2c = torch.as_tensor(frames.K[ids]), torch.as_tensor(frames.world_to_cam[ids])
+    with torch.no_grad():
+        model.inset.fill_(2.0)
+        target = render_gaussians(model(rot, posed), K, w2c, frames.H, frames.W, supersample=2)["alpha"]
+        model.inset.fill_(0.0)
+    shape = njf.deform(rot).detach()
+    poses = gtrain.TrainPoses(rot, trans, read_rig(subject / "rig_fine.zarr"))
+    images = torch.as_tensor(frames.images[ids], dtype=torch.float32) / 255.0
+    weights = {f"w_{t}": 0.0 for t in gtrain.TERMS if t not in ("mask", "pose")}
+    trainer = gtrain.GaussianTrainer(model, gtrain.GaussianConfig(**{**weights, "w_mask": 1.0}), images, target, K, w2c,
+                                     shape, poses, None)
+    opt = torch.optim.Adam([model.inset], lr=0.1)
+    for _ in range(60):
+        opt.zero_grad()
+        trainer.step(torch.tensor([[0, 1]]), torch.zeros(2, 3))["mask"].backward()
+        opt.step()
+    assert model.inset.item() == pytest.approx(2.0, abs=0.3)
+
+
 def test_train_gaussians_beats_its_start_and_exports(subject, tmp_path):
     out, report = run(subject, tmp_path / "a")
     assert report["lpips"].startswith("off") and report["gaussians"] == len(read_ply(subject / "fine.ply")[1])

@@ -7,7 +7,8 @@ model: Jacobian field, Poisson solve, LBS):
     (o_f, s_f)     = psi_G(z_f, code(theta)), o_f the offset and s_f the log-scale change, both in the
                      face frame; zero-initialised (last layer), so at step 0 every Gaussian sits at its
                      face centre with the face's size (avatar.render.gaussians.face_scales)
-    mu_f           = x_f + Fr_f (o_f * a_f)         a_f: the canonical face size (mean in-plane std)
+    mu_f           = x_f + Fr_f ((o_f - d e_n) * a_f)   a_f: the canonical face size (mean in-plane std),
+                     d: the layer's inset, one learned number (below)
     rotation       = Fr_f (as a quaternion): the Gaussian lies on the surface and follows LBS/deformation
     scales         = face_scales(V_t)_f * (size, size, 1) * exp(s_f)   size: a config factor
     opacity        = sigmoid(w_f), one free logit per Gaussian
@@ -16,6 +17,11 @@ model: Jacobian field, Poisson solve, LBS):
 
 delta mu = Fr_f (o_f * a_f) is the offset eq. 8 regularises; the losses see o_f and s_f (dimensionless:
 face sizes and log scales) so their weights mean the same at any mesh resolution.
+
+The inset d (face sizes, 0 at step 0, learned with the Gaussians and not regularised) sinks the whole
+layer along the normals. Splats of a face's size reach past the mesh's silhouette by about their own
+radius, so an opaque layer anchored on the surface draws the person fatter than the mesh; sunk by d
+the silhouette moves in by d a_f and the front-facing surface only by a sub-pixel depth.
 
 Geometry is FROZEN: the NJF model (tri-planes, Jacobian field) is njf_fine's, unchanged, so `ours`
 has exactly njf_fine's geometry and poses. The Gaussian stage trains its own copy of njf_fine's
@@ -77,6 +83,7 @@ class GaussianModel(nn.Module):
         F = njf.faces.shape[0]
         logit = torch.logit(torch.tensor(float(opacity)))
         self.opacity_logit = nn.Parameter(torch.full((F,), float(logit), device=dev))
+        self.inset = nn.Parameter(torch.zeros((), device=dev))  # d, in face sizes
         sd = face_scales(njf.verts, njf.faces, thickness)  # [F,3]
         self.register_buffer("face_size", sd[:, :2].mean(-1), persistent=False)  # [F]
         self._build_interpolation()
@@ -117,7 +124,8 @@ class GaussianModel(nn.Module):
             _, colors = self.color(z, frame[..., 2])
         else:
             o, s, colors = held["offsets"], held["log_scales"], held["colors"]
-        means = centre + (frame @ (o * self.face_size[:, None])[..., None])[..., 0]
+        sunk = o - torch.stack([torch.zeros_like(self.inset), torch.zeros_like(self.inset), self.inset])
+        means = centre + (frame @ (sunk * self.face_size[:, None])[..., None])[..., 0]
         size = posed.new_tensor([self.config["size"]] * 2 + [1.0])  # in-plane factor; thickness: of the face's size
         scales = face_scales(posed, self.faces, self.config["thickness"]) * size * torch.exp(s)
         return {"means": means, "quats": matrix_to_quaternion(frame), "scales": scales,

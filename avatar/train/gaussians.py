@@ -89,6 +89,8 @@ class GaussianConfig:
     """Adam learning rate of the appearance tri-plane features."""
     lr_opacity: float = 0.03
     """Adam learning rate of the opacity logits."""
+    lr_inset: float = 0.03
+    """Adam learning rate of the layer's inset below the mesh surface (face sizes; 0 = the layer stays on it)."""
     hidden: int = 64
     """Hidden width of psi_G."""
     opacity: float = 0.99
@@ -325,11 +327,12 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
 
     groups = {"planes": [], "opacity": [model.opacity_logit], "mlp": []}
     for n, p in model.named_parameters():
-        if p.requires_grad and n != "opacity_logit":
+        if p.requires_grad and n not in ("opacity_logit", "inset"):
             groups["planes" if "encoder." in n else "mlp"].append(p)
     opt = torch.optim.Adam([{"params": groups["planes"], "lr": cfg.lr_triplane},
                             {"params": groups["mlp"], "lr": cfg.lr},
-                            {"params": groups["opacity"], "lr": cfg.lr_opacity}])
+                            {"params": groups["opacity"], "lr": cfg.lr_opacity},
+                            {"params": [model.inset], "lr": cfg.lr_inset}])
     opt_pose = torch.optim.Adam(poses.parameters(), lr=cfg.lr_pose) if cfg.lr_pose > 0 else None
     inputs = {"frames": frames_path, "labels": labels_path, "njf_model": njf_model, "mesh": mesh_path,
               "rig": rig_path, "poses": poses_path}
@@ -384,6 +387,8 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
         "residual_flow": residual.provenance() if residual is not None else "off",
         "seconds_per_step": seconds / max(cfg.iterations - start, 1),
         "mean_opacity": float(canonical["opacities"].mean()),
+        "inset_face_sizes": float(model.inset),
+        "inset_mm": float(model.inset * model.face_size.mean()) * 1000.0,
         "train_poses": "corrected with the Gaussians" if opt_pose is not None else "as given",
         "pose_correction_deg": float(torch.rad2deg(poses.d_rot.detach().norm(dim=-1)).mean()),
         "translation_correction_cm": float(100 * poses.d_trans.detach().norm(dim=-1).mean()),
