@@ -124,7 +124,7 @@ class GaussianModel(nn.Module):
             _, colors = self.color(z, frame[..., 2])
         else:
             o, s, colors = held["offsets"], held["log_scales"], held["colors"]
-        sunk = o - torch.stack([torch.zeros_like(self.inset), torch.zeros_like(self.inset), self.inset])
+        sunk = o - self.inset * o.new_tensor([0.0, 0.0, 1.0])  # the layer's inset along the face normal
         means = centre + (frame @ (sunk * self.face_size[:, None])[..., None])[..., 0]
         size = posed.new_tensor([self.config["size"]] * 2 + [1.0])  # in-plane factor; thickness: of the face's size
         scales = face_scales(posed, self.faces, self.config["thickness"]) * size * torch.exp(s)
