@@ -153,6 +153,28 @@ def test_inset_sinks_the_layer_and_is_learned_from_the_silhouette(subject):
     assert model.inset.item() == pytest.approx(2.0, abs=0.3)
 
 
+def test_gaussian_files_round_trip_and_older_files_load_on_the_surface(subject, tmp_path):
+    """save_gaussians / load_gaussians keep the learned inset; a file written before the inset existed (no
+    "inset" entry) loads with the layer on the surface, as it was trained; a file with an entry the model
+    does not know is refused."""
+    from avatar.models.gaussians import save_gaussians
+
+    njf = njf_of(subject)
+    model = GaussianModel(njf, hidden=8)
+    with torch.no_grad():
+        model.inset.fill_(0.8)
+    save_gaussians(tmp_path / "gs.pt", model)
+    assert load_gaussians(tmp_path / "gs.pt", njf).inset.item() == pytest.approx(0.8)
+    blob = torch.load(tmp_path / "gs.pt", weights_only=True)
+    del blob["state_dict"]["inset"]
+    torch.save(blob, tmp_path / "old.pt")
+    assert load_gaussians(tmp_path / "old.pt", njf).inset.item() == 0.0
+    blob["state_dict"]["unknown"] = torch.zeros(())
+    torch.save(blob, tmp_path / "bad.pt")
+    with pytest.raises(ValueError, match="state dict mismatch"):
+        load_gaussians(tmp_path / "bad.pt", njf)
+
+
 def test_train_gaussians_beats_its_start_and_exports(subject, tmp_path):
     out, report = run(subject, tmp_path / "a")
     assert report["lpips"].startswith("off") and report["gaussians"] == len(read_ply(subject / "fine.ply")[1])

@@ -172,7 +172,9 @@ def load_gaussians(path: str | os.PathLike, njf: NJFModel) -> GaussianModel:
     model = GaussianModel(njf, hidden=cfg["hidden"], opacity=cfg["opacity"], thickness=cfg["thickness"],
                           upsample=cfg.get("upsample", 1), size=cfg.get("size", 1.0),
                           antialiased=cfg.get("antialiased", False), supersample=cfg.get("supersample", 1))
-    missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
+    state = dict(blob["state_dict"])
+    state.setdefault("inset", torch.zeros((), device=njf.verts.device))  # files from before the inset: on the surface
+    missing, unexpected = model.load_state_dict(state, strict=False)
     missing = [k for k in missing if not k.startswith("njf.")]
     if missing or unexpected:
         raise ValueError(f"{path}: state dict mismatch (missing {missing}, unexpected {unexpected})")
