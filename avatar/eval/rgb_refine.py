@@ -54,9 +54,7 @@ class VariantRenderer:
         if self.gaussians is None:
             out = render_mesh(posed, self.variant.faces, K, w2c, H, W, attrs={"rgb": self.variant.colors(posed)})
             return out["rgb"], out["mask"]
-        out = render_gaussians(self.gaussians(rot, posed, held=held), K, w2c, H, W,
-                               antialiased=self.gaussians.config["antialiased"],
-                               supersample=self.gaussians.config["supersample"])
+        out = render_gaussians(self.gaussians(rot, posed, held=held), K, w2c, H, W, **self.gaussians.drawing)
         return out["color"], out["alpha"]
 
     @torch.no_grad()

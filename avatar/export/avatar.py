@@ -89,7 +89,7 @@ def _splats(model, rotations, posed) -> dict:
     with torch.no_grad():
         gs = model(rot, posed.to(model.faces.device))
     return {**{k: gs[k] for k in ("means", "quats", "scales", "opacities", "colors")},
-            "antialiased": bool(model.config["antialiased"]), "supersample": int(model.config["supersample"])}  # as trained
+            **model.drawing}  # drawn as trained
 
 
 def load_gaussian_avatar(model, mesh, rig, gaussians) -> Avatar:

@@ -98,6 +98,11 @@ class GaussianModel(nn.Module):
     def faces(self) -> torch.Tensor:
         return self.njf.faces
 
+    @property
+    def drawing(self) -> dict:
+        """How every renderer draws these Gaussians, as they were trained: rasterize_gaussians' keywords."""
+        return {"antialiased": bool(self.config["antialiased"]), "supersample": int(self.config["supersample"])}
+
     def latent(self) -> torch.Tensor:
         """Appearance latent z [F,D] at the canonical face centres."""
         encoders = [self.encoder] + ([self.coarse_encoder] if self.coarse_encoder is not None else [])

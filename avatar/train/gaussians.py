@@ -225,8 +225,7 @@ class GaussianTrainer:
         du = projected_flow(gs["means"][:P], gs["means"][P:], self.K[pairs[:, 0]], self.K[pairs[:, 1]],
                             self.w2c[pairs[:, 0]], self.w2c[pairs[:, 1]])  # [P,F,2]
         flow_attr = torch.cat([du, torch.zeros_like(du)])  # rendered on the t-1 frames only
-        out = render_gaussians(gs, self.K[ids], self.w2c[ids], self.H, self.W, attrs=flow_attr,
-                               antialiased=self.model.config["antialiased"], supersample=self.model.config["supersample"])
+        out = render_gaussians(gs, self.K[ids], self.w2c[ids], self.H, self.W, attrs=flow_attr, **self.model.drawing)
         bg = background[:, None, None, :]  # [2P,1,1,3]
         rgb = (out["color"] + (1.0 - out["alpha"])[..., None] * bg).clamp(0.0, 1.0)
         m = self.masks[ids][..., None]
