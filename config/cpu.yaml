@@ -59,10 +59,12 @@ gaussians:
     w_mask: 10.0
     lr_pose: 0.003
     checkpoint_every: 50
-# Test-time RGB refinement of the rendering evaluation: 6 steps per chunk of test frames at each of 3
-# resolutions (coarse to fine), the shape held, the Gaussians' appearance for 5 steps (the CPU time
-# of the former 10 full-resolution steps for ours; 10 per level: +0.08 dB for ours, +0.11 for njf_fine).
+# Test-time RGB refinement of the rendering evaluation: per chunk of test frames 6 steps at 1/4 and at 1/2
+# of the resolution and 30 at the full one (coarse to fine), the shape held, the Gaussians' appearance for 5
+# steps. 6 full-resolution steps left the sharper Gaussians short of their poses (00000_random test PSNR,
+# ours / njf_fine, at 6, 18, 30, 60 full-resolution steps: 22.98 / 22.16, 23.23 / 22.30, 23.40 / 22.39,
+# 23.41 / 22.44).
 rendering:
-  rgb_iterations: 6
+  rgb_iterations: [6, 6, 30]
   rgb_scales: [0.25, 0.5, 1.0]
   rgb_deformation_every: 5

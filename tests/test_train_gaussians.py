@@ -424,6 +424,31 @@ def test_rgb_refinement_recovers_a_shifted_pose(subject, tmp_path):
     assert np.all(err_after < 0.6 * err_before), (err_before, err_after)
 
 
+def test_rgb_refinement_takes_its_steps_per_level(subject):
+    from avatar.eval.rendering import RenderingConfig
+
+    paths = {"model": str(subject / "njf.pt"), "mesh": str(subject / "fine.ply"), "rig": str(subject / "rig_fine.zarr")}
+    render = VariantRenderer("njf", paths, "njf_fine", "cpu")
+    frames = read_frames(subject / "frames.zarr", gt=True)
+    ids = np.array([8, 9])
+    masks = torch.as_tensor(frames.gt.masks[ids] / 255.0, dtype=torch.float32)
+    shifted = frames.translation[ids] + np.array([0.04, 0.0, 0.0], np.float32)
+    refinement = {"lr_pose": 0.005, "pose_joints": "root", "w_trans": 0.0}
+    _, trans, info = refine_rgb(render, frames, ids, frames.rotations[ids], shifted, masks, frames.H, frames.W,
+                                torch.ones(3), refinement, [0, 8], (0.5, 1.0))
+    coarse, fine = info["levels"]
+    assert np.allclose(coarse["loss_after"], coarse["loss_before"], rtol=1e-5)  # no step at the first level
+    assert np.all(np.array(fine["loss_after"]) < np.array(fine["loss_before"]))
+    assert np.all(np.abs(trans - frames.translation[ids])[:, 0] < 0.04)
+    with pytest.raises(ValueError, match="one per level"):
+        refine_rgb(render, frames, ids, frames.rotations[ids], shifted, masks, frames.H, frames.W, torch.ones(3),
+                   refinement, [4], (0.5, 1.0))
+    assert RenderingConfig.from_dict({"rgb_iterations": 4}).rgb_iterations == (4, 4, 4)
+    assert RenderingConfig.from_dict({"rgb_iterations": [0, 0, 0]}).rgb_iterations == (0, 0, 0)
+    with pytest.raises(ValueError, match="rendering.rgb_iterations"):
+        RenderingConfig.from_dict({"rgb_iterations": [6, 30]})
+
+
 def test_coarse_to_fine_rgb_refinement_beats_one_scale(subject, tmp_path):
     """Gaussians with a random colour per face (texture as fine as the faces) render the target at the true
     pose; from a root shifted by ~5 pixels, 3 levels x 4 steps (images area-averaged at the coarse levels)

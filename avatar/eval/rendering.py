@@ -28,7 +28,7 @@ import pandas as pd
 import torch
 
 from avatar.device import get_device
-from avatar.eval.rgb_refine import KINDS, VariantRenderer, composite, held_shapes, label_masks, refine_rgb
+from avatar.eval.rgb_refine import KINDS, VariantRenderer, composite, held_shapes, label_masks, level_steps, refine_rgb
 from avatar.eval.stage import evaluation_frames
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
@@ -56,9 +56,10 @@ class RenderingConfig:
     """Evaluate every k-th frame of each split."""
     batch_frames: int = 4
     """Frames rendered together."""
-    rgb_iterations: int = 6
+    rgb_iterations: tuple = (6, 6, 30)
     """Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames
-    and per level of rgb_scales, from the variant's refined poses (0 = measure at those poses)."""
+    at each level of rgb_scales (one count for every level, or one per level), from the variant's refined
+    poses (0 = measure at those poses)."""
     rgb_scales: tuple = (0.25, 0.5, 1.0)
     """Resolutions (fractions of the evaluation resolution) of that refinement's levels, coarse to fine."""
     rgb_deformation_every: int = 5
@@ -79,6 +80,11 @@ class RenderingConfig:
             raise ValueError(f"rendering.background must be 3 values in [0, 1], got {cfg.background}")
         if not cfg.rgb_scales or not all(0 < s <= 1 for s in cfg.rgb_scales):
             raise ValueError(f"rendering.rgb_scales must be a non-empty list of fractions in (0, 1], got {cfg.rgb_scales}")
+        try:
+            cfg.rgb_iterations = tuple(level_steps(cfg.rgb_iterations, cfg.rgb_scales))
+        except ValueError:
+            raise ValueError(f"rendering.rgb_iterations must be a count >= 0 or one per level of rgb_scales "
+                             f"{list(cfg.rgb_scales)}, got {cfg.rgb_iterations}") from None
         return cfg
 
 
@@ -129,7 +135,7 @@ def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict,
     f32 = dict(dtype=torch.float32, device=device)
     splits = evaluation_frames(frames.split, cfg.frame_stride)
     test = np.asarray(splits.get("test", []), dtype=np.int64)
-    if cfg.rgb_iterations > 0 and len(test):
+    if any(cfg.rgb_iterations) and len(test):
         rot, trans, info = refine_rgb(render, frames, test, rotations[test], translation[test],
                                       label_masks(labels_path, test, H, W, device), H, W, bg, refinement,
                                       cfg.rgb_iterations, cfg.rgb_scales, cfg.rgb_deformation_every, cfg.refine_w_rgb,

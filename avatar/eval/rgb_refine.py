@@ -85,17 +85,25 @@ def held_shapes(variant, rotations: torch.Tensor, chunk: int = 8) -> torch.Tenso
     return torch.cat([variant.deformation(rotations[a : a + chunk]) for a in range(0, len(rotations), chunk)])
 
 
+def level_steps(iterations, scales) -> list[int]:
+    """Adam steps at each level of `scales`: iterations is one count for every level, or one per level."""
+    steps = [int(iterations)] * len(scales) if np.ndim(iterations) == 0 else [int(n) for n in iterations]
+    if len(steps) != len(scales) or min(steps, default=0) < 0:
+        raise ValueError(f"refine_rgb: iterations {iterations} must be a count >= 0, or one per level of {list(scales)}")
+    return steps
+
+
 def refine_rgb(render: VariantRenderer, frames, ids, rotations, translation, masks, H, W, background, refinement,
-               iterations: int, scales, deformation_every: int = 5, w_rgb: float = 1.0, w_mask: float = 1.0,
+               iterations, scales, deformation_every: int = 5, w_rgb: float = 1.0, w_mask: float = 1.0,
                shapes: torch.Tensor | None = None):
     """Refine frames `ids`' poses against their RGB and label mask, the variant frozen.
 
     Starts from rotations [B,J,3] and translation [B,3]; per frame the loss is
     w_rgb |composite(render) - composite(image, mask)|_1 + w_mask |alpha - mask|_1 (means over pixels),
     through avatar.eval.refine.refine_poses (its pose priors, chunks and learning rate, `refinement`
-    settings), `iterations` steps at each resolution of `scales` (fractions of H, W), coarse to fine: a
-    sharp texture's loss has a basin about as wide as its pattern, so the coarse levels (images and
-    masks area-averaged) bring it within the finer levels' reach. Each level restarts Adam and the pose
+    settings), `iterations` steps (one count, or one per level) at each resolution of `scales` (fractions of
+    H, W), coarse to fine: a sharp texture's loss has a basin about as wide as its pattern, so the coarse
+    levels (images and masks area-averaged) bring it within the finer levels' reach. Each level restarts Adam and the pose
     priors at the previous level's poses. `deformation_every` is refine_poses' (the pose-dependent shape
     re-evaluated on that schedule and held in between), and the Gaussians' pose-dependent appearance
     (psi_G, colour field) is held on the same schedule (re-evaluated where refine_poses refreshes the
@@ -108,10 +116,10 @@ def refine_rgb(render: VariantRenderer, frames, ids, rotations, translation, mas
     f32 = dict(dtype=torch.float32, device=dev)
     w2c = torch.as_tensor(frames.world_to_cam[ids], **f32)
     images = scaled_images(frames.images[ids], H, W, dev).permute(0, 3, 1, 2)  # [B,3,H,W]
-    options = {**dict(refinement or {}), "iterations": iterations, "deformation_every": deformation_every}
+    options = {**dict(refinement or {}), "deformation_every": deformation_every}
     rot, trans = np.asarray(rotations, np.float32), np.asarray(translation, np.float32)
     levels = []
-    for scale in scales:
+    for scale, steps in zip(scales, level_steps(iterations, scales)):
         h, w = max(int(round(H * scale)), 1), max(int(round(W * scale)), 1)
         K = torch.as_tensor(scale_intrinsics(frames.K[ids], (frames.H, frames.W), (h, w)), **f32)
         m = F.interpolate(masks[:, None], size=(h, w), mode="area")[:, 0]  # [B,h,w]
@@ -130,7 +138,8 @@ def refine_rgb(render: VariantRenderer, frames, ids, rotations, translation, mas
             return (w_rgb * (pred - target[rows]).abs().mean((1, 2, 3))
                     + w_mask * (alpha - m[rows]).abs().mean((1, 2)))
 
-        rot, trans, step = refine_poses(render.variant, rot, trans, K, w2c, m, normals, options=options,
+        rot, trans, step = refine_poses(render.variant, rot, trans, K, w2c, m, normals,
+                                        options={**options, "iterations": steps},
                                         progress=f"refine rgb {render.variant.name} x{scale:g}", frame_loss=frame_loss,
                                         shapes=shapes)
         levels.append({"scale": float(scale), **step})
