@@ -417,10 +417,11 @@ rendering:
   frame_stride: 1
   batch_frames: 4
   # Test-time refinement of the test poses against RGB and label mask (Adam steps per chunk of frames at each
-  # level, one count or one per level, 0 = off; learning rate, chunks and priors from `refinement`), its levels' resolutions (fractions
-  # of the evaluation resolution, coarse to fine), the steps between evaluations of the Gaussians' pose-dependent
-  # appearance (held in between, 0 = every step; the pose-dependent shape is evaluated once, at the starting
-  # poses, and held through the refinement), and its two loss weights.
+  # level, one count or one per level, 0 = off; learning rate, chunks and priors from `refinement`), its
+  # levels' resolutions (fractions of the evaluation resolution, coarse to fine), the steps between
+  # evaluations of the Gaussians' pose-dependent appearance (held in between, 0 = every step; the
+  # pose-dependent shape is evaluated once, at the starting poses, and held through the refinement), and its
+  # two loss weights.
   rgb_iterations: [6, 6, 30]
   rgb_scales: [0.25, 0.5, 1.0]
   rgb_deformation_every: 5

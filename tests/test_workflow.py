@@ -150,6 +150,13 @@ def test_config_schema_rejects_unknown_keys(workdir):
     assert "frame_strid" in res.stdout + res.stderr
 
 
+def test_rgb_steps_that_do_not_match_the_levels_fail_before_any_job(workdir):
+    (workdir / "config" / "levels.yaml").write_text("rendering:\n  rgb_scales: [0.5, 1.0]\n")
+    res = snakemake(workdir, TARGET, "-n", "--configfile", "config/levels.yaml")
+    assert res.returncode != 0
+    assert "rendering.rgb_iterations: [6, 6, 30] must be one count, or one per level" in res.stdout + res.stderr
+
+
 def test_missing_subject_without_fallback_fails_clearly(workdir):
     (workdir / "config" / "nofb.yaml").write_text(
         "datasets:\n  synwild:\n    root: data/synwild\n    subjects:\n      00000_random:\n"

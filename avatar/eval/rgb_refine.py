@@ -89,7 +89,8 @@ def level_steps(iterations, scales) -> list[int]:
     """Adam steps at each level of `scales`: iterations is one count for every level, or one per level."""
     steps = [int(iterations)] * len(scales) if np.ndim(iterations) == 0 else [int(n) for n in iterations]
     if len(steps) != len(scales) or min(steps, default=0) < 0:
-        raise ValueError(f"refine_rgb: iterations {iterations} must be a count >= 0, or one per level of {list(scales)}")
+        raise ValueError(f"refine_rgb: iterations {iterations} must be a count >= 0, "
+                         f"or one per level of {list(scales)}")
     return steps
 
 
@@ -103,8 +104,8 @@ def refine_rgb(render: VariantRenderer, frames, ids, rotations, translation, mas
     through avatar.eval.refine.refine_poses (its pose priors, chunks and learning rate, `refinement`
     settings), `iterations` steps (one count, or one per level) at each resolution of `scales` (fractions of
     H, W), coarse to fine: a sharp texture's loss has a basin about as wide as its pattern, so the coarse
-    levels (images and masks area-averaged) bring it within the finer levels' reach. Each level restarts Adam and the pose
-    priors at the previous level's poses. `deformation_every` is refine_poses' (the pose-dependent shape
+    levels (images and masks area-averaged) bring it within the finer levels' reach. Each level restarts
+    Adam and the pose priors at the previous level's poses. `deformation_every` is refine_poses' (the pose-dependent shape
     re-evaluated on that schedule and held in between), and the Gaussians' pose-dependent appearance
     (psi_G, colour field) is held on the same schedule (re-evaluated where refine_poses refreshes the
     shape, at the poses of the time, without gradient). shapes (optional, [B,N,3]): canonical shapes

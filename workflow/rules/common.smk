@@ -76,6 +76,10 @@ def _check_variants():
     bad = [v for v in RENDERING_VARIANTS if v not in NJF_VARIANTS and v != GAUSSIAN_VARIANT]
     if bad:
         raise ValueError(f"config rendering.variants: {bad} render no colour (NJF variants or {GAUSSIAN_VARIANT} only)")
+    steps, scales = config["rendering"]["rgb_iterations"], config["rendering"]["rgb_scales"]
+    if isinstance(steps, list) and len(steps) != len(scales):
+        raise ValueError(f"config rendering.rgb_iterations: {steps} must be one count, or one per level of "
+                         f"rendering.rgb_scales {scales}")
 
 
 _check_variants()
