@@ -80,11 +80,7 @@ class RenderingConfig:
             raise ValueError(f"rendering.background must be 3 values in [0, 1], got {cfg.background}")
         if not cfg.rgb_scales or not all(0 < s <= 1 for s in cfg.rgb_scales):
             raise ValueError(f"rendering.rgb_scales must be a non-empty list of fractions in (0, 1], got {cfg.rgb_scales}")
-        try:
-            cfg.rgb_iterations = tuple(level_steps(cfg.rgb_iterations, cfg.rgb_scales))
-        except ValueError:
-            raise ValueError(f"rendering.rgb_iterations must be a count >= 0 or one per level of rgb_scales "
-                             f"{list(cfg.rgb_scales)}, got {cfg.rgb_iterations}") from None
+        cfg.rgb_iterations = tuple(level_steps(cfg.rgb_iterations, cfg.rgb_scales, "rendering.rgb_iterations"))
         return cfg
 
 

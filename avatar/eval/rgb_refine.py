@@ -85,12 +85,12 @@ def held_shapes(variant, rotations: torch.Tensor, chunk: int = 8) -> torch.Tenso
     return torch.cat([variant.deformation(rotations[a : a + chunk]) for a in range(0, len(rotations), chunk)])
 
 
-def level_steps(iterations, scales) -> list[int]:
-    """Adam steps at each level of `scales`: iterations is one count for every level, or one per level."""
+def level_steps(iterations, scales, name: str = "refine_rgb: iterations") -> list[int]:
+    """Adam steps at each level of `scales`: iterations is one count for every level, or one per level
+    (`name` names the setting in the error)."""
     steps = [int(iterations)] * len(scales) if np.ndim(iterations) == 0 else [int(n) for n in iterations]
     if len(steps) != len(scales) or min(steps, default=0) < 0:
-        raise ValueError(f"refine_rgb: iterations {iterations} must be a count >= 0, "
-                         f"or one per level of {list(scales)}")
+        raise ValueError(f"{name} must be a count >= 0 or one per level of {list(scales)}, got {iterations}")
     return steps
 
 
@@ -105,8 +105,8 @@ def refine_rgb(render: VariantRenderer, frames, ids, rotations, translation, mas
     settings), `iterations` steps (one count, or one per level) at each resolution of `scales` (fractions of
     H, W), coarse to fine: a sharp texture's loss has a basin about as wide as its pattern, so the coarse
     levels (images and masks area-averaged) bring it within the finer levels' reach. Each level restarts
-    Adam and the pose priors at the previous level's poses. `deformation_every` is refine_poses' (the pose-dependent shape
-    re-evaluated on that schedule and held in between), and the Gaussians' pose-dependent appearance
+    Adam and the pose priors at the previous level's poses. `deformation_every` is refine_poses' (the
+    pose-dependent shape re-evaluated on that schedule and held in between), and the Gaussians' pose-dependent appearance
     (psi_G, colour field) is held on the same schedule (re-evaluated where refine_poses refreshes the
     shape, at the poses of the time, without gradient). shapes (optional, [B,N,3]): canonical shapes
     held at every step of every level instead (refine_poses' `shapes`).
