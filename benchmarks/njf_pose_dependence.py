@@ -44,13 +44,17 @@ from avatar.synth.subject import SynthConfig, clothed_body  # noqa: E402
 SITES = ("elbow", "knee")
 
 
-def ground_truth_wrinkles(frames):
-    """(canonical verts [N,3], wrinkle displacement [T,N] with the true poses, elbow/knee region mask [N], the WrinkleField)."""
+def synthetic_body(frames):
+    """avatar.synth.subject.clothed_body of the config the frames were generated with."""
     cfg_dict = dict(frames.provenance["config"])
     cfg_dict["light_dir"] = tuple(cfg_dict["light_dir"])
     names = {f.name for f in dataclasses.fields(SynthConfig)}
-    cfg = SynthConfig(**{k: v for k, v in cfg_dict.items() if k in names})
-    _, _, _, canonical, wrinkles = clothed_body(cfg)
+    return clothed_body(SynthConfig(**{k: v for k, v in cfg_dict.items() if k in names}))
+
+
+def ground_truth_wrinkles(frames):
+    """(canonical verts [N,3], wrinkle displacement [T,N] with the true poses, elbow/knee region mask [N], the WrinkleField)."""
+    _, _, _, canonical, wrinkles = synthetic_body(frames)
     d = wrinkles.displacement(torch.as_tensor(frames.gt.rotations)).numpy()  # [T,N]
     sites = [i for i, n in enumerate(wrinkles.names) if n.split("_")[-1] in SITES]
     profile = wrinkles.profile[sites].abs().max(0).values.numpy()  # [N]

@@ -12,8 +12,13 @@ plus --set overrides):
   normals: the fitted poses and inferred masks, the ground truth's normals (normal_loss_weight 1): the
           method with a normal estimator that sees the folds (the cpu preset's silhouette-inflation
           prior knows nothing inside the silhouette, avatar.labels.classical_normals).
+  truth_all, truth_inferred, truth_fitted: the ground truth's own canonical mesh and rig (the
+          wrinkles' own vertices, so no matching) and only the fine stage, alone (no coarse stage), with
+          the true poses and labels / the true poses and the inferred labels / the fitted poses and the
+          inferred labels: does the field learn the folds from images once the canonical surface is right,
+          and which of labels and poses then stops it.
 --reuse-coarse copies the results folder's njf_coarse instead of training it (only the fine stage runs).
-The fitted canonical meshes and rigs are kept (so shape error remains). Only this diagnostic reads
+Except in the truth_* settings the fitted canonical meshes and rigs are kept (so shape error remains). Only this diagnostic reads
 ground truth; the method's stages are called exactly as the rules call them.
 """
 
@@ -34,27 +39,42 @@ from avatar.io.frames import read_frames  # noqa: E402
 from avatar.io.store import read_group, write_group  # noqa: E402
 from avatar.train.njf import train_njf  # noqa: E402
 import njf_pose_dependence  # noqa: E402
+from avatar.body.rig import write_rig  # noqa: E402
+from avatar.io.ply import write_ply  # noqa: E402
 
-SETTINGS = ("fitted", "poses", "labels", "normals")
+SETTINGS = ("fitted", "poses", "labels", "normals", "truth_all", "truth_inferred", "truth_fitted")
+TRUE_POSES = ("poses", "labels", "truth_all", "truth_inferred")
+TRUE_LABELS = ("labels", "truth_all")
+
+
+def write_true_geometry(frames, dst: Path) -> None:
+    """The ground truth's clothed rest mesh and rig as dst's canonical fine (and SDF prior) mesh and fine rig."""
+    _, rig, faces, canonical, _ = njf_pose_dependence.synthetic_body(frames)
+    for name in ("fine.ply", "coarse.ply"):
+        write_ply(dst / "canonical" / name, canonical.numpy(), faces.numpy())
+    write_rig(dst / "canonical" / "rig_fine.zarr", rig)
 
 
 def prepare(src: Path, dst: Path, setting: str) -> None:
     """dst: a results folder with src's frames, canonical meshes and rigs, and this setting's poses and labels."""
     (dst / "canonical").mkdir(parents=True, exist_ok=True)
-    for name in ("coarse.ply", "fine.ply", "rig_coarse.zarr", "rig_fine.zarr"):
-        target = dst / "canonical" / name
-        if not target.exists():
-            (shutil.copytree if (src / "canonical" / name).is_dir() else shutil.copy2)(src / "canonical" / name, target)
+    frames = read_frames(src / "frames.zarr", gt=True)
+    if setting.startswith("truth"):
+        write_true_geometry(frames, dst)
+    else:
+        for name in ("coarse.ply", "fine.ply", "rig_coarse.zarr", "rig_fine.zarr"):
+            target = dst / "canonical" / name
+            if not target.exists():
+                (shutil.copytree if (src / "canonical" / name).is_dir() else shutil.copy2)(src / "canonical" / name, target)
     if not (dst / "frames.zarr").exists():
         (dst / "frames.zarr").symlink_to((src / "frames.zarr").resolve())
-    frames = read_frames(src / "frames.zarr", gt=True)
     poses, attrs = read_group(src / "canonical" / "poses.zarr")
-    if setting in ("poses", "labels"):
+    if setting in TRUE_POSES:
         poses = {"rotations": frames.gt.rotations.astype(np.float32), "translation": frames.gt.translation.astype(np.float32)}
         attrs = {"provenance": {"stage": "njf_pose_oracle", "poses": "ground truth"}}
     write_group(dst / "canonical" / "poses.zarr", poses, attrs)
     labels, lattrs = read_group(src / "labels.zarr")
-    if setting == "labels":
+    if setting in TRUE_LABELS:
         labels = {"masks": frames.gt.masks, "normals": frames.gt.normals.astype(np.float32)}
         lattrs = {"normal_loss_weight": 1.0, "provenance": {"stage": "njf_pose_oracle", "labels": "ground truth"}}
     if setting == "normals":
@@ -63,12 +83,14 @@ def prepare(src: Path, dst: Path, setting: str) -> None:
     write_group(dst / "labels.zarr", labels, lattrs)
 
 
-def train(dst: Path, options: dict, reuse_coarse: Path | None = None) -> dict:
-    """Train njf_coarse (or copy reuse_coarse/njf_coarse) then njf_fine into dst (the rules' inputs); -> seconds per stage."""
+def train(dst: Path, options: dict, reuse_coarse: Path | None = None, fine_alone: bool = False) -> dict:
+    """Train njf_coarse (or copy reuse_coarse/njf_coarse) then njf_fine into dst (the rules' inputs), or only
+    njf_fine without a coarse stage (fine_alone); -> seconds per stage."""
     seconds = {}
-    if reuse_coarse is not None:
+    if reuse_coarse is not None and not fine_alone:
         shutil.copytree(reuse_coarse / "njf_coarse", dst / "njf_coarse", dirs_exist_ok=True)
-    for stage, coarse in (("coarse", None), ("fine", "njf_coarse"))[reuse_coarse is not None:]:
+    stages = [("fine", None)] if fine_alone else [("coarse", None), ("fine", "njf_coarse")][reuse_coarse is not None:]
+    for stage, coarse in stages:
         out = dst / f"njf_{stage}"
         out.mkdir(exist_ok=True)
         outputs = {"model": out / "model.pt", "mesh": out / "mesh.ply", "curves_csv": out / "curves.csv",
@@ -116,7 +138,7 @@ def main(argv=None):
     for setting in args.oracle:
         dst = args.scratch / f"{setting}{args.tag}"
         prepare(args.results, dst, setting)
-        seconds = train(dst, options, args.results if args.reuse_coarse else None)
+        seconds = train(dst, options, args.results if args.reuse_coarse else None, fine_alone=setting.startswith("truth"))
         bench = njf_pose_dependence.measure(dst)
         result["settings"][setting] = {"cpu_seconds": seconds, **bench}
         print(json.dumps({setting: result["settings"][setting]}, indent=1), flush=True)
