@@ -104,19 +104,27 @@ def test_learns_a_pose_dependent_bulge_and_not_a_shuffled_one():
     assert abs(control_gain) < 0.5 * gain, (control_gain, gain)
 
 
-def test_benchmark_unposes_a_known_displacement():
-    """benchmarks/njf_pose_dependence.unposed_ground_truth inverts the rig's own skinning: a surface
-    displaced along the rest normals by d_t and posed by the same rig comes back as d_t."""
+def _bench(name: str):
     import importlib.util
     import sys
     from pathlib import Path
-    from types import SimpleNamespace
 
     root = Path(__file__).resolve().parents[1]
-    sys.path.insert(0, str(root))
-    spec = importlib.util.spec_from_file_location("bench_pose_dependence", root / "benchmarks" / "njf_pose_dependence.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    for p in (root, root / "benchmarks"):
+        if str(p) not in sys.path:
+            sys.path.insert(0, str(p))
+    spec = importlib.util.spec_from_file_location(f"bench_{name}", root / "benchmarks" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_benchmark_unposes_a_known_displacement():
+    """benchmarks/njf_pose_dependence.unposed_ground_truth inverts the rig's own skinning: a surface
+    displaced along the rest normals by d_t and posed by the same rig comes back as d_t."""
+    from types import SimpleNamespace
+
+    bench = _bench("njf_pose_dependence")
     verts, faces, rig = toy_body(2)
     rot, amount = scene(5, seed=3)
     trans = torch.tensor([[0.1, -0.2, 0.3]]).expand(5, 3)
@@ -127,3 +135,39 @@ def test_benchmark_unposes_a_known_displacement():
     gt = SimpleNamespace(rotations=rot.numpy(), translation=trans.numpy(), mesh=lambda t: (posed[t], faces))
     got = bench.unposed_ground_truth(SimpleNamespace(gt=gt, T=5), verts, n.double(), rig.weights, rig, np.arange(len(verts)), batch=2)
     np.testing.assert_allclose(got, d.numpy(), atol=1e-5)
+
+
+def test_oracle_truth_settings_swap_in_what_they_name(tmp_path):
+    """benchmarks/njf_pose_oracle.prepare: truth_* put the ground truth's clothed rest mesh and rig in
+    place of the fitted ones, and each swaps in the true poses and labels exactly as its name says."""
+    from avatar.body.rig import read_rig
+    from avatar.io.frames import write_frames
+    from avatar.io.ply import read_ply
+    from avatar.io.store import read_group, write_group
+    from avatar.synth.subject import SynthConfig, generate_subject
+
+    oracle = _bench("njf_pose_oracle")
+    src = tmp_path / "src"
+    subject = generate_subject(SynthConfig(n_frames=4, height=32, width=32, subdivide=0))
+    write_frames(src / "frames.zarr", subject)
+    fitted = {"rotations": subject.gt.rotations.astype(np.float32) + 0.01,
+              "translation": subject.gt.translation.astype(np.float32) + 0.02}
+    write_group(src / "canonical" / "poses.zarr", fitted, {})
+    inferred = {"masks": np.full_like(subject.gt.masks, 7), "normals": np.zeros_like(subject.gt.normals, dtype=np.float32)}
+    write_group(src / "labels.zarr", inferred, {"normal_loss_weight": 0.1})
+    _, rig, faces, canonical, _ = oracle.njf_pose_dependence.synthetic_body(subject)
+    for setting, true_poses, true_labels in (("truth_all", True, True), ("truth_inferred", True, False),
+                                             ("truth_fitted", False, False)):
+        dst = tmp_path / setting
+        oracle.prepare(src, dst, setting)
+        for level in ("fine", "coarse"):
+            v, f = read_ply(dst / "canonical" / f"{level}.ply")
+            np.testing.assert_allclose(v, canonical.numpy(), atol=1e-6)
+            np.testing.assert_array_equal(f, faces.numpy())
+        np.testing.assert_allclose(read_rig(dst / "canonical" / "rig_fine.zarr").weights, rig.weights, atol=1e-6)
+        poses, _ = read_group(dst / "canonical" / "poses.zarr")
+        want = subject.gt.rotations if true_poses else fitted["rotations"]
+        np.testing.assert_allclose(poses["rotations"], want, atol=1e-6)
+        labels, attrs = read_group(dst / "labels.zarr")
+        np.testing.assert_array_equal(labels["masks"], subject.gt.masks if true_labels else inferred["masks"])
+        assert attrs["normal_loss_weight"] == (1.0 if true_labels else 0.1)
