@@ -18,8 +18,8 @@ plus --set overrides):
           inferred labels: does the field learn the folds from images once the canonical surface is right,
           and which of labels and poses then stops it.
 --reuse-coarse copies the results folder's njf_coarse instead of training it (only the fine stage runs).
-Except in the truth_* settings the fitted canonical meshes and rigs are kept (so shape error remains). Only this diagnostic reads
-ground truth; the method's stages are called exactly as the rules call them.
+Except in the truth_* settings the fitted canonical meshes and rigs are kept (so shape error remains).
+Only this diagnostic reads ground truth; the method's stages are called exactly as the rules call them.
 """
 
 import argparse
