@@ -18,6 +18,9 @@ Beside it:
   skinning and the ground truth's); `unposed_vs_wrinkle_*` says how much of it the wrinkles are.
 - `ceiling_*`: the ground truth's own wrinkle function driven by the variant's poses against the
   truth: what a perfect field could reach with those pose errors.
+- `matching_ceiling_*`: the wrinkles read at each vertex's rest-space match against those read at the
+  ground-truth vertex nearest it in each frame, the variant's mesh posed by its own rig at the true
+  poses: how well this benchmark can place a fitted surface's folds at all (1 on the truth's own mesh).
 """
 
 import argparse
@@ -32,7 +35,7 @@ from scipy.spatial import cKDTree
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from avatar.body.lbs import forward_kinematics  # noqa: E402
+from avatar.body.lbs import forward_kinematics, lbs  # noqa: E402
 from avatar.body.rig import read_rig  # noqa: E402
 from avatar.io.frames import read_frames  # noqa: E402
 from avatar.io.ply import read_ply  # noqa: E402
@@ -95,6 +98,22 @@ def unposed_ground_truth(frames, verts, normals, weights, rig, match, batch: int
     return np.concatenate(out)
 
 
+def posed_matches(frames, verts, weights, rig, batch: int = 8) -> np.ndarray:
+    """[T,N] index of the ground-truth vertex nearest each of verts [N,3] posed by its own rig (weights
+    [N,J]) at the true poses, per frame."""
+    v = torch.as_tensor(verts, dtype=torch.float32)
+    W = torch.as_tensor(weights, dtype=torch.float32)
+    rest = torch.as_tensor(np.asarray(rig.rest_joints), dtype=torch.float32)
+    rot = torch.as_tensor(frames.gt.rotations, dtype=torch.float32)
+    trans = torch.as_tensor(frames.gt.translation, dtype=torch.float32)
+    out = []
+    for a in range(0, frames.T, batch):
+        b = min(a + batch, frames.T)
+        posed = lbs(v.expand(b - a, -1, -1), W, rot[a:b], trans[a:b], rest, rig.parents).numpy()
+        out += [cKDTree(frames.gt.mesh(t)[0]).query(posed[t - a])[1] for t in range(a, b)]
+    return np.stack(out)
+
+
 def pooled_correlation(a: np.ndarray, b: np.ndarray) -> float:
     """Pearson correlation of two [T,M] signals, each column centred over T first."""
     a = a - a.mean(0, keepdims=True)
@@ -137,6 +156,7 @@ def measure(results: Path, variants=("njf_fine", "njf_coarse")) -> dict:
         truth = gt_d[:, match[keep]]  # [T,M]
         normals = vertex_normals(model.verts, model.faces).double()[keep]
         full = unposed_ground_truth(frames, verts[keep], normals, np.asarray(model_rig.weights)[keep], model_rig, match[keep])  # [T,M]
+        posed_truth = np.take_along_axis(gt_d, posed_matches(frames, verts[keep], np.asarray(model_rig.weights)[keep], model_rig), axis=1)
         centred_rms = lambda x: float(1e3 * np.sqrt(((x - x.mean(0)) ** 2).mean()))  # noqa: E731
         row = {"vertices": int(keep.sum()), "rms_mm": centred_rms(s[:, keep]), "wrinkle_rms_mm": centred_rms(truth),
                "unposed_rms_mm": centred_rms(full)}
@@ -146,6 +166,7 @@ def measure(results: Path, variants=("njf_fine", "njf_coarse")) -> dict:
         for split, ids in splits.items():
             if len(ids) > 1:
                 row[f"ceiling_{split}"] = pooled_correlation(ideal[ids], truth[ids])
+                row[f"matching_ceiling_{split}"] = pooled_correlation(posed_truth[ids], truth[ids])
                 row[f"unposed_correlation_{split}"] = pooled_correlation(s[ids][:, keep], full[ids])
                 row[f"unposed_vs_wrinkle_{split}"] = pooled_correlation(full[ids], truth[ids])
         result["variants"][variant] = row

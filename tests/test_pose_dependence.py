@@ -137,6 +137,31 @@ def test_benchmark_unposes_a_known_displacement():
     np.testing.assert_allclose(got, d.numpy(), atol=1e-5)
 
 
+
+def test_benchmark_posed_matches_find_the_same_vertices_on_the_same_surface():
+    """benchmarks/njf_pose_dependence.posed_matches: a mesh posed by its own rig and matched against the
+    same mesh posed by the same rig (1 mm off along its normals) finds each vertex itself in every frame;
+    with the knee joint moved along the limb the knee's vertices slide, and only they."""
+    from types import SimpleNamespace
+
+    bench = _bench("njf_pose_dependence")
+    verts, faces, rig = toy_body(2)
+    rot, _ = scene(4, seed=5)
+    trans = torch.zeros(4, 3)
+    n = vertex_normals(torch.as_tensor(verts), torch.as_tensor(faces))
+    posed = lbs(torch.as_tensor(verts) + 0.001 * n, torch.as_tensor(rig.weights), rot, trans,
+                torch.as_tensor(rig.rest_joints), rig.parents).numpy()
+    frames = SimpleNamespace(T=4, gt=SimpleNamespace(rotations=rot.numpy(), translation=trans.numpy(),
+                                                     mesh=lambda t: (posed[t], faces)))
+    got = bench.posed_matches(frames, verts, rig.weights, rig, batch=3)
+    np.testing.assert_array_equal(got, np.broadcast_to(np.arange(len(verts)), (4, len(verts))))
+    joints = np.asarray(rig.rest_joints).copy()
+    joints[2, 1] += 0.05  # the knee 5 cm along the limb: only what it bends slides
+    slid = bench.posed_matches(frames, verts, rig.weights, SimpleNamespace(rest_joints=joints, parents=rig.parents), batch=3)
+    off = slid != np.arange(len(verts))
+    knee = np.asarray(rig.weights)[:, 2] > 0
+    assert off.any() and not off[:, ~knee].any(), (off.sum(), off[:, ~knee].sum())
+
 def test_oracle_truth_settings_swap_in_what_they_name(tmp_path):
     """benchmarks/njf_pose_oracle.prepare: truth_* put the ground truth's clothed rest mesh and rig in
     place of the fitted ones, and each swaps in the true poses and labels exactly as its name says."""
