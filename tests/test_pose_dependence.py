@@ -137,7 +137,6 @@ def test_benchmark_unposes_a_known_displacement():
     np.testing.assert_allclose(got, d.numpy(), atol=1e-5)
 
 
-
 def test_benchmark_posed_matches_find_the_same_vertices_on_the_same_surface():
     """benchmarks/njf_pose_dependence.posed_matches: a mesh posed by its own rig and matched against the
     same mesh posed by the same rig (1 mm off along its normals) finds each vertex itself in every frame;
@@ -161,6 +160,7 @@ def test_benchmark_posed_matches_find_the_same_vertices_on_the_same_surface():
     off = slid != np.arange(len(verts))
     knee = np.asarray(rig.weights)[:, 2] > 0
     assert off.any() and not off[:, ~knee].any(), (off.sum(), off[:, ~knee].sum())
+
 
 def test_oracle_truth_settings_swap_in_what_they_name(tmp_path):
     """benchmarks/njf_pose_oracle.prepare: truth_* put the ground truth's clothed rest mesh and rig in
