@@ -75,6 +75,12 @@ def njf_displacement(model, rotations, batch: int = 4) -> np.ndarray:
     return np.concatenate(out)
 
 
+def rig_tensors(frames, verts, weights, rig, dtype):
+    """verts [N,3], weights [N,J], the rig's rest joints [J,3], the true rotations [T,J,3] and translations [T,3] as tensors."""
+    return tuple(torch.as_tensor(np.asarray(x), dtype=dtype) for x in
+                 (verts, weights, rig.rest_joints, frames.gt.rotations, frames.gt.translation))
+
+
 def unposed_ground_truth(frames, verts, normals, weights, rig, match, batch: int = 8) -> np.ndarray:
     """[T,N] the ground truth's posed surface taken back to this mesh's canonical space by this rig's
     own skinning at the true poses, along the rest normals [N,3]: what a perfect field would have to
@@ -82,11 +88,7 @@ def unposed_ground_truth(frames, verts, normals, weights, rig, match, batch: int
 
     verts [N,3], weights [N,J]: vertices of the variant's canonical mesh and their skinning weights in
     its rig (rest joints, parents); match [N]: each vertex's ground-truth vertex."""
-    v = torch.as_tensor(verts, dtype=torch.float64)
-    W = torch.as_tensor(weights, dtype=torch.float64)
-    rest = torch.as_tensor(np.asarray(rig.rest_joints), dtype=torch.float64)
-    rot = torch.as_tensor(frames.gt.rotations, dtype=torch.float64)
-    trans = torch.as_tensor(frames.gt.translation, dtype=torch.float64)
+    v, W, rest, rot, trans = rig_tensors(frames, verts, weights, rig, torch.float64)
     out = []
     for a in range(0, frames.T, batch):
         ids = range(a, min(a + batch, frames.T))
@@ -101,11 +103,7 @@ def unposed_ground_truth(frames, verts, normals, weights, rig, match, batch: int
 def posed_matches(frames, verts, weights, rig, batch: int = 8) -> np.ndarray:
     """[T,N] index of the ground-truth vertex nearest each of verts [N,3] posed by its own rig (weights
     [N,J]) at the true poses, per frame."""
-    v = torch.as_tensor(verts, dtype=torch.float32)
-    W = torch.as_tensor(weights, dtype=torch.float32)
-    rest = torch.as_tensor(np.asarray(rig.rest_joints), dtype=torch.float32)
-    rot = torch.as_tensor(frames.gt.rotations, dtype=torch.float32)
-    trans = torch.as_tensor(frames.gt.translation, dtype=torch.float32)
+    v, W, rest, rot, trans = rig_tensors(frames, verts, weights, rig, torch.float32)
     out = []
     for a in range(0, frames.T, batch):
         b = min(a + batch, frames.T)
@@ -155,8 +153,9 @@ def measure(results: Path, variants=("njf_fine", "njf_coarse")) -> dict:
         ideal = wrinkles.displacement(torch.as_tensor(poses["rotations"])).numpy()[:, match[keep]]  # [T,M]
         truth = gt_d[:, match[keep]]  # [T,M]
         normals = vertex_normals(model.verts, model.faces).double()[keep]
-        full = unposed_ground_truth(frames, verts[keep], normals, np.asarray(model_rig.weights)[keep], model_rig, match[keep])  # [T,M]
-        posed_truth = np.take_along_axis(gt_d, posed_matches(frames, verts[keep], np.asarray(model_rig.weights)[keep], model_rig), axis=1)
+        weights = np.asarray(model_rig.weights)[keep]
+        full = unposed_ground_truth(frames, verts[keep], normals, weights, model_rig, match[keep])  # [T,M]
+        posed_truth = np.take_along_axis(gt_d, posed_matches(frames, verts[keep], weights, model_rig), axis=1)
         centred_rms = lambda x: float(1e3 * np.sqrt(((x - x.mean(0)) ** 2).mean()))  # noqa: E731
         row = {"vertices": int(keep.sum()), "rms_mm": centred_rms(s[:, keep]), "wrinkle_rms_mm": centred_rms(truth),
                "unposed_rms_mm": centred_rms(full)}
