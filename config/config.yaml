@@ -190,6 +190,9 @@ canonical:
   pose_joints: all
   # Render and compare at this fraction of the frame resolution.
   resolution_scale: 1.0
+  # How far each rest joint follows the mean displacement of its vertices: 0 keeps the shaped template's
+  # joints, 1 moves each with its vertices (whose displacement is garment and pose compensation too).
+  joint_follow: 0.0
   # Save a resumable checkpoint every this many steps.
   checkpoint_every: 50
 

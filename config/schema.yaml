@@ -511,6 +511,7 @@ properties:
       flow_pairs: {description: "Pairs of consecutive train frames the flow term compares per step, drawn from (seed, iteration); 0 = all.", type: integer, minimum: 0, default: 8}
       flow_visibility_every: {description: Steps between updates of which vertices the flow term compares (z-buffer of every train frame at the current poses)., type: integer, minimum: 1, default: 50}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+      joint_follow: {description: "How far each rest joint follows the skin-weighted mean displacement of its vertices: 0 keeps the shaped template's joints (fit_body_shape's body model places them), 1 moves each joint with its vertices (the fitted displacement mixes garment, pose compensation and shape correction).", type: number, minimum: 0, maximum: 1, default: 0.0}
       checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 50}
       log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
       seed: {description: Seed of the mini-batch sampling., type: integer, default: 0}

@@ -11,6 +11,7 @@ dependence the field keeps is a clean function of the pose, so its sign follows 
 """
 
 import numpy as np
+import pytest
 import torch
 
 from avatar.models.njf import NJFModel
@@ -196,3 +197,26 @@ def test_oracle_truth_settings_swap_in_what_they_name(tmp_path):
         labels, attrs = read_group(dst / "labels.zarr")
         np.testing.assert_array_equal(labels["masks"], subject.gt.masks if true_labels else inferred["masks"])
         assert attrs["normal_loss_weight"] == (1.0 if true_labels else 0.1)
+
+
+def test_rig_joints_benchmark_finds_a_moved_joint(tmp_path):
+    """benchmarks/rig_joints.measure: the true rig scores 0 mm; one major joint moved 5 cm is the
+    worst major joint, at 50 mm, and the median over all joints stays 0."""
+    from avatar.body.rig import Rig, write_rig
+    from avatar.io.frames import write_frames
+    from avatar.synth.subject import SynthConfig, generate_subject
+
+    bench = _bench("rig_joints")
+    subject = generate_subject(SynthConfig(n_frames=2, height=32, width=32, subdivide=0))
+    write_frames(tmp_path / "frames.zarr", subject)
+    truth = bench.synthetic_body(subject)[1]
+    write_rig(tmp_path / "template" / "shaped_rig.zarr", truth)
+    elbow = list(truth.joint_names).index("lowerarm01.L")
+    joints = np.asarray(truth.rest_joints).copy()
+    joints[elbow] += [0.0, 0.03, 0.04]
+    write_rig(tmp_path / "canonical" / "rig_coarse.zarr", Rig(list(truth.joint_names), truth.parents, joints, truth.weights))
+    got = bench.measure(tmp_path)
+    assert got["shaped"]["major_max_mm"] == pytest.approx(0, abs=1e-3)
+    assert got["canonical"]["worst_major_joint"] == "lowerarm01.L"
+    assert got["canonical"]["major_max_mm"] == pytest.approx(50, abs=1e-3)
+    assert got["canonical"]["median_mm"] == pytest.approx(0, abs=1e-3)

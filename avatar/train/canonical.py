@@ -7,8 +7,9 @@ avatar.eval.refine's). The fit's quality against ground truth is measured by ava
 The paper's pre-processing (Section 3): the canonical mesh is posed by LBS and rendered with the
 differentiable mesh renderer; rendered masks and normals are compared with the pseudo-labels.
 Vertices use the Large Steps parameterisation u = (I + lambda L) x, optimised by AdamUniform;
-pose corrections (joint rotations and root translation, per frame) use Adam. Rest joints follow the
-mesh: each moves with the skin-weighted mean displacement of its vertices. While the poses are fitted,
+pose corrections (joint rotations and root translation, per frame) use Adam. Rest joints stay the
+shaped template's by default; with `joint_follow` > 0 each moves by that fraction of the skin-weighted
+mean displacement of its vertices. While the poses are fitted,
 the images' optical flow between consecutive train frames constrains their relative motion
 (avatar.train.pose_flow, weight w_flow; the shape is held for that term).
 
@@ -102,6 +103,11 @@ class FitConfig:
     the current poses)."""
     resolution_scale: float = 1.0
     """Render and compare at this fraction of the frame resolution."""
+    joint_follow: float = 0.0
+    """How far each rest joint follows the skin-weighted mean displacement of its vertices, in [0, 1]:
+    0 keeps the shaped template's joints (fit_body_shape's body model places them), 1 moves each joint
+    with its vertices. The fitted displacement is garment, pose compensation and shape correction mixed,
+    so its mean is a poor joint estimate (docs/architecture.md, "Canonical fit")."""
     checkpoint_every: int = 50
     """Save a resumable checkpoint every this many steps."""
     log_every: int = 10
@@ -111,7 +117,10 @@ class FitConfig:
 
     @classmethod
     def from_dict(cls, d: dict | None) -> "FitConfig":
-        return settings_from_dict(cls, d, "canonical")
+        cfg = settings_from_dict(cls, d, "canonical")
+        if not 0.0 <= cfg.joint_follow <= 1.0:
+            raise ValueError(f"canonical: joint_follow must be in [0, 1], got {cfg.joint_follow}")
+        return cfg
 
 
 def prepare_mesh(template_verts, template_faces, rig: Rig, target_faces: int):
@@ -235,7 +244,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         posing = it >= start_pose
         flowing = flow is not None and posing
         x = model.verts()
-        joints = rest_joints0 + regressor @ (x - x0)
+        joints = rest_joints0 + cfg.joint_follow * (regressor @ (x - x0))
         smooth = x.sum() * 0.0
         if cfg.w_smooth > 0 or flowing:  # these terms need every train frame's pose; the batch takes its rows
             rot_all = corrected_rotations(rot0, model.d_rot, pose_mask, axes)
@@ -290,7 +299,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
 
     with torch.no_grad():
         x = model.verts()
-        joints = rest_joints0 + regressor @ (x - x0)
+        joints = rest_joints0 + cfg.joint_follow * (regressor @ (x - x0))
         rotations = frames.rotations.astype(np.float32).copy()  # [T,J,3]: test rows keep the input poses
         translation = frames.translation.astype(np.float32).copy()  # [T,3]
         rotations[train] = corrected_rotations(rot0, model.d_rot, pose_mask, axes).cpu().numpy()
