@@ -35,12 +35,12 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
+from avatar.body.rig import write_rig  # noqa: E402
 from avatar.io.frames import read_frames  # noqa: E402
+from avatar.io.ply import write_ply  # noqa: E402
 from avatar.io.store import read_group, write_group  # noqa: E402
 from avatar.train.njf import train_njf  # noqa: E402
 import njf_pose_dependence  # noqa: E402
-from avatar.body.rig import write_rig  # noqa: E402
-from avatar.io.ply import write_ply  # noqa: E402
 
 SETTINGS = ("fitted", "poses", "labels", "normals", "truth_all", "truth_inferred", "truth_fitted")
 TRUE_POSES = ("poses", "labels", "truth_all", "truth_inferred")

@@ -207,6 +207,10 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     rest_joints0 = torch.as_tensor(rig.rest_joints, dtype=torch.float32, device=device)
     parents = torch.as_tensor(rig.parents, device=device)
     x0 = torch.as_tensor(V0, device=device)
+
+    def rest_joints(x: torch.Tensor) -> torch.Tensor:  # [J,3] for vertices x [N,3] (FitConfig.joint_follow)
+        return rest_joints0 + cfg.joint_follow * (regressor @ (x - x0))
+
     pose_mask = torch.as_tensor(corrected_joints(rig, cfg.pose_joints), dtype=torch.float32, device=device)[:, None]
     axes = torch.as_tensor(bone_axes(rig), device=device)
     lap = to_torch_sparse(uniform_laplacian(F, len(V0)), device=device, dtype=torch.float32)
@@ -244,7 +248,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         posing = it >= start_pose
         flowing = flow is not None and posing
         x = model.verts()
-        joints = rest_joints0 + cfg.joint_follow * (regressor @ (x - x0))
+        joints = rest_joints(x)
         smooth = x.sum() * 0.0
         if cfg.w_smooth > 0 or flowing:  # these terms need every train frame's pose; the batch takes its rows
             rot_all = corrected_rotations(rot0, model.d_rot, pose_mask, axes)
@@ -299,7 +303,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
 
     with torch.no_grad():
         x = model.verts()
-        joints = rest_joints0 + cfg.joint_follow * (regressor @ (x - x0))
+        joints = rest_joints(x)
         rotations = frames.rotations.astype(np.float32).copy()  # [T,J,3]: test rows keep the input poses
         translation = frames.translation.astype(np.float32).copy()  # [T,3]
         rotations[train] = corrected_rotations(rot0, model.d_rot, pose_mask, axes).cpu().numpy()
