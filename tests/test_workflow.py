@@ -186,7 +186,7 @@ def test_configured_model_that_is_missing_stops_the_dag(workdir):
     (workdir / "config" / "model.yaml").write_text("models:\n  sapiens_seg: models/seg.onnx\n")
     res = snakemake(workdir, TARGET, "-n", "--configfile", "config/model.yaml")
     out = res.stdout + res.stderr
-    assert res.returncode != 0 and "MissingInputException" in out and "models/seg.onnx" in out, out[-2000:]
+    assert res.returncode != 0 and "config models: sapiens_seg = models/seg.onnx does not exist" in out, out[-2000:]
 
 
 @pytest.mark.slow

@@ -1,7 +1,7 @@
 """A weak normal prior from the silhouette alone ("inflation"): a prior, not a measurement.
 
 Each body part is treated as a tube whose cross-section is a circle of the local radius R:
-- d: distance to the mask boundary (cv2.distanceTransform, minus half a pixel);
+- d: distance to the mask boundary (the exact Euclidean distance transform, minus half a pixel);
 - R: local radius, the ridge height of d reached from each pixel. Because d is 1-Lipschitz,
   the max of d within a disk of radius k is d + k until the disk reaches the ridge; R is that max
   at the first k (1, 2, 4, ...) where it falls short of d + k (a few dilations, vectorised);
@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass
 
 import cv2
 import numpy as np
+from scipy import ndimage
 from tqdm import tqdm
 
 DEFAULT_WEIGHT = 0.1  # recommended normal-loss weight relative to a measured normal map
@@ -54,7 +55,9 @@ def inflate_height(mask: np.ndarray, params: InflationParams | None = None) -> n
     m = (np.asarray(mask) > 0).astype(np.uint8)
     if not m.any():
         return np.zeros(m.shape, np.float32)
-    d = cv2.distanceTransform(m, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    # scipy, not cv2.distanceTransform(DIST_MASK_PRECISE): OpenCV's vectorised path returns one of two
+    # results (1e-6 apart) from call to call on the same mask, which made runs irreproducible.
+    d = ndimage.distance_transform_edt(m)
     d = np.where(m > 0, np.maximum(d - 0.5, 0.25), 0).astype(np.float32)
     R = local_radius(d, params.max_radius_px)
     h = np.sqrt(np.maximum(2.0 * R * d - d * d, 0.0)).astype(np.float32)

@@ -25,6 +25,7 @@ rule fit_canonical:
             category="Training",
         ),
     params:
+        upstream=upstream("fit_canonical"),
         options=config["canonical"],
         waft=lambda wildcards: label_models(wildcards).get("waft", ""),
         checkpoint="results/{dataset}/{subject}/canonical/fit_checkpoint.pt",
@@ -47,6 +48,7 @@ rule subdivide_canonical:
         mesh="results/{dataset}/{subject}/canonical/fine.ply",
         rig=directory("results/{dataset}/{subject}/canonical/rig_fine.zarr"),
     params:
+        upstream=upstream("subdivide_canonical"),
         options=config["subdivision"],
     log:
         "results/{dataset}/{subject}/logs/subdivide_canonical.log",

@@ -1,9 +1,14 @@
 # Input functions, config validation and wildcard constraints shared by every rule.
 
+import hashlib
+import json
 import os
 import re
 from pathlib import Path
 
+from snakemake.exceptions import WorkflowError
+from snakemake.io import apply_wildcards
+from snakemake.iocontainers import Wildcards
 from snakemake.utils import validate
 
 
@@ -83,6 +88,19 @@ def _check_variants():
 
 
 _check_variants()
+
+
+def _check_models():
+    """A model path that is set must exist: checked before the DAG, since on an existing results tree Snakemake
+    would otherwise keep the labels made without it and say nothing."""
+    missing = {key: path for key, path in config.get("models", {}).items()
+               if path and not Path(path).expanduser().is_file()}
+    if missing:
+        raise WorkflowError("config models: " + "; ".join(f"{key} = {path} does not exist" for key, path in missing.items())
+                            + " (leave a key empty to use the classical fallback)")
+
+
+_check_models()
 
 
 def _alternation(names):
@@ -371,6 +389,70 @@ def subject_animations(wildcards):
         f"results/{wildcards.dataset}/{wildcards.subject}/animation/{m}.mp4"
         for m in MOTIONS
     ]
+
+
+# Rerun triggers that reach every result. Snakemake reruns a job whose params changed, but a job whose
+# output is missing (the outputs of a killed job are deleted) runs again only when a consumer has to run:
+# after a changed setting and a kill, the consumers, still older than nothing, kept the old results. So
+# every rule's params carry `upstream`, a digest of what its inputs are made of: the params of every rule
+# upstream of it, and the size and mtime of the files from outside results/ (subject data, models,
+# motions). A changed setting changes the recorded params of every result downstream of it, and the same
+# command brings them all back in line, killed or not. The digest is read off the rules' own input and
+# params declarations (Snakemake's Rule.expand_input and Rule.is_producer), so it cannot drift from them.
+
+_DIGESTS = {}
+
+
+def upstream(rule_name):
+    """The `upstream` params function of rule `rule_name` (see above)."""
+    return lambda wildcards: _upstream_digest(rule_name, dict(wildcards.items()))
+
+
+def _digest(value):
+    return hashlib.sha256(json.dumps(value, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+
+def _rule_digest(rule_name, wildcards):
+    """Digest of one job: its own params (but `upstream`) and the digest of its inputs."""
+    spec = workflow.get_rule(rule_name)
+    wc = Wildcards(fromdict=wildcards)
+    own = {}
+    for name, value in spec.params.items():
+        if name == "upstream":
+            continue
+        if callable(value):
+            value = value(wc)
+        elif isinstance(value, str):
+            value = apply_wildcards(value, wildcards)
+        own[name] = value
+    return _digest([rule_name, own, _upstream_digest(rule_name, wildcards)])
+
+
+def _upstream_digest(rule_name, wildcards):
+    key = (rule_name, tuple(sorted(wildcards.items())))
+    if key not in _DIGESTS:
+        inputs = workflow.get_rule(rule_name).expand_input(Wildcards(fromdict=wildcards))[0]
+        parts = []
+        for path in sorted(set(map(str, inputs))):
+            producers = [r for r in workflow.rules if r.is_producer(path)]
+            if len(producers) > 1:
+                raise WorkflowError(f"{path}: made by several rules {[r.name for r in producers]}")
+            if producers:
+                parts.append([path, _rule_digest(producers[0].name, producers[0].get_wildcards(path))])
+            else:
+                parts.append([path, _file_identity(Path(path))])
+        _DIGESTS[key] = _digest(parts)
+    return _DIGESTS[key]
+
+
+def _file_identity(path):
+    """Size and mtime of a file from outside results/, or of every file in a folder (sorted)."""
+    if path.is_file():
+        st = path.stat()
+        return [st.st_size, st.st_mtime_ns]
+    if path.is_dir():
+        return [[str(p.relative_to(path)), *_file_identity(p)] for p in sorted(path.rglob("*")) if p.is_file()]
+    return "missing"
 
 
 def all_metrics():

@@ -12,6 +12,8 @@ rule evaluate_fit:
         poses=rules.fit_canonical.output.poses,
     output:
         report="results/{dataset}/{subject}/canonical/eval/fit_quality.json",
+    params:
+        upstream=upstream("evaluate_fit"),
     log:
         "results/{dataset}/{subject}/logs/evaluate_fit.log",
     benchmark:
@@ -34,6 +36,7 @@ rule refine_test_poses:
     output:
         poses=directory("results/{dataset}/{subject}/{variant}/eval/poses.zarr"),
     params:
+        upstream=upstream("refine_test_poses"),
         kind=lambda wildcards: variant_kind(wildcards.variant),
         options=config["refinement"],
         waft=lambda wildcards: label_models(wildcards).get("waft", ""),
@@ -58,6 +61,7 @@ rule evaluate_geometry:
     output:
         csv="results/{dataset}/{subject}/{variant}/eval/geometry.csv",
     params:
+        upstream=upstream("evaluate_geometry"),
         kind=lambda wildcards: variant_kind(wildcards.variant),
         evaluation=config["evaluation"],
     log:
@@ -85,6 +89,7 @@ rule evaluate_rendering:
         csv="results/{dataset}/{subject}/{variant}/eval/rendering.csv",
         images=directory("results/{dataset}/{subject}/{variant}/eval/images"),
     params:
+        upstream=upstream("evaluate_rendering"),
         kind=lambda wildcards: "gaussians" if wildcards.variant == GAUSSIAN_VARIANT else "njf",
         options={k: v for k, v in config["rendering"].items() if k != "variants"},
         refinement=config["refinement"],
@@ -111,6 +116,7 @@ rule collect_metrics:
             category="Metrics",
         ),
     params:
+        upstream=upstream("collect_metrics"),
         variants=VARIANTS,
         rendering_variants=[v for v in RENDERING_VARIANTS if v in VARIANTS],
     log:
@@ -131,6 +137,7 @@ rule collect_ablation:
     output:
         csv="results/{dataset}/{subject}/ablation.csv",
     params:
+        upstream=upstream("collect_ablation"),
         variants=ABLATION_VARIANTS,
     log:
         "results/{dataset}/{subject}/logs/collect_ablation.log",

@@ -15,6 +15,7 @@ rule export:
         mesh="results/{dataset}/{subject}/export/mesh_canonical.ply",
         summary="results/{dataset}/{subject}/export/export.json",
     params:
+        upstream=upstream("export"),
         kind=avatar_kind,
         avatar=config["avatar"],
         export=config["export"],
@@ -52,6 +53,7 @@ rule animate:
         ),
         summary="results/{dataset}/{subject}/animation/{motion}.json",
     params:
+        upstream=upstream("animate"),
         kind=avatar_kind,
         animation=config["animation"],
     log:

@@ -10,6 +10,7 @@ rule ingest_subject:
     output:
         frames=directory("results/{dataset}/{subject}/frames.zarr"),
     params:
+        upstream=upstream("ingest_subject"),
         source=subject_source,
         rig=lambda wildcards: (subject_rig(wildcards) or [None])[0],
     log:

@@ -15,6 +15,7 @@ rule align_train_poses:
     output:
         poses=directory("results/{dataset}/{subject}/gaussians/aligned_poses.zarr"),
     params:
+        upstream=upstream("align_train_poses"),
         options=config["gaussians"]["align"],
         refinement=config["refinement"],
     log:
@@ -42,6 +43,7 @@ rule train_gaussians:
         **GAUSSIAN_OUTPUTS,
         poses=directory(GAUSSIAN_POSES),
     params:
+        upstream=upstream("train_gaussians"),
         options=config["gaussians"]["train"],
         waft=lambda wildcards: label_models(wildcards).get("waft", ""),
         checkpoint="results/{dataset}/{subject}/gaussians/checkpoint.pt",
@@ -67,6 +69,7 @@ rule export_gaussians:
         canonical="results/{dataset}/{subject}/export/gaussians_canonical.ply",
         posed=f"results/{{dataset}}/{{subject}}/export/gaussians_frame_{config['gaussians']['export_frame']}.ply",
     params:
+        upstream=upstream("export_gaussians"),
         frame=config["gaussians"]["export_frame"],
     log:
         "results/{dataset}/{subject}/logs/export_gaussians.log",

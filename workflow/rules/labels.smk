@@ -13,6 +13,7 @@ rule infer_labels:
     output:
         labels=directory("results/{dataset}/{subject}/labels.zarr"),
     params:
+        upstream=upstream("infer_labels"),
         models=label_models,
         options=config["labels"],
     log:
@@ -34,6 +35,7 @@ rule infer_flow:
     output:
         flow=directory("results/{dataset}/{subject}/flow.zarr"),
     params:
+        upstream=upstream("infer_flow"),
         models=label_models,
         options=config["flow"],
     log:

@@ -21,6 +21,7 @@ rule train_njf_coarse:
     output:
         **NJF_OUTPUTS,
     params:
+        upstream=upstream("train_njf_coarse"),
         options=njf_options,
         waft=lambda wildcards: label_models(wildcards).get("waft", ""),
         checkpoint=NJF_CHECKPOINT,
@@ -53,6 +54,7 @@ rule train_njf_fine:
     output:
         **NJF_OUTPUTS,
     params:
+        upstream=upstream("train_njf_fine"),
         options=njf_options,
         waft=lambda wildcards: label_models(wildcards).get("waft", ""),
         checkpoint=NJF_CHECKPOINT,

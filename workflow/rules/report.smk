@@ -21,6 +21,7 @@ rule report:
             category="Reports",
         ),
     params:
+        upstream=upstream("report"),
         kind=avatar_kind,
         options=config["report"],
     log:
@@ -40,6 +41,8 @@ rule summary:
     output:
         csv="results/summary.csv",
         html=report("results/summary.html", caption="../report/summary.rst", category="Reports"),
+    params:
+        upstream=upstream("summary"),
     log:
         "results/logs/summary.log",
     benchmark:

@@ -16,6 +16,7 @@ rule fit_body_shape:
         rig=directory("results/{dataset}/{subject}/template/shaped_rig.zarr"),
         report="results/{dataset}/{subject}/template/shape_report.json",
     params:
+        upstream=upstream("fit_body_shape"),
         options=config["body_shape"],
         checkpoint="results/{dataset}/{subject}/template/shape_checkpoint.pt",
     log:

@@ -7,6 +7,7 @@ rule build_template:
         mesh="results/{dataset}/{subject}/template/mesh.ply",
         rig=directory("results/{dataset}/{subject}/template/rig.zarr"),
     params:
+        upstream=upstream("build_template"),
         template=subject_template,
     log:
         "results/{dataset}/{subject}/logs/build_template.log",
