@@ -298,3 +298,26 @@ def test_fit_starts_from_the_shape_fits_translations(subject, tmp_path):
     with pytest.raises(ValueError, match=f"shape_report.json: 'translation_correction_m' lacks train frames \\[{train[0]}\\]"):
         fit_canonical(own / "frames.zarr", own / "labels.zarr", own / "mesh.ply", own / "rig.zarr",
                       outputs(tmp_path / "bad"), options, shape_report=report)
+
+
+def test_remeshing_on_the_base_template_is_stable_under_tiny_changes(subject):
+    """The shaped template is an optimiser's output: remeshing it directly turned a 1e-9 change of its
+    vertices into another topology (and millimetres downstream). Remeshed on the base template and carried
+    over, the coarse mesh keeps its faces and moves by about the change."""
+    base, faces = read_ply(subject / "mesh.ply")
+    rig = read_rig(subject / "rig.zarr")
+    shaped = 1.05 * base + np.array([0.0, 0.01, 0.0])  # a shape change: scaled and lifted
+    V0, F0, W0, _ = canonical.prepare_mesh(shaped, faces, rig, 800, base_verts=base)
+    rng = np.random.default_rng(0)
+    for eps in (1e-9, 1e-6):
+        V, F, W, _ = canonical.prepare_mesh(shaped + eps * rng.standard_normal(shaped.shape), faces, rig, 800,
+                                            base_verts=base)
+        assert np.array_equal(F, F0) and np.array_equal(W, W0)
+        assert np.abs(V - V0).max() <= 5 * eps + 2.5e-7  # float32 output: 1.2e-7 is one step at 1.6 m
+    # The carried vertices lie on the shaped surface, as the remeshed base does on the base.
+    import igl
+
+    dist = np.sqrt(igl.point_mesh_squared_distance(V0.astype(np.float64), shaped.astype(np.float64), faces)[0])
+    assert dist.max() < 1e-5
+    with pytest.raises(ValueError, match="share one topology"):
+        canonical.prepare_mesh(shaped[:-1], faces, rig, 800, base_verts=base)

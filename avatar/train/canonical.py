@@ -36,6 +36,7 @@ from avatar.device import get_device
 from avatar.geometry.large_steps import AdamUniform, LargeSteps
 from avatar.geometry.operators import to_torch_sparse, uniform_laplacian
 from avatar.geometry.remesh import remesh
+from avatar.geometry.sdf import closest_point_weights
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply, write_ply
@@ -123,10 +124,25 @@ class FitConfig:
         return cfg
 
 
-def prepare_mesh(template_verts, template_faces, rig: Rig, target_faces: int):
-    """Remesh the template and transfer its skin weights robustly -> (V [n,3], F [m,3], W [n,J], matched [n])."""
-    V, F = remesh(template_verts, template_faces, target_faces)
-    W, matched = transfer_skin_weights(template_verts, template_faces, rig.weights, V, F)
+def prepare_mesh(template_verts, template_faces, rig: Rig, target_faces: int, base_verts=None):
+    """Remesh the template and transfer its skin weights robustly -> (V [n,3], F [m,3], W [n,J], matched [n]).
+
+    base_verts [N,3]: the same template before fit_body_shape shaped it (one topology, template_faces). The
+    remeshing and the weight transfer then run on it, and the remeshed vertices are carried onto the shaped
+    template [N,3] by their closest-point barycentric coordinates on it. Remeshing decides its topology by
+    discrete choices (edge flips, collapses) that a 1e-9 change of the input can turn, and the shaped
+    template comes out of an optimisation against the labels; the base template is a function of the config
+    alone, so the coarse mesh's topology no longer depends on the labels and the fit varies smoothly with
+    them. Without base_verts the template itself is remeshed.
+    """
+    template_verts = np.asarray(template_verts, dtype=np.float64)
+    base = template_verts if base_verts is None else np.asarray(base_verts, dtype=np.float64)
+    if base.shape != template_verts.shape:
+        raise ValueError(f"prepare_mesh: the base template has {len(base)} vertices, the shaped one "
+                         f"{len(template_verts)} (they must share one topology)")
+    V_base, F = remesh(base, template_faces, target_faces)
+    W, matched = transfer_skin_weights(base, template_faces, rig.weights, V_base, F)
+    V = closest_point_weights(V_base, base, template_faces) @ template_verts
     log.info("remeshed template: %d -> %d faces, %d vertices, %.1f%% matched for skin weights",
              len(template_faces), len(F), len(V), 100.0 * np.mean(matched))
     return V.astype(np.float32), F.astype(np.int64), W.astype(np.float32), matched
@@ -169,12 +185,13 @@ def shape_translations(report_path, train: np.ndarray) -> np.ndarray:
 
 
 def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, options: dict | None = None,
-                  shape_report=None, waft_model: str | None = None) -> dict:
+                  shape_report=None, waft_model: str | None = None, base_mesh_path=None) -> dict:
     """Fit the canonical mesh and poses; write every artifact named in `outputs`.
 
     shape_report: fit_body_shape's shape_report.json when mesh/rig are its shaped body (the fit then
     starts from its translation corrections), or None. waft_model: a WAFT ONNX file for the flow term
-    (canonical.w_flow > 0), or None (OpenCV DIS).
+    (canonical.w_flow > 0), or None (OpenCV DIS). base_mesh_path: the template before it was shaped
+    (build_template's mesh.ply), remeshed in its place (prepare_mesh), or None.
 
     outputs keys: mesh (coarse.ply), rig (rig_coarse.zarr), poses (poses.zarr), report (fit_report.json),
     curves_csv, curves_png, checkpoint (.pt, kept for resuming).
@@ -190,7 +207,13 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     t_verts, t_faces = read_ply(mesh_path)
     rig = read_rig(rig_path)
     check_pose_joints(frames.J, frames.provenance.get("joint_names"), rig, f"{frames_path} (poses)", str(rig_path))
-    V0, F, W, matched = prepare_mesh(t_verts, t_faces, rig, cfg.target_faces)
+    base_verts = None
+    if base_mesh_path is not None:
+        base_verts, base_faces = read_ply(base_mesh_path)
+        if not np.array_equal(base_faces, t_faces):
+            raise ValueError(f"{base_mesh_path}: not the topology of {mesh_path} (the template before and after "
+                             "fit_body_shape must share one)")
+    V0, F, W, matched = prepare_mesh(t_verts, t_faces, rig, cfg.target_faces, base_verts)
 
     # Everything below is indexed by position in `train`, not by frame id.
     w2c = torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32, device=device)
@@ -226,6 +249,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
 
     ckpt = Checkpoint(outputs["checkpoint"], fingerprint(
         {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path,
+         **({"base_mesh": base_mesh_path} if base_mesh_path is not None else {}),
          **({"shape_report": shape_report} if shape_report is not None else {}),
          **({"waft": waft_model} if waft_model and flow is not None else {})},
         dataclasses.asdict(cfg)), stage="fit_canonical")

@@ -12,6 +12,7 @@ rule fit_canonical:
         mesh=rules.fit_body_shape.output.mesh,
         rig=rules.fit_body_shape.output.rig,
         shape_report=rules.fit_body_shape.output.report,
+        template=rules.build_template.output.mesh,
         models=flow_model_files,
     output:
         mesh="results/{dataset}/{subject}/canonical/coarse.ply",

@@ -1,5 +1,5 @@
-"""Rule fit_canonical: shaped template (+ its translation corrections) + labels + poses -> fitted coarse
-mesh, its rig and refined poses."""
+"""Rule fit_canonical: shaped template (+ its translation corrections, and the unshaped template it is
+remeshed on) + labels + poses -> fitted coarse mesh, its rig and refined poses."""
 
 from typing import TYPE_CHECKING
 
@@ -15,5 +15,5 @@ with stage_logging(snakemake.log[0], "fit_canonical", snakemake.threads):
     fit_canonical(
         snakemake.input.frames, snakemake.input.labels, snakemake.input.mesh, snakemake.input.rig,
         outputs, snakemake.params.options, shape_report=snakemake.input.shape_report,
-        waft_model=snakemake.params.waft or None,
+        waft_model=snakemake.params.waft or None, base_mesh_path=snakemake.input.template,
     )
