@@ -61,7 +61,7 @@ njf:
     resolution: 32
     channels: 8
     resolution_scale: 1.0
-    checkpoint_every: 10
+    checkpoint_every: 5  # below iterations, as in the coarse stage: a kill mid-stage resumes
 # Gaussians: the cpu preset's learning rates and refinement (see cpu.yaml), the paper's weights, at toy sizes.
 gaussians:
   align:

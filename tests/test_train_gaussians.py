@@ -2,6 +2,8 @@
 frames, resume after a kill, the 3DGS PLY export, and evaluate_rendering's protocol."""
 
 import json
+import logging
+import os
 
 import numpy as np
 import pandas as pd
@@ -361,6 +363,48 @@ def test_killed_training_resumes_from_checkpoint(subject, tmp_path, monkeypatch)
         assert np.allclose(a[k], b[k], atol=1e-5), k
     pa, pb = read_group(full["poses"])[0], read_group(resumed["poses"])[0]
     assert np.allclose(pa["rotations"], pb["rotations"], atol=1e-6) and np.allclose(pa["translation"], pb["translation"], atol=1e-6)
+
+
+def test_checkpoint_is_kept_when_the_njf_model_is_rewritten_with_identical_weights(subject, tmp_path, monkeypatch,
+                                                                                   caplog):
+    """Killed after its checkpoint at step 8; then an upstream rerun writes the same NJF weights again (a new
+    save to another path, moved onto the input: a new file and mtime, the same content). The rerun resumes
+    at step 8 instead of starting over."""
+    njf_path = tmp_path / "njf_fine" / "model.pt"
+    njf_path.parent.mkdir()
+    save_njf(njf_path, njf_of(subject))
+    out = outputs(tmp_path / "gaussians")
+
+    def train():
+        return train_gaussians(subject / "frames.zarr", subject / "labels.zarr", njf_path, subject / "fine.ply",
+                               subject / "rig_fine.zarr", subject / "poses.zarr", out,
+                               {**FAST, "iterations": 12, "w_residual": 0.0})
+
+    calls = {"n": 0}
+    real = gtrain.render_gaussians
+
+    def dying(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > 10:
+            raise KeyboardInterrupt("killed")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(gtrain, "render_gaussians", dying)
+    with pytest.raises(KeyboardInterrupt):
+        train()
+    monkeypatch.setattr(gtrain, "render_gaussians", real)
+    before = njf_path.read_bytes(), njf_path.stat().st_mtime_ns
+    rerun = tmp_path / "rerun" / "model.pt"
+    save_njf(rerun, njf_of(subject))
+    os.utime(rerun, ns=(before[1] + 10**9, before[1] + 10**9))
+    os.replace(rerun, njf_path)
+    assert njf_path.stat().st_mtime_ns != before[1] and njf_path.read_bytes() == before[0]  # byte-stable writer
+
+    with caplog.at_level(logging.INFO, logger="avatar.train.checkpoint"):
+        train()
+    said = [r.getMessage() for r in caplog.records]
+    assert any(m.startswith("train_gaussians: resuming from") and m.endswith("at iteration 8") for m in said), said
+    assert not any("not resuming" in m for m in said), said
 
 
 def test_composite_over_the_background():

@@ -2,6 +2,11 @@
 the fine stage builds on the coarse encoder, and only train frames are read."""
 
 import json
+import logging
+import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +18,7 @@ from avatar.body.rig import Rig, read_rig, write_rig
 from avatar.body.template import export_template
 from avatar.geometry.subdivide import subdivide
 from avatar.io.frames import read_frames, write_frames
+from avatar.io.pt import read_pt
 from avatar.io.ply import read_ply, write_ply
 from avatar.io.store import read_group, write_group
 from avatar.models.njf import load_njf
@@ -22,6 +28,8 @@ from avatar.train import njf
 from avatar.train.canonical import prepare_mesh
 from avatar.train.losses import mask_loss, normal_loss
 from avatar.train.njf import NJFConfig, consecutive_pairs, sample_pairs, train_njf
+
+REPO = Path(__file__).resolve().parents[1]
 
 # Small and quick: 64x64 frames, a 1500-face coarse mesh, no LPIPS. The canonical mesh here is the
 # unfitted template (far from the subject), so the shape priors are weaker than the stage's defaults,
@@ -59,12 +67,17 @@ def outputs(d):
     return {k: str(d / v) for k, v in names.items()}
 
 
-def run(subject, out_dir, stage="coarse", coarse=None, **overrides):
+def inputs(subject, stage="coarse") -> list[str]:
+    """train_njf's input paths for `stage`: frames, labels, mesh, rig, poses, SDF mesh."""
     mesh = "coarse" if stage == "coarse" else "fine"
+    return [str(subject / n) for n in ("frames.zarr", "labels.zarr", f"{mesh}.ply", f"rig_{mesh}.zarr", "poses.zarr",
+                                       "coarse.ply")]
+
+
+def run(subject, out_dir, stage="coarse", coarse=None, **overrides):
     out = outputs(out_dir)
-    report = train_njf(subject / "frames.zarr", subject / "labels.zarr", subject / f"{mesh}.ply",
-                       subject / f"rig_{mesh}.zarr", subject / "poses.zarr", subject / "coarse.ply", out,
-                       {**FAST, **overrides}, stage=stage, coarse=coarse, variant=f"test_{stage}")
+    report = train_njf(*inputs(subject, stage), out, {**FAST, **overrides}, stage=stage, coarse=coarse,
+                       variant=f"test_{stage}")
     return out, report
 
 
@@ -192,6 +205,77 @@ def test_killed_fine_run_resumes_to_the_same_result(subject, coarse_run, tmp_pat
     assert np.allclose(ca["total"], cb["total"], rtol=1e-5)
     for key in ("color_init", "train_label_losses_before"):
         assert resumed_report[key] == pytest.approx(full_report[key], rel=1e-6), key
+
+
+# A stage process that dies by kill -9 right after it wrote its first checkpoint.
+KILLED_AFTER_CHECKPOINT = """
+import json, os, signal, sys
+import torch
+from avatar.train import checkpoint, njf
+
+args = json.loads(sys.argv[1])
+torch.set_num_threads(1)  # as the test process (one_torch_thread)
+save = checkpoint.Checkpoint.save
+
+def save_then_die(self, state):
+    save(self, state)
+    os.kill(os.getpid(), signal.SIGKILL)
+
+checkpoint.Checkpoint.save = save_then_die
+njf.train_njf(*args["inputs"], args["outputs"], args["options"], stage=args["stage"], coarse=args["coarse"],
+              variant=args["variant"])
+"""
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One torch thread for the test: with several, two identical CPU runs of a stage already differ after a
+    few steps (torch's multi-threaded CPU kernels; OpenCV's flow is not the cause), so bit for bit needs one."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def test_fine_stage_killed_by_sigkill_resumes_bit_for_bit(subject, coarse_run, tmp_path, caplog, one_torch_thread):
+    """The fine stage with a checkpoint halfway (as in the tiny preset), its process killed by SIGKILL right
+    after writing it: the rerun logs that it resumed, and its model.pt and mesh equal an uninterrupted run's
+    exactly (every tensor, and the file's bytes)."""
+    coarse = {"model": coarse_run[0]["model"], "mesh": str(subject / "coarse.ply"), "rig": str(subject / "rig_coarse.zarr")}
+    settings = {"iterations": 6, "checkpoint_every": 3, "color_init_steps": 3}
+    full, _ = run(subject, tmp_path / "full", stage="fine", coarse=coarse, **settings)
+    killed = outputs(tmp_path / "killed")
+    args = {"inputs": inputs(subject, "fine"), "outputs": killed,
+            "options": {**FAST, **settings}, "stage": "fine", "coarse": coarse, "variant": "test_fine"}
+    res = subprocess.run([sys.executable, "-c", KILLED_AFTER_CHECKPOINT, json.dumps(args)], capture_output=True,
+                         text=True, cwd=tmp_path, env=dict(os.environ, PYTHONPATH=str(REPO)), timeout=300)
+    assert res.returncode == -signal.SIGKILL, res.stderr[-3000:]
+    assert read_pt(killed["checkpoint"])["iteration"] == 3
+    assert not Path(killed["model"]).exists() and not Path(killed["mesh"]).exists()
+
+    with caplog.at_level(logging.INFO, logger="avatar.train.checkpoint"):
+        resumed, _ = run(subject, tmp_path / "killed", stage="fine", coarse=coarse, **settings)
+    said = [r.getMessage() for r in caplog.records]
+    assert any(m.startswith("train_njf_fine: resuming from") and m.endswith("at iteration 3") for m in said), said
+    a, b = read_pt(full["model"])["state_dict"], read_pt(resumed["model"])["state_dict"]
+    assert a.keys() == b.keys()
+    for key in a:
+        assert torch.equal(a[key], b[key]), key
+    assert Path(full["model"]).read_bytes() == Path(resumed["model"]).read_bytes()
+    for x, y in zip(read_ply(full["mesh"]), read_ply(resumed["mesh"])):
+        assert np.array_equal(x, y)
+    assert not Path(resumed["checkpoint"]).exists()
+
+
+def test_tiny_preset_writes_a_checkpoint_in_both_stages():
+    """Each NJF stage of the tiny preset saves a checkpoint before its last step (checkpoint_every < iterations)."""
+    import yaml
+
+    base = yaml.safe_load((REPO / "config" / "config.yaml").read_text())["njf"]
+    tiny = yaml.safe_load((REPO / "config" / "tiny.yaml").read_text())["njf"]
+    for stage in ("coarse", "fine"):
+        cfg = NJFConfig.from_dict({**base[stage], **tiny.get(stage, {})}, stage)
+        assert cfg.checkpoint_every < cfg.iterations, stage
 
 
 def test_pairs_come_from_consecutive_train_frames_only():

@@ -40,7 +40,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from avatar.io.atomic import atomic_path
+from avatar.io.pt import read_pt, write_pt
 from avatar.models.jacobian_field import SplitMLP
 from avatar.models.njf import NJFModel, mesh_digest
 from avatar.models.triplane import TriPlane
@@ -157,8 +157,7 @@ def refined_triplane(plane: TriPlane, k: int) -> TriPlane:
 def save_gaussians(path: str | os.PathLike, model: GaussianModel, meta: dict | None = None) -> None:
     """Write the Gaussian model's own state, its config and `meta` (plain types) atomically."""
     blob = {"format": FORMAT, "config": model.config, "meta": dict(meta or {}), "state_dict": model.trainable_state()}
-    with atomic_path(path) as tmp:
-        torch.save(blob, tmp)
+    write_pt(path, blob)
 
 
 def load_gaussians(path: str | os.PathLike, njf: NJFModel) -> GaussianModel:
@@ -166,7 +165,7 @@ def load_gaussians(path: str | os.PathLike, njf: NJFModel) -> GaussianModel:
 
     Raises ValueError naming the file when it is not a Gaussian model or `njf` is on another mesh.
     """
-    blob = torch.load(path, map_location=njf.verts.device, weights_only=True)
+    blob = read_pt(path, map_location=njf.verts.device)
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise ValueError(f"{path}: not a Gaussian model file (format {blob.get('format') if isinstance(blob, dict) else None!r})")
     cfg = blob["config"]

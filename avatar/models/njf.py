@@ -30,7 +30,7 @@ from avatar.body.lbs import lbs
 from avatar.body.rig import Rig
 from avatar.geometry.jacobian import face_frames
 from avatar.geometry.poisson import ScreenedPoisson
-from avatar.io.atomic import atomic_path
+from avatar.io.pt import read_pt, write_pt
 from avatar.models.color_field import ColorField
 from avatar.models.jacobian_field import JacobianField
 from avatar.models.pose_code import MAJOR_JOINTS, PoseCode, joint_influence
@@ -179,8 +179,7 @@ class NJFModel(nn.Module):
 def save_njf(path: str | os.PathLike, model: NJFModel, meta: dict | None = None) -> None:
     """Write model's state dict, its construction config and `meta` (provenance: plain types) atomically."""
     blob = {"format": FORMAT, "config": model.config, "meta": dict(meta or {}), "state_dict": model.state_dict()}
-    with atomic_path(path) as tmp:
-        torch.save(blob, tmp)
+    write_pt(path, blob)
 
 
 def load_njf(path: str | os.PathLike, verts, faces, rig: Rig, device: torch.device | str = "cpu") -> NJFModel:
@@ -189,7 +188,7 @@ def load_njf(path: str | os.PathLike, verts, faces, rig: Rig, device: torch.devi
     verts [N,3], faces [F,3], rig: this level's canonical mesh and rig. Raises ValueError naming the
     file when the file is not an NJF model or the mesh is not the one it was trained on.
     """
-    blob = torch.load(path, map_location=device, weights_only=True)
+    blob = read_pt(path, map_location=device)
     if not isinstance(blob, dict) or blob.get("format") != FORMAT:
         raise ValueError(f"{path}: not an NJF model file (format {blob.get('format') if isinstance(blob, dict) else None!r})")
     cfg = blob["config"]

@@ -10,9 +10,10 @@ Every training stage uses one mechanism:
     ...
     ckpt.clear()                 # the artifacts are written: nothing left to resume
 
-The fingerprint holds a content hash of every input (a file's bytes; a directory's files, such as
-a zarr store, by relative path and bytes) and the stage's settings. A checkpoint whose
-fingerprint differs is not resumed: one warning says which inputs or settings changed.
+The fingerprint holds a content hash of every input (a `.pt` file's tensors and values; another
+file's bytes; a directory's files, such as a zarr store, by relative path and bytes) and the stage's
+settings. A checkpoint whose fingerprint differs is not resumed: one warning says which inputs or
+settings changed. An upstream rerun that writes the same weights keeps the checkpoint.
 """
 
 import hashlib
@@ -21,9 +22,7 @@ import logging
 import os
 from pathlib import Path
 
-import torch
-
-from avatar.io.atomic import atomic_path
+from avatar.io.pt import PtError, pt_digest, read_pt, write_pt
 
 log = logging.getLogger(__name__)
 
@@ -39,10 +38,17 @@ def _hash_file(path: Path, h) -> None:
 
 
 def content_hash(path: str | os.PathLike) -> str:
-    """sha256 of a file's bytes, or of a directory's files (sorted relative paths and their bytes)."""
+    """sha256 of a `.pt` file's content (avatar.io.pt.pt_digest: tensors, not archive bytes), of another
+    file's bytes, or of a directory's files (sorted relative paths and their bytes). A `.pt` file that
+    weights_only cannot read is hashed by its bytes."""
     path = Path(path)
     h = hashlib.sha256()
-    if path.is_file():
+    if path.is_file() and path.suffix in (".pt", ".pth"):
+        try:
+            h.update(b"pt\0" + pt_digest(read_pt(path)))
+        except (PtError, TypeError):
+            _hash_file(path, h)
+    elif path.is_file():
         _hash_file(path, h)
     elif path.is_dir():
         files = sorted(
@@ -101,9 +107,10 @@ class Checkpoint:
         if not self.path.exists():
             return None
         try:
-            state = torch.load(self.path, map_location="cpu", weights_only=True)
-        except Exception as err:  # a truncated or foreign file: start over rather than crash
-            log.warning("%s: ignoring unreadable checkpoint %s (%s); starting fresh", self.stage, self.path, err)
+            state = read_pt(self.path)
+        except (PtError, OSError) as err:  # a truncated or foreign file: start over rather than crash
+            log.warning("%s: ignoring unreadable checkpoint %s (%s); starting fresh", self.stage, self.path,
+                        getattr(err, "reason", err))
             return None
         reasons = fingerprint_difference(state.get("fingerprint") if isinstance(state, dict) else None,
                                          self.fingerprint)
@@ -115,8 +122,7 @@ class Checkpoint:
 
     def save(self, state: dict) -> None:
         """Atomically write `state` (tensors, numbers, strings, nested dicts/lists) with the fingerprint."""
-        with atomic_path(self.path) as tmp:
-            torch.save({**state, "fingerprint": self.fingerprint}, tmp)
+        write_pt(self.path, {**state, "fingerprint": self.fingerprint})
 
     def clear(self) -> None:
         """Remove the checkpoint (the stage's artifacts are written)."""
