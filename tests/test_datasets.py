@@ -6,6 +6,7 @@ retargeted poses (the motion's SMPL-reachable part, smpl_to_template(template_to
 """
 
 import pickle
+import re
 
 import cv2
 import numpy as np
@@ -183,6 +184,59 @@ def test_smpl_video_errors(tmp_path, subject, rig, rt):
         read_subject("smpl_video", folder, {})
 
 
+def test_smpl_npz_unknown_keys_are_errors(tmp_path, subject, rig, rt):
+    """A typo (`beta` for `betas`) would silently give the mean shape: every key outside the format's is an
+    error naming the file, the unknown keys and the allowed ones. AMASS files keep their own metadata."""
+    pose, transl = smpl_world(subject, rt)
+    T = len(pose)
+    folder = tmp_path / "typo"
+    write_images(folder / "images", subject.images)
+    np.savez(folder / "smpl.npz", global_orient=pose[:, 0], body_pose=pose[:, 1:].reshape(T, 69), transl=transl,
+             beta=np.ones(10))
+    with pytest.raises(SubjectError, match=rf"{re.escape(str(folder))}/smpl\.npz: unknown keys \['beta'\]; allowed: "
+                                           r"\['betas', 'body_pose', 'global_orient', 'transl'\]"):
+        read_subject("smpl_video", folder, {"template_rig": rig})
+    np.savez(folder / "smpl.npz", poses=pose.reshape(T, 72), trans=transl, gender=np.array("neutral"),
+             mocap_framerate=np.array(30.0), tran=transl)
+    with pytest.raises(SubjectError, match=r"smpl\.npz: unknown keys \['tran'\]; allowed: \[.*'trans'"):
+        read_subject("smpl_video", folder, {"template_rig": rig})
+
+
+def test_gvhmr_errors_name_the_file_in_its_folder(tmp_path, subject, rig):
+    """Every hmr4d_results.pt error names the file by its path in the subject folder; a body_pose of SMPL's
+    23 joints [T,69] is not GVHMR's SMPL-X [T,63]."""
+    T = len(subject.images)
+    folder = tmp_path / "alice"
+    write_images(folder / "images", subject.images)
+    path = folder / "hmr4d_results.pt"
+    good = {"global_orient": torch.zeros(T, 3), "body_pose": torch.zeros(T, 63), "transl": torch.zeros(T, 3)}
+    K = torch.as_tensor(subject.K)
+    cases = [
+        ({"smpl_params_incam": {**good, "body_pose": torch.zeros(T, 69)}, "K_fullimg": K},
+         r"smpl_params_incam: body_pose has shape \[6, 69\], expected \[T,63\] \(SMPL-X's 21 body joints"),
+        ({"smpl_params": good, "K_fullimg": K}, r"missing key 'smpl_params_incam'"),
+        ({"smpl_params_incam": torch.zeros(3), "K_fullimg": K}, r"smpl_params_incam: expected a dict of arrays"),
+        ({"smpl_params_incam": {**good, "transl": torch.zeros(T, 2)}, "K_fullimg": K}, r"transl has shape \[6, 2\]"),
+        ({"smpl_params_incam": good}, r"missing key 'K_fullimg'"),
+        ({"smpl_params_incam": good, "K_fullimg": K[:, :2]}, r"K_fullimg has shape \[6, 2, 3\]"),
+        ({"smpl_params_incam": good, "K_fullimg": K[:-1]}, r"frame counts disagree"),
+        ({k: {n: v[:-1] for n, v in good.items()} if k == "smpl_params_incam" else v[:-1]
+          for k, v in {"smpl_params_incam": good, "K_fullimg": K}.items()}, r"frame counts disagree.*6 frames of images"),
+        ({"smpl_params_incam": {**good, "global_orient": torch.full((T, 3), float("nan"))}, "K_fullimg": K},
+         r"global_orient has 18 NaN values"),
+    ]
+    for blob, msg in cases:
+        torch.save(blob, path)
+        with pytest.raises(SubjectError, match=msg) as info:
+            read_subject("smpl_video", folder, {"template_rig": rig})
+        assert str(info.value).startswith(f"{path}: "), str(info.value)
+    path.write_bytes(b"not a torch file")
+    with pytest.raises(SubjectError, match=rf"^{re.escape(str(path))}: cannot load with torch.load\(weights_only=True\)"):
+        read_subject("smpl_video", folder, {"template_rig": rig})
+    with pytest.raises(SubjectError, match=rf"^{re.escape(str(folder))}: reader 'smpl_video': option pelvis must be 3 finite"):
+        read_subject("smpl_video", folder, {"template_rig": rig, "pelvis": [0.0, 1.0]})
+
+
 class Evil:
     def __reduce__(self):
         return (print, ("unpickled!",))
@@ -198,8 +252,11 @@ def test_pickles_are_never_unpickled(tmp_path):
     torch.save({"x": Evil()}, tmp_path / "evil.pt")
     from avatar.datasets.common import load_torch
 
-    with pytest.raises(SubjectError, match="weights_only=True"):
+    with pytest.raises(SubjectError, match="weights_only=True") as info:
         load_torch(tmp_path / "evil.pt")
+    msg = str(info.value)  # torch's own message has ANSI escape codes and advice to turn weights_only off
+    assert msg.endswith("(refused by weights_only: Unsupported global: GLOBAL print was not an allowed global "
+                        "by default.)") and "\x1b" not in msg, msg
 
 
 def test_decompose_projection_known_answer():
@@ -243,6 +300,30 @@ def test_vid2avatar_round_trip(tmp_path, subject, rig, rt):
     np.savez(folder / "cameras_normalize.npz", **cams)
     with pytest.raises(SubjectError, match="cameras_normalize.npz: missing key 'world_mat_3'"):
         read_subject("vid2avatar", folder, {"template_rig": rig})
+
+
+def test_vid2avatar_degenerate_camera_names_the_file_and_frames(tmp_path, subject, rig, rt):
+    """A world_mat_i with no K E split (a zero focal length, an all-zero matrix) is an error naming
+    cameras_normalize.npz, the frames and the rank, not numpy's bare LinAlgError."""
+    pose, transl = smpl_world(subject, rt)
+    folder = tmp_path / "v2a"
+    write_images(folder / "image", subject.images)
+    T = len(pose)
+    np.save(folder / "poses.npy", pose.reshape(T, 72))
+    np.save(folder / "mean_shape.npy", np.zeros(10))
+    np.save(folder / "normalize_trans.npy", transl)
+    cams = {f"world_mat_{t}": np.vstack([subject.K[t] @ subject.world_to_cam[t, :3], [0, 0, 0, 1]]) for t in range(T)}
+    flat = subject.K[2].copy()
+    flat[0, 0] = 0.0  # no horizontal focal length: K R has rank 2
+    cams["world_mat_2"] = np.vstack([flat @ subject.world_to_cam[2, :3], [0, 0, 0, 1]])
+    cams["world_mat_4"] = np.zeros((4, 4))
+    np.savez(folder / "cameras_normalize.npz", **cams)
+    msg = (rf"^{re.escape(str(folder))}/cameras_normalize\.npz: world_mat_i cannot be split into K E at frames "
+           r"\[2, 4\] \(2 frames\); world_mat_2: projection matrix is degenerate: its 3x3 part K R has rank 2")
+    with pytest.raises(SubjectError, match=msg):
+        read_subject("vid2avatar", folder, {"template_rig": rig})
+    with pytest.raises(SubjectError, match=r"^P: projection matrix is degenerate: its 3x3 part K R has rank 0"):
+        decompose_projection(np.zeros((3, 4)), "P")
 
 
 def test_vid2avatar_ground_truth_meshes(tmp_path, subject, rig, rt):

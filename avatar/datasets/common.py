@@ -17,6 +17,7 @@ from avatar.body import retarget
 from avatar.body.rig import Rig, read_rig
 from avatar.body.smpl import SMPL_PELVIS, SmplError, pelvis_from_model_file, pose24
 from avatar.io.frames import SubjectError, check_finite
+from avatar.io.pt import PtError, read_pt
 
 # Options every SMPL-family reader accepts (besides its own).
 SMPL_OPTIONS = {
@@ -29,23 +30,25 @@ SMPL_OPTIONS = {
 def start(folder, given: dict, defaults: dict, reader: str) -> tuple[Path, dict]:
     """Check the subject folder and the options of an SMPL-family reader -> (folder, options).
 
-    Options are defaults + SMPL_OPTIONS overridden by `given`; unknown keys, a missing template_rig and an
-    unknown pose_axes are errors naming the reader.
+    Options are defaults + SMPL_OPTIONS overridden by `given`; unknown keys, a missing template_rig, an
+    unknown pose_axes and a bad pelvis are errors naming the folder and the reader.
     """
     if folder is None or not Path(folder).is_dir():
         raise SubjectError(f"{folder}: subject folder does not exist")
     known = {**SMPL_OPTIONS, **defaults}
     unknown = sorted(set(given) - set(known))
     if unknown:
-        raise SubjectError(f"reader {reader!r}: unknown options {unknown}; known: {sorted(known)}")
+        raise SubjectError(f"{folder}: reader {reader!r}: unknown options {unknown}; known: {sorted(known)}")
     opt = {**known, **given}
     if opt["template_rig"] is None:
         raise SubjectError(
-            f"reader {reader!r} retargets SMPL poses to the template and needs option 'template_rig' "
+            f"{folder}: reader {reader!r} retargets SMPL poses to the template and needs option 'template_rig' "
             "(ingest_subject passes the subject's template/rig.zarr)"
         )
     if opt.get("pose_axes") is not None and opt["pose_axes"] not in retarget.AXES:
-        raise SubjectError(f"reader {reader!r}: option pose_axes must be one of {sorted(retarget.AXES)}")
+        raise SubjectError(f"{folder}: reader {reader!r}: option pose_axes must be one of {sorted(retarget.AXES)}")
+    if opt.get("pelvis") is not None:
+        _pelvis_option(opt["pelvis"], f"{folder}: reader {reader!r}: ")
     return Path(folder), opt
 
 
@@ -64,8 +67,10 @@ def load_npz(path: Path) -> dict:
 def load_torch(path: Path) -> dict:
     """A torch file of (nested) dicts of tensors, loaded with weights_only=True, as numpy arrays."""
     try:
-        data = torch.load(path, weights_only=True, map_location="cpu")
-    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile) as err:
+        data = read_pt(path)
+    except PtError as err:
+        raise SubjectError(str(err)) from err
+    except OSError as err:
         raise SubjectError(f"{path}: cannot load with torch.load(weights_only=True) ({err})") from err
 
     def convert(x):
@@ -156,6 +161,17 @@ def smpl_params(where: str, global_orient, body_pose, transl, betas=None, model=
     return SmplParams(pose, transl, b, model, axes)
 
 
+def _pelvis_option(value, where: str = "") -> np.ndarray:
+    """Option pelvis as J0 [3]; SubjectError (prefixed by `where`) unless it is 3 finite numbers."""
+    try:
+        p = np.asarray(value, np.float64)
+    except (TypeError, ValueError):
+        p = np.full(0, np.nan)
+    if p.shape != (3,) or not np.isfinite(p).all():
+        raise SubjectError(f"{where}option pelvis must be 3 finite numbers, got {value!r}")
+    return p
+
+
 def template_rig(opt: dict) -> Rig:
     rig = opt["template_rig"]
     return rig if isinstance(rig, Rig) else read_rig(rig)
@@ -164,10 +180,7 @@ def template_rig(opt: dict) -> Rig:
 def pelvis(opt: dict, params: SmplParams) -> tuple[np.ndarray, str]:
     """J0 [3] and where it came from: option pelvis, the user's model file, or the mean-body constant."""
     if opt.get("pelvis") is not None:
-        p = np.asarray(opt["pelvis"], np.float64)
-        if p.shape != (3,) or not np.isfinite(p).all():
-            raise SubjectError(f"option pelvis must be 3 finite numbers, got {opt['pelvis']!r}")
-        return p, "option pelvis"
+        return _pelvis_option(opt["pelvis"]), "option pelvis"
     if opt.get("smpl_model"):
         try:
             return pelvis_from_model_file(opt["smpl_model"], params.betas), f"model file {opt['smpl_model']}"
@@ -199,11 +212,18 @@ def to_template(params: SmplParams, opt: dict) -> tuple[np.ndarray, np.ndarray, 
 
 
 def decompose_projection(P: np.ndarray, where: str) -> tuple[np.ndarray, np.ndarray]:
-    """P [3,4] or [4,4] = K [R | t] -> (K [3,3] with positive diagonal, world_to_cam [4,4] with det R = +1)."""
+    """P [3,4] or [4,4] = K [R | t] -> (K [3,3] with positive diagonal, world_to_cam [4,4] with det R = +1).
+
+    SubjectError naming `where` when P is not finite or its 3x3 part is singular (no K, R split exists)."""
     P = np.asarray(P, np.float64)[:3]
     if P.shape != (3, 4) or not np.isfinite(P).all():
         raise SubjectError(f"{where}: projection matrix must be finite [3,4] or [4,4], got {list(np.shape(P))}")
     M = P[:, :3]
+    sv = np.linalg.svd(M, compute_uv=False)  # [3], descending
+    rank = int((sv > 1e-9 * sv[0]).sum()) if sv[0] > 0 else 0
+    if rank < 3:
+        raise SubjectError(f"{where}: projection matrix is degenerate: its 3x3 part K R has rank {rank} "
+                           f"(singular values {np.array2string(sv, precision=3)}), expected an invertible K")
     if np.linalg.det(M) < 0:
         P, M = -P, -M  # P is defined up to scale; a negative one flips R's determinant
     # RQ decomposition M = K R from the QR decomposition of the row-reversed transpose.

@@ -6,7 +6,8 @@ Subject folder (docs/data-format.md, "smpl_video"):
                                          betas [T,10], transl [T,3]} (SMPL-X, OpenCV camera frame) and
                                          K_fullimg [T,3,3]; the camera is the identity (incam)
     or smpl.npz / smpl.pkl               global_orient [T,3], body_pose [T,63|69], transl [T,3], optional
-                                         betas; or AMASS-style poses [T,72|156], trans [T,3]
+                                         betas; or AMASS-style poses [T,72|156], trans [T,3] (AMASS's other
+                                         keys ignored); any other key is an error (a typo such as `beta`)
     cameras.npz, split.json              optional, as for the "video" reader (npz/pkl poses only)
 Poses are retargeted to the template (avatar.body.retarget); the pose frame is converted to our y-up world
 and the cameras follow.
@@ -30,6 +31,11 @@ OPTIONS = {
     "model": None,  # "smpl", "smplh" or "smplx"; None: smplx for GVHMR, else from body_pose's size
     "pose_axes": None,  # a key of retarget.AXES; None: opencv (GVHMR, or no cameras.npz), z_up (AMASS poses/trans), y_up
 }
+SMPL_KEYS = {"global_orient", "body_pose", "transl", "betas"}
+# AMASS's poses/trans (+ betas), and what else its files hold: metadata and per-part copies of `poses`.
+AMASS_KEYS = {"poses", "trans", "betas", "gender", "mocap_framerate", "mocap_frame_rate", "mocap_time_length",
+              "dmpls", "num_betas", "surface_model_type", "root_orient", "pose_body", "pose_hand", "pose_jaw",
+              "pose_eye", "markers_latent", "latent_labels", "markers_latent_vids"}
 NO_POSES = (
     "no pose file: expected one of hmr4d_results.pt (GVHMR's demo output), smpl.npz or smpl.pkl "
     "(global_orient [T,3], body_pose [T,63|69], transl [T,3], optional betas; or AMASS-style poses "
@@ -55,39 +61,50 @@ def _pose_path(folder: Path, choice) -> Path:
 def _gvhmr(path: Path, opt: dict) -> tuple[common.SmplParams, np.ndarray]:
     data = common.load_torch(path)
     if not isinstance(data, dict) or "smpl_params_incam" not in data:
-        raise SubjectError(f"{path.name}: missing key 'smpl_params_incam' (GVHMR's camera-frame SMPL-X parameters)")
+        raise SubjectError(f"{path}: missing key 'smpl_params_incam' (GVHMR's camera-frame SMPL-X parameters)")
     incam = data["smpl_params_incam"]
-    where = f"{path.name}: smpl_params_incam"
+    where = f"{path}: smpl_params_incam"
+    if not isinstance(incam, dict):
+        raise SubjectError(f"{where}: expected a dict of arrays, got {type(incam).__name__}")
     arrays = {k: common.need(incam, k, where) for k in ("global_orient", "body_pose", "transl")}
+    body = arrays["body_pose"]
+    if body.shape[1:] not in ((63,), (21, 3)):  # GVHMR is SMPL-X: 21 body joints
+        raise SubjectError(f"{where}: body_pose has shape {list(body.shape)}, expected [T,63] (SMPL-X's 21 body "
+                           "joints; GVHMR writes no SMPL hand joints)")
     betas = common.need(incam, "betas", where) if "betas" in incam else None
-    K = common.need(data, "K_fullimg", path.name)
+    K = common.need(data, "K_fullimg", str(path))
     if K.ndim != 3 or K.shape[1:] != (3, 3):
-        raise SubjectError(f"{path.name}: K_fullimg has shape {list(K.shape)}, expected [T,3,3]")
-    params = common.smpl_params(where, arrays["global_orient"], arrays["body_pose"], arrays["transl"], betas,
+        raise SubjectError(f"{path}: K_fullimg has shape {list(K.shape)}, expected [T,3,3]")
+    params = common.smpl_params(where, arrays["global_orient"], body, arrays["transl"], betas,
                                 opt["model"] or "smplx", opt["pose_axes"] or "opencv")
-    common.frame_count(path.name, {"smpl_params_incam": params.pose, "K_fullimg": K})
+    common.frame_count(str(path), {"smpl_params_incam": params.pose, "K_fullimg": K})
     return params, K
 
 
 def _npz(path: Path, opt: dict, has_cameras: bool) -> common.SmplParams:
     data = common.load_pickle(path) if path.suffix == ".pkl" else common.load_npz(path)
     if not isinstance(data, dict):
-        raise SubjectError(f"{path.name}: expected a dict of arrays, got {type(data).__name__}")
-    betas = common.need(data, "betas", path.name) if "betas" in data else None
+        raise SubjectError(f"{path}: expected a dict of arrays, got {type(data).__name__}")
+    allowed = AMASS_KEYS if "poses" in data else SMPL_KEYS
+    unknown = sorted(str(k) for k in data if k not in allowed)
+    if unknown:  # a typo such as `beta` would otherwise fall back to the mean shape without a word
+        raise SubjectError(f"{path}: unknown keys {unknown}; allowed: {sorted(allowed)}")
+    betas = common.need(data, "betas", str(path)) if "betas" in data else None
     if "poses" in data:  # AMASS / AIST++: global_orient + body joints (+ hands), z-up world
-        poses = common.need(data, "poses", path.name)
+        poses = common.need(data, "poses", str(path))
         if poses.ndim != 2 or poses.shape[1] not in (72, 156, 165):
-            raise SubjectError(f"{path.name}: poses has shape {list(poses.shape)}, expected [T,72] (SMPL), [T,156] "
+            raise SubjectError(f"{path}: poses has shape {list(poses.shape)}, expected [T,72] (SMPL), [T,156] "
                                "(SMPL-H) or [T,165] (SMPL-X)")
         model = opt["model"] or {72: "smpl", 156: "smplh", 165: "smplx"}[poses.shape[1]]
         body = poses[:, 3:72] if model == "smpl" else poses[:, 3:66]
-        return common.smpl_params(path.name, poses[:, :3], body, common.need(data, "trans", path.name), betas,
+        return common.smpl_params(str(path), poses[:, :3], body, common.need(data, "trans", str(path)), betas,
                                   model, opt["pose_axes"] or "z_up")
-    arrays = {k: common.need(data, k, path.name) for k in ("global_orient", "body_pose", "transl")}
-    n_body = arrays["body_pose"].reshape(arrays["body_pose"].shape[0], -1).shape[1]
+    arrays = {k: common.need(data, k, str(path)) for k in ("global_orient", "body_pose", "transl")}
+    body = arrays["body_pose"]
+    n_body = body.reshape(len(body), -1).shape[1] if body.ndim else 0
     model = opt["model"] or ("smpl" if n_body == 69 else "smplx")
     axes = opt["pose_axes"] or ("y_up" if has_cameras else "opencv")
-    return common.smpl_params(path.name, arrays["global_orient"], arrays["body_pose"], arrays["transl"], betas,
+    return common.smpl_params(str(path), arrays["global_orient"], arrays["body_pose"], arrays["transl"], betas,
                               model, axes)
 
 
@@ -108,7 +125,7 @@ def read_smpl_video(folder: Path, options: dict) -> Frames:
     else:
         params = _npz(pose_path, opt, (folder / "cameras.npz").is_file())
         K0, M0, cameras = folder_cameras(folder, ex, src)
-    common.frame_count(pose_path.name, {"poses": params.pose}, T0, f"(the {T0} frames of {src.name})")
+    common.frame_count(str(pose_path), {"poses": params.pose}, T0, f"(the {T0} frames of {src.name})")
     rot, trans, pose_prov = common.to_template(params, opt)
     split, split_source = folder_split(folder, ex, opt["train_fraction"])
     provenance = {

@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from avatar.datasets import common
-from avatar.io.frames import Frames, GroundTruth, SubjectError, default_split
+from avatar.io.frames import Frames, GroundTruth, SubjectError, default_split, frame_list
 from avatar.io.readers import register_reader, sampling
 from avatar.io.video import extract_frames, scale_intrinsics
 
@@ -113,10 +113,18 @@ def read_vid2avatar(folder: Path, options: dict) -> Frames:
     idx = ex.indices
     (H0, W0), (H, W) = ex.source_hw, ex.images.shape[1:3]
     K0, E = np.zeros((len(idx), 3, 3)), np.zeros((len(idx), 4, 4))
+    bad = {}  # frame -> why its world_mat has no K E split
     for i, t in enumerate(idx):
         key = f"world_mat_{t}"
-        K0[i], E[i] = common.decompose_projection(common.need(cams, key, cam_path.name), f"{cam_path.name}: {key}")
-    scale = float(common.need(cams, "scale_mat_0", cam_path.name)[0, 0]) if "scale_mat_0" in cams else None
+        P = common.need(cams, key, str(cam_path))
+        try:
+            K0[i], E[i] = common.decompose_projection(P, key)
+        except SubjectError as err:
+            bad[int(t)] = str(err)
+    if bad:
+        at = frame_list(np.isin(np.arange(N), list(bad)))
+        raise SubjectError(f"{cam_path}: world_mat_i cannot be split into K E at frames {at}; {bad[min(bad)]}")
+    scale = float(common.need(cams, "scale_mat_0", str(cam_path))[0, 0]) if "scale_mat_0" in cams else None
 
     params = common.smpl_params("poses.npy", poses[:, :3], poses[:, 3:], transl, betas, "smpl", "y_up")
     rot, trans, pose_prov = common.to_template(params, opt)

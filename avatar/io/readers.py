@@ -179,7 +179,7 @@ def folder_split(folder: Path, ex, train_fraction: float) -> tuple[dict, str]:
         raw_split = json.loads(split_path.read_text())
     except json.JSONDecodeError as err:
         raise SubjectError(f"{split_path}: invalid JSON ({err})") from err
-    return _remap_split("split.json", raw_split, ex.indices, ex.n_source), "split.json"
+    return _remap_split(str(split_path), raw_split, ex.indices, ex.n_source), "split.json"
 
 
 def frames_provenance(reader: str, folder: Path, src: Path, ex, opt: dict) -> dict:
