@@ -333,12 +333,13 @@ njf:
     # The fine field alone on the fine mesh: no coarse stage, no coarse features.
     njf_no_c2f: {stage: fine}
 
-# Face-anchored 3D Gaussians on the frozen njf_fine geometry (train_gaussians, export_gaussians): the
-# variant `ours`. Artifacts in results/{dataset}/{subject}/gaussians/ and export/gaussians_*.ply.
+# Face-anchored 3D Gaussians on the frozen njf_fine geometry (train_gaussians, export_gaussians,
+# export_gaussians_frame): the variant `ours`. Artifacts in results/{dataset}/{subject}/gaussians/ and
+# export/gaussians_*.ply.
 gaussians:
   # The fine NJF variant whose frozen geometry carries the Gaussians (its refined poses drive `ours`).
   geometry: njf_fine
-  # Frame at which export_gaussians writes the posed Gaussians (export/gaussians_frame_{t}.ply).
+  # Frame at which export_gaussians_frame writes the posed Gaussians (export/gaussians_frame_{t}.ply).
   export_frame: 0
   # align_train_poses: the train poses aligned against the train frames' RGB and label masks with an NJF
   # variant's mesh colours before the Gaussians learn from them (refine_rgb, as at test time; learning
@@ -499,11 +500,11 @@ avatar:
   # Train frames (evenly spread) whose pixels are baked into the vertex colours (0 = no colours).
   color_frames: 16
 
-# export: results/{dataset}/{subject}/export/ (avatar.glb, mesh_canonical.ply, mesh_frame_{t}.ply).
+# export: results/{dataset}/{subject}/export/ (avatar.glb, mesh_canonical.ply, motion_frames/mesh_frame_{t}.ply).
 export:
   # Motion of the GLB's animation track and of the PLY sequence: a name in animation.motions ("" = none).
   motion: turn_and_bend
-  # Write every k-th frame of that motion as mesh_frame_{t}.ply (0 = no PLY sequence).
+  # Write every k-th frame of that motion as motion_frames/mesh_frame_{t}.ply (0 = no PLY sequence).
   ply_stride: 10
 
 # animate: results/{dataset}/{subject}/animation/{motion}.mp4 and {motion}_normals.mp4.

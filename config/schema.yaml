@@ -641,13 +641,13 @@ properties:
           njf_no_c2f: {stage: fine}
 
   gaussians:
-    description: train_gaussians and export_gaussians (avatar.train.gaussians); the variant `ours`.
+    description: train_gaussians, export_gaussians and export_gaussians_frame (avatar.train.gaussians); the variant `ours`.
     type: object
     default: {}
     additionalProperties: false
     properties:
       geometry: {description: 'The fine NJF variant whose frozen geometry carries the Gaussians (and whose refined poses drive `ours`).', type: string, default: njf_fine}
-      export_frame: {description: 'Frame at which export_gaussians writes the posed Gaussians (export/gaussians_frame_{t}.ply).', type: integer, minimum: 0, default: 0}
+      export_frame: {description: 'Frame at which export_gaussians_frame writes the posed Gaussians (export/gaussians_frame_{t}.ply); checked against frames.zarr when it is on disk.', type: integer, minimum: 0, default: 0}
       align:
         description: align_train_poses (avatar.eval.rgb_refine.AlignConfig) - the train poses aligned against the train frames' RGB and label masks with an NJF variant's mesh colours before train_gaussians (learning rate, chunks, joints and priors from `refinement`).
         type: object
@@ -821,7 +821,7 @@ properties:
         type: string
         default: turn_and_bend
       ply_stride:
-        description: Write every k-th frame of the motion as mesh_frame_{t}.ply (0 = no PLY sequence).
+        description: Write every k-th frame of the motion as motion_frames/mesh_frame_{t}.ply (0 = no PLY sequence).
         type: integer
         minimum: 0
         default: 10
@@ -833,9 +833,12 @@ properties:
     additionalProperties: false
     properties:
       motions:
-        description: Motions by name (the {motion} wildcard).
+        description: >
+          Motions by name (the {motion} wildcard; results/{dataset}/{subject}/animation/{motion}.mp4). A
+          safe name as for datasets: letters, digits, "_" and "-", with single dots between them.
         type: object
         default: {turn_and_bend: {source: builtin, n_frames: 60}}
+        propertyNames: {pattern: "^[A-Za-z0-9_-]+(\\.[A-Za-z0-9_-]+)*$"}
         additionalProperties:
           type: object
           additionalProperties: false

@@ -19,11 +19,14 @@ SCHEMA = str(REPO / "config" / "schema.yaml")
 BASE = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
 
 
-def check(update=None, subject="00000_random", dataset="synwild"):
-    """Validate config.yaml with `update` merged into it ({section: {key: value}})."""
+def check(update=None, subject="00000_random", dataset="synwild", motion=None):
+    """Validate config.yaml with `update` merged into it ({section: {key: value}}), the subject and dataset
+    renamed, and a motion named `motion` added."""
     cfg = copy.deepcopy(BASE)
     if (dataset, subject) != ("synwild", "00000_random"):
         cfg["datasets"] = {dataset: {"root": "data", "subjects": {subject: None}}}
+    if motion is not None:
+        cfg["animation"]["motions"][motion] = {"source": "builtin", "motion": "turn_and_bend"}
     for section, values in (update or {}).items():
         cfg[section] = {**cfg.get(section, {}), **values}
     validate(cfg, SCHEMA)
@@ -34,11 +37,12 @@ def check(update=None, subject="00000_random", dataset="synwild"):
 def test_safe_names_pass(name):
     check(subject=name)
     check(dataset=name)
+    check(motion=name)
 
 
 @pytest.mark.parametrize("name", ["../../../../tmp/x", "a/b", "..", ".hidden", "a..b", "a.", "a b", "a\\b", ""])
 def test_names_that_could_escape_results_fail(name):
-    for where in ("subject", "dataset"):
+    for where in ("subject", "dataset", "motion"):
         with pytest.raises(Exception, match=re.escape(repr(name)) + " does not match"):
             check(**{where: name})
 

@@ -12,7 +12,7 @@ from avatar.eval.stage import pose_mesh
 from avatar.export.avatar import Avatar, load_avatar, ply_colors
 from avatar.export.colors import bake_vertex_colors, fill_unseen
 from avatar.export.glb import read_glb, validate_glb
-from avatar.export.stage import export_avatar
+from avatar.export.stage import SEQUENCE_DIR, export_avatar
 from avatar.io.ply import read_ply
 from avatar.render.camera import intrinsics, look_at
 from avatar.render.mesh import render_mesh
@@ -70,12 +70,19 @@ def test_export_folder(tmp_path):
     rng = np.random.default_rng(0)
     clip = Clip(rng.normal(scale=0.3, size=(9, J, 3)).astype(np.float32), np.zeros((9, 3), np.float32), 30.0, "test")
     colors = rng.random((len(verts), 3)).astype(np.float32)
+    # Stale frames of an earlier motion, in the folder and beside avatar.glb (the layout before motion_frames/).
+    (tmp_path / "motion_frames").mkdir()
+    (tmp_path / "motion_frames" / "mesh_frame_0099.ply").write_text("stale")
     (tmp_path / "mesh_frame_0099.ply").write_text("stale")
     report = export_avatar(avatar, tmp_path, colors, clip, ply_stride=4)
-    assert sorted(p.name for p in tmp_path.glob("mesh_frame_*.ply")) == [
+    # Only what rule export declares (tests/test_workflow.py::test_export_declares_its_ply_sequence).
+    written = sorted(p.name for p in tmp_path.iterdir())
+    assert written == ["avatar.glb", "export.json", "mesh_canonical.ply", SEQUENCE_DIR]
+    assert sorted(p.name for p in (tmp_path / SEQUENCE_DIR).iterdir()) == [
         "mesh_frame_0000.ply", "mesh_frame_0004.ply", "mesh_frame_0008.ply"]
-    np.testing.assert_allclose(read_ply(tmp_path / "mesh_frame_0004.ply")[0], pose_mesh(verts, rig, clip.rotations[4:5],
-                               clip.translation[4:5])[0], atol=1e-6)
+    assert report["ply_sequence"][1] == "motion_frames/mesh_frame_0004.ply"
+    np.testing.assert_allclose(read_ply(tmp_path / report["ply_sequence"][1])[0],
+                               pose_mesh(verts, rig, clip.rotations[4:5], clip.translation[4:5])[0], atol=1e-6)
     np.testing.assert_allclose(ply_colors(tmp_path / "mesh_canonical.ply"), colors, atol=1 / 255)
     doc, blob = read_glb(tmp_path / "avatar.glb")
     validate_glb(doc, blob)
@@ -100,6 +107,9 @@ def test_export_folder(tmp_path):
     np.testing.assert_allclose(plain.colors, colors, atol=1 / 255)
     np.testing.assert_allclose(again.posed(clip.rotations[:2], clip.translation[:2]),
                                avatar.posed(clip.rotations[:2], clip.translation[:2]), atol=1e-6)
+    # Without a motion the declared folder is there, empty.
+    still = export_avatar(avatar, tmp_path / "still", colors, None, ply_stride=4)
+    assert still["ply_sequence"] == [] and list((tmp_path / "still" / SEQUENCE_DIR).iterdir()) == []
 
 
 def test_njf_avatar_poses_with_the_model(tmp_path):

@@ -175,6 +175,38 @@ def test_gaussian_files_round_trip_and_older_files_load_on_the_surface(subject, 
         load_gaussians(tmp_path / "bad.pt", njf)
 
 
+def test_canonical_and_posed_exports_are_the_model_at_rest_and_at_the_frame(subject, tmp_path):
+    """export_canonical_gaussians and export_posed_gaussians (rules export_gaussians and
+    export_gaussians_frame): the model at the rest pose, and at one frame's poses, in the 3DGS layout."""
+    from avatar.models.gaussians import save_gaussians
+
+    njf = njf_of(subject)
+    save_gaussians(tmp_path / "gs.pt", GaussianModel(njf, hidden=8))
+    args = (tmp_path / "gs.pt", subject / "njf.pt", subject / "fine.ply", subject / "rig_fine.zarr")
+    gtrain.export_canonical_gaussians(*args, tmp_path / "canonical.ply")
+    gtrain.export_posed_gaussians(*args, subject / "frames.zarr", subject / "poses.zarr", 3, tmp_path / "frame.ply")
+    model = load_gaussians(tmp_path / "gs.pt", njf).eval()
+    frames = read_frames(subject / "frames.zarr", gt=False)
+    expected = {"canonical.ply": gtrain.canonical_gaussians(model),
+                "frame.ply": posed_gaussians(model, torch.as_tensor(frames.rotations[3:4]),
+                                             torch.as_tensor(frames.translation[3:4]))}
+    for name, ref in expected.items():
+        np.testing.assert_allclose(read_gaussian_ply(tmp_path / name)["means"], ref["means"], atol=1e-5, err_msg=name)
+
+
+def test_posed_export_checks_the_frame_before_loading_anything(tmp_path):
+    """A frame outside frames.zarr fails with the key, the frame and the count before any model file is
+    read (none exists here) or the PLY is written: the job-time check, when frames.zarr was not there
+    yet as the DAG was built (tests/test_workflow.py::test_export_frame_out_of_range_fails_before_any_job)."""
+    from test_io_frames import make_frames
+
+    write_frames(tmp_path / "frames.zarr", make_frames(T=3, gt=False))
+    missing = [tmp_path / name for name in ("gs.pt", "njf.pt", "fine.ply", "rig.zarr")]
+    with pytest.raises(ValueError, match=r"gaussians.export_frame: frame 3 is outside .*frames.zarr's 3 frames"):
+        gtrain.export_posed_gaussians(*missing, tmp_path / "frames.zarr", None, 3, tmp_path / "frame.ply")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frames.zarr"]
+
+
 def test_train_gaussians_beats_its_start_and_exports(subject, tmp_path):
     out, report = run(subject, tmp_path / "a")
     assert report["lpips"].startswith("off") and report["gaussians"] == len(read_ply(subject / "fine.ply")[1])

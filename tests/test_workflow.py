@@ -19,6 +19,7 @@ from avatar.synth.subject import SynthConfig
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET = "results/synwild/00000_random/metrics.csv"
+BASE = "results/synwild/00000_random"
 
 
 def snakemake(workdir: Path, *args: str, timeout: int = 1800) -> subprocess.CompletedProcess:
@@ -189,6 +190,150 @@ def test_configured_model_that_is_missing_stops_the_dag(workdir):
     assert res.returncode != 0 and "config models: sapiens_seg = models/seg.onnx does not exist" in out, out[-2000:]
 
 
+@pytest.mark.parametrize("motion", ["../../../../escape", "a/b", ".hidden"])
+def test_unsafe_motion_names_fail_at_validation_before_any_job(workdir, motion):
+    """A motion name is a file name under animation/ (and of the report's videos): one that could leave
+    results/ stops at validation, before any job or log is written."""
+    (workdir / "config" / "motion.yaml").write_text(
+        f"animation:\n  motions:\n    '{motion}': {{source: builtin, motion: turn_and_bend, n_frames: 8}}\n")
+    res = snakemake(workdir, f"{BASE}/report.html", "--cores", "1", "--configfile", "config/tiny.yaml",
+                    "config/motion.yaml")
+    out = res.stdout + res.stderr
+    assert res.returncode != 0 and "does not match" in out and "Error validating config file" in out, out[-2000:]
+    assert not (workdir / "results").exists() and not list(workdir.glob("**/escape*"))
+
+
+def completed_run(workdir: Path, targets: list[str], *configs: str) -> None:
+    """A results tree that Snakemake takes for a finished run of `targets`, without running a job: every
+    output the dry run plans is made empty (a folder for a .zarr or a name without a suffix, the workflow's
+    directory() outputs), then `--touch --forceall` records each job as run, with its params and inputs, as
+    a real run does. A later dry run plans only what a change reruns."""
+    args = ["--configfile", *configs]
+    res = snakemake(workdir, *targets, "-n", *args)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    for line in re.findall(r"^    output: (.*)$", res.stdout, re.M):
+        for name in line.split(", "):
+            path = workdir / name
+            if path.suffix in ("", ".zarr"):
+                path.mkdir(parents=True, exist_ok=True)
+            else:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                path.touch()
+    res = snakemake(workdir, *targets, "--touch", "--forceall", "--cores", "1", *args)
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert "Nothing to be done" in snakemake(workdir, *targets, "-n", *args).stdout
+
+
+def test_adding_a_motion_reruns_neither_export_nor_another_animation(workdir):
+    """export's params hold only export.motion's entry and animation.fps, animate's only its own motion's
+    entry and the render settings. So after a completed run (recorded by --touch, see completed_run), a
+    second motion in animation.motions plans no job for the finished targets, and only its own animate job
+    when it is asked for."""
+    targets = [f"{BASE}/export/avatar.glb", f"{BASE}/animation/turn_and_bend.mp4"]
+    completed_run(workdir, targets, "config/tiny.yaml")
+    (workdir / "config" / "wave.yaml").write_text(
+        "animation:\n  motions:\n    wave: {source: builtin, motion: turn_and_bend, n_frames: 8}\n")
+    res = snakemake(workdir, *targets, "-n", "--configfile", "config/tiny.yaml", "config/wave.yaml")
+    assert res.returncode == 0 and "Nothing to be done" in res.stdout, res.stdout[-3000:]
+    res = snakemake(workdir, *targets, f"{BASE}/animation/wave.mp4", "-n", "--configfile", "config/tiny.yaml",
+                    "config/wave.yaml")
+    assert res.returncode == 0 and re.search(r"^animate +1$", res.stdout, re.M), res.stdout[-3000:]
+    assert re.search(r"^total +1$", res.stdout, re.M) and "subject=00000_random, motion=wave" in res.stdout
+
+
+@pytest.mark.parametrize("export_motion, planned", [("dance", {"export", "animate"}), ("turn_and_bend", {"animate"})])
+def test_an_edited_motion_file_reruns_what_reads_it(workdir, export_motion, planned):
+    """A motion read from a file has the file as an input of animate, and of export when it is
+    export.motion: after a completed run, a rewritten file plans those jobs again, for that reason (animate
+    also after export, whose mesh it reads)."""
+    (workdir / "motions").mkdir()
+    (workdir / "motions" / "dance.npz").write_bytes(b"first")
+    (workdir / "config" / "dance.yaml").write_text(
+        f"export:\n  motion: {export_motion}\n"
+        "animation:\n  motions:\n    dance: {source: aist, path: motions/dance.npz}\n")
+    targets = [f"{BASE}/export/avatar.glb", f"{BASE}/animation/dance.mp4"]
+    completed_run(workdir, targets, "config/tiny.yaml", "config/dance.yaml")
+    (workdir / "motions" / "dance.npz").write_bytes(b"second")
+    res = snakemake(workdir, *targets, "-n", "--configfile", "config/tiny.yaml", "config/dance.yaml")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    assert _rules(res.stdout) == planned, res.stdout[-3000:]
+    assert "reason: Updated input files: motions/dance.npz" in res.stdout, res.stdout[-3000:]
+
+
+@pytest.mark.parametrize("target, overlay", [
+    ("animation/dance.mp4", ""),
+    ("export/avatar.glb", "export:\n  motion: dance\n"),
+])
+def test_a_missing_motion_file_fails_before_any_job(workdir, target, overlay):
+    (workdir / "config" / "dance.yaml").write_text(
+        overlay + "animation:\n  motions:\n    dance: {source: aist, path: motions/dance.npz}\n")
+    res = snakemake(workdir, f"{BASE}/{target}", "--cores", "1", "--configfile", "config/tiny.yaml",
+                    "config/dance.yaml")
+    out = res.stdout + res.stderr
+    assert res.returncode != 0, out[-2000:]
+    assert "config animation.motions.dance: path motions/dance.npz does not exist" in out, out[-2000:]
+    assert not (workdir / "results").exists()
+
+
+def test_an_unknown_export_motion_fails_before_any_job(workdir):
+    (workdir / "config" / "nope.yaml").write_text("export:\n  motion: nope\n")
+    res = snakemake(workdir, f"{BASE}/export/avatar.glb", "--cores", "1", "--configfile", "config/tiny.yaml",
+                    "config/nope.yaml")
+    out = res.stdout + res.stderr
+    assert res.returncode != 0, out[-2000:]
+    assert "config export.motion: 'nope' is not in animation.motions (has ['turn_and_bend']" in out, out[-2000:]
+    assert not (workdir / "results").exists()
+
+
+def test_export_frame_out_of_range_fails_before_any_job(workdir):
+    """With the subject's frames.zarr on disk, gaussians.export_frame is checked against its frame count
+    before the DAG, whatever the target; without it, the dry run plans the frame export (its job checks,
+    tests/test_train_gaussians.py::test_posed_export_checks_the_frame_before_loading_anything)."""
+    from test_io_frames import make_frames
+
+    from avatar.io.frames import write_frames
+
+    (workdir / "config" / "frame.yaml").write_text("gaussians:\n  export_frame: 99\n")
+    res = snakemake(workdir, "all", "-n", "--configfile", "config/tiny.yaml", "config/frame.yaml")
+    assert res.returncode == 0 and "export_gaussians_frame" in res.stdout, res.stdout[-2000:] + res.stderr[-2000:]
+    write_frames(workdir / BASE / "frames.zarr", make_frames(T=3, gt=False))
+    res = snakemake(workdir, TARGET, "--cores", "1", "--configfile", "config/tiny.yaml", "config/frame.yaml")
+    out = res.stdout + res.stderr
+    assert res.returncode != 0, out[-2000:]
+    assert f"config gaussians.export_frame: frame 99 is outside {BASE}/frames.zarr's 3 frames (0..2)" in out, out[-2000:]
+    assert sorted(p.name for p in (workdir / BASE).iterdir()) == ["frames.zarr"]
+
+
+def test_a_failed_frame_export_keeps_the_canonical_ply(workdir):
+    """The canonical and the posed Gaussian PLYs are separate jobs: a new export_frame plans only the posed
+    one, and when that job fails (here on the empty inputs completed_run leaves) Snakemake removes its
+    output only; the canonical PLY stays as it was."""
+    ply = [f"{BASE}/export/gaussians_canonical.ply", f"{BASE}/export/gaussians_frame_0.ply"]
+    completed_run(workdir, ply, "config/tiny.yaml")
+    (workdir / ply[0]).write_text("canonical")
+    (workdir / "config" / "frame.yaml").write_text("gaussians:\n  export_frame: 1\n")
+    posed = f"{BASE}/export/gaussians_frame_1.ply"
+    res = snakemake(workdir, ply[0], posed, "-n", "--configfile", "config/tiny.yaml", "config/frame.yaml")
+    assert res.returncode == 0 and _rules(res.stdout) == {"export_gaussians_frame"}, res.stdout[-3000:]
+    res = snakemake(workdir, ply[0], posed, "--cores", "1", "--configfile", "config/tiny.yaml", "config/frame.yaml")
+    assert res.returncode != 0 and "export_gaussians_frame" in res.stdout + res.stderr
+    assert (workdir / ply[0]).read_text() == "canonical" and not (workdir / posed).exists()
+
+
+def test_export_declares_its_ply_sequence(workdir):
+    """Every file export writes is a declared output: the PLY sequence is the directory() output
+    export/motion_frames/ (tests/test_export_stage.py::test_export_folder checks that the library writes
+    nothing else)."""
+    from avatar.export.stage import SEQUENCE_DIR
+
+    res = snakemake(workdir, f"{BASE}/export/avatar.glb", "-n", "--configfile", "config/tiny.yaml")
+    assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
+    job = res.stdout.split("rule export:", 1)[1]
+    outputs = re.search(r"^    output: (.*)$", job, re.M).group(1).split(", ")
+    assert {Path(p).name for p in outputs} == {"avatar.glb", "mesh_canonical.ply", SEQUENCE_DIR, "export.json"}
+    assert all(Path(p).parent.name == "export" for p in outputs)
+
+
 @pytest.mark.slow
 def test_hard_kill_recovery(workdir):
     """Snakemake killed hard (kill -9) mid-job: the next run asks for --unlock (README); after it,
@@ -278,7 +423,7 @@ def test_tiny_end_to_end(workdir):
     assert quality["chamfer_fitted_mm"] < quality["chamfer_template_mm"]
     for rule in ["ingest_subject", "build_template", "infer_labels", "infer_flow", "fit_body_shape", "fit_canonical",
                  "subdivide_canonical", "evaluate_fit", "collect_metrics",
-                 "align_train_poses", "train_gaussians", "export_gaussians",
+                 "align_train_poses", "train_gaussians", "export_gaussians", "export_gaussians_frame",
                  *(f"evaluate_rendering_{v}" for v in rendered),
                  *(f"{r}_{v}" for v in variants[:-1] for r in ("refine_test_poses", "evaluate_geometry"))]:
         assert (base / "benchmarks" / f"{rule}.tsv").exists()
@@ -291,7 +436,7 @@ def test_tiny_end_to_end(workdir):
     res = snakemake(workdir, "results/synwild/00000_random/report.html", "summary", "--cores", "2",
                     "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    for name in ["export/avatar.glb", "export/mesh_canonical.ply", "export/mesh_frame_0004.ply",
+    for name in ["export/avatar.glb", "export/mesh_canonical.ply", "export/motion_frames/mesh_frame_0004.ply",
                  "animation/turn_and_bend.mp4", "animation/turn_and_bend_normals.mp4", "report.html"]:
         assert (base / name).stat().st_size > 0, name
     import cv2

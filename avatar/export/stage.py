@@ -4,8 +4,9 @@ results/{dataset}/{subject}/export/
     avatar.glb           skinned glTF 2.0 (Blender, three.js): canonical mesh, vertex colours, rig, and
                          optionally the animation track of one motion (avatar.export.glb)
     mesh_canonical.ply   the canonical mesh with vertex colours (MeshLab)
-    mesh_frame_{t}.ply   the motion's frames posed by the avatar itself (pose-dependent deformation
-                         included once a variant has one), every `ply_stride`-th frame
+    motion_frames/       mesh_frame_{t}.ply: the motion's frames posed by the avatar itself (pose-dependent
+                         deformation included once a variant has one), every `ply_stride`-th frame; empty
+                         without a motion or with ply_stride 0
     export.json          what was written; the GLB read back (joint count, weight sums, glTF's skinning of the
                          file vs our LBS on the same top-4 weights) and how far top-4 skinning is from our full LBS
 
@@ -32,6 +33,8 @@ from avatar.io.poses import variant_poses
 from avatar.io.ply import write_ply
 
 log = logging.getLogger(__name__)
+
+SEQUENCE_DIR = "motion_frames"  # the PLY sequence's folder in export/ (a directory() output of rule export)
 
 
 def train_colors(avatar: Avatar, frames_path, poses_path=None, max_frames: int = 16) -> np.ndarray:
@@ -85,8 +88,8 @@ def glb_round_trip(path, avatar: Avatar, clip: Clip | None) -> dict:
 
 def export_avatar(avatar: Avatar, out_dir, colors: np.ndarray | None, clip: Clip | None, ply_stride: int = 0,
                   provenance: dict | None = None) -> dict:
-    """Write avatar.glb, mesh_canonical.ply, mesh_frame_{t}.ply (every ply_stride-th frame of `clip`; 0 = none)
-    and export.json into `out_dir`. Returns the export.json content."""
+    """Write avatar.glb, mesh_canonical.ply, motion_frames/mesh_frame_{t}.ply (every ply_stride-th frame of
+    `clip`; 0 = none) and export.json into `out_dir`. Returns the export.json content."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_ply(out / "mesh_canonical.ply", avatar.verts, avatar.faces, vertex_colors=colors)
@@ -96,16 +99,18 @@ def export_avatar(avatar: Avatar, out_dir, colors: np.ndarray | None, clip: Clip
     log.info("GLB read back: %d joints, weight sums within %.1e of 1, glTF skinning vs our top-4 LBS over %d "
              "frames: max %.2e m", round_trip["joints"], round_trip["weight_sum_max_dev"], round_trip["frames"],
              round_trip["max_err_m"])
-    for stale in out.glob("mesh_frame_*.ply"):
+    for stale in out.glob("mesh_frame_*.ply"):  # a sequence written beside avatar.glb, the earlier layout
         stale.unlink()
     sequence = []
-    if clip is not None and ply_stride > 0:
-        ids = np.arange(0, len(clip.rotations), ply_stride)
-        posed = avatar.posed(clip.rotations[ids], clip.translation[ids])
-        for t, v in zip(ids, posed):
-            name = f"mesh_frame_{t:04d}.ply"
-            write_ply(out / name, v, avatar.faces, vertex_colors=colors)
-            sequence.append(name)
+    with atomic_path(out / SEQUENCE_DIR) as folder:  # replaced whole: no frame of an earlier motion stays
+        folder.mkdir()
+        if clip is not None and ply_stride > 0:
+            ids = np.arange(0, len(clip.rotations), ply_stride)
+            posed = avatar.posed(clip.rotations[ids], clip.translation[ids])
+            for t, v in zip(ids, posed):
+                name = f"mesh_frame_{t:04d}.ply"
+                write_ply(folder / name, v, avatar.faces, vertex_colors=colors)
+                sequence.append(f"{SEQUENCE_DIR}/{name}")
     report = {
         "avatar": avatar.kind, "n_verts": int(len(avatar.verts)), "n_faces": int(len(avatar.faces)),
         "n_joints": avatar.rig.num_joints, "vertex_colors": colors is not None,

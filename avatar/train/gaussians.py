@@ -52,7 +52,7 @@ from avatar.body.rig import read_rig
 from avatar.device import get_device
 from avatar.geometry.operators import dual_laplacian, to_torch_sparse, umbrella
 from avatar.io.atomic import atomic_path
-from avatar.io.frames import read_frames
+from avatar.io.frames import open_frames, read_frames
 from avatar.io.gaussian_ply import write_gaussian_ply
 from avatar.io.ply import read_ply
 from avatar.io.poses import variant_poses
@@ -408,21 +408,29 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
     return report
 
 
-def export_gaussians(gaussians_model, njf_model, mesh_path, rig_path, frames_path, poses_path, frame: int,
-                     out_canonical, out_posed, train_poses_path=None) -> dict:
-    """The trained Gaussians as reference 3DGS PLYs: at the rest pose (out_canonical) and posed at `frame`
-    (out_posed) with the poses `ours` is evaluated with: poses_path's (the geometry variant's refined
-    poses), their train rows replaced by train_poses_path's (train_gaussians' corrected train poses), if
-    given. Returns a summary."""
-    device = get_device()
-    frames = read_frames(frames_path, gt=False)
+def export_canonical_gaussians(gaussians_model, njf_model, mesh_path, rig_path, out_ply) -> dict:
+    """The trained Gaussians at the rest pose as a reference 3DGS PLY. Returns a summary."""
+    model = load_gaussians(gaussians_model, load_geometry(njf_model, mesh_path, rig_path, get_device())).eval()
+    gaussians = canonical_gaussians(model)
+    write_gaussians_ply(out_ply, gaussians)
+    log.info("exported %d Gaussians at the rest pose: %s", len(gaussians["means"]), out_ply)
+    return {"gaussians": len(gaussians["means"])}
+
+
+def export_posed_gaussians(gaussians_model, njf_model, mesh_path, rig_path, frames_path, poses_path, frame: int,
+                           out_ply, train_poses_path=None) -> dict:
+    """The trained Gaussians posed at `frame` as a reference 3DGS PLY, with the poses `ours` is evaluated
+    with: poses_path's (the geometry variant's refined poses), their train rows replaced by
+    train_poses_path's (train_gaussians' corrected train poses), if given. The frame is checked against
+    frames.zarr before anything is loaded or written. Returns a summary."""
+    frames = open_frames(frames_path)
     if not 0 <= frame < frames.T:
         raise ValueError(f"gaussians.export_frame: frame {frame} is outside {frames_path}'s {frames.T} frames")
+    device = get_device()
     model = load_gaussians(gaussians_model, load_geometry(njf_model, mesh_path, rig_path, device)).eval()
     rot, trans = variant_poses(frames, poses_path, train_poses_path)
     f32 = dict(dtype=torch.float32, device=device)
     posed = posed_gaussians(model, torch.as_tensor(rot[frame : frame + 1], **f32), torch.as_tensor(trans[frame : frame + 1], **f32))
-    write_gaussians_ply(out_canonical, canonical_gaussians(model))
-    write_gaussians_ply(out_posed, posed)
-    log.info("exported %d Gaussians: canonical %s, frame %d %s", len(posed["means"]), out_canonical, frame, out_posed)
+    write_gaussians_ply(out_ply, posed)
+    log.info("exported %d Gaussians at frame %d: %s", len(posed["means"]), frame, out_ply)
     return {"gaussians": len(posed["means"]), "frame": frame}

@@ -103,6 +103,43 @@ def _check_models():
 _check_models()
 
 
+def _check_export_motion():
+    """export.motion is "" or a configured motion: checked before the DAG, so a typo stops before the chain
+    upstream of export reruns (a job that fails would take the previous export with it)."""
+    name = config["export"]["motion"]
+    if name and name not in MOTIONS:
+        raise WorkflowError(f"config export.motion: {name!r} is not in animation.motions (has {sorted(MOTIONS)}; "
+                            f"\"\" exports no motion)")
+
+
+_check_export_motion()
+
+
+def frame_count(frames_path):
+    """Frames of a frames.zarr on disk, read off its images array's zarr v3 metadata (images/zarr.json,
+    shape [T,H,W,3]; avatar.io.frames); None when there is none yet, or it is unreadable."""
+    try:
+        return int(json.loads((Path(frames_path) / "images" / "zarr.json").read_text())["shape"][0])
+    except (OSError, ValueError, KeyError, IndexError, TypeError):
+        return None
+
+
+def _check_export_frame():
+    """gaussians.export_frame is a frame of every subject whose frames.zarr is on disk: checked before the
+    DAG, whatever the target. A subject without frames yet is checked by its export_gaussians_frame job,
+    before it writes anything."""
+    frame = config["gaussians"]["export_frame"]
+    for dataset, subject in SUBJECTS:
+        path = f"results/{dataset}/{subject}/frames.zarr"
+        count = frame_count(path)
+        if count is not None and frame >= count:
+            raise WorkflowError(f"config gaussians.export_frame: frame {frame} is outside {path}'s {count} frames "
+                                f"(0..{count - 1})")
+
+
+_check_export_frame()
+
+
 def _alternation(names):
     return "|".join(re.escape(str(n)) for n in sorted(set(names)))
 
@@ -381,6 +418,54 @@ def avatar_test_poses(wildcards):
 def avatar_kind(wildcards):
     """Kind of the configured avatar (the loader in avatar.export.avatar)."""
     return AVATAR_MODELS[config["avatar"]["variant"]]["kind"]
+
+
+# Motion sources that read a file (avatar.datasets.motions.READERS). The file is an input of the jobs that
+# load the motion, so an edited file reruns them.
+MOTION_FILE_SOURCES = ("aist", "amass", "gvhmr")
+
+
+def motion_file(name):
+    """The file of motion `name` of animation.motions ([] for a builtin one). A missing file stops the DAG,
+    naming the motion and the path."""
+    spec = config["animation"]["motions"][name]
+    source = spec.get("source", "builtin")
+    if source not in MOTION_FILE_SOURCES:
+        return []
+    path = spec.get("path")
+    if not path:
+        raise WorkflowError(f"config animation.motions.{name}: source {source!r} needs a 'path'")
+    if not Path(path).is_file():
+        raise WorkflowError(f"config animation.motions.{name}: path {path} does not exist")
+    return [path]
+
+
+def animate_motion_file(wildcards):
+    """animate's motion file (its {motion}'s, if it reads one)."""
+    return motion_file(wildcards.motion)
+
+
+def export_motion_file(wildcards):
+    """export's motion file (export.motion's, if it reads one; none when export.motion is "")."""
+    name = config["export"]["motion"]
+    return motion_file(name) if name else []
+
+
+def animate_settings(wildcards):
+    """animate's animation params: the render settings and its own motion's entry, so that adding or
+    changing another motion reruns no other animation."""
+    section = config["animation"]
+    settings = {key: value for key, value in section.items() if key != "motions"}
+    return {**settings, "motions": {wildcards.motion: section["motions"][wildcards.motion]}}
+
+
+def export_settings(wildcards):
+    """export's animation params: what avatar.datasets.motions.clip_for reads for export.motion (its entry
+    and animation.fps; nothing when export.motion is "")."""
+    name = config["export"]["motion"]
+    if not name:
+        return {}
+    return {"fps": config["animation"]["fps"], "motions": {name: config["animation"]["motions"][name]}}
 
 
 def subject_animations(wildcards):

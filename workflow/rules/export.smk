@@ -1,4 +1,5 @@
-# The avatar as files other tools open: skinned GLB, canonical PLY, PLY sequence of a motion.
+# The avatar as files other tools open: skinned GLB, canonical PLY, PLY sequence of a motion
+# (export/motion_frames/).
 
 
 rule export:
@@ -6,6 +7,7 @@ rule export:
     input:
         unpack(avatar_files),
         frames=rules.ingest_subject.output.frames,
+        motion_file=export_motion_file,
     output:
         glb=report(
             "results/{dataset}/{subject}/export/avatar.glb",
@@ -13,13 +15,14 @@ rule export:
             category="Avatar",
         ),
         mesh="results/{dataset}/{subject}/export/mesh_canonical.ply",
+        sequence=directory("results/{dataset}/{subject}/export/motion_frames"),
         summary="results/{dataset}/{subject}/export/export.json",
     params:
         upstream=upstream("export"),
         kind=avatar_kind,
         avatar=config["avatar"],
         export=config["export"],
-        animation=config["animation"],
+        animation=export_settings,
     log:
         "results/{dataset}/{subject}/logs/export.log",
     benchmark:
@@ -38,6 +41,7 @@ rule animate:
         unpack(avatar_files),
         colors=rules.export.output.mesh,
         frames=rules.ingest_subject.output.frames,
+        motion_file=animate_motion_file,
     output:
         rgb=report(
             "results/{dataset}/{subject}/animation/{motion}.mp4",
@@ -55,7 +59,7 @@ rule animate:
     params:
         upstream=upstream("animate"),
         kind=avatar_kind,
-        animation=config["animation"],
+        animation=animate_settings,
     log:
         "results/{dataset}/{subject}/logs/animate_{motion}.log",
     benchmark:

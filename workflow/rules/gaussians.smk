@@ -62,15 +62,10 @@ rule export_gaussians:
     input:
         unpack(gaussian_geometry_files),
         gaussians=rules.train_gaussians.output.model,
-        frames=rules.ingest_subject.output.frames,
-        poses=f"results/{{dataset}}/{{subject}}/{GS_GEOMETRY}/eval/poses.zarr",
-        train_poses=rules.train_gaussians.output.poses,
     output:
-        canonical="results/{dataset}/{subject}/export/gaussians_canonical.ply",
-        posed=f"results/{{dataset}}/{{subject}}/export/gaussians_frame_{config['gaussians']['export_frame']}.ply",
+        ply="results/{dataset}/{subject}/export/gaussians_canonical.ply",
     params:
         upstream=upstream("export_gaussians"),
-        frame=config["gaussians"]["export_frame"],
     log:
         "results/{dataset}/{subject}/logs/export_gaussians.log",
     benchmark:
@@ -79,3 +74,27 @@ rule export_gaussians:
         "../../envs/avatar.yaml"
     script:
         "../scripts/export_gaussians.py"
+
+
+# Its own job, so that a failed frame (out of range) leaves the canonical PLY in place.
+rule export_gaussians_frame:
+    threads: 1
+    input:
+        unpack(gaussian_geometry_files),
+        gaussians=rules.train_gaussians.output.model,
+        frames=rules.ingest_subject.output.frames,
+        poses=f"results/{{dataset}}/{{subject}}/{GS_GEOMETRY}/eval/poses.zarr",
+        train_poses=rules.train_gaussians.output.poses,
+    output:
+        ply=f"results/{{dataset}}/{{subject}}/export/gaussians_frame_{config['gaussians']['export_frame']}.ply",
+    params:
+        upstream=upstream("export_gaussians_frame"),
+        frame=config["gaussians"]["export_frame"],
+    log:
+        "results/{dataset}/{subject}/logs/export_gaussians_frame.log",
+    benchmark:
+        "results/{dataset}/{subject}/benchmarks/export_gaussians_frame.tsv"
+    conda:
+        "../../envs/avatar.yaml"
+    script:
+        "../scripts/export_gaussians_frame.py"

@@ -1,4 +1,4 @@
-"""Rule export: the configured avatar -> export/ (avatar.glb, mesh_canonical.ply, mesh_frame_{t}.ply)."""
+"""Rule export: the configured avatar -> export/ (avatar.glb, mesh_canonical.ply, motion_frames/, export.json)."""
 
 from pathlib import Path
 from typing import TYPE_CHECKING
