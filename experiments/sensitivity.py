@@ -12,8 +12,11 @@ every (variant, split) row it reports the base value and, per family, the spread
 and the reruns) and the standard deviation. A comparison of two variants whose difference is inside the
 seed spread is not a result.
 
+With --twin, a second base run from scratch in another folder is compared with the first, file by file
+(every artifact under results/ but logs and benchmarks; JSON without its wall-clock entries).
+
     python experiments/sensitivity.py --preset tiny --runs 3
-    python experiments/sensitivity.py --preset cpu --runs 3 --work /tmp/sensitivity
+    python experiments/sensitivity.py --preset cpu --runs 3 --twin --work /tmp/sensitivity
 
 Writes experiments/results/sensitivity_{preset}.json and prints a markdown table.
 """
@@ -97,14 +100,61 @@ def spread(tables: list[pd.DataFrame]) -> dict:
     return out
 
 
-def run(preset: str, runs: int, eps: float, work: Path) -> dict:
+def artifacts(root: Path) -> dict[str, Path]:
+    """Every file under root/results/ but logs, benchmarks and Snakemake's markers, by relative path."""
+    out = {}
+    for p in sorted((root / "results").rglob("*")):
+        rel = p.relative_to(root)
+        if p.is_file() and not {"logs", "benchmarks"} & set(rel.parts) and not p.name.startswith(".snakemake"):
+            out[str(rel)] = p
+    return out
+
+
+def without_timings(value):
+    """A JSON value without its wall-clock entries (keys containing "second")."""
+    if isinstance(value, dict):
+        return {k: without_timings(v) for k, v in value.items() if "second" not in k}
+    if isinstance(value, list):
+        return [without_timings(v) for v in value]
+    return value
+
+
+def compare_runs(a: Path, b: Path) -> dict:
+    """Artifacts of two runs: how many, of which kinds, and which differ (JSON without timings)."""
+    fa, fb = artifacts(a), artifacts(b)
+    differ = sorted(set(fa) ^ set(fb))
+    for rel in sorted(set(fa) & set(fb)):
+        if fa[rel].suffix == ".json":
+            same = without_timings(json.loads(fa[rel].read_text())) == without_timings(json.loads(fb[rel].read_text()))
+        else:
+            same = fa[rel].read_bytes() == fb[rel].read_bytes()
+        if not same:
+            differ.append(rel)
+    kinds = {}
+    for rel in fa:
+        kind = ".zarr" if ".zarr/" in rel else Path(rel).suffix
+        kinds[kind] = kinds.get(kind, 0) + 1
+    return {"files": len(fa), "kinds": kinds, "differ": differ}
+
+
+def fresh_run(folder: Path, configs: list[str]) -> float:
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    shutil.copytree(REPO / "config", folder / "config")
+    return snakemake(folder, configs)
+
+
+def run(preset: str, runs: int, eps: float, work: Path, twin: bool = False) -> dict:
     configs = PRESETS[preset]
     work.mkdir(parents=True, exist_ok=True)
     base = work / f"{preset}_base"
-    shutil.rmtree(base, ignore_errors=True)
-    base.mkdir()
-    shutil.copytree(REPO / "config", base / "config")
-    times = {"base_s": snakemake(base, configs)}
+    times = {"base_s": fresh_run(base, configs)}
+    twins = None
+    if twin:
+        times["twin_s"] = fresh_run(work / f"{preset}_twin", configs)
+        twins = compare_runs(base, work / f"{preset}_twin")
+        print(f"two clean runs: {len(twins['differ'])} of {twins['files']} artifacts differ {twins['differ'][:10]}",
+              flush=True)
     tables = {"base": metrics(base)}
     families = {"perturbed": [], "seeds": []}
     largest = []
@@ -120,6 +170,7 @@ def run(preset: str, runs: int, eps: float, work: Path) -> dict:
                 extra = str(seed_config(folder / "config" / "seeds.yaml", k).relative_to(folder))
                 times[f"{family}_{k}_s"] = snakemake(folder, [*configs, extra])
             families[family].append(metrics(folder))
+            print(f"{family} {k}: {times[f'{family}_{k}_s']:.0f} s", flush=True)
             shutil.rmtree(folder)
     base_values = {"/".join(key): {c: float(v) for c, v in row.items() if np.isfinite(v)}
                    for key, row in tables["base"].select_dtypes("number").iterrows()}
@@ -128,6 +179,7 @@ def run(preset: str, runs: int, eps: float, work: Path) -> dict:
         "base": base_values,
         "perturbed": spread([tables["base"], *families["perturbed"]]),
         "seeds": spread([tables["base"], *families["seeds"]]),
+        "twin": twins,
         "wall_s": times,
     }
 
@@ -155,8 +207,9 @@ def main(argv=None):
     ap.add_argument("--eps", type=float, default=1e-6, help="standard deviation of the normal perturbation")
     ap.add_argument("--work", type=Path, default=Path("/tmp/avatar_sensitivity"), help="scratch folder")
     ap.add_argument("--out", type=Path, help="JSON result (default experiments/results/sensitivity_{preset}.json)")
+    ap.add_argument("--twin", action="store_true", help="also compare two clean base runs file by file")
     args = ap.parse_args(argv)
-    result = run(args.preset, args.runs, args.eps, args.work)
+    result = run(args.preset, args.runs, args.eps, args.work, args.twin)
     out = args.out or REPO / "experiments" / "results" / f"sensitivity_{args.preset}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")

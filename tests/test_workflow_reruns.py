@@ -1,9 +1,9 @@
 """Results that match their inputs, on real tiny-preset runs.
 
 - Two runs from scratch in two folders give byte-identical artifacts.
-- A setting, a model or a label setting changed, then the job that uses it killed with SIGKILL: the same
-  command, with no flag, brings every result back in line with the config (the upstream digest in every
-  rule's params, workflow/rules/common.smk).
+- A setting, a model, a label setting or a motion file changed, then the job that uses it killed with
+  SIGKILL: the same command, with no flag, brings every result back in line with the config (the upstream
+  digest in every rule's params, workflow/rules/common.smk; motion files are inputs of what reads them).
 
 All scenarios start from copies of one finished run (module fixture), metadata included.
 """
@@ -18,6 +18,7 @@ import time
 import warnings
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
@@ -28,14 +29,14 @@ TARGET = f"{SUBJECT}/metrics.csv"
 pytestmark = pytest.mark.slow
 
 
-def command(workdir: Path, *args: str) -> list[str]:
+def command(workdir: Path, *args: str, targets=(TARGET,)) -> list[str]:
     return [sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"), "--directory", str(workdir),
-            TARGET, "--cores", "2", "--configfile", "config/tiny.yaml", *args]
+            *targets, "--cores", "2", "--configfile", "config/tiny.yaml", *args]
 
 
-def snakemake(workdir: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(command(workdir, *args), capture_output=True, text=True, timeout=1800, cwd=workdir,
-                          env=dict(os.environ, PYTHONPATH=str(REPO)))
+def snakemake(workdir: Path, *args: str, targets=(TARGET,)) -> subprocess.CompletedProcess:
+    return subprocess.run(command(workdir, *args, targets=targets), capture_output=True, text=True, timeout=1800,
+                          cwd=workdir, env=dict(os.environ, PYTHONPATH=str(REPO)))
 
 
 @pytest.fixture(scope="module")
@@ -93,10 +94,10 @@ def test_two_clean_runs_are_byte_identical(tiny_run, tmp_path):
     assert not differ, f"{len(differ)} of {len(a)} artifacts differ between two clean runs: {differ[:20]}"
 
 
-def _run_and_kill(workdir: Path, script: str, *args: str) -> None:
-    """Start the main command, SIGKILL the job running workflow/scripts/{script} as soon as it starts,
-    and wait for Snakemake to give up."""
-    proc = subprocess.Popen(command(workdir, *args), cwd=workdir, env=dict(os.environ, PYTHONPATH=str(REPO)),
+def _run_and_kill(workdir: Path, script: str, *args: str, targets=(TARGET,)) -> None:
+    """Start the command, SIGKILL the job running workflow/scripts/{script} as soon as it starts, and wait
+    for Snakemake to give up."""
+    proc = subprocess.Popen(command(workdir, *args, targets=targets), cwd=workdir, env=dict(os.environ, PYTHONPATH=str(REPO)),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
     marker = f"{workdir}/.snakemake/scripts/"
     deadline, victim = time.time() + 900, None
@@ -116,8 +117,8 @@ def _run_and_kill(workdir: Path, script: str, *args: str) -> None:
     assert proc.wait(timeout=900) != 0
 
 
-def _planned(workdir: Path, *args: str) -> set[str]:
-    res = snakemake(workdir, "-n", *args)
+def _planned(workdir: Path, *args: str, targets=(TARGET,)) -> set[str]:
+    res = snakemake(workdir, "-n", *args, targets=targets)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     rules = set()
     for line in res.stdout.splitlines():
@@ -189,3 +190,36 @@ def test_changed_model_survives_a_kill(run_copy):
     res = snakemake(run_copy, "-n", *args)
     assert res.returncode != 0 and f"sapiens_normal = {model} does not exist" in res.stdout + res.stderr
 
+
+
+def _aist(path: Path, frames: int, seed: int) -> None:
+    """An AIST++ motion file (60 fps): small random SMPL poses, no translation."""
+    rng = np.random.default_rng(seed)
+    np.savez(path, poses=rng.normal(scale=0.2, size=(frames, 72)), trans=np.zeros((frames, 3)))
+
+
+def test_edited_motion_file_survives_a_kill(run_copy):
+    """The export's motion read from a file: after a finished export and animation, the file is rewritten
+    with more frames and the export job killed. The same command rebuilds the export and the animation
+    from the new file, then has nothing to do."""
+    (run_copy / "motions").mkdir()
+    _aist(run_copy / "motions" / "dance.npz", 16, seed=0)
+    (run_copy / "config" / "dance.yaml").write_text(
+        "export:\n  motion: dance\n  ply_stride: 4\n"
+        "animation:\n  motions:\n    dance: {source: aist, path: motions/dance.npz}\n")
+    args = ("--configfile", "config/tiny.yaml", "config/dance.yaml")
+    targets = (f"{SUBJECT}/export/avatar.glb", f"{SUBJECT}/animation/dance.mp4")
+    res = snakemake(run_copy, *args, targets=targets)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    base = run_copy / SUBJECT
+    assert json.loads((base / "animation" / "dance.json").read_text())["frames"] == 8  # 60 fps -> 30
+    _aist(run_copy / "motions" / "dance.npz", 24, seed=1)
+    _run_and_kill(run_copy, "export_avatar.py", *args, targets=targets)
+    assert _planned(run_copy, *args, targets=targets) == {"export", "animate"}
+    res = snakemake(run_copy, *args, targets=targets)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert json.loads((base / "export" / "export.json").read_text())["motion_frames"] == 12
+    assert json.loads((base / "animation" / "dance.json").read_text())["frames"] == 12
+    assert sorted(p.name for p in (base / "export" / "motion_frames").iterdir()) == [
+        "mesh_frame_0000.ply", "mesh_frame_0004.ply", "mesh_frame_0008.ply"]
+    assert _planned(run_copy, *args, targets=targets) == set()
