@@ -547,3 +547,6 @@ report:
   turntable_views: 8
   # Size in pixels of the turntable views.
   image_size: 192
+  # experiments/sensitivity.py's JSON (relative to the repository): the spread table beside the metrics,
+  # measured on the demo subject at this preset ("" = none).
+  spread: ""

@@ -48,3 +48,6 @@ gaussians:
 # Test-time RGB refinement of the rendering evaluation: 20 steps per chunk of test frames at each level.
 rendering:
   rgb_iterations: 20
+report:
+  # Not measured at this preset (experiments/sensitivity.py --preset takes tiny and cpu).
+  spread: ""

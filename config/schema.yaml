@@ -955,3 +955,10 @@ properties:
         type: integer
         minimum: 16
         default: 192
+      spread:
+        description: >
+          experiments/sensitivity.py's JSON for the preset (relative to the repository, or absolute): the
+          report's table of how far each metric moves under a 1e-6 label perturbation and under other
+          seeds. "" = no table, a note that differences may be noise.
+        type: string
+        default: ""

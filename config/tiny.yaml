@@ -38,6 +38,7 @@ report:
   test_frames: 2
   turntable_views: 4
   image_size: 64
+  spread: experiments/results/sensitivity_tiny.json
 refinement:
   iterations: 15
 # NJF at toy sizes: the cpu preset's learning rates (see cpu.yaml), the paper's loss weights.

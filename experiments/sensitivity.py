@@ -35,6 +35,8 @@ import pandas as pd
 import yaml
 import zarr
 
+from avatar.io.compare import compare_trees
+
 REPO = Path(__file__).resolve().parents[1]
 SUBJECT = "results/synwild/00000_random"
 TARGET = f"{SUBJECT}/metrics.csv"
@@ -100,43 +102,6 @@ def spread(tables: list[pd.DataFrame]) -> dict:
     return out
 
 
-def artifacts(root: Path) -> dict[str, Path]:
-    """Every file under root/results/ but logs, benchmarks and Snakemake's markers, by relative path."""
-    out = {}
-    for p in sorted((root / "results").rglob("*")):
-        rel = p.relative_to(root)
-        if p.is_file() and not {"logs", "benchmarks"} & set(rel.parts) and not p.name.startswith(".snakemake"):
-            out[str(rel)] = p
-    return out
-
-
-def without_timings(value):
-    """A JSON value without its wall-clock entries (keys containing "second")."""
-    if isinstance(value, dict):
-        return {k: without_timings(v) for k, v in value.items() if "second" not in k}
-    if isinstance(value, list):
-        return [without_timings(v) for v in value]
-    return value
-
-
-def compare_runs(a: Path, b: Path) -> dict:
-    """Artifacts of two runs: how many, of which kinds, and which differ (JSON without timings)."""
-    fa, fb = artifacts(a), artifacts(b)
-    differ = sorted(set(fa) ^ set(fb))
-    for rel in sorted(set(fa) & set(fb)):
-        if fa[rel].suffix == ".json":
-            same = without_timings(json.loads(fa[rel].read_text())) == without_timings(json.loads(fb[rel].read_text()))
-        else:
-            same = fa[rel].read_bytes() == fb[rel].read_bytes()
-        if not same:
-            differ.append(rel)
-    kinds = {}
-    for rel in fa:
-        kind = ".zarr" if ".zarr/" in rel else Path(rel).suffix
-        kinds[kind] = kinds.get(kind, 0) + 1
-    return {"files": len(fa), "kinds": kinds, "differ": differ}
-
-
 def fresh_run(folder: Path, configs: list[str]) -> float:
     shutil.rmtree(folder, ignore_errors=True)
     folder.mkdir(parents=True)
@@ -152,7 +117,7 @@ def run(preset: str, runs: int, eps: float, work: Path, twin: bool = False) -> d
     twins = None
     if twin:
         times["twin_s"] = fresh_run(work / f"{preset}_twin", configs)
-        twins = compare_runs(base, work / f"{preset}_twin")
+        twins = compare_trees(base, work / f"{preset}_twin")
         print(f"two clean runs: {len(twins['differ'])} of {twins['files']} artifacts differ {twins['differ'][:10]}",
               flush=True)
     tables = {"base": metrics(base)}

@@ -269,22 +269,29 @@ def test_decompose_projection_known_answer():
         assert np.abs(K2 - K).max() < 1e-9 and np.abs(E2 - E).max() < 1e-12
 
 
-def test_vid2avatar_round_trip(tmp_path, subject, rig, rt):
+def write_vid2avatar(folder, subject, rt, scale: float | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+    """A Vid2Avatar folder of `subject`: image/, poses.npy, mean_shape.npy, normalize_trans.npy and
+    cameras_normalize.npz (world_mat_t, and scale_mat_t when `scale` is given). Returns the SMPL pose,
+    translation and the cameras written."""
     pose, transl = smpl_world(subject, rt)
-    folder = tmp_path / "v2a"
     write_images(folder / "image", subject.images)
-    (folder / "mask").mkdir()
-    for t, m in enumerate(subject.gt.masks):
-        cv2.imwrite(str(folder / "mask" / f"{t:04d}.png"), m)
     T = len(pose)
     np.save(folder / "poses.npy", pose.reshape(T, 72))
     np.save(folder / "mean_shape.npy", np.zeros(10))
     np.save(folder / "normalize_trans.npy", transl)
-    cams = {}
-    for t in range(T):
-        cams[f"world_mat_{t}"] = np.vstack([subject.K[t] @ subject.world_to_cam[t, :3], [0, 0, 0, 1]])
-        cams[f"scale_mat_{t}"] = np.diag([1.5, 1.5, 1.5, 1.0])
+    cams = {f"world_mat_{t}": np.vstack([subject.K[t] @ subject.world_to_cam[t, :3], [0, 0, 0, 1]]) for t in range(T)}
+    if scale is not None:
+        cams.update({f"scale_mat_{t}": np.diag([scale, scale, scale, 1.0]) for t in range(T)})
     np.savez(folder / "cameras_normalize.npz", **cams)
+    return pose, transl, cams
+
+
+def test_vid2avatar_round_trip(tmp_path, subject, rig, rt):
+    folder = tmp_path / "v2a"
+    pose, transl, cams = write_vid2avatar(folder, subject, rt, scale=1.5)
+    (folder / "mask").mkdir()
+    for t, m in enumerate(subject.gt.masks):
+        cv2.imwrite(str(folder / "mask" / f"{t:04d}.png"), m)
     frames = read_subject("vid2avatar", folder, {"template_rig": rig})
     assert np.array_equal(frames.images, subject.images) and np.array_equal(frames.masks, subject.gt.masks)
     k_err, e_err = np.abs(frames.K - subject.K).max(), np.abs(frames.world_to_cam - subject.world_to_cam).max()
@@ -305,14 +312,8 @@ def test_vid2avatar_round_trip(tmp_path, subject, rig, rt):
 def test_vid2avatar_degenerate_camera_names_the_file_and_frames(tmp_path, subject, rig, rt):
     """A world_mat_i with no K E split (a zero focal length, an all-zero matrix) is an error naming
     cameras_normalize.npz, the frames and the rank, not numpy's bare LinAlgError."""
-    pose, transl = smpl_world(subject, rt)
     folder = tmp_path / "v2a"
-    write_images(folder / "image", subject.images)
-    T = len(pose)
-    np.save(folder / "poses.npy", pose.reshape(T, 72))
-    np.save(folder / "mean_shape.npy", np.zeros(10))
-    np.save(folder / "normalize_trans.npy", transl)
-    cams = {f"world_mat_{t}": np.vstack([subject.K[t] @ subject.world_to_cam[t, :3], [0, 0, 0, 1]]) for t in range(T)}
+    _, _, cams = write_vid2avatar(folder, subject, rt)
     flat = subject.K[2].copy()
     flat[0, 0] = 0.0  # no horizontal focal length: K R has rank 2
     cams["world_mat_2"] = np.vstack([flat @ subject.world_to_cam[2, :3], [0, 0, 0, 1]])
@@ -328,15 +329,9 @@ def test_vid2avatar_degenerate_camera_names_the_file_and_frames(tmp_path, subjec
 
 def test_vid2avatar_ground_truth_meshes(tmp_path, subject, rig, rt):
     """SynWild's meshes/*.npz (a different vertex count per frame) -> gt/, matched by frame number, exactly."""
-    pose, transl = smpl_world(subject, rt)
     folder = tmp_path / "v2a"
-    write_images(folder / "image", subject.images)
+    pose, transl, _ = write_vid2avatar(folder, subject, rt)
     T = len(pose)
-    np.save(folder / "poses.npy", pose.reshape(T, 72))
-    np.save(folder / "mean_shape.npy", np.zeros(10))
-    np.save(folder / "normalize_trans.npy", transl)
-    np.savez(folder / "cameras_normalize.npz",
-             **{f"world_mat_{t}": np.vstack([subject.K[t] @ subject.world_to_cam[t, :3], [0, 0, 0, 1]]) for t in range(T)})
     (folder / "meshes").mkdir()
     rng = np.random.default_rng(0)
     meshes = {}

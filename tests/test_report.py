@@ -146,9 +146,18 @@ def test_report_parses_and_matches_metrics(subject_dir, avatar_and_frames):
                 video.write(np.full((16, 24, 3), 20 * k, np.uint8))
     (subject_dir / "animation/walk.json").write_text(json.dumps(
         {"motion": "builtin:walk", "frames": 10, "seconds_per_frame": 0.5, "cpu_seconds_per_frame": 0.25, "device": "cpu", "out_of_range_frames": {}}))
-    out = write_report(subject_dir, subject_dir / "report.html", "synwild", "s1", OPTIONS, avatar, frames_path)
+    spread = {"preset": "tiny", "runs": 3, "eps": 1e-6, "base": {"njf_fine/test": {"chamfer_mm": 6.2, "psnr": 22.4}},
+              "perturbed": {"njf_fine/test": {"chamfer_mm": {"range": 0.012, "std": 0.005}, "psnr": {"range": 0.03, "std": 0.01}}},
+              "seeds": {"njf_fine/test": {"chamfer_mm": {"range": 0.25, "std": 0.1}, "psnr": {"range": 0.4, "std": 0.2}}}}
+    (subject_dir / "spread.json").write_text(json.dumps(spread))
+    out = write_report(subject_dir, subject_dir / "report.html", "synwild", "s1", OPTIONS, avatar, frames_path,
+                       spread_path=subject_dir / "spread.json")
     page = parse(out)
     text = out.read_text()
+    # The spread table: per variant/split, the range under the perturbation / under seeds.
+    header, *rows = page.tables["spread"]
+    assert header[:2] == ["variant/split", "chamfer_mm"] and rows == [["njf_fine/test", "0.012 / 0.25", "", "", "0.03 / 0.4", ""]]
+    assert "inside the seed range is not a result" in text and "preset tiny" in text
     # Every image is an embedded PNG that decodes; every link points at a file beside the report.
     # curves, 2 test frames x 4 panels, turntable RGB + normals, the animation's RGB and normal frames
     assert len(page.images) == 1 + 2 * 4 + 2 + 2
@@ -191,6 +200,9 @@ def test_report_without_avatar_or_inputs(tmp_path):
     out = write_report(d, d / "report.html", "ds", "s", OPTIONS)
     page = parse(out)
     assert page.images == [] and "metrics.csv not found" in out.read_text()
+    (d / "metrics.csv").write_text("dataset,subject,variant,split,chamfer_mm,data_source\nds,s,v,test,1.0,real\n")
+    out = write_report(d, d / "report.html", "ds", "s", OPTIONS)  # no spread measured: a note says so
+    assert "No spread measured for this preset" in out.read_text() and "spread" not in parse(out).tables
 
 
 def test_summary_mean_std_and_subject_rows(tmp_path):

@@ -372,18 +372,25 @@ def test_coverage_term_is_the_alpha_mask_l1(subject):
         assert len(grad) > 0 and bool((grad > 0).all() if fill == 0.0 else (grad < 0).all())
 
 
-def test_killed_training_resumes_from_checkpoint(subject, tmp_path, monkeypatch):
-    full, _ = run(subject, tmp_path / "full", iterations=12, w_residual=0.0, lr_pose=0.01)
+def kill_after_renders(monkeypatch, n: int):
+    """Make train_gaussians die (KeyboardInterrupt, as a kill) at its (n+1)-th render; returns the real
+    render_gaussians to put back."""
     calls = {"n": 0}
     real = gtrain.render_gaussians
 
     def dying(*args, **kwargs):
         calls["n"] += 1
-        if calls["n"] > 10:
+        if calls["n"] > n:
             raise KeyboardInterrupt("killed")
         return real(*args, **kwargs)
 
     monkeypatch.setattr(gtrain, "render_gaussians", dying)
+    return real
+
+
+def test_killed_training_resumes_from_checkpoint(subject, tmp_path, monkeypatch):
+    full, _ = run(subject, tmp_path / "full", iterations=12, w_residual=0.0, lr_pose=0.01)
+    real = kill_after_renders(monkeypatch, 10)
     with pytest.raises(KeyboardInterrupt):
         run(subject, tmp_path / "resumed", iterations=12, w_residual=0.0, lr_pose=0.01)
     assert torch.load(tmp_path / "resumed" / "checkpoint.pt", weights_only=True)["iteration"] == 8
@@ -412,16 +419,7 @@ def test_checkpoint_is_kept_when_the_njf_model_is_rewritten_with_identical_weigh
                                subject / "rig_fine.zarr", subject / "poses.zarr", out,
                                {**FAST, "iterations": 12, "w_residual": 0.0})
 
-    calls = {"n": 0}
-    real = gtrain.render_gaussians
-
-    def dying(*args, **kwargs):
-        calls["n"] += 1
-        if calls["n"] > 10:
-            raise KeyboardInterrupt("killed")
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(gtrain, "render_gaussians", dying)
+    real = kill_after_renders(monkeypatch, 10)
     with pytest.raises(KeyboardInterrupt):
         train()
     monkeypatch.setattr(gtrain, "render_gaussians", real)

@@ -260,29 +260,34 @@ def test_an_edited_motion_file_reruns_what_reads_it(workdir, export_motion, plan
     assert "reason: Updated input files: motions/dance.npz" in res.stdout, res.stdout[-3000:]
 
 
+def fails_before_any_job(workdir: Path, target: str, overlay: str, message: str) -> None:
+    """The tiny preset with `overlay` (a YAML config file's text) stops with `message` before any job runs:
+    no results/ folder."""
+    (workdir / "config" / "overlay.yaml").write_text(overlay)
+    res = snakemake(workdir, f"{BASE}/{target}", "--cores", "1", "--configfile", "config/tiny.yaml",
+                    "config/overlay.yaml")
+    out = res.stdout + res.stderr
+    assert res.returncode != 0 and message in out, out[-2000:]
+    assert not (workdir / "results").exists()
+
+
 @pytest.mark.parametrize("target, overlay", [
     ("animation/dance.mp4", ""),
     ("export/avatar.glb", "export:\n  motion: dance\n"),
 ])
 def test_a_missing_motion_file_fails_before_any_job(workdir, target, overlay):
-    (workdir / "config" / "dance.yaml").write_text(
-        overlay + "animation:\n  motions:\n    dance: {source: aist, path: motions/dance.npz}\n")
-    res = snakemake(workdir, f"{BASE}/{target}", "--cores", "1", "--configfile", "config/tiny.yaml",
-                    "config/dance.yaml")
-    out = res.stdout + res.stderr
-    assert res.returncode != 0, out[-2000:]
-    assert "config animation.motions.dance: path motions/dance.npz does not exist" in out, out[-2000:]
-    assert not (workdir / "results").exists()
+    fails_before_any_job(workdir, target, overlay + "animation:\n  motions:\n    dance: {source: aist, path: motions/dance.npz}\n",
+                         "config animation.motions.dance: path motions/dance.npz does not exist")
 
 
 def test_an_unknown_export_motion_fails_before_any_job(workdir):
-    (workdir / "config" / "nope.yaml").write_text("export:\n  motion: nope\n")
-    res = snakemake(workdir, f"{BASE}/export/avatar.glb", "--cores", "1", "--configfile", "config/tiny.yaml",
-                    "config/nope.yaml")
-    out = res.stdout + res.stderr
-    assert res.returncode != 0, out[-2000:]
-    assert "config export.motion: 'nope' is not in animation.motions (has ['turn_and_bend']" in out, out[-2000:]
-    assert not (workdir / "results").exists()
+    fails_before_any_job(workdir, "export/avatar.glb", "export:\n  motion: nope\n",
+                         "config export.motion: 'nope' is not in animation.motions (has ['turn_and_bend']")
+
+
+def test_a_missing_spread_file_fails_before_any_job(workdir):
+    fails_before_any_job(workdir, "report.html", "report:\n  spread: experiments/results/nope.json\n",
+                         f"config report.spread: {REPO}/experiments/results/nope.json does not exist")
 
 
 def test_export_frame_out_of_range_fails_before_any_job(workdir):

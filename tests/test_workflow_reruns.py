@@ -22,6 +22,8 @@ import numpy as np
 import pytest
 import torch
 
+from avatar.io.compare import compare_trees
+
 REPO = Path(__file__).resolve().parents[1]
 SUBJECT = "results/synwild/00000_random"
 TARGET = f"{SUBJECT}/metrics.csv"
@@ -55,43 +57,14 @@ def run_copy(tiny_run, tmp_path) -> Path:
     return tmp_path / "run"
 
 
-def _compared_files(root: Path) -> dict[str, Path]:
-    """Every artifact under results/, without logs, benchmarks and Snakemake's directory markers."""
-    out = {}
-    for p in sorted((root / "results").rglob("*")):
-        rel = p.relative_to(root)
-        if p.is_file() and not {"logs", "benchmarks"} & set(rel.parts) and not p.name.startswith(".snakemake"):
-            out[str(rel)] = p
-    return out
-
-
-def _without_timings(value):
-    """A report's content without its wall-clock entries (seconds per step, per frame)."""
-    if isinstance(value, dict):
-        return {k: _without_timings(v) for k, v in value.items() if "second" not in k}
-    if isinstance(value, list):
-        return [_without_timings(v) for v in value]
-    return value
-
-
 def test_two_clean_runs_are_byte_identical(tiny_run, tmp_path):
     other = tmp_path / "run_b"
     shutil.copytree(REPO / "config", other / "config")
     res = snakemake(other)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    a, b = _compared_files(tiny_run), _compared_files(other)
-    assert a.keys() == b.keys()
-    kinds = {Path(k).suffix for k in a}
-    assert {".ply", ".pt", ".csv", ".json"} <= kinds and any(".zarr/" in k for k in a), kinds
-    differ = []
-    for rel, path in a.items():
-        if path.suffix == ".json":
-            same = _without_timings(json.loads(path.read_text())) == _without_timings(json.loads(b[rel].read_text()))
-        else:
-            same = path.read_bytes() == b[rel].read_bytes()
-        if not same:
-            differ.append(rel)
-    assert not differ, f"{len(differ)} of {len(a)} artifacts differ between two clean runs: {differ[:20]}"
+    result = compare_trees(tiny_run, other)
+    assert {".ply", ".pt", ".csv", ".json", ".zarr"} <= result["kinds"].keys(), result["kinds"]
+    assert not result["differ"], f"{len(result['differ'])} of {result['files']} artifacts differ: {result['differ'][:20]}"
 
 
 def _run_and_kill(workdir: Path, script: str, *args: str, targets=(TARGET,)) -> None:

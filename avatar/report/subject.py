@@ -1,7 +1,8 @@
 """The per-subject report, results/{dataset}/{subject}/report.html: one self-contained page (images embedded).
 
 Sections: data-source warning for synthetic stand-ins; metrics (variants x splits, straight from
-metrics.csv) and the ablation rows when ablation variants are present; the loss curves of every training
+metrics.csv) and the ablation rows when ablation variants are present; the spread of those metrics under
+a 1e-6 label perturbation and under other seeds (report.spread, written by experiments/sensitivity.py); the loss curves of every training
 stage found (*/*curves.csv); label provenance (ONNX model or OpenCV fallback, the fallback's warning shown);
 side-by-side test renders of the report's avatar (input, ours, normals, error); a turntable strip of the
 canonical avatar; exports and animations with their numbers; per-stage time and memory (benchmarks/*.tsv).
@@ -52,6 +53,35 @@ def ablation_view(metrics: pd.DataFrame) -> pd.DataFrame | None:
     bases = {v.split("_no_")[0] + "_fine" for v in ablations} | {v.split("_no_")[0] for v in ablations}
     rows = metrics[metrics["variant"].isin(set(ablations) | bases) & (metrics["split"] == "test")]
     return metrics_view(rows)
+
+
+SPREAD_COLUMNS = ("chamfer_mm", "f1_1cm", "normal_error", "psnr", "ssim")
+
+
+def spread_view(sensitivity: dict, columns=SPREAD_COLUMNS) -> pd.DataFrame:
+    """experiments/sensitivity.py's JSON as a table: one row per variant/split, per column the range
+    (max - min) over the perturbed runs and over the seed runs, as "perturbed / seeds"."""
+    rows = []
+    for key in sensitivity["base"]:
+        row = {"variant/split": key}
+        for c in columns:
+            p, s = sensitivity["perturbed"].get(key, {}).get(c), sensitivity["seeds"].get(key, {}).get(c)
+            row[c] = "" if p is None or s is None else f"{fmt(p['range'])} / {fmt(s['range'])}"
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def spread_section(path) -> str:
+    """The spread table with what it was measured on, or a note when report.spread is unset."""
+    if not path:
+        return ('<p class="note">No spread measured for this preset (report.spread is empty): a difference '
+                "between two rows above may be noise (experiments/sensitivity.py measures it).</p>")
+    sensitivity = json.loads(Path(path).read_text())
+    note = (f"Range (max - min) of each metric over the base run and {sensitivity['runs']} reruns: labels "
+            f"perturbed by N(0, {sensitivity['eps']:g}²) / seeds changed; the demo subject at preset "
+            f"{sensitivity['preset']} ({Path(path).name}). A difference between two variants inside the seed "
+            "range is not a result.")
+    return f'<p class="note">{esc(note)}</p>' + table(spread_view(sensitivity), "spread", numbers=SPREAD_COLUMNS)
 
 
 def plot_curves(csv_path: Path) -> np.ndarray:
@@ -272,9 +302,10 @@ def outputs_section(subject_dir: Path) -> str:
 
 
 def write_report(subject_dir, out_html, dataset: str, subject: str, options: dict, avatar: Avatar | None = None,
-                 frames_path=None, poses_path=None) -> Path:
+                 frames_path=None, poses_path=None, spread_path=None) -> Path:
     """Write report.html for one subject (see the module docstring). `avatar` (with `frames_path` and the
-    variant's `poses_path`) gives the test renders and the turntable; without it those sections are skipped."""
+    variant's `poses_path`) gives the test renders and the turntable; without it those sections are skipped.
+    `spread_path`: an experiments/sensitivity.py JSON for the spread section (None = a note only)."""
     subject_dir = Path(subject_dir)
     body = [f"<h1>{esc(dataset)} / {esc(subject)}</h1>"]
     metrics_path = subject_dir / "metrics.csv"
@@ -297,6 +328,7 @@ def write_report(subject_dir, out_html, dataset: str, subject: str, options: dic
         ablation = ablation_view(metrics)
         if ablation is not None:
             body += ["<h2>Ablation (test split)</h2>", table(ablation, "ablation")]
+        body += ["<h2>Spread of the metrics</h2>", spread_section(spread_path)]
     body.append("<h2>Loss curves</h2>")
     curves = sorted(subject_dir.glob("*/*curves.csv"))
     body += [figure(plot_curves(c), c.parent.name) for c in curves] or ['<p class="note">No training curves.</p>']
@@ -323,9 +355,10 @@ def write_report(subject_dir, out_html, dataset: str, subject: str, options: dic
 
 
 def run_report(subject_dir, out_html, dataset: str, subject: str, options: dict, kind: str | None = None,
-               files: dict | None = None, frames_path=None, colors_path=None, poses_path=None) -> Path:
+               files: dict | None = None, frames_path=None, colors_path=None, poses_path=None,
+               spread_path=None) -> Path:
     """The report stage: load the configured avatar (kind, files: mesh, rig, model, gaussians as it has them;
     colours from `colors_path` when it has none) and write report.html, with the test renders at
     `poses_path` (the variant's refined test poses, poses.zarr)."""
     avatar = load_avatar(kind, colors_path, **dict(files or {})) if kind else None
-    return write_report(subject_dir, out_html, dataset, subject, options, avatar, frames_path, poses_path)
+    return write_report(subject_dir, out_html, dataset, subject, options, avatar, frames_path, poses_path, spread_path)

@@ -103,6 +103,20 @@ def _check_models():
 _check_models()
 
 
+def report_spread(wildcards):
+    """The report's spread table, experiments/sensitivity.py's JSON named by report.spread: relative to the
+    repository (experiments/results/ lives there), or absolute; none when it is empty. A missing file stops
+    the DAG of a report, naming the key."""
+    path = config["report"]["spread"]
+    if not path:
+        return []
+    full = Path(workflow.basedir) / Path(path).expanduser()
+    if not full.is_file():
+        raise WorkflowError(f"config report.spread: {full} does not exist (\"\" = no spread table; "
+                            "experiments/sensitivity.py writes it)")
+    return [str(full)]
+
+
 def _check_export_motion():
     """export.motion is "" or a configured motion: checked before the DAG, so a typo stops before the chain
     upstream of export reruns (a job that fails would take the previous export with it)."""

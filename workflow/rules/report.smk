@@ -14,6 +14,7 @@ rule report:
         metrics=rules.collect_metrics.output.csv,
         curves=rules.fit_canonical.output.curves_csv,
         animations=subject_animations,
+        spread=report_spread,
     output:
         html=report(
             "results/{dataset}/{subject}/report.html",
@@ -23,7 +24,7 @@ rule report:
     params:
         upstream=upstream("report"),
         kind=avatar_kind,
-        options=config["report"],
+        options={k: v for k, v in config["report"].items() if k != "spread"},
     log:
         "results/{dataset}/{subject}/logs/report.log",
     benchmark:
