@@ -261,7 +261,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
         opt_pose.load_state_dict(state["opt_pose"])
         start, curves = state["iteration"], state["curves"]
         if flow is not None and state.get("flow_visible") is not None:
-            flow.visible = state["flow_visible"].to(device)
+            flow.visible = state["flow_visible"].to(device, torch.float32)
 
     start_pose = int(np.ceil(cfg.pose_start * cfg.iterations))  # the first step that fits poses
     bar = tqdm(range(start, cfg.iterations), desc="fit_canonical", initial=start, total=cfg.iterations)

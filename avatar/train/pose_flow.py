@@ -8,7 +8,10 @@ zero flow: the plain flow I_{t-1} -> I_t on frame t-1's grid; WAFT when configur
 poses of the last `update_visibility`) inside the label mask, off its silhouette and where the forward
 and backward flows agree, the projected motion du = u_t - u_{t-1} (losses.projected_flow, eqs. 9-10)
 with the images' flow sampled at u_{t-1}: L1 in normalised image coordinates ([-1, 1] across the image,
-as the NJF stages' residual flow), averaged over those vertices and the step's pairs. Per vertex instead
+as the NJF stages' residual flow), averaged over those vertices and the step's pairs. Each vertex weighs
+how much it is seen and usable (render.visibility.visibility_weights and USABLE_RAMP), continuously in the
+mesh: with yes/no per vertex, a 1e-6 change of the labels flipped a vertex in or out and moved the fitted
+canonical mesh by about a centimetre. Per vertex instead
 of a rendered flow map: a pair costs one LBS and a projection, no render (rendered maps of 2 pairs a
 step cost fit_canonical +19% CPU).
 
@@ -23,7 +26,7 @@ import torch
 
 from avatar.labels.residual import ResidualFlow
 from avatar.render.camera import project, world_to_camera
-from avatar.render.visibility import sample_image, visible_vertices
+from avatar.render.visibility import sample_image, visibility_weights
 from avatar.train.losses import projected_flow
 from avatar.train.njf import consecutive_pairs
 
@@ -33,6 +36,9 @@ PLAIN_FLOW = {"preset": "medium", "finest_scale": 0}
 # pairs (256 px, DIS as PLAIN_FLOW) it keeps 94% / 76% of the foreground of 00000_random / 00007_fast, with
 # an end-point error against the true flow of 0.45 / 0.97 px there (0.71 / 2.42 px over all the foreground).
 FB_TOLERANCE_PX = 1.0
+# A vertex's weight from the bilinear sample of the usable mask at it: 0 up to 0.9, 1 from 0.99 (all four
+# taps usable, the former hard threshold), linear between.
+USABLE_RAMP = (0.9, 0.99)
 
 
 def flow_estimator(waft_model: str | None) -> ResidualFlow:
@@ -48,7 +54,7 @@ class PairFlow:
     frame_ids [n] in time order; images [n,H,W,3] in [0,1] and masks [n,H,W] in [0,1] (the labels) at the
     fit's resolution. pairs [P,2]: positions (t-1, t) into frame_ids; observed [P,H,W,2]: pixels,
     t-1 -> t on frame t-1's grid; usable [P,H,W,1]: frame t-1's label mask where the forward and backward
-    flows agree; visible [P,N] (after `update_visibility`): the vertices each pair compares.
+    flows agree; visible [P,N] (after `update_visibility`): how much each pair compares each vertex, in [0,1].
     """
 
     def __init__(self, frame_ids, images: torch.Tensor, masks: torch.Tensor, estimator: ResidualFlow,
@@ -78,16 +84,20 @@ class PairFlow:
 
     @torch.no_grad()
     def update_visibility(self, posed: torch.Tensor, faces: torch.Tensor, K: torch.Tensor, w2c: torch.Tensor) -> None:
-        """Which vertices each pair compares: seen at t-1, and usable there. posed [n,N,3] world, K [n,3,3],
+        """How much each pair compares each vertex: seen at t-1, and usable there (weights in [0,1]). posed [n,N,3] world, K [n,3,3],
         w2c [n,4,4] of every frame (positions of frame_ids)."""
         prev = self.pairs[:, 0]
         if len(prev) == 0:
-            self.visible = torch.zeros(0, posed.shape[1], dtype=torch.bool, device=posed.device)
+            self.visible = torch.zeros(0, posed.shape[1], device=posed.device)
             return
         vc = world_to_camera(posed[prev], w2c[prev])
-        visible, uv = visible_vertices(vc, faces, K[prev], self.H, self.W, self.depth_tol)
-        # All four bilinear taps usable: at the silhouette the images' flow mixes in the background.
-        self.visible = visible & (sample_image(self.usable, uv)[..., 0] > 0.99)  # [P,N]
+        seen, uv = visibility_weights(vc, faces, K[prev], self.H, self.W, self.depth_tol)
+        # Weights, not a yes/no per vertex: a vertex that a tiny change of the mesh moves across a pixel or a
+        # depth edge changes the loss by as little. The usable mask's four taps ramp the weight from 0 at
+        # USABLE_RAMP[0] to 1 at USABLE_RAMP[1]: at the silhouette the images' flow mixes in the background.
+        lo, hi = USABLE_RAMP
+        usable = ((sample_image(self.usable, uv)[..., 0] - lo) / (hi - lo)).clamp(0, 1)
+        self.visible = seen * usable  # [P,N]
 
     def batch(self, n: int, seed: int, iteration: int) -> np.ndarray:
         """[k] distinct rows of `pairs` (k = min(n, P); n = 0: all), drawn from (seed, iteration) alone."""
@@ -97,7 +107,7 @@ class PairFlow:
 
     def _errors(self, rows, posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next):
         """Per-vertex L1 [k,N] (normalised image coordinates) of the projected flow against the images' flow,
-        and the vertices compared [k,N] (bool)."""
+        and the vertices' weights [k,N]."""
         du = projected_flow(posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next)  # [k,N,2]
         uv = project(world_to_camera(posed_prev.detach(), w2c_prev), K_prev)  # [k,N,2] where each vertex is seen
         seen = sample_image(self.observed[rows], uv)  # [k,N,2]
@@ -111,14 +121,15 @@ class PairFlow:
         rows [k] into `pairs`; posed_prev, posed_next [k,N,3]: the model posed at frames t-1 and t of each;
         K [k,3,3], w2c [k,4,4] of those frames. Needs `update_visibility` first; 0 without seen vertices.
         """
-        if not self.visible[rows].any():
+        if not (self.visible[rows] > 0).any():
             return posed_prev.sum() * 0.0
-        err, visible = self._errors(rows, posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next)
-        return (err * visible).sum() / visible.sum()
+        err, weight = self._errors(rows, posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next)
+        return (err * weight).sum() / weight.sum()
 
     def pair_losses(self, rows: np.ndarray, posed_prev: torch.Tensor, posed_next: torch.Tensor, K_prev: torch.Tensor,
                     K_next: torch.Tensor, w2c_prev: torch.Tensor, w2c_next: torch.Tensor) -> torch.Tensor:
         """[k]: `loss` of each pair on its own (its mean over its seen vertices; 0 for a pair without any),
         so that each pair weighs alike (test-time refinement sums them, as it sums its per-frame losses)."""
-        err, visible = self._errors(rows, posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next)
-        return (err * visible).sum(1) / visible.sum(1).clamp_min(1)
+        err, weight = self._errors(rows, posed_prev, posed_next, K_prev, K_next, w2c_prev, w2c_next)
+        total = weight.sum(1)
+        return (err * weight).sum(1) / torch.where(total > 0, total, torch.ones_like(total))
