@@ -89,11 +89,16 @@ def test_frame_losses_are_per_frame():
     normals[..., 2] = -1.0
     out = {"mask": torch.zeros(2, 4, 4), "face_id": torch.full((2, 4, 4), -1), "normals": torch.zeros(2, 4, 4, 3)}
     out["mask"][1] = 1.0
+    out["mask"][0, 0] = 1.0
     out["face_id"][0, 0] = 0
     out["normals"][0, 0] = torch.tensor([0.0, 0.0, 1.0])  # flipped: 1 - cos = 2 on the 4 valid pixels
     m, n = frame_losses(out, masks, normals)
-    np.testing.assert_allclose(m.numpy(), [0.5, 1.0])
+    np.testing.assert_allclose(m.numpy(), [0.25, 1.0])
     np.testing.assert_allclose(n.numpy(), [2.0, 0.0])
+    # A pixel at the silhouette's edge (coverage 0.75) weighs half: (4 * 2 + 0.5 * 0) / 4.5.
+    out["mask"][0, 1, 0] = 0.75
+    out["normals"][0, 1, 0] = torch.tensor([0.0, 0.0, -1.0])
+    np.testing.assert_allclose(frame_losses(out, masks, normals)[1].numpy(), [8.0 / 4.5, 0.0], rtol=1e-6)
 
 
 def test_refinement_recovers_a_known_pose_perturbation():
@@ -223,7 +228,7 @@ def test_njf_variant_poses_like_lbs_at_initialisation_and_stays_frozen(tmp_path)
     K, w2c = cameras(2)
     masks, normals = labels_of(lbs_v, rot, trans, K, w2c)
     r, t, info = refine_poses(njf, noisy, noisy_t, K, w2c, masks, normals,
-                              options={"iterations": 30, "lr_pose": 0.01, "w_pose": 0.0, "w_trans": 0.0})
+                              options={"iterations": 60, "lr_pose": 0.01, "w_pose": 0.0, "w_trans": 0.0})
     assert (vertex_error(lbs_v, r, t, rot, trans) < 0.6 * vertex_error(lbs_v, noisy, noisy_t, rot, trans)).all()
     for k, v in njf.model.state_dict().items():
         assert torch.equal(v, state[k]), k

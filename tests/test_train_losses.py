@@ -8,8 +8,9 @@ import trimesh
 from avatar.geometry.operators import dual_laplacian, face_normals_areas, to_torch_sparse
 from avatar.geometry.sdf import closest_normals
 from avatar.render.mesh import render_mesh
-from avatar.train.losses import (deformation_l1_loss, face_normals, laplacian_loss, masked_rgb, projected_flow,
-                                 rendered_flow, residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
+from avatar.train.losses import (deformation_l1_loss, face_normals, laplacian_loss, masked_rgb, normal_loss,
+                                 normal_weights, projected_flow, rendered_flow, residual_flow_loss, rgb_l1_loss,
+                                 sdf_normal_loss)
 
 
 @pytest.fixture(scope="module")
@@ -135,3 +136,26 @@ def test_rgb_l1_over_black_background():
     assert rgb_l1_loss(out, img).item() == pytest.approx((0.5 + 0.25) / 4)
     with pytest.raises(ValueError):
         rgb_l1_loss(out, img[..., :2])
+
+
+def test_normal_weights_keep_the_normal_term_continuous_at_the_silhouette():
+    """A sphere slid sideways by one pixel in 200 steps against a fixed normal map: with a yes/no per
+    pixel the normal term jumps as silhouette pixels switch; weighted by normal_weights its largest step
+    is several times smaller, and the weights are the hard set away from the silhouette."""
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    verts = torch.as_tensor(mesh.vertices, dtype=torch.float32)[None] + torch.tensor([0.0, 0.0, 3.0])
+    faces = torch.as_tensor(mesh.faces, dtype=torch.int64)
+    K = torch.tensor([[[30.0, 0, 15.5], [0, 30.0, 15.5], [0, 0, 1]]])
+    w2c = torch.eye(4)[None]
+    target = render_mesh(verts * torch.tensor([1.1, 0.9, 1.0]), faces, K, w2c, 32, 32)["normals"]
+    target = torch.nn.functional.normalize(target + torch.tensor([0.3, 0.1, -1.0]), dim=-1)
+    labels = torch.ones(1, 32, 32)
+    hard, soft = [], []
+    for k in np.linspace(0, 1, 201):
+        out = render_mesh(verts + torch.tensor([0.1 * float(k), 0.0, 0.0]), faces, K, w2c, 32, 32)  # 0.1 m = 1 px
+        weights = normal_weights(out["mask"], labels)
+        assert torch.equal(weights > 0, out["face_id"] >= 0) and bool((weights[out["mask"] == 1.0] == 1.0).all())
+        hard.append(normal_loss(out["normals"], target, out["face_id"] >= 0).item())
+        soft.append(normal_loss(out["normals"], target, weights).item())
+    hard_jump, soft_jump = np.abs(np.diff(hard)).max(), np.abs(np.diff(soft)).max()
+    assert soft_jump < hard_jump / 5, (hard_jump, soft_jump)

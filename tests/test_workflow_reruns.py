@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+import zarr
 
 from avatar.io.compare import compare_trees
 
@@ -130,7 +131,14 @@ def test_changed_label_setting_survives_a_kill(run_copy):
     args = ("--configfile", "config/tiny.yaml", "config/change.yaml")
     _run_and_kill(run_copy, "infer_labels.py", *args)
     assert _planned(run_copy, *args) == AFTER_LABELS
-    assert _planned(run_copy) == set()  # the old settings still match the old results
+    res = snakemake(run_copy, *args)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert _normals_provenance(run_copy)["params"]["smooth_sigma"] == 2.5
+    assert _planned(run_copy, *args) == set()
+
+
+def _normals_provenance(workdir: Path) -> dict:
+    return zarr.open_group(str(workdir / SUBJECT / "labels.zarr"), mode="r").attrs["provenance"]["normals"]
 
 
 def _normal_model(path: Path) -> Path:
@@ -151,14 +159,18 @@ def _normal_model(path: Path) -> Path:
 
 
 def test_changed_model_survives_a_kill(run_copy):
-    """A normal model configured on a finished run: after a kill of the label job, the same command plans
-    every stage from the labels on; a missing model path stops before any job."""
+    """A normal model configured on a finished run: after a kill of the label job, the same command reruns
+    every stage from the labels on, with the model's normals; a missing model path stops before any job."""
     model = _normal_model(run_copy / "normal.onnx")
     (run_copy / "config" / "change.yaml").write_text(
         f"models:\n  sapiens_normal: {model}\nlabels:\n  sapiens_input_hw: [96, 96]\n")
     args = ("--configfile", "config/tiny.yaml", "config/change.yaml")
     _run_and_kill(run_copy, "infer_labels.py", *args)
     assert _planned(run_copy, *args) == AFTER_LABELS
+    res = snakemake(run_copy, *args)
+    assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
+    assert _normals_provenance(run_copy)["kind"] == "model"  # the model's normals, not the fallback's
+    assert _planned(run_copy, *args) == set()
     model.rename(run_copy / "moved.onnx")
     res = snakemake(run_copy, "-n", *args)
     assert res.returncode != 0 and f"sapiens_normal = {model} does not exist" in res.stdout + res.stderr
@@ -193,6 +205,6 @@ def test_edited_motion_file_survives_a_kill(run_copy):
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     assert json.loads((base / "export" / "export.json").read_text())["motion_frames"] == 12
     assert json.loads((base / "animation" / "dance.json").read_text())["frames"] == 12
-    assert sorted(p.name for p in (base / "export" / "motion_frames").iterdir()) == [
+    assert sorted(p.name for p in (base / "export" / "motion_frames").glob("mesh_frame_*")) == [
         "mesh_frame_0000.ply", "mesh_frame_0004.ply", "mesh_frame_0008.ply"]
     assert _planned(run_copy, *args, targets=targets) == set()

@@ -58,6 +58,7 @@ from avatar.eval.variants import Variant, load_variant
 from avatar.io.frames import read_frames
 from avatar.io.store import read_group, write_group
 from avatar.render.mesh import render_mesh
+from avatar.train.losses import normal_weights
 from avatar.train.njf import scaled_images
 from avatar.train.pose_flow import PairFlow, flow_estimator
 from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, temporal_prior
@@ -114,9 +115,10 @@ def frame_losses(out: dict, masks: torch.Tensor, normals: torch.Tensor) -> tuple
     rendered and labelled foreground (0 for a frame without such pixels).
     """
     mask = (out["mask"] - masks).abs().mean((1, 2))  # [B]
-    valid = ((masks > 0.5) & (out["face_id"] >= 0)).to(normals.dtype)  # [B,H,W]
+    valid = normal_weights(out["mask"], masks).to(normals.dtype)  # [B,H,W]
     cos = (out["normals"] * normals).sum(-1)  # [B,H,W]
-    normal = ((1.0 - cos) * valid).sum((1, 2)) / valid.sum((1, 2)).clamp_min(1.0)  # [B]
+    total = valid.sum((1, 2))  # [B]
+    normal = ((1.0 - cos) * valid).sum((1, 2)) / torch.where(total > 0, total, torch.ones_like(total))  # [B]
     return mask, normal
 
 

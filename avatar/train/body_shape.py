@@ -34,7 +34,7 @@ from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply, write_ply
 from avatar.render.mesh import render_mesh
 from avatar.train.checkpoint import Checkpoint, fingerprint
-from avatar.train.losses import mask_loss, normal_loss
+from avatar.train.losses import mask_loss, normal_loss, normal_weights
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
 
@@ -208,7 +208,7 @@ def fit_body_shape(frames_path, labels_path, mesh_path, rig_path, outputs: dict,
         ids = torch.as_tensor(ids, device=device)
         posed = model.scale().float() * posed_unscaled(model.phenotype(), ids) + (trans0[ids] + model.d_trans[ids])[:, None]
         out = render_mesh(posed, faces, K[ids], w2c[ids], H, Wd)
-        valid = (masks[ids] > 0.5) & (out["face_id"] >= 0)
+        valid = normal_weights(out["mask"], masks[ids])
         terms = {
             "mask": cfg.w_mask * mask_loss(out["mask"], masks[ids]),
             "normal": cfg.w_normal * normal_weight * normal_loss(out["normals"], normals[ids], valid),

@@ -44,7 +44,7 @@ from avatar.io.store import write_group
 from avatar.render.mesh import render_mesh
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
-from avatar.train.losses import laplacian_loss, mask_loss, normal_loss
+from avatar.train.losses import laplacian_loss, mask_loss, normal_loss, normal_weights
 from avatar.train.njf import scaled_images
 from avatar.train.pose_flow import PairFlow, flow_estimator
 from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen, temporal_prior
@@ -283,7 +283,7 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
             rot = corrected_rotations(rot0[ids], model.d_rot[ids], pose_mask, axes)
         posed = lbs(x, weights_t, rot, trans0[ids] + model.d_trans[ids], joints, parents)
         out = render_mesh(posed, faces_t, K[ids], w2c[ids], H, Wd)
-        valid = (masks[ids] > 0.5) & (out["face_id"] >= 0)
+        valid = normal_weights(out["mask"], masks[ids])
         terms = {
             "mask": cfg.w_mask * mask_loss(out["mask"], masks[ids]),
             "normal": cfg.w_normal * normal_weight * normal_loss(out["normals"], normals[ids], valid),

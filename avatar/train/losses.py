@@ -16,8 +16,21 @@ def mask_loss(rendered: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     return (rendered - target).abs().mean()
 
 
+def normal_weights(coverage: torch.Tensor, target_mask: torch.Tensor) -> torch.Tensor:
+    """Which pixels the normal terms compare, and how much: [B,H,W] in [0,1], not differentiated.
+
+    coverage [B,H,W]: render_mesh's antialiased mask (> 0.5 exactly where a face is rasterised);
+    target_mask [B,H,W]: the label mask. A labelled pixel weighs 2 * coverage - 1 clipped to [0,1]:
+    1 inside the rendered silhouette, falling to 0 as the silhouette's edge reaches the pixel centre,
+    where the rasteriser switches the pixel to background. So the terms are continuous in the mesh;
+    with a yes/no per pixel a 1e-7 move of an edge could add or drop a whole pixel's (1 - cos).
+    """
+    return ((target_mask > 0.5) * (2.0 * (coverage.detach() - 0.5)).clamp(0.0, 1.0)).to(coverage.dtype)
+
+
 def normal_loss(rendered: torch.Tensor, target: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
-    """Mean (1 - cos) between unit normal maps [B,H,W,3] over `valid` pixels [B,H,W] (bool)."""
+    """Mean (1 - cos) between unit normal maps [B,H,W,3] over `valid` pixels [B,H,W]: bool, or weights in
+    [0,1] (normal_weights) for a weighted mean."""
     if rendered.shape != target.shape or valid.shape != rendered.shape[:-1]:
         raise ValueError(
             f"normal_loss: rendered {tuple(rendered.shape)}, target {tuple(target.shape)}, valid {tuple(valid.shape)}"

@@ -77,7 +77,7 @@ from avatar.render.image import dssim_loss, load_lpips, lpips_loss, lpips_unavai
 from avatar.render.mesh import render_mesh
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
-from avatar.train.losses import (deformation_l1_loss, laplacian_loss, mask_loss, masked_rgb, normal_loss,
+from avatar.train.losses import (deformation_l1_loss, laplacian_loss, mask_loss, masked_rgb, normal_loss, normal_weights,
                                  rendered_flow, residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
@@ -301,7 +301,7 @@ class Trainer:
             target_mask = self.masks[ids]
             rgb = out["rgb"].clamp(0.0, 1.0)
             target = masked_rgb(self.images[ids], target_mask)
-            valid = (target_mask > 0.5) & (out["face_id"] >= 0)
+            valid = normal_weights(out["mask"], target_mask)
             terms = {
                 "rgb": rgb_l1_loss(rgb, target),
                 "ssim": dssim_loss(rgb, target),
@@ -336,7 +336,7 @@ class Trainer:
             ids = torch.as_tensor(rows[s : s + batch], device=self.model.verts.device)
             posed, _ = self.model.posed(self.rotations[ids], self.translation[ids])
             out = render_mesh(posed, self.model.faces, self.K[ids], self.w2c[ids], self.H, self.W)
-            valid = (self.masks[ids] > 0.5) & (out["face_id"] >= 0)
+            valid = normal_weights(out["mask"], self.masks[ids])
             mask_sum += mask_loss(out["mask"], self.masks[ids]).item() * len(ids)
             normal_sum += normal_loss(out["normals"], self.normals[ids], valid).item() * len(ids)
             n += len(ids)

@@ -10,8 +10,8 @@ and backward flows agree, the projected motion du = u_t - u_{t-1} (losses.projec
 with the images' flow sampled at u_{t-1}: L1 in normalised image coordinates ([-1, 1] across the image,
 as the NJF stages' residual flow), averaged over those vertices and the step's pairs. Each vertex weighs
 how much it is seen and usable (render.visibility.visibility_weights and USABLE_RAMP), continuously in the
-mesh: with yes/no per vertex, a 1e-6 change of the labels flipped a vertex in or out and moved the fitted
-canonical mesh by about a centimetre. Per vertex instead
+mesh: with yes/no per vertex, a 1e-6 change of the labels flipped vertices in or out, and the term
+jumped by 3.5e-4 where the rest of the loss had moved by 1e-5. Per vertex instead
 of a rendered flow map: a pair costs one LBS and a projection, no render (rendered maps of 2 pairs a
 step cost fit_canonical +19% CPU).
 

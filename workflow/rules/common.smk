@@ -114,7 +114,7 @@ def report_spread(wildcards):
     if not full.is_file():
         raise WorkflowError(f"config report.spread: {full} does not exist (\"\" = no spread table; "
                             "experiments/sensitivity.py writes it)")
-    return [str(full)]
+    return str(full)
 
 
 def _check_export_motion():

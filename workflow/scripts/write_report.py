@@ -21,5 +21,5 @@ with stage_logging(snakemake.log[0], "report", snakemake.threads):
         frames_path=snakemake.input.frames,
         colors_path=snakemake.input.colors,
         poses_path=snakemake.input.test_poses,
-        spread_path=snakemake.input.get("spread") or None,
+        spread_path=snakemake.input.spread or None,
     )
