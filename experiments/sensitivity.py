@@ -3,7 +3,7 @@
 One base run of the demo subject at a preset, then two families of reruns from copies of it:
 
 - perturbed: labels.zarr's normals get N(0, eps^2) noise on the mask (renormalised), one draw per run,
-  and every stage from fit_body_shape on reruns;
+  and every stage that reads the labels reruns;
 - seeds: every training stage's seed (body_shape, canonical, njf coarse and fine, gaussians.train) is set
   to s, and the same stages rerun.
 
@@ -17,6 +17,7 @@ With --twin, a second base run from scratch in another folder is compared with t
 
     python experiments/sensitivity.py --preset tiny --runs 3
     python experiments/sensitivity.py --preset cpu --runs 3 --twin --work /tmp/sensitivity
+    python experiments/sensitivity.py --compare before=old.json after=experiments/results/sensitivity_tiny.json
 
 Writes experiments/results/sensitivity_{preset}.json and prints a markdown table.
 """
@@ -70,6 +71,11 @@ def perturb_normals(labels: Path, eps: float, seed: int) -> float:
         largest = max(largest, float(np.abs(moved - n[on]).max()))
         n[on] = moved
         normals[t] = n
+    # Snakemake dates a directory() output by its marker file: touched, every stage that reads the labels
+    # (also template_lbs's test-time refinement, which no trained stage is upstream of) reruns.
+    marker = labels / ".snakemake_timestamp"
+    if marker.exists():
+        os.utime(marker)
     return largest
 
 
@@ -130,7 +136,7 @@ def run(preset: str, runs: int, eps: float, work: Path, twin: bool = False) -> d
             shutil.copytree(base, folder, symlinks=True)
             if family == "perturbed":
                 largest.append(perturb_normals(folder / SUBJECT / "labels.zarr", eps, seed=k))
-                times[f"{family}_{k}_s"] = snakemake(folder, configs, "--forcerun", "fit_body_shape")
+                times[f"{family}_{k}_s"] = snakemake(folder, configs)
             else:
                 extra = str(seed_config(folder / "config" / "seeds.yaml", k).relative_to(folder))
                 times[f"{family}_{k}_s"] = snakemake(folder, [*configs, extra])
@@ -165,6 +171,24 @@ def markdown(result: dict, columns=("chamfer_mm", "f1_1cm", "normal_error", "psn
     return "\n".join(lines)
 
 
+def compare(results: dict[str, dict], columns=("chamfer_mm", "normal_error", "psnr"), split="test") -> str:
+    """One row per variant of `split`, per labelled result (e.g. before / after a change) and column the
+    range under perturbation / under seeds."""
+    names = list(results)
+    head = "| variant | " + " | ".join(f"{c} {n}" for c in columns for n in names) + " |"
+    lines = [head, "|" + " --- |" * (len(columns) * len(names) + 1)]
+    keys = [k for k in results[names[0]]["base"] if k.endswith("/" + split)]
+    for key in keys:
+        cells = []
+        for c in columns:
+            for n in names:
+                r = results[n]
+                p, s = r["perturbed"].get(key, {}).get(c), r["seeds"].get(key, {}).get(c)
+                cells.append("" if p is None or s is None else f"{p['range']:.2g} / {s['range']:.2g}")
+        lines.append(f"| {key.split('/')[0]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--preset", choices=sorted(PRESETS), default="tiny")
@@ -173,7 +197,13 @@ def main(argv=None):
     ap.add_argument("--work", type=Path, default=Path("/tmp/avatar_sensitivity"), help="scratch folder")
     ap.add_argument("--out", type=Path, help="JSON result (default experiments/results/sensitivity_{preset}.json)")
     ap.add_argument("--twin", action="store_true", help="also compare two clean base runs file by file")
+    ap.add_argument("--compare", nargs="+", metavar="LABEL=JSON",
+                    help="only print the test rows' ranges of earlier results side by side, e.g. before=a.json after=b.json")
     args = ap.parse_args(argv)
+    if args.compare:
+        results = {label: json.loads(Path(path).read_text()) for label, path in (a.split("=", 1) for a in args.compare)}
+        print(compare(results))
+        return
     result = run(args.preset, args.runs, args.eps, args.work, args.twin)
     out = args.out or REPO / "experiments" / "results" / f"sensitivity_{args.preset}.json"
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -112,7 +112,8 @@ def frame_losses(out: dict, masks: torch.Tensor, normals: torch.Tensor) -> tuple
     """Per-frame mask L1 [B] and normal (1 - cos) [B] of a render_mesh output against the labels.
 
     masks [B,H,W] in [0,1], normals [B,H,W,3] unit; the normal term averages over pixels both
-    rendered and labelled foreground (0 for a frame without such pixels).
+    rendered and labelled foreground, each weighted by losses.normal_weights (0 for a frame without such
+    pixels).
     """
     mask = (out["mask"] - masks).abs().mean((1, 2))  # [B]
     valid = normal_weights(out["mask"], masks).to(normals.dtype)  # [B,H,W]
