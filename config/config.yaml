@@ -442,6 +442,9 @@ refinement:
   batch_frames: 10
   # Adam learning rate of the pose corrections (radians, metres).
   lr_pose: 0.003
+  # Adam's epsilon: gradients well below it (joints the images barely see) move their corrections
+  # proportionally less instead of a full step in the direction of noise.
+  adam_eps: 1.0e-5
   # Loss weights: silhouette, normals (times the labels' recommended weight), pose priors.
   w_mask: 1.0
   w_normal: 0.5

@@ -730,6 +730,7 @@ properties:
       iterations: {description: Adam steps per chunk of frames., type: integer, minimum: 0, default: 50}
       batch_frames: {description: Consecutive frames refined together in one vectorised loop., type: integer, minimum: 1, default: 10}
       lr_pose: {description: Adam learning rate of the pose corrections (radians and metres)., type: number, minimum: 0, default: 0.003}
+      adam_eps: {description: "Adam's epsilon for the pose corrections: gradients well below it (joints the images barely see) move their corrections proportionally less instead of a full step in the direction of noise.", type: number, exclusiveMinimum: 0, default: 1.0e-5}
       w_mask: {description: Weight of the L1 silhouette loss., type: number, minimum: 0, default: 1.0}
       w_normal: {description: Weight of the normal loss (1 - cos) times the labels' recommended weight., type: number, minimum: 0, default: 0.5}
       w_pose: {description: Weight of the L2 prior keeping rotation corrections small., type: number, minimum: 0, default: 1.0}

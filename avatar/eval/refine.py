@@ -78,6 +78,11 @@ class RefineConfig:
     """Frames refined together in one vectorised loop (one chunk); consecutive frames."""
     lr_pose: float = 3e-3
     """Adam learning rate of the pose corrections (radians, metres)."""
+    adam_eps: float = 1e-5
+    """Adam's epsilon: a gradient well below it moves its pose correction proportionally less. Adam's
+    usual 1e-8 gives every correction a full step from the first one, also those the images barely see
+    (a tenth of the joint components have gradients below 1e-5, against a median of 4e-4): their
+    direction is noise, and a 1e-6 change of the labels moved the refined rotations by 2e-4 rad."""
     w_mask: float = 1.0
     """Weight of the L1 silhouette loss."""
     w_normal: float = 0.5
@@ -216,7 +221,7 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
         idx_t = torch.as_tensor(idx, device=dev)
         d_rot = torch.zeros(len(idx), rot0.shape[1], 3, **f32, requires_grad=True)
         d_trans = torch.zeros(len(idx), 3, **f32, requires_grad=True)
-        opt = torch.optim.Adam([d_rot, d_trans], lr=cfg.lr_pose)
+        opt = torch.optim.Adam([d_rot, d_trans], lr=cfg.lr_pose, eps=cfg.adam_eps)
 
         if use_flow:  # the pairs whose later frame is in the chunk; their earlier frame in the chunk or held
             e_idx = flow.rows[idx]
