@@ -346,3 +346,33 @@ def test_flow_term_holds_the_frame_before_and_chains_chunks():
     flow = flow_term(variant, [0, 1, 2], [1, 2], images, masks, held, trans, K, w2c, flow_estimator(None))
     r, _, _ = refine_poses(variant, rot[1:], trans[1:], K[1:], w2c[1:], masks[1:], normals[1:], 1.0, opts, flow=flow)
     assert np.all(np.rad2deg(r[:, 0, 0]) < [20.0, 40.0] - np.array([4.0, 2.0])), np.rad2deg(r[:, 0, 0])
+
+
+def test_refinement_is_stable_under_a_tiny_label_change_with_a_barely_seen_joint():
+    """A third joint at the arm's tip with skinning weight 1e-5: its gradient is near zero, so Adam's
+    usual epsilon (1e-8) gives it full steps in the direction of noise, and a 1e-6 change of the normal
+    labels moves the refined rotations by ~1e-4. With refinement.adam_eps (1e-5) they move by ~1e-7."""
+    from avatar.body.rig import Rig
+
+    verts, faces, two = two_bone_mesh()
+    weights = np.concatenate([two.weights, np.zeros((len(verts), 1), np.float32)], 1)
+    weights[verts[:, 1] > 0.7, 2] = 1e-5
+    weights /= weights.sum(1, keepdims=True)
+    rig = Rig(["root", "elbow", "tip"], np.array([-1, 0, 1]), np.array([[0, 0, 0], [0, 0.4, 0], [0, 0.75, 0]], np.float32),
+              weights.astype(np.float32))
+    v = LBSVariant("arm", verts, faces, rig, "cpu")
+    rot, trans, noisy, noisy_t = true_and_perturbed(B=2)
+    rot, noisy = (np.concatenate([r, np.zeros((len(r), 1, 3), np.float32)], 1) for r in (rot, noisy))
+    K, w2c = cameras(2)
+    masks, normals = labels_of(v, rot, trans, K, w2c)
+    noise = 1e-6 * torch.randn(normals.shape, generator=torch.Generator().manual_seed(0))
+    moved = torch.nn.functional.normalize(normals + noise, dim=-1) * (normals.norm(dim=-1, keepdim=True) > 0)
+
+    def change(**options):
+        opts = {"iterations": 30, "lr_pose": 0.01, **options}
+        a = refine_poses(v, noisy, noisy_t, K, w2c, masks, normals, options=opts)[0]
+        b = refine_poses(v, noisy, noisy_t, K, w2c, masks, moved, options=opts)[0]
+        return float(np.abs(a - b).max())
+
+    assert change() < 1e-6
+    assert change(adam_eps=1e-8) > 1e-5
