@@ -552,4 +552,4 @@ report:
   image_size: 192
   # experiments/sensitivity.py's JSON (relative to the repository): the spread table beside the metrics,
   # measured on the demo subject at this preset ("" = none).
-  spread: ""
+  spread: experiments/results/sensitivity_cpu.json

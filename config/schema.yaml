@@ -962,4 +962,4 @@ properties:
           report's table of how far each metric moves under a 1e-6 label perturbation and under other
           seeds. "" = no table, a note that differences may be noise.
         type: string
-        default: ""
+        default: experiments/results/sensitivity_cpu.json
