@@ -10,6 +10,7 @@ All scenarios start from copies of one finished run (module fixture), metadata i
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -94,11 +95,7 @@ def _run_and_kill(workdir: Path, script: str, *args: str, targets=(TARGET,)) -> 
 def _planned(workdir: Path, *args: str, targets=(TARGET,)) -> set[str]:
     res = snakemake(workdir, "-n", *args, targets=targets)
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
-    rules = set()
-    for line in res.stdout.splitlines():
-        if line.startswith(("rule ", "localrule ")):
-            rules.add(line.split()[1].rstrip(":"))
-    return rules
+    return set(re.findall(r"^(?:local)?rule (\w+):", res.stdout, re.M))
 
 
 # Every rule the main target runs, and those downstream of the labels (everything after ingest and templates).

@@ -121,7 +121,7 @@ def frame_losses(out: dict, masks: torch.Tensor, normals: torch.Tensor) -> tuple
     pixels).
     """
     mask = (out["mask"] - masks).abs().mean((1, 2))  # [B]
-    valid = normal_weights(out["mask"], masks).to(normals.dtype)  # [B,H,W]
+    valid = normal_weights(out["mask"], masks)  # [B,H,W]
     cos = (out["normals"] * normals).sum(-1)  # [B,H,W]
     total = valid.sum((1, 2))  # [B]
     normal = ((1.0 - cos) * valid).sum((1, 2)) / torch.where(total > 0, total, torch.ones_like(total))  # [B]
