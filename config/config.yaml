@@ -131,13 +131,18 @@ flow:
 # fit_body_shape: the template's Anny phenotype, a global scale and the root translations fitted to the
 # train frames' masks and normals (before fit_canonical, which starts from the shaped template).
 body_shape:
-  # Adam steps after the global-scale grid search, each on a mini-batch of train frames (0 = grid only).
+  # Adam steps after the global-scale grid search (0 = grid only).
   iterations: 100
-  # Train frames rendered per step.
-  batch_frames: 4
+  # Train frames rendered per step (0 = every train frame: one fixed loss, which the fit settles into).
+  batch_frames: 0
   # Adam learning rates: phenotype logits and log scale; root translation corrections (metres).
   lr_shape: 0.03
   lr_trans: 0.003
+  # Both rates fall to 0 along this schedule (constant, linear or cosine).
+  lr_schedule: cosine
+  # Adam's epsilon: large enough that the flat directions of the loss (scale against phenotype) step
+  # by their gradient, not by the full rate.
+  adam_eps: 1.0e-4
   # Loss weights: silhouette, normals (times the labels' recommended weight), translation prior, phenotype prior.
   w_mask: 1.0
   w_normal: 0.5

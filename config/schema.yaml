@@ -469,10 +469,12 @@ properties:
     default: {}
     additionalProperties: false
     properties:
-      iterations: {description: Adam steps after the global-scale grid search (one mini-batch of train frames each; 0 keeps the grid's scale)., type: integer, minimum: 0, default: 100}
-      batch_frames: {description: Train frames rendered per step., type: integer, minimum: 1, default: 4}
+      iterations: {description: Adam steps after the global-scale grid search (0 keeps the grid's scale)., type: integer, minimum: 0, default: 100}
+      batch_frames: {description: 'Train frames rendered per step; 0 renders every train frame (full-batch descent of one fixed loss).', type: integer, minimum: 0, default: 0}
       lr_shape: {description: Adam learning rate of the phenotype logits and the log global scale., type: number, minimum: 0, default: 0.03}
       lr_trans: {description: Adam learning rate of the root translation corrections (metres)., type: number, minimum: 0, default: 0.003}
+      lr_schedule: {description: 'Schedule of both learning rates: "constant", "linear" or "cosine" (both to 0 at the last step).', type: string, enum: [constant, linear, cosine], default: "cosine"}
+      adam_eps: {description: "Adam's epsilon: large enough that the loss's flat directions (scale against phenotype) step by their gradient, not by the full rate.", type: number, exclusiveMinimum: 0, default: 1.0e-4}
       w_mask: {description: Weight of the L1 silhouette loss., type: number, minimum: 0, default: 1.0}
       w_normal: {description: Weight of the normal loss (1 - cos) times the labels' recommended weight., type: number, minimum: 0, default: 0.5}
       w_trans: {description: Weight of the L2 prior on the translation corrections (metres squared)., type: number, minimum: 0, default: 10.0}
@@ -544,7 +546,7 @@ properties:
           triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (per-texel Adam: every texel with any gradient moves about lr_triplane per step).', type: string, enum: [adam_uniform, adam], default: "adam"}
           color_triplane_optimizer: {description: 'How the colour''s share of the tri-plane gradient (through the colour field''s vertex latents) steps: "shared" (summed with the geometry''s share, stepped by triplane_optimizer) or "adam" (stepped apart by per-texel Adam at lr_triplane; the geometry''s share by triplane_optimizer).', type: string, enum: [shared, adam], default: "shared"}
           color_init_steps: {description: "A fine stage built on a coarse one first fits its base colours (E_f and psi_b, Adam, L1) to the coarse stage's base colours carried to the fine vertices (interpolated at their closest points on the coarse mesh) for this many steps; 0 = off.", type: integer, minimum: 0, default: 0}
-          lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", or "linear" (to 0 at the last step).', type: string, enum: [linear, constant], default: "constant"}
+          lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", "linear" or "cosine" (both to 0 at the last step).', type: string, enum: [constant, linear, cosine], default: "constant"}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 64}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
           hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 64}
@@ -586,7 +588,7 @@ properties:
           triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (per-texel Adam: every texel with any gradient moves about lr_triplane per step).', type: string, enum: [adam_uniform, adam], default: "adam_uniform"}
           color_triplane_optimizer: {description: 'How the colour''s share of the tri-plane gradient (through the colour field''s vertex latents) steps: "shared" (summed with the geometry''s share, stepped by triplane_optimizer) or "adam" (stepped apart by per-texel Adam at lr_triplane; the geometry''s share by triplane_optimizer).', type: string, enum: [shared, adam], default: "adam"}
           color_init_steps: {description: "A fine stage built on a coarse one first fits its base colours (E_f and psi_b, Adam, L1) to the coarse stage's base colours carried to the fine vertices (interpolated at their closest points on the coarse mesh) for this many steps; 0 = off.", type: integer, minimum: 0, default: 30}
-          lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", or "linear" (to 0 at the last step).', type: string, enum: [linear, constant], default: "linear"}
+          lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", "linear" or "cosine" (both to 0 at the last step).', type: string, enum: [constant, linear, cosine], default: "linear"}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 128}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
           hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 64}

@@ -388,15 +388,13 @@ def test_fine_colours_start_from_the_coarse_render(subject, coarse_run):
 
 def test_linear_schedule_falls_to_zero_and_sets_both_optimisers():
     cfg = NJFConfig.from_dict({"lr_schedule": "linear", "iterations": 10, "lr": 1e-3, "lr_triplane": 1e-2}, "fine")
-    assert [njf.lr_factor(cfg, i) for i in (0, 5, 9)] == pytest.approx([1.0, 0.5, 0.1])
-    assert njf.lr_factor(NJFConfig.from_dict({"lr_schedule": "constant"}, "fine"), 59) == 1.0
     opts = njf.optimisers([torch.nn.Parameter(torch.zeros(3, 1, 2, 2))], [torch.nn.Parameter(torch.zeros(1))], cfg,
                           [torch.nn.Parameter(torch.zeros(2))])
     njf.set_learning_rates(opts, cfg, 5)
     assert opts[0].param_groups[0]["lr"] == pytest.approx(5e-3) and opts[1].param_groups[0]["lr"] == pytest.approx(5e-4)
     assert opts[1].param_groups[1]["lr"] == pytest.approx(0.5 * cfg.lr_pose)  # the pose-linear head's group
     with pytest.raises(ValueError, match="lr_schedule"):
-        njf.lr_factor(NJFConfig.from_dict({"lr_schedule": "cosine"}, "fine"), 0)
+        njf.set_learning_rates(opts, NJFConfig.from_dict({"lr_schedule": "exponential"}, "fine"), 0)
 
 
 def test_stage_defaults_and_unknown_settings():

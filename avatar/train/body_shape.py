@@ -10,8 +10,9 @@ input rotations held fixed:
 (LBS is linear in the rest positions, so scaling the rest body and its joints scales the posed body
 about the origin; the feet stay at y = 0.) The scale is first chosen by a grid search on silhouette
 IoU over a few train frames (all candidates from one posed body), then everything is refined with
-Adam through the differentiable renderer. Rest joints and skin weights follow the shaped body: the
-outputs are Anny's own template at the fitted phenotype, scaled by s.
+Adam through the differentiable renderer (by default every train frame each step, the rates falling
+to 0). Rest joints and skin weights follow the shaped body: the outputs are Anny's own template at
+the fitted phenotype, scaled by s.
 
 Test frames are never read: only split["train"] frames' labels enter the fit.
 """
@@ -35,6 +36,7 @@ from avatar.io.ply import read_ply, write_ply
 from avatar.render.mesh import render_mesh
 from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.losses import mask_loss, normal_loss, normal_weights
+from avatar.train.schedule import LR_SCHEDULES, lr_factor
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
 
@@ -46,13 +48,20 @@ class ShapeConfig:
     """Settings of the body-shape fit (config key `body_shape`)."""
 
     iterations: int = 100
-    """Adam steps after the scale grid search (one mini-batch of train frames each); 0 keeps the grid's scale."""
-    batch_frames: int = 4
-    """Train frames rendered per step."""
+    """Adam steps after the scale grid search; 0 keeps the grid's scale."""
+    batch_frames: int = 0
+    """Train frames rendered per step; 0 renders every train frame (full-batch descent: each step
+    descends one fixed loss, so the fit settles where the loss does, not where the last batches led)."""
     lr_shape: float = 0.03
     """Adam learning rate of the phenotype logits and the log scale."""
     lr_trans: float = 0.003
     """Adam learning rate of the root translation corrections (metres)."""
+    lr_schedule: str = "cosine"
+    """Schedule of both learning rates (avatar.train.schedule): "constant", "linear" or "cosine"."""
+    adam_eps: float = 1e-4
+    """Adam's epsilon. Scale and phenotype trade off along a flat valley of the loss, where gradients are
+    tiny; with Adam's usual 1e-8 every such direction steps by the full rate whatever its gradient, and a
+    1e-6 change of the labels grew into millimetres of the shaped body."""
     w_mask: float = 1.0
     """Weight of the L1 silhouette loss."""
     w_normal: float = 0.5
@@ -81,6 +90,8 @@ class ShapeConfig:
     @classmethod
     def from_dict(cls, d: dict | None) -> "ShapeConfig":
         cfg = settings_from_dict(cls, d, "body_shape")
+        if cfg.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(f"body_shape: lr_schedule must be one of {LR_SCHEDULES}, got {cfg.lr_schedule!r}")
         if not 0 < cfg.scale_min <= cfg.scale_max or cfg.scale_candidates < 1:
             raise ValueError(f"body_shape: need 0 < scale_min <= scale_max and scale_candidates >= 1, got {d}")
         return cfg
@@ -133,6 +144,14 @@ class ShapeModel(torch.nn.Module):
 
     def scale(self) -> torch.Tensor:
         return self.log_scale.exp()
+
+
+def batch_ids(train: np.ndarray, batch_frames: int, seed: int, iteration: int) -> np.ndarray:
+    """Train frame ids of one step: all of them (batch_frames 0 or >= the count), else a draw seeded by
+    (seed, iteration), so a resumed run draws the same batches."""
+    if batch_frames <= 0 or batch_frames >= len(train):
+        return train
+    return np.random.default_rng([seed, iteration]).choice(train, size=batch_frames, replace=False)
 
 
 def _check_template(mesh_path, rig_path, verts: np.ndarray) -> dict[str, float]:
@@ -191,7 +210,7 @@ def fit_body_shape(frames_path, labels_path, mesh_path, rig_path, outputs: dict,
     model = ShapeModel(phen0, scale0, frames.T).to(device)
     logit0 = model.logits.detach().clone()
     opt = torch.optim.Adam([{"params": [model.logits, model.log_scale], "lr": cfg.lr_shape},
-                            {"params": [model.d_trans], "lr": cfg.lr_trans}])
+                            {"params": [model.d_trans], "lr": cfg.lr_trans}], eps=cfg.adam_eps)
     ckpt = Checkpoint(outputs["checkpoint"], fingerprint(
         {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path},
         dataclasses.asdict(cfg)), stage="fit_body_shape")
@@ -204,8 +223,9 @@ def fit_body_shape(frames_path, labels_path, mesh_path, rig_path, outputs: dict,
 
     bar = tqdm(range(start, cfg.iterations), desc="fit_body_shape", initial=start, total=cfg.iterations)
     for it in bar:
-        ids = np.random.default_rng([cfg.seed, it]).choice(train, size=min(cfg.batch_frames, len(train)), replace=False)
-        ids = torch.as_tensor(ids, device=device)
+        for group, lr in zip(opt.param_groups, (cfg.lr_shape, cfg.lr_trans)):
+            group["lr"] = lr * lr_factor(cfg.lr_schedule, it, cfg.iterations)
+        ids = torch.as_tensor(batch_ids(train, cfg.batch_frames, cfg.seed, it), device=device)
         posed = model.scale().float() * posed_unscaled(model.phenotype(), ids) + (trans0[ids] + model.d_trans[ids])[:, None]
         out = render_mesh(posed, faces, K[ids], w2c[ids], H, Wd)
         valid = normal_weights(out["mask"], masks[ids])

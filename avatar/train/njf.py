@@ -79,6 +79,7 @@ from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.curves import write_curves
 from avatar.train.losses import (deformation_l1_loss, laplacian_loss, mask_loss, masked_rgb, normal_loss, normal_weights,
                                  rendered_flow, residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
+from avatar.train.schedule import lr_factor
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
 
@@ -87,7 +88,6 @@ log = logging.getLogger(__name__)
 STAGES = ("coarse", "fine")
 TRIPLANE_OPTIMIZERS = ("adam_uniform", "adam")
 COLOR_TRIPLANE_OPTIMIZERS = ("shared", "adam")
-LR_SCHEDULES = ("linear", "constant")
 TERMS = ("rgb", "ssim", "lpips", "mask", "normal", "residual", "sdf", "reg", "laplacian", "color_base", "color")
 
 
@@ -109,7 +109,7 @@ class NJFConfig:
     lr_triplane: float = 3e-2
     """Learning rate of the tri-plane features (see `triplane_optimizer`)."""
     lr_schedule: str = "constant"
-    """Learning-rate schedule of both optimisers: "constant", or "linear" (to 0 at the last step)."""
+    """Learning-rate schedule of both optimisers: "constant", "linear" or "cosine" (both to 0 at the last step)."""
     triplane_optimizer: str = "adam"
     """Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane
     tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at
@@ -477,18 +477,10 @@ def step_optimisers(opts: list[torch.optim.Optimizer], planes: list, color_grad:
         opts[2].step()
 
 
-def lr_factor(cfg: NJFConfig, iteration: int) -> float:
-    """The learning rates' factor at `iteration`: 1 ("constant"), or 1 - iteration / iterations ("linear":
-    the step size, and with it the last pairs' imprint on the weights, falls to 0 at the end)."""
-    if cfg.lr_schedule not in LR_SCHEDULES:
-        raise ValueError(f"njf: lr_schedule must be one of {LR_SCHEDULES}, got {cfg.lr_schedule!r}")
-    return 1.0 if cfg.lr_schedule == "constant" else 1.0 - iteration / max(cfg.iterations, 1)
-
-
 def set_learning_rates(opts: list[torch.optim.Optimizer], cfg: NJFConfig, iteration: int) -> None:
     """Set the tri-plane, MLP (and colour tri-plane) learning rates (the order of `optimisers`) for `iteration`: a function of
     the iteration alone, so a resumed run has the same rates."""
-    f = lr_factor(cfg, iteration)
+    f = lr_factor(cfg.lr_schedule, iteration, cfg.iterations)
     for o, rates in zip(opts, ((cfg.lr_triplane,), (cfg.lr, cfg.lr_pose), (cfg.lr_triplane,))):
         for group, lr in zip(o.param_groups, rates):
             group["lr"] = lr * f
