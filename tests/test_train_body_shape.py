@@ -69,14 +69,17 @@ def child(tmp_path_factory):
     masks = frames.gt.masks.copy()
     masks[frames.split["test"]] = 255  # nonsense on held-out frames: must change nothing
     write_group(root / "labels_test_corrupted.zarr", {"masks": masks, "normals": frames.gt.normals}, {"normal_loss_weight": 1.0})
+    normals = frames.gt.normals.astype(np.float32)  # a 1e-6 change of every normal, as experiments/sensitivity.py makes
+    normals += (1e-6 * np.random.default_rng(1).standard_normal(normals.shape)).astype(np.float32)
+    write_group(root / "labels_perturbed.zarr", {"masks": frames.gt.masks, "normals": normals}, {"normal_loss_weight": 1.0})
     export_template(root / "mesh.ply", root / "rig.zarr")
     return root, float(frames.gt.canonical_verts[:, 1].max())
 
 
-def run(root, out_dir, labels="labels.zarr"):
+def run(root, out_dir, labels="labels.zarr", **options):
     out = {k: str(out_dir / v) for k, v in
            {"mesh": "shaped.ply", "rig": "shaped_rig.zarr", "report": "shape_report.json", "checkpoint": "c.pt"}.items()}
-    options = {"iterations": 3, "batch_frames": 2, "resolution_scale": 1.0, "scale_candidates": 17, "grid_frames": 3}
+    options = {"iterations": 3, "batch_frames": 2, "resolution_scale": 1.0, "scale_candidates": 17, "grid_frames": 3, **options}
     return out, fit_body_shape(root / "frames.zarr", root / labels, root / "mesh.ply", root / "rig.zarr", out, options)
 
 
@@ -101,3 +104,17 @@ def test_fit_reaches_a_child_and_ignores_test_frames(child, tmp_path):
     assert not (tmp_path / "a" / "c.pt").exists()
     _, other = run(root, tmp_path / "b", labels="labels_test_corrupted.zarr")
     assert other["phenotype"] == report["phenotype"] and other["global_scale"] == report["global_scale"]
+
+
+def test_default_fit_does_not_amplify_a_tiny_label_change(child, tmp_path):
+    """With the default full-batch descent, decaying rates and Adam epsilon, a 1e-6 change of the normals
+    moves the shaped body by well under a millimetre. The former default (4-frame batches, a constant
+    rate, epsilon 1e-8) moved it 3.7 mm here (12.6 mm under another draw): its steps along the loss's
+    flat scale-phenotype valley were the full rate whatever the gradient."""
+    root, _ = child
+    defaults = {"iterations": 100, "batch_frames": 0}
+    out_a, a = run(root, tmp_path / "a", **defaults)
+    out_b, b = run(root, tmp_path / "b", labels="labels_perturbed.zarr", **defaults)
+    moved = np.abs(read_ply(out_a["mesh"])[0] - read_ply(out_b["mesh"])[0]).max()
+    assert 0 < moved < 1e-3, moved
+    assert a["silhouette_iou_shaped"] > a["silhouette_iou_template"] + 0.2
