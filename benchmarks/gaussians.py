@@ -1,6 +1,6 @@
 """Gaussian rasteriser timing: fwd+bwd ms at 256^2 for 5k, 30k and 100k Gaussians (100k at 512^2), peak memory.
 
-    python benchmarks/gaussians.py --json results.json [--quick] [--repeats 3] [--res 256] [--no-ref]
+    python -m benchmarks.gaussians --json results.json [--quick] [--repeats 3] [--res 256] [--no-ref]
 
 Scene: G Gaussians spread uniformly over a body-sized capsule (radius 0.2 m, 1.7 m tall), each lying on the
 surface (rotation from the tangent frame, in-plane standard deviation half the mean spacing, 0.1 of that

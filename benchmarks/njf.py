@@ -1,6 +1,6 @@
 """Benchmark one NJF training step (coarse and fine stage) at the cpu preset's sizes.
 
-    python benchmarks/njf.py --json benchmarks/results/njf.json [--quick] [--repeats 5]
+    python -m benchmarks.njf --json benchmarks/results/njf.json [--quick] [--repeats 5]
 
 The mesh is the Anny template remeshed to canonical.target_faces (the coarse mesh) and subdivided
 subdivision.levels times (the fine mesh), both read from the merged config (config.yaml + cpu.yaml);
@@ -22,7 +22,6 @@ normals and flow have the sizes of the real run. Per stage, median over repeats 
 import argparse
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -30,15 +29,15 @@ import numpy as np
 import torch
 import yaml
 
+from avatar.body.template import build_anny_template
+from avatar.geometry.subdivide import subdivide
+from avatar.labels.residual import ResidualFlow
+from avatar.models.njf import NJFModel
+from avatar.render.mesh import render_mesh
+from avatar.train.canonical import prepare_mesh
+from avatar.train.njf import NJFConfig, Trainer, sdf_targets
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-from avatar.body.template import build_anny_template  # noqa: E402
-from avatar.geometry.subdivide import subdivide  # noqa: E402
-from avatar.labels.residual import ResidualFlow  # noqa: E402
-from avatar.models.njf import NJFModel  # noqa: E402
-from avatar.render.mesh import render_mesh  # noqa: E402
-from avatar.train.canonical import prepare_mesh  # noqa: E402
-from avatar.train.njf import NJFConfig, Trainer, sdf_targets  # noqa: E402
 
 PARTS = ("field", "poisson", "lbs", "render", "residual_flow", "losses")
 

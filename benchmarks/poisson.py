@@ -1,6 +1,6 @@
 """Benchmark the prefactored screened Poisson solve against scipy spsolve on icospheres.
 
-    python benchmarks/poisson.py --json results/bench_poisson.json [--batch 1] [--device cpu]
+    python -m benchmarks.poisson --json benchmarks/results/poisson.json [--batch 1] [--device cpu]
 
 Per mesh (icosphere levels 4, 5, 6 = 5,120 / 20,480 / 81,920 faces), median over repeats
 (and the minimum, as <key>_min_ms):
@@ -14,7 +14,6 @@ Per mesh (icosphere levels 4, 5, 6 = 5,120 / 20,480 / 81,920 faces), median over
 import argparse
 import json
 import statistics
-import sys
 import time
 from pathlib import Path
 
@@ -25,8 +24,7 @@ import torch
 
 import igl
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from avatar.geometry.poisson import ScreenedPoisson  # noqa: E402
+from avatar.geometry.poisson import ScreenedPoisson
 
 
 def icosphere(level: int):

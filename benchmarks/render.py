@@ -1,6 +1,6 @@
 """Mesh renderer timing: ms per view, forward and forward+backward, over face counts and resolutions.
 
-    python benchmarks/render.py --json results.json [--quick] [--views 1] [--repeats 5] [--no-ref] [--ref-stride S]
+    python -m benchmarks.render --json results.json [--quick] [--views 1] [--repeats 5] [--no-ref] [--ref-stride S]
 
 Forward = render_mesh (rasterize + interpolate normals + antialias of mask and normals);
 backward = gradient of a mask + normal-map loss w.r.t. the vertices. Spheres fill about half

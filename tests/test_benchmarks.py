@@ -1,4 +1,5 @@
-"""The benchmark scripts run end to end in their quick modes and write the documented JSON."""
+"""The speed benchmarks (benchmarks/, run as `python -m benchmarks.<name>`) run end to end in their quick
+modes and write the documented JSON."""
 
 import json
 import math
@@ -11,12 +12,10 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_script(script: str, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
-    proc = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / script), *args],
-        cwd=ROOT, capture_output=True, text=True, timeout=timeout,
-    )
-    assert proc.returncode == 0, f"{script} {args} failed:\n{proc.stdout}\n{proc.stderr}"
+def run_module(module: str, *args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    """`python -m <module> <args>` from the repository root, as the scripts' docstrings run them."""
+    proc = subprocess.run([sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert proc.returncode == 0, f"{module} {args} failed:\n{proc.stdout}\n{proc.stderr}"
     return proc
 
 
@@ -26,7 +25,7 @@ def positive(x) -> bool:
 
 def test_render_benchmark_quick(tmp_path):
     out = tmp_path / "render.json"
-    run_script("render.py", "--quick", "--repeats", "2", "--json", str(out), timeout=180)
+    run_module("benchmarks.render", "--quick", "--repeats", "2", "--json", str(out), timeout=180)
     result = json.loads(out.read_text())
     assert {"cases", "device", "torch", "reference"} <= result.keys()
     cases = result["cases"]
@@ -45,13 +44,10 @@ def test_render_benchmark_quick(tmp_path):
 
 @pytest.fixture(scope="module")
 def bench_render():
-    """benchmarks/render.py as a module, for its pieces."""
-    import importlib.util
+    """benchmarks.render, for its pieces."""
+    from benchmarks import render
 
-    spec = importlib.util.spec_from_file_location("bench_render", ROOT / "benchmarks" / "render.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
-    return bench
+    return render
 
 
 def test_render_case_without_reference(bench_render):
@@ -83,14 +79,14 @@ def test_ray_cast_reference_misses_and_hits(bench_render):
 
 def test_poisson_benchmark_quick(tmp_path):
     out = tmp_path / "poisson.json"
-    run_script("poisson.py", "--quick", "--json", str(out))
+    run_module("benchmarks.poisson", "--quick", "--json", str(out))
     cases = json.loads(out.read_text())["cases"]
     assert cases and all(positive(c["fwd_ms"]) and positive(c["fwd_bwd_ms"]) for c in cases)
 
 
 def test_gaussians_benchmark_quick(tmp_path):
     out = tmp_path / "gaussians.json"
-    run_script("gaussians.py", "--quick", "--repeats", "1", "--json", str(out), timeout=120)
+    run_module("benchmarks.gaussians", "--quick", "--repeats", "1", "--json", str(out), timeout=120)
     result = json.loads(out.read_text())
     assert {"cases", "device", "torch", "reference"} <= result.keys()
     for c in result["cases"]:
@@ -103,22 +99,9 @@ def test_gaussians_benchmark_quick(tmp_path):
     assert ref["covered_pixels"] > 0 and ref["color_max_abs_diff"] < 1e-4  # same image as the reference
 
 
-def test_poisson_recovery_quick(tmp_path):
-    """Default screening: a 10 cm wavelength (rings along the body axis) recovers >= 90% on both meshes."""
-    out = tmp_path / "poisson_recovery.json"
-    run_script("poisson_recovery.py", "--quick", "--json", str(out), timeout=300)
-    levels = json.loads(out.read_text())["levels"]
-    assert set(levels) == {"coarse", "fine"} and levels["coarse"]["lam"] == 5.0 and levels["fine"]["lam"] == 1.0
-    for e in levels.values():
-        assert e["normalized"]["y"]["10"] >= 0.9
-        assert e["normalized"]["y"]["100"] < 0.8  # long wavelengths are still held in part
-        assert all(abs(e["plain"][a][w] - 1) < 1e-6 for a in "xyz" for w in e["plain"][a])
-        assert e["identity"]["y"]["10"] < 0.5  # S = I at the paper's lambda freezes them
-
-
 def test_njf_benchmark_quick(tmp_path):
     out = tmp_path / "njf.json"
-    run_script("njf.py", "--quick", "--json", str(out), timeout=600)
+    run_module("benchmarks.njf", "--quick", "--json", str(out), timeout=600)
     result = json.loads(out.read_text())
     assert result["preset"] == "tiny"
     for stage in ("coarse", "fine"):

@@ -150,7 +150,7 @@ def test_still_subject_guided_beats_unguided_and_stage_uses_it(still, tmp_path, 
     assert 1.0 <= prov["template_scale"] <= 1.15  # the subject is 1.75 m, the template 1.63 m
     guided = iou(arrays["masks"], truth)
     assert iou(unguided, truth).mean() < 0.5  # the background model absorbs a still person
-    assert guided.mean() > 0.75 and guided.min() > 0.65  # (about 0.92 at 128 px and 24 frames: benchmarks/labels_quality.py)
+    assert guided.mean() > 0.75 and guided.min() > 0.65  # (about 0.92 at 128 px and 24 frames: experiments/labels_quality.py)
     # Unguided, the still person is absorbed by the background: every frame but a speck or two is empty, and the
     # check names them (all empty would be an error: test_labels_stage::test_no_person_and_all_foreground_masks_are_errors).
     with caplog.at_level(logging.WARNING, logger="avatar.labels.checks"):

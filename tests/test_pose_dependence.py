@@ -18,6 +18,7 @@ from avatar.models.njf import NJFModel
 from avatar.render.mesh import render_mesh, vertex_normals
 from avatar.body.lbs import lbs
 from avatar.train.njf import NJFConfig, Trainer, optimisers
+from experiments import njf_pose_dependence, njf_pose_oracle, rig_joints
 
 from test_models_njf import JOINTS, toy_body
 
@@ -105,27 +106,12 @@ def test_learns_a_pose_dependent_bulge_and_not_a_shuffled_one():
     assert abs(control_gain) < 0.5 * gain, (control_gain, gain)
 
 
-def _bench(name: str):
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    root = Path(__file__).resolve().parents[1]
-    for p in (root, root / "benchmarks"):
-        if str(p) not in sys.path:
-            sys.path.insert(0, str(p))
-    spec = importlib.util.spec_from_file_location(f"bench_{name}", root / "benchmarks" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-def test_benchmark_unposes_a_known_displacement():
-    """benchmarks/njf_pose_dependence.unposed_ground_truth inverts the rig's own skinning: a surface
+def test_study_unposes_a_known_displacement():
+    """experiments.njf_pose_dependence.unposed_ground_truth inverts the rig's own skinning: a surface
     displaced along the rest normals by d_t and posed by the same rig comes back as d_t."""
     from types import SimpleNamespace
 
-    bench = _bench("njf_pose_dependence")
+    bench = njf_pose_dependence
     verts, faces, rig = toy_body(2)
     rot, amount = scene(5, seed=3)
     trans = torch.tensor([[0.1, -0.2, 0.3]]).expand(5, 3)
@@ -138,13 +124,13 @@ def test_benchmark_unposes_a_known_displacement():
     np.testing.assert_allclose(got, d.numpy(), atol=1e-5)
 
 
-def test_benchmark_posed_matches_find_the_same_vertices_on_the_same_surface():
-    """benchmarks/njf_pose_dependence.posed_matches: a mesh posed by its own rig and matched against the
+def test_study_posed_matches_find_the_same_vertices_on_the_same_surface():
+    """experiments.njf_pose_dependence.posed_matches: a mesh posed by its own rig and matched against the
     same mesh posed by the same rig (1 mm off along its normals) finds each vertex itself in every frame;
     with the knee joint moved along the limb the knee's vertices slide, and only they."""
     from types import SimpleNamespace
 
-    bench = _bench("njf_pose_dependence")
+    bench = njf_pose_dependence
     verts, faces, rig = toy_body(2)
     rot, _ = scene(4, seed=5)
     trans = torch.zeros(4, 3)
@@ -164,7 +150,7 @@ def test_benchmark_posed_matches_find_the_same_vertices_on_the_same_surface():
 
 
 def test_oracle_truth_settings_swap_in_what_they_name(tmp_path):
-    """benchmarks/njf_pose_oracle.prepare: truth_* put the ground truth's clothed rest mesh and rig in
+    """experiments.njf_pose_oracle.prepare: truth_* put the ground truth's clothed rest mesh and rig in
     place of the fitted ones, and each swaps in the true poses and labels exactly as its name says."""
     from avatar.body.rig import read_rig
     from avatar.io.frames import write_frames
@@ -172,7 +158,7 @@ def test_oracle_truth_settings_swap_in_what_they_name(tmp_path):
     from avatar.io.store import read_group, write_group
     from avatar.synth.subject import SynthConfig, generate_subject
 
-    oracle = _bench("njf_pose_oracle")
+    oracle = njf_pose_oracle
     src = tmp_path / "src"
     subject = generate_subject(SynthConfig(n_frames=4, height=32, width=32, subdivide=0))
     write_frames(src / "frames.zarr", subject)
@@ -199,14 +185,14 @@ def test_oracle_truth_settings_swap_in_what_they_name(tmp_path):
         assert attrs["normal_loss_weight"] == (1.0 if true_labels else 0.1)
 
 
-def test_rig_joints_benchmark_finds_a_moved_joint(tmp_path):
-    """benchmarks/rig_joints.measure: the true rig scores 0 mm; one major joint moved 5 cm is the
+def test_rig_joints_study_finds_a_moved_joint(tmp_path):
+    """experiments.rig_joints.measure: the true rig scores 0 mm; one major joint moved 5 cm is the
     worst major joint, at 50 mm, and the median over all joints stays 0."""
     from avatar.body.rig import Rig, write_rig
     from avatar.io.frames import write_frames
     from avatar.synth.subject import SynthConfig, generate_subject
 
-    bench = _bench("rig_joints")
+    bench = rig_joints
     subject = generate_subject(SynthConfig(n_frames=2, height=32, width=32, subdivide=0))
     write_frames(tmp_path / "frames.zarr", subject)
     truth = bench.synthetic_body(subject)[1]

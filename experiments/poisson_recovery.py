@@ -1,6 +1,6 @@
 """How much of a known deformation the screened Poisson solve recovers, per wavelength and mesh.
 
-    python benchmarks/poisson_recovery.py [--quick] [--json benchmarks/results/poisson_recovery.json]
+    python -m experiments.poisson_recovery [--quick] [--json experiments/results/poisson_recovery.json]
 
 A bump field D = a sin(2 pi (u . x) / w) n(x) (amplitude a = 2 cm along the rest vertex normals,
 u = the x, y and z axes in turn) is applied to the mesh, the solver gets the exact per-face
@@ -19,18 +19,16 @@ paper's S = I taken literally) and plain Poisson (lam = 0). --quick: a body-scal
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from avatar.geometry import operators  # noqa: E402
-from avatar.geometry.poisson import ScreenedPoisson  # noqa: E402
-from avatar.geometry.subdivide import subdivide  # noqa: E402
-from avatar.render.mesh import vertex_normals  # noqa: E402
+from avatar.geometry import operators
+from avatar.geometry.poisson import ScreenedPoisson
+from avatar.geometry.subdivide import subdivide
+from avatar.render.mesh import vertex_normals
 
 AMPLITUDE = 0.02  # metres
 WAVELENGTHS_CM = (2, 5, 10, 30, 100)

@@ -1,8 +1,8 @@
 """Oracle diagnosis of the pose dependence (issue 9): retrain the NJF stages on copies of a finished
 synthetic subject's artifacts with ground truth swapped in, then measure njf_pose_dependence.
 
-    python benchmarks/njf_pose_oracle.py results/synwild/00000_random /work/scratch/oracle \
-        --oracle poses labels --json benchmarks/results/njf_pose_oracle.json
+    python -m experiments.njf_pose_oracle results/synwild/00000_random SCRATCH \
+        --oracle poses labels --json experiments/results/njf_pose_oracle.json
 
 Settings (each a fresh coarse + fine training with the cpu preset's njf options, config/config.yaml,
 plus --set overrides):
@@ -20,27 +20,28 @@ plus --set overrides):
 --reuse-coarse copies the results folder's njf_coarse instead of training it (only the fine stage runs).
 Except in the truth_* settings the fitted canonical meshes and rigs are kept (so shape error remains).
 Only this diagnostic reads ground truth; the method's stages are called exactly as the rules call them.
+In the JSON, `results` is the source folder as experiments.paths.portable stores it (no machine path) and
+each setting's `results` its folder under SCRATCH (`{setting}{tag}`).
 """
 
 import argparse
 import json
 import shutil
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from avatar.body.rig import write_rig
+from avatar.io.frames import read_frames
+from avatar.io.ply import write_ply
+from avatar.io.store import read_group, write_group
+from avatar.train.njf import train_njf
+from experiments import njf_pose_dependence
+from experiments.paths import portable
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-from avatar.body.rig import write_rig  # noqa: E402
-from avatar.io.frames import read_frames  # noqa: E402
-from avatar.io.ply import write_ply  # noqa: E402
-from avatar.io.store import read_group, write_group  # noqa: E402
-from avatar.train.njf import train_njf  # noqa: E402
-import njf_pose_dependence  # noqa: E402
 
 SETTINGS = ("fitted", "poses", "labels", "normals", "truth_all", "truth_inferred", "truth_fitted")
 TRUE_POSES = ("poses", "labels", "truth_all", "truth_inferred")
@@ -134,12 +135,12 @@ def main(argv=None):
     extra = parse_set(args.set)
     for stage in options:
         options[stage].update(extra[stage])
-    result = {"results": str(args.results), "overrides": extra, "settings": {}}
+    result = {"results": portable(args.results), "overrides": extra, "settings": {}}
     for setting in args.oracle:
         dst = args.scratch / f"{setting}{args.tag}"
         prepare(args.results, dst, setting)
         seconds = train(dst, options, args.results if args.reuse_coarse else None, fine_alone=setting.startswith("truth"))
-        bench = njf_pose_dependence.measure(dst)
+        bench = {**njf_pose_dependence.measure(dst), "results": dst.name}  # the folder under SCRATCH
         result["settings"][setting] = {"cpu_seconds": seconds, **bench}
         print(json.dumps({setting: result["settings"][setting]}, indent=1), flush=True)
     if args.json:

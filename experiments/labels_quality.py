@@ -1,7 +1,7 @@
 """Quality of the classical label fallbacks on the synthetic subject, against its ground truth.
 
-    python benchmarks/labels_quality.py --json out.json [--frames 30 --size 256] [--masks-only]
-    (benchmarks/results/labels_quality_masks.json: --masks-only at the defaults, idle 2-core CPU)
+    python -m experiments.labels_quality --json out.json [--frames 30 --size 256] [--masks-only]
+    (experiments/results/labels_quality_masks.json: --masks-only at the defaults, idle 2-core CPU)
 
 Masks, today's classical method ("classical", classical_masks) beside the pose-guided one
 ("pose_guided", template_masks: the default template projected by the noisy input poses, its scale

@@ -1,10 +1,10 @@
 """Can the fine Jacobian field learn the wrinkles when it is given them? (issue 9 pose dependence)
 
-    python benchmarks/njf_pose_direct_fit.py /work/scratch/oracle/labels --iterations 600 --lr 3e-3 --lr-triplane 3e-2
-    python benchmarks/njf_pose_direct_fit.py results/synwild/00000_random --loss gradient --pose-rank 16
+    python -m experiments.njf_pose_direct_fit SCRATCH/labels --iterations 600 --lr 3e-3 --lr-triplane 3e-2
+    python -m experiments.njf_pose_direct_fit results/synwild/00000_random --loss gradient --pose-rank 16
 
-Starts from a results folder's njf_fine model (e.g. benchmarks/njf_pose_oracle.py's `labels`
-setting) and fits its deformation directly, without rendering, to
+Starts from a results folder's njf_fine model (e.g. the `labels` setting's folder
+SCRATCH/labels of experiments.njf_pose_oracle) and fits its deformation directly, without rendering, to
     Phi_t = Phi_static + n d_t
 (Phi_static the model's own mean over the train frames, n the rest normals, d_t the ground truth's
 wrinkle displacement at the true poses, centred over the train frames, at each vertex's nearest
@@ -19,20 +19,21 @@ A diagnostic: it reads ground truth.
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-from avatar.models.njf import load_njf  # noqa: E402
-from avatar.models.jacobian_field import PoseBilinear  # noqa: E402
-from avatar.train.njf import NJFConfig, optimisers, set_learning_rates, trainable  # noqa: E402
-import njf_pose_dependence as bench  # noqa: E402
+from avatar.body.rig import read_rig
+from avatar.io.frames import read_frames
+from avatar.io.ply import read_ply
+from avatar.models.njf import load_njf
+from avatar.models.jacobian_field import PoseBilinear
+from avatar.render.mesh import vertex_normals
+from avatar.train.njf import NJFConfig, optimisers, set_learning_rates, trainable
+from experiments.njf_pose_dependence import ground_truth_wrinkles, pooled_correlation
 
 
 def main(argv=None):
@@ -46,16 +47,16 @@ def main(argv=None):
     ap.add_argument("--pose-rank", type=int, default=0)
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    frames = bench.read_frames(args.results / "frames.zarr", gt=True)
-    gt_canon, gt_d, region, wrinkles = bench.ground_truth_wrinkles(frames)
-    verts, faces = bench.read_ply(args.results / "canonical" / "fine.ply")
-    model = load_njf(args.results / "njf_fine" / "model.pt", verts, faces, bench.read_rig(args.results / "canonical" / "rig_fine.zarr"))
+    frames = read_frames(args.results / "frames.zarr", gt=True)
+    gt_canon, gt_d, region, wrinkles = ground_truth_wrinkles(frames)
+    verts, faces = read_ply(args.results / "canonical" / "fine.ply")
+    model = load_njf(args.results / "njf_fine" / "model.pt", verts, faces, read_rig(args.results / "canonical" / "rig_fine.zarr"))
     if args.pose_rank and model.field.pose_linear is None:
         torch.manual_seed(args.seed)
         model.field.pose_linear = PoseBilinear(model.field.latent_dim, model.field.pose_dim // 6, args.pose_rank, 12)
-    dist, match = bench.cKDTree(gt_canon).query(verts)
+    dist, match = cKDTree(gt_canon).query(verts)
     keep = region[match] & (dist < 0.03)
-    n = bench.vertex_normals(model.verts, model.faces)  # [N,3]
+    n = vertex_normals(model.verts, model.faces)  # [N,3]
     rot = torch.as_tensor(frames.gt.rotations, dtype=torch.float32)  # [T,J,3]
     train, test = np.asarray(frames.split["train"]), np.asarray(frames.split["test"])
     d = torch.as_tensor(gt_d[:, match], dtype=torch.float32)  # [T,N]
@@ -67,7 +68,7 @@ def main(argv=None):
 
     def correlations() -> dict:
         s = ((deform_all() - model.verts) * n).sum(-1).numpy()  # [T,N]
-        return {split: bench.pooled_correlation(s[ids][:, keep], gt_d[ids][:, match[keep]]) for split, ids in (("train", train), ("test", test))}
+        return {split: pooled_correlation(s[ids][:, keep], gt_d[ids][:, match[keep]]) for split, ids in (("train", train), ("test", test))}
 
     static = deform_all()[train].mean(0)  # [N,3]
     cfg = NJFConfig.from_dict({"lr": args.lr, "lr_triplane": args.lr_triplane, "lr_pose": args.lr_pose, "iterations": args.iterations}, "fine")

@@ -1,30 +1,28 @@
 """How far the fitted rigs' rest joints are from a synthetic subject's true ones.
 
-    python benchmarks/rig_joints.py results/synwild/00000_random [more results folders] --json benchmarks/results/rig_joints.json
+    python -m experiments.rig_joints results/synwild/00000_random [more results folders] --json experiments/results/rig_joints.json
 
 For each results folder of a synthetic subject (its frames carry the generator's config): the true
-clothed body's rig, rebuilt from that config (njf_pose_dependence.synthetic_body), against
+clothed body's rig, rebuilt from that config (experiments.njf_pose_dependence.synthetic_body), against
 template/shaped_rig.zarr (fit_body_shape: the body model's joints at the fitted phenotype) and
 canonical/rig_coarse.zarr (fit_canonical: those joints moved by `canonical.joint_follow` times the
 skin-weighted mean displacement of their vertices). Rest-joint distances in mm: the median over all
 joints, and the median, p90 and largest over the major joints (avatar.body.template.major_joints:
-no fingers, toes, face or twist segments), with the worst major joint's name.
+no fingers, toes, face or twist segments), with the worst major joint's name. The JSON's keys are the
+folders as experiments.paths.portable stores them (results/{dataset}/{subject}, no machine path).
 """
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-from avatar.body.rig import read_rig  # noqa: E402
-from avatar.body.template import major_joints  # noqa: E402
-from avatar.io.frames import read_frames  # noqa: E402
-from njf_pose_dependence import synthetic_body  # noqa: E402
+from avatar.body.rig import read_rig
+from avatar.body.template import major_joints
+from avatar.io.frames import read_frames
+from experiments.njf_pose_dependence import synthetic_body
+from experiments.paths import portable
 
 RIGS = {"shaped": "template/shaped_rig.zarr", "canonical": "canonical/rig_coarse.zarr"}
 
@@ -63,7 +61,10 @@ def main(argv=None):
     ap.add_argument("results", type=Path, nargs="+", help="results/{dataset}/{subject} folders of synthetic subjects")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
-    result = {str(r): measure(r) for r in args.results}
+    names = [portable(r) for r in args.results]
+    if len(set(names)) < len(names):
+        raise SystemExit(f"rig_joints: two folders are stored under one name: {names}")
+    result = {name: measure(r) for name, r in zip(names, args.results)}
     print(json.dumps(result, indent=2))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

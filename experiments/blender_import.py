@@ -1,7 +1,7 @@
 """Import an exported avatar.glb in real Blender and compare its skinning with the glTF rules.
 
-    python benchmarks/blender_import.py results/synwild/00000_random/export/avatar.glb \
-        --blender-python /path/to/venv-with-bpy/bin/python --json benchmarks/results/blender_import.json
+    python -m experiments.blender_import results/synwild/00000_random/export/avatar.glb \
+        --blender-python /path/to/venv-with-bpy/bin/python --json experiments/results/blender_import.json
 
 Not part of the test suite: Blender comes as the `bpy` wheel (pip install bpy==4.2.0 in a separate
 Python 3.11 venv, about 520 MB). The Blender side imports the file with its own glTF importer, reports
@@ -13,14 +13,13 @@ rules, read from the file alone, and reports the largest difference (metres, glT
 import argparse
 import json
 import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from avatar.export.glb import accessor_array, read_glb  # noqa: E402
+from avatar.export.glb import accessor_array, read_glb
+from experiments.paths import portable
 
 BLENDER_SIDE = r'''
 import os, sys, json, bpy, numpy as np
@@ -120,7 +119,7 @@ def main(argv=None):
         if ref.shape != posed[k].shape:
             raise SystemExit(f"Blender has {posed[k].shape[0]} vertices, the file {ref.shape[0]}")
         errors.append(float(np.linalg.norm(posed[k] - ref, axis=1).max()))
-    report.update(glb=str(args.glb), max_error_m_per_keyframe=errors, max_error_m=max(errors) if errors else None)
+    report.update(glb=portable(args.glb), max_error_m_per_keyframe=errors, max_error_m=max(errors) if errors else None)
     print(json.dumps(report, indent=2))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)

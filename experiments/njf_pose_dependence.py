@@ -1,6 +1,6 @@
 """Does the learned deformation depend on the pose like the ground truth's wrinkles? (issue 9)
 
-    python benchmarks/njf_pose_dependence.py results/synwild/00000_random --json benchmarks/results/njf_pose_dependence.json
+    python -m experiments.njf_pose_dependence results/synwild/00000_random --json experiments/results/njf_pose_dependence.json
 
 For a synthetic subject's results folder: the ground truth's pose-dependent wrinkle displacement
 d_t(x) (along the normal, metres; rebuilt from the frames' synthetic provenance with the true
@@ -20,29 +20,29 @@ Beside it:
   truth: what a perfect field could reach with those pose errors.
 - `matching_ceiling_*`: the wrinkles read at each vertex's rest-space match against those read at the
   ground-truth vertex nearest it in each frame, the variant's mesh posed by its own rig at the true
-  poses: how well this benchmark can place a fitted surface's folds at all (1 on the truth's own mesh).
+  poses: how well this comparison can place a fitted surface's folds at all (1 on the truth's own mesh).
+
+`results` in the JSON: the folder as experiments.paths.portable stores it (no machine path).
 """
 
 import argparse
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-from avatar.body.lbs import forward_kinematics, lbs  # noqa: E402
-from avatar.body.rig import read_rig  # noqa: E402
-from avatar.io.frames import read_frames  # noqa: E402
-from avatar.io.ply import read_ply  # noqa: E402
-from avatar.io.store import read_group  # noqa: E402
-from avatar.models.njf import load_njf  # noqa: E402
-from avatar.render.mesh import vertex_normals  # noqa: E402
-from avatar.synth.subject import SynthConfig, clothed_body  # noqa: E402
+from avatar.body.lbs import forward_kinematics, lbs
+from avatar.body.rig import read_rig
+from avatar.io.frames import read_frames
+from avatar.io.ply import read_ply
+from avatar.io.store import read_group
+from avatar.models.njf import load_njf
+from avatar.render.mesh import vertex_normals
+from avatar.synth.subject import SynthConfig, clothed_body
+from experiments.paths import portable
 
 SITES = ("elbow", "knee")
 
@@ -132,7 +132,7 @@ def measure(results: Path, variants=("njf_fine", "njf_coarse")) -> dict:
         raise SystemExit(f"{results}: not a synthetic subject with ground truth")
     gt_canon, gt_d, region, wrinkles = ground_truth_wrinkles(frames)
     tree = cKDTree(gt_canon)
-    result = {"results": str(results), "sites": list(SITES), "gt_region_vertices": int(region.sum()),
+    result = {"results": portable(results), "sites": list(SITES), "gt_region_vertices": int(region.sum()),
               "gt_wrinkle_rms_mm": float(1e3 * np.sqrt(((gt_d[:, region] - gt_d[:, region].mean(0)) ** 2).mean())),
               "variants": {}}
     splits = {**frames.split, "all": list(range(frames.T))}
