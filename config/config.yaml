@@ -1,6 +1,7 @@
 # JacobianAvatar pipeline configuration.
 # Every key is explained here and in config/schema.yaml (which also holds the defaults).
-# Presets override parts of this file: `snakemake --configfile config/cpu.yaml ...`.
+# Its values are the cpu preset (the main command on a 2-core machine). Presets override parts of it:
+# `snakemake --configfile config/paper.yaml ...` (the paper's sizes) or config/tiny.yaml (for tests).
 # Threads, GPUs and output folders are command-line matters (--cores, --resources, --directory).
 
 # Datasets: results land in results/{dataset}/{subject}/.

@@ -382,23 +382,23 @@ properties:
         default: {}
         additionalProperties: false
         properties:
-          enabled: {description: Guide the classical masks with the template projected by the input poses and cameras (false = the unguided background model)., type: boolean, default: true}
-          erode_fraction: {description: Sure-foreground erosion of the projected silhouette times its bounding-box height., type: number, minimum: 0, default: 0.06}
-          dilate_fraction: {description: Extent of the uncertain zone around the projected silhouette times its bounding-box height., type: number, minimum: 0, default: 0.12}
-          prior_width_fraction: {description: "Width of the spatial prior around the projected silhouette times its bounding-box height: P(foreground) goes from prior_confidence deep inside to 1 - prior_confidence far outside (tanh of the signed distance over this width) and multiplies the colour model's odds in the zone (0 = no prior).", type: number, minimum: 0, default: 0.03}
-          prior_confidence: {description: "The spatial prior's P(foreground) far inside the projected silhouette (1 - it far outside).", type: number, minimum: 0.5, maximum: 1, default: 0.8}
-          exclude_fraction: {description: "Background-model samples within this of the projected silhouette (times its bounding-box height) are left out; pixels nearer the body are background in the frames the body is farther away. The template's scale is estimated with dilate_fraction.", type: number, minimum: 0, default: 0.02}
+          enabled: {description: 'Use the projected template when there is no segmentation model (False: the unguided classical masks).', type: boolean, default: true}
+          erode_fraction: {description: 'Sure-foreground erosion of the projected silhouette, times its bounding-box height.', type: number, minimum: 0, default: 0.06}
+          dilate_fraction: {description: 'Extent of the probable zone around the projected silhouette, times its bounding-box height.', type: number, minimum: 0, default: 0.12}
+          prior_width_fraction: {description: 'Width of the spatial prior around the projected silhouette, times its bounding-box height: P(foreground) goes from prior_confidence deep inside to 1 - prior_confidence far outside, 0.5 on the silhouette (tanh of the signed distance over this width); 0 = no prior (the colour model alone decides the zone).', type: number, minimum: 0, default: 0.03}
+          prior_confidence: {description: The spatial prior's P(foreground) far inside the projected silhouette (and 1 - it far outside)., type: number, minimum: 0.5, maximum: 1, default: 0.8}
+          exclude_fraction: {description: 'Background-model samples within this of the projected silhouette (times its bounding-box height) are left out: pixels near the body are background in the frames the body is farther away (a person who turns in place always keeps the zone over the same pixels). The template''s scale is estimated with dilate_fraction.', type: number, minimum: 0, default: 0.02}
           grabcut_iters: {description: GrabCut iterations per frame., type: integer, minimum: 1, default: 3}
-          grabcut_min_agreement: {description: "IoU of GrabCut's mask with the trimap's foreground below which the trimap's foreground is kept instead when it is the closer to the projected body (GrabCut's colour mixtures fail on clothes coloured like the background).", type: number, minimum: 0, maximum: 1, default: 0.8}
-          warn_min_fraction: {description: A mask covering less than this fraction of the image is warned as implausible., type: number, minimum: 0, default: 0.002}
-          warn_min_iou: {description: A mask whose IoU with the projected body is below this is warned as implausible (a child against the default template is about 0.38)., type: number, minimum: 0, maximum: 1, default: 0.25}
+          grabcut_min_agreement: {description: 'IoU of GrabCut''s mask with the trimap''s foreground below which the trimap''s foreground is kept instead, when it is the closer to the projected body.', type: number, minimum: 0, maximum: 1, default: 0.8}
+          warn_min_fraction: {description: A mask covering less than this fraction of the image is implausible (warned)., type: number, minimum: 0, default: 0.002}
+          warn_min_iou: {description: A mask whose IoU with the projected body is below this is implausible (warned)., type: number, minimum: 0, maximum: 1, default: 0.25}
           batch_frames: {description: Frames projected at once., type: integer, minimum: 1, default: 8}
           rescale_passes: {description: Times the template's global scale is re-estimated from the masks and the masks made again (0 = never)., type: integer, minimum: 0, default: 2}
-          rescale_tolerance: {description: A re-estimated scale within this of the current one ends the re-estimation., type: number, minimum: 0, default: 0.03}
+          rescale_tolerance: {description: A scale within this of the current one ends the re-estimation., type: number, minimum: 0, default: 0.03}
           scale_min: {description: Smallest template scale tried., type: number, exclusiveMinimum: 0, default: 0.6}
           scale_max: {description: Largest template scale tried., type: number, exclusiveMinimum: 0, default: 1.4}
-          scale_candidates: {description: Number of evenly spaced template scales tried., type: integer, minimum: 1, default: 17}
-          scale_frames: {description: Frames (evenly spaced) the template scale is estimated on., type: integer, minimum: 1, default: 6}
+          scale_candidates: {description: Number of evenly spaced scales tried., type: integer, minimum: 1, default: 17}
+          scale_frames: {description: Frames (evenly spaced) the scale is estimated on., type: integer, minimum: 1, default: 6}
       progress:
         description: Show progress bars.
         type: boolean
@@ -469,24 +469,24 @@ properties:
     default: {}
     additionalProperties: false
     properties:
-      iterations: {description: Adam steps after the global-scale grid search (0 keeps the grid's scale)., type: integer, minimum: 0, default: 100}
-      batch_frames: {description: 'Train frames rendered per step; 0 renders every train frame (full-batch descent of one fixed loss).', type: integer, minimum: 0, default: 0}
-      lr_shape: {description: Adam learning rate of the phenotype logits and the log global scale., type: number, minimum: 0, default: 0.03}
+      iterations: {description: Adam steps after the scale grid search; 0 keeps the grid's scale., type: integer, minimum: 0, default: 100}
+      batch_frames: {description: 'Train frames rendered per step; 0 renders every train frame (full-batch descent: each step descends one fixed loss, so the fit settles where the loss does, not where the last batches led).', type: integer, minimum: 0, default: 0}
+      lr_shape: {description: Adam learning rate of the phenotype logits and the log scale., type: number, minimum: 0, default: 0.03}
       lr_trans: {description: Adam learning rate of the root translation corrections (metres)., type: number, minimum: 0, default: 0.003}
-      lr_schedule: {description: 'Schedule of both learning rates: "constant", "linear" or "cosine" (both to 0 at the last step).', type: string, enum: [constant, linear, cosine], default: "cosine"}
-      adam_eps: {description: "Adam's epsilon: large enough that the loss's flat directions (scale against phenotype) step by their gradient, not by the full rate.", type: number, exclusiveMinimum: 0, default: 1.0e-4}
+      lr_schedule: {description: 'Schedule of both learning rates (avatar.train.schedule): "constant", "linear" or "cosine".', type: string, enum: [constant, linear, cosine], default: cosine}
+      adam_eps: {description: 'Adam''s epsilon: large enough that the loss''s flat directions (scale against phenotype) step by their gradient, not by the full rate (Adam''s usual 1e-8 lets a tiny label change steer them).', type: number, exclusiveMinimum: 0, default: 0.0001}
       w_mask: {description: Weight of the L1 silhouette loss., type: number, minimum: 0, default: 1.0}
-      w_normal: {description: Weight of the normal loss (1 - cos) times the labels' recommended weight., type: number, minimum: 0, default: 0.5}
+      w_normal: {description: 'Weight of the normal loss, times the labels'' own recommended weight (a prior gets less).', type: number, minimum: 0, default: 0.5}
       w_trans: {description: Weight of the L2 prior on the translation corrections (metres squared)., type: number, minimum: 0, default: 10.0}
-      w_phenotype: {description: Weight of the L2 prior keeping the phenotype near the template's., type: number, minimum: 0, default: 0.01}
+      w_phenotype: {description: Weight of the L2 prior that keeps the phenotype near the template's., type: number, minimum: 0, default: 0.01}
       scale_min: {description: Smallest global scale of the grid search., type: number, exclusiveMinimum: 0, default: 0.6}
       scale_max: {description: Largest global scale of the grid search., type: number, exclusiveMinimum: 0, default: 1.4}
-      scale_candidates: {description: Number of evenly spaced scales the grid search tries., type: integer, minimum: 1, default: 33}
+      scale_candidates: {description: Number of scales tried by the grid search (evenly spaced)., type: integer, minimum: 1, default: 33}
       grid_frames: {description: Train frames (evenly spaced) the grid search scores., type: integer, minimum: 1, default: 8}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
       checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 25}
       log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
-      seed: {description: Seed of the mini-batch sampling., type: integer, default: 0}
+      seed: {description: Seed for mini-batch sampling., type: integer, default: 0}
 
   canonical:
     description: fit_canonical (avatar.train.canonical.FitConfig).
@@ -499,24 +499,24 @@ properties:
       batch_frames: {description: Frames rendered per step., type: integer, minimum: 1, default: 4}
       lr_verts: {description: AdamUniform learning rate of the Large Steps variable u., type: number, exclusiveMinimum: 0, default: 0.003}
       smooth_lambda: {description: Large Steps lambda in u = (I + lambda L) x (uniform Laplacian)., type: number, minimum: 0, default: 20.0}
-      lr_pose: {description: Adam learning rate of the per-frame pose corrections (radians and metres)., type: number, minimum: 0, default: 0.003}
+      lr_pose: {description: 'Adam learning rate of the per-frame pose corrections (radians, metres).', type: number, minimum: 0, default: 0.003}
       w_mask: {description: Weight of the L1 silhouette loss., type: number, minimum: 0, default: 1.0}
-      w_normal: {description: Weight of the normal loss (1 - cos) times the labels' recommended weight., type: number, minimum: 0, default: 0.5}
+      w_normal: {description: 'Weight of the normal loss, times the labels'' own recommended weight (a prior gets less).', type: number, minimum: 0, default: 0.5}
       w_laplacian: {description: Weight of the uniform-Laplacian regulariser on the displacement from the template., type: number, minimum: 0, default: 10.0}
-      w_pose: {description: Weight of the L2 prior keeping rotation corrections small., type: number, minimum: 0, default: 1.0}
-      w_trans: {description: Weight of the L2 prior keeping translation corrections small., type: number, minimum: 0, default: 10.0}
-      pose_start: {description: Fraction of the iterations during which poses stay fixed so the shape absorbs the template-subject difference first., type: number, minimum: 0, maximum: 1, default: 0.5}
-      pose_joints: {description: 'Joints whose rotations are corrected: "root" (global orientation), "major" (root, spine, neck, head, limbs) or "all".', type: string, enum: [root, major, all], default: all}
-      w_smooth: {description: Weight of the temporal jitter prior on the corrected poses (squared second differences over consecutive frames of the high-frequency part of the joint rotation matrices and root translation; 0 = off)., type: number, minimum: 0, default: 30.0}
-      smooth_frames: {description: Gaussian sigma in frames of the jitter prior's smoothing (motion slower than about 1/(2 pi sigma) cycles per frame is not penalised)., type: number, minimum: 0, default: 1.0}
-      w_flow: {description: "Weight of the optical-flow term on pairs of consecutive train frames (avatar.train.pose_flow: each seen vertex's projected motion against the images' flow, estimated once; L1 in normalised image coordinates; a pose term, active while poses are fitted; 0 = off).", type: number, minimum: 0, default: 1.0}
-      flow_pairs: {description: "Pairs of consecutive train frames the flow term compares per step, drawn from (seed, iteration); 0 = all.", type: integer, minimum: 0, default: 8}
+      w_pose: {description: Weight of the L2 prior that keeps rotation corrections small (radians squared)., type: number, minimum: 0, default: 1.0}
+      w_trans: {description: Weight of the L2 prior that keeps translation corrections small (metres squared)., type: number, minimum: 0, default: 10.0}
+      pose_start: {description: 'Fraction of the iterations during which poses stay fixed, so the shape first absorbs the template-subject difference instead of the poses compensating for it.', type: number, minimum: 0, maximum: 1, default: 0.5}
+      pose_joints: {description: 'Joints whose rotations are corrected: "root" (global orientation), "major" (root, spine, neck, head, limbs) or "all" (joints the images barely see get no image gradient and keep their input poses).', type: string, enum: [root, major, all], default: all}
+      w_smooth: {description: 'Weight of the temporal jitter prior on the corrected poses (avatar.train.poses.temporal_prior: squared second differences over consecutive frames of the rotation matrices'' and the root translation''s high-frequency part; 0 = off).', type: number, minimum: 0, default: 30.0}
+      smooth_frames: {description: 'Gaussian sigma (frames) of that prior''s smoothing: motion slower than about 1/(2 pi sigma) cycles per frame counts as real and is not penalised; faster changes count as jitter.', type: number, minimum: 0, default: 1.0}
+      w_flow: {description: 'Weight of the optical-flow term on pairs of consecutive train frames (avatar.train.pose_flow: each seen vertex''s projected motion t-1 -> t against the images'' flow, estimated once; L1 in normalised image coordinates; 0 = off). Active while the poses are fitted; the shape gets no gradient from it.', type: number, minimum: 0, default: 1.0}
+      flow_pairs: {description: 'Pairs of consecutive train frames the flow term compares per step, drawn from (seed, iteration); 0 = all.', type: integer, minimum: 0, default: 8}
       flow_visibility_every: {description: Steps between updates of which vertices the flow term compares (z-buffer of every train frame at the current poses)., type: integer, minimum: 1, default: 50}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
-      joint_follow: {description: "How far each rest joint follows the skin-weighted mean displacement of its vertices: 0 keeps the shaped template's joints (fit_body_shape's body model places them), 1 moves each joint with its vertices (the fitted displacement mixes garment, pose compensation and shape correction).", type: number, minimum: 0, maximum: 1, default: 0.0}
+      joint_follow: {description: 'How far each rest joint follows the skin-weighted mean displacement of its vertices, in [0, 1]: 0 keeps the shaped template''s joints (fit_body_shape''s body model places them), 1 moves each joint with its vertices. The fitted displacement is garment, pose compensation and shape correction mixed, so its mean is a poor joint estimate (docs/architecture.md, "Canonical fit").', type: number, minimum: 0, maximum: 1, default: 0.0}
       checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 50}
       log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
-      seed: {description: Seed of the mini-batch sampling., type: integer, default: 0}
+      seed: {description: Seed for mini-batch sampling., type: integer, default: 0}
 
   subdivision:
     description: subdivide_canonical.
@@ -539,84 +539,84 @@ properties:
         default: {}
         additionalProperties: false
         properties:
-          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 150}
+          iterations: {description: Optimisation steps (one mini-batch of consecutive train-frame pairs each)., type: integer, minimum: 0, default: 150}
           batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 1}
-          lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.003}
-          lr_triplane: {description: 'Learning rate of the tri-plane features (see triplane_optimizer).', type: number, minimum: 0, default: 0.03}
-          triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (per-texel Adam: every texel with any gradient moves about lr_triplane per step).', type: string, enum: [adam_uniform, adam], default: "adam"}
-          color_triplane_optimizer: {description: 'How the colour''s share of the tri-plane gradient (through the colour field''s vertex latents) steps: "shared" (summed with the geometry''s share, stepped by triplane_optimizer) or "adam" (stepped apart by per-texel Adam at lr_triplane; the geometry''s share by triplane_optimizer).', type: string, enum: [shared, adam], default: "shared"}
-          color_init_steps: {description: "A fine stage built on a coarse one first fits its base colours (E_f and psi_b, Adam, L1) to the coarse stage's base colours carried to the fine vertices (interpolated at their closest points on the coarse mesh) for this many steps; 0 = off.", type: integer, minimum: 0, default: 0}
-          lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", "linear" or "cosine" (both to 0 at the last step).', type: string, enum: [constant, linear, cosine], default: "constant"}
+          lr: {description: Adam learning rate of the MLPs (Jacobian and colour fields)., type: number, minimum: 0, default: 0.003}
+          lr_triplane: {description: Learning rate of the tri-plane features (see `triplane_optimizer`)., type: number, minimum: 0, default: 0.03}
+          triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (torch Adam: every texel with any gradient moves about lr_triplane per step, however few faces read it).', type: string, enum: [adam_uniform, adam], default: adam}
+          color_triplane_optimizer: {description: 'How the colour''s share of the tri-plane gradient (through the colour field''s vertex latents) steps: "shared" (summed with the geometry''s share and stepped by `triplane_optimizer`) or "adam" (stepped apart by per-texel torch Adam at lr_triplane, the geometry''s share by `triplane_optimizer`): a texture texel''s evidence is its own pixels, while AdamUniform''s one scale per tensor, set by the largest gradient, left the fine tri-plane''s colour texels almost still.', type: string, enum: [shared, adam], default: shared}
+          color_init_steps: {description: 'A fine stage built on a coarse one first fits its base colours c_b (E_f at lr_triplane, psi_b at lr: Adam, L1) to the coarse stage''s base colours carried to the fine vertices (`carried_base_colors`) for this many steps, before the image steps; 0 = off. The coarse colour field was only seen at the coarse vertices; read at the fine mesh''s new vertices it is not what the coarse render interpolated there.', type: integer, minimum: 0, default: 0}
+          lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", "linear" or "cosine" (both to 0 at the last step).', type: string, enum: [constant, linear, cosine], default: constant}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 64}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
-          hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 64}
-          color_hidden: {description: 'Hidden width of the colour MLPs.', type: integer, minimum: 1, default: 64}
+          hidden: {description: Hidden width of the Jacobian-field MLPs., type: integer, minimum: 1, default: 64}
+          color_hidden: {description: Hidden width of the colour MLPs., type: integer, minimum: 1, default: 64}
           lam: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 5.0}
-          screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: "normalized"}
+          screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: normalized}
           padding: {description: 'Tri-plane box padding, as a fraction of the mesh''s extent per side.', type: number, minimum: 0, default: 0.1}
-          pose_conditioning: {description: 'What each face''s Jacobian field reads of the pose code: "local" (the joints that bend its skin, by the skinning weights: avatar.models.pose_code.joint_influence) or "global" (all 21 major joints).', type: string, enum: [local, global], default: "local"}
-          pose_rank: {description: 'Rank of the Jacobian field''s pose-linear head (avatar.models.jacobian_field.PoseBilinear: coefficients from the latent times the pose code, added to the MLPs'' heads); 0 = none.', type: integer, minimum: 0, default: 0}
-          lr_pose: {description: 'Adam learning rate of the pose-linear head (pose_rank; falls with the schedule like lr).', type: number, minimum: 0, default: 0.01}
-          w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
-          w_ssim: {description: 'D-SSIM (1 - SSIM) weight (paper 2).', type: number, minimum: 0, default: 2.0}
-          w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
-          w_mask: {description: 'Mask L1 weight (unstated in the paper; chosen so the silhouette error weighs like the RGB L1).', type: number, minimum: 0, default: 10.0}
-          w_normal: {description: 'Normal (1 - cos) weight times the labels'' normal_loss_weight (unstated in the paper; like D-SSIM).', type: number, minimum: 0, default: 2.0}
-          w_residual: {description: 'Residual flow weight (paper 10 coarse, 20 fine); flows in normalised image coordinates ([-1, 1] across the image), so the weight means the same at any resolution.', type: number, minimum: 0, default: 10.0}
+          pose_conditioning: {description: 'What each face''s Jacobian field reads of the pose code: "local" (the joints that bend its skin, by the skinning weights: avatar.models.pose_code.joint_influence) or "global" (all 21 major joints).', type: string, enum: [local, global], default: local}
+          pose_rank: {description: 'Rank of the Jacobian field''s pose-linear head (avatar.models.jacobian_field.PoseBilinear: coefficients from the latent times the pose code, added to the MLPs'' heads); 0 = none. A fine stage built on a coarse one without the head starts its head at its own initialisation (J unchanged at step 0).', type: integer, minimum: 0, default: 0}
+          lr_pose: {description: Adam learning rate of the pose-linear head (`pose_rank`; falls with the schedule like `lr`)., type: number, minimum: 0, default: 0.01}
+          w_rgb: {description: RGB L1 weight (paper 10)., type: number, minimum: 0, default: 10.0}
+          w_ssim: {description: D-SSIM (1 - SSIM) weight (paper 2)., type: number, minimum: 0, default: 2.0}
+          w_lpips: {description: LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine., type: number, minimum: 0, default: 2.0}
+          w_mask: {description: Mask L1 weight (unstated in the paper; chosen so the silhouette error weighs like the RGB L1)., type: number, minimum: 0, default: 10.0}
+          w_normal: {description: Normal (1 - cos) weight times the labels' normal_loss_weight (unstated in the paper; like D-SSIM)., type: number, minimum: 0, default: 2.0}
+          w_residual: {description: 'Residual flow weight (paper 10 coarse, 20 fine). The flows are measured in normalised image coordinates ([-1, 1] across the image), so the weight means the same at any resolution (in pixels, a 2 px error at 128 px weighed as much as 16 px at 1024 px).', type: number, minimum: 0, default: 10.0}
           w_sdf: {description: 'SDF normal prior weight (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
-          sdf_face: {description: 'lambda_face inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
-          sdf_vertex: {description: 'lambda_vertex inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
+          sdf_face: {description: lambda_face inside L_SDF (eq. 12)., type: number, minimum: 0, default: 1.0}
+          sdf_vertex: {description: lambda_vertex inside L_SDF (eq. 12)., type: number, minimum: 0, default: 1.0}
           w_reg: {description: 'Weight of L_reg, the mean over frames, vertices and coordinates of |Phi - V| in metres (paper 1).', type: number, minimum: 0, default: 1.0}
-          w_laplacian: {description: 'Weight of the Laplacian smoothness of Phi - V: the umbrella operator (a vertex minus its neighbours mean) squared, averaged over vertices, coordinates and frames (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 5000.0}
-          w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (face umbrella operator squared, averaged over faces and channels; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
-          w_color: {description: 'Dual-Laplacian weight on the colours C (face umbrella operator squared, averaged over faces, channels and frames; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
-          residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
-          resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
-          checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 50}
-          log_every: {description: 'Record the loss curve every this many steps.', type: integer, minimum: 1, default: 10}
-          seed: {description: 'Seed of the pair sampling.', type: integer, default: 0}
+          w_laplacian: {description: 'Weight of the Laplacian smoothness of Phi - V: the umbrella operator (a vertex minus its neighbours'' mean) squared, averaged over vertices, coordinates and frames (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 5000.0}
+          w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (face umbrella squared, averaged; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
+          w_color: {description: 'Dual-Laplacian weight on the colours C (face umbrella squared, averaged; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 1.0}
+          residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: opencv_dis}
+          resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+          checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 50}
+          log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
+          seed: {description: Seed of the pair sampling., type: integer, default: 0}
       fine:
         description: train_njf_fine (avatar.train.njf.NJFConfig; the fine defaults from STAGE_DEFAULTS).
         type: object
         default: {}
         additionalProperties: false
         properties:
-          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 60}
+          iterations: {description: Optimisation steps (one mini-batch of consecutive train-frame pairs each)., type: integer, minimum: 0, default: 60}
           batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 1}
-          lr: {description: 'Adam learning rate of the MLPs (Jacobian and colour fields).', type: number, minimum: 0, default: 0.001}
-          lr_triplane: {description: 'Learning rate of the tri-plane features (see triplane_optimizer).', type: number, minimum: 0, default: 0.01}
-          triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (per-texel Adam: every texel with any gradient moves about lr_triplane per step).', type: string, enum: [adam_uniform, adam], default: "adam_uniform"}
-          color_triplane_optimizer: {description: 'How the colour''s share of the tri-plane gradient (through the colour field''s vertex latents) steps: "shared" (summed with the geometry''s share, stepped by triplane_optimizer) or "adam" (stepped apart by per-texel Adam at lr_triplane; the geometry''s share by triplane_optimizer).', type: string, enum: [shared, adam], default: "adam"}
-          color_init_steps: {description: "A fine stage built on a coarse one first fits its base colours (E_f and psi_b, Adam, L1) to the coarse stage's base colours carried to the fine vertices (interpolated at their closest points on the coarse mesh) for this many steps; 0 = off.", type: integer, minimum: 0, default: 30}
-          lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", "linear" or "cosine" (both to 0 at the last step).', type: string, enum: [constant, linear, cosine], default: "linear"}
+          lr: {description: Adam learning rate of the MLPs (Jacobian and colour fields)., type: number, minimum: 0, default: 0.001}
+          lr_triplane: {description: Learning rate of the tri-plane features (see `triplane_optimizer`)., type: number, minimum: 0, default: 0.01}
+          triplane_optimizer: {description: 'Optimiser of the tri-plane features: "adam_uniform" (Adam with one second-moment scale per plane tensor, avatar.geometry.large_steps.AdamUniform: each texel moves in proportion to its gradient, at most lr_triplane per step) or "adam" (torch Adam: every texel with any gradient moves about lr_triplane per step, however few faces read it).', type: string, enum: [adam_uniform, adam], default: adam_uniform}
+          color_triplane_optimizer: {description: 'How the colour''s share of the tri-plane gradient (through the colour field''s vertex latents) steps: "shared" (summed with the geometry''s share and stepped by `triplane_optimizer`) or "adam" (stepped apart by per-texel torch Adam at lr_triplane, the geometry''s share by `triplane_optimizer`): a texture texel''s evidence is its own pixels, while AdamUniform''s one scale per tensor, set by the largest gradient, left the fine tri-plane''s colour texels almost still.', type: string, enum: [shared, adam], default: adam}
+          color_init_steps: {description: 'A fine stage built on a coarse one first fits its base colours c_b (E_f at lr_triplane, psi_b at lr: Adam, L1) to the coarse stage''s base colours carried to the fine vertices (`carried_base_colors`) for this many steps, before the image steps; 0 = off. The coarse colour field was only seen at the coarse vertices; read at the fine mesh''s new vertices it is not what the coarse render interpolated there.', type: integer, minimum: 0, default: 30}
+          lr_schedule: {description: 'Learning-rate schedule of both optimisers: "constant", "linear" or "cosine" (both to 0 at the last step).', type: string, enum: [constant, linear, cosine], default: linear}
           resolution: {description: 'Tri-plane resolution (paper: 64 coarse, 128 fine).', type: integer, minimum: 2, default: 128}
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
-          hidden: {description: 'Hidden width of the Jacobian-field MLPs.', type: integer, minimum: 1, default: 64}
-          color_hidden: {description: 'Hidden width of the colour MLPs.', type: integer, minimum: 1, default: 64}
+          hidden: {description: Hidden width of the Jacobian-field MLPs., type: integer, minimum: 1, default: 64}
+          color_hidden: {description: Hidden width of the colour MLPs., type: integer, minimum: 1, default: 64}
           lam: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 1.0}
-          screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: "normalized"}
+          screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: normalized}
           padding: {description: 'Tri-plane box padding, as a fraction of the mesh''s extent per side.', type: number, minimum: 0, default: 0.1}
-          pose_conditioning: {description: 'What each face''s Jacobian field reads of the pose code: "local" (the joints that bend its skin, by the skinning weights: avatar.models.pose_code.joint_influence) or "global" (all 21 major joints).', type: string, enum: [local, global], default: "local"}
-          pose_rank: {description: 'Rank of the Jacobian field''s pose-linear head (avatar.models.jacobian_field.PoseBilinear: coefficients from the latent times the pose code, added to the MLPs'' heads); 0 = none.', type: integer, minimum: 0, default: 0}
-          lr_pose: {description: 'Adam learning rate of the pose-linear head (pose_rank; falls with the schedule like lr).', type: number, minimum: 0, default: 0.01}
-          w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
-          w_ssim: {description: 'D-SSIM (1 - SSIM) weight (paper 2).', type: number, minimum: 0, default: 2.0}
-          w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
-          w_mask: {description: 'Mask L1 weight (unstated in the paper; chosen so the silhouette error weighs like the RGB L1).', type: number, minimum: 0, default: 10.0}
-          w_normal: {description: 'Normal (1 - cos) weight times the labels'' normal_loss_weight (unstated in the paper; like D-SSIM).', type: number, minimum: 0, default: 2.0}
-          w_residual: {description: 'Residual flow weight (paper 10 coarse, 20 fine); flows in normalised image coordinates ([-1, 1] across the image), so the weight means the same at any resolution.', type: number, minimum: 0, default: 20.0}
+          pose_conditioning: {description: 'What each face''s Jacobian field reads of the pose code: "local" (the joints that bend its skin, by the skinning weights: avatar.models.pose_code.joint_influence) or "global" (all 21 major joints).', type: string, enum: [local, global], default: local}
+          pose_rank: {description: 'Rank of the Jacobian field''s pose-linear head (avatar.models.jacobian_field.PoseBilinear: coefficients from the latent times the pose code, added to the MLPs'' heads); 0 = none. A fine stage built on a coarse one without the head starts its head at its own initialisation (J unchanged at step 0).', type: integer, minimum: 0, default: 0}
+          lr_pose: {description: Adam learning rate of the pose-linear head (`pose_rank`; falls with the schedule like `lr`)., type: number, minimum: 0, default: 0.01}
+          w_rgb: {description: RGB L1 weight (paper 10)., type: number, minimum: 0, default: 10.0}
+          w_ssim: {description: D-SSIM (1 - SSIM) weight (paper 2)., type: number, minimum: 0, default: 2.0}
+          w_lpips: {description: LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine., type: number, minimum: 0, default: 2.0}
+          w_mask: {description: Mask L1 weight (unstated in the paper; chosen so the silhouette error weighs like the RGB L1)., type: number, minimum: 0, default: 10.0}
+          w_normal: {description: Normal (1 - cos) weight times the labels' normal_loss_weight (unstated in the paper; like D-SSIM)., type: number, minimum: 0, default: 2.0}
+          w_residual: {description: 'Residual flow weight (paper 10 coarse, 20 fine). The flows are measured in normalised image coordinates ([-1, 1] across the image), so the weight means the same at any resolution (in pixels, a 2 px error at 128 px weighed as much as 16 px at 1024 px).', type: number, minimum: 0, default: 20.0}
           w_sdf: {description: 'SDF normal prior weight (paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
-          sdf_face: {description: 'lambda_face inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
-          sdf_vertex: {description: 'lambda_vertex inside L_SDF (eq. 12).', type: number, minimum: 0, default: 1.0}
+          sdf_face: {description: lambda_face inside L_SDF (eq. 12)., type: number, minimum: 0, default: 1.0}
+          sdf_vertex: {description: lambda_vertex inside L_SDF (eq. 12)., type: number, minimum: 0, default: 1.0}
           w_reg: {description: 'Weight of L_reg, the mean over frames, vertices and coordinates of |Phi - V| in metres (paper 1).', type: number, minimum: 0, default: 1.0}
-          w_laplacian: {description: 'Weight of the Laplacian smoothness of Phi - V: the umbrella operator (a vertex minus its neighbours mean) squared, averaged over vertices, coordinates and frames (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 30000.0}
-          w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (face umbrella operator squared, averaged over faces and channels; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
-          w_color: {description: 'Dual-Laplacian weight on the colours C (face umbrella operator squared, averaged over faces, channels and frames; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
-          residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
-          resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
-          checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 20}
-          log_every: {description: 'Record the loss curve every this many steps.', type: integer, minimum: 1, default: 10}
-          seed: {description: 'Seed of the pair sampling.', type: integer, default: 0}
+          w_laplacian: {description: 'Weight of the Laplacian smoothness of Phi - V: the umbrella operator (a vertex minus its neighbours'' mean) squared, averaged over vertices, coordinates and frames (paper 5000 coarse, 30000 fine).', type: number, minimum: 0, default: 30000.0}
+          w_color_base: {description: 'Dual-Laplacian weight on the base colours C_b (face umbrella squared, averaged; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
+          w_color: {description: 'Dual-Laplacian weight on the colours C (face umbrella squared, averaged; paper 1 coarse, 0.1 fine).', type: number, minimum: 0, default: 0.1}
+          residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: opencv_dis}
+          resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
+          checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 20}
+          log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
+          seed: {description: Seed of the pair sampling., type: integer, default: 0}
       variants:
         description: >
           NJF variants by name (the results folder): the stage that trains it, the coarse variant a
@@ -656,49 +656,49 @@ properties:
         default: {}
         additionalProperties: false
         properties:
-          variant: {description: 'The NJF variant (njf.variants) whose frozen mesh colours the train frames are compared with (njf_coarse - the alignment runs beside train_njf_fine).', type: string, default: njf_coarse}
-          iterations: {description: 'Adam steps per chunk of train frames and per level (0 = off - the train poses as fitted).', type: integer, minimum: 0, default: 6}
-          scales: {description: 'Resolutions of the levels, fractions of the frame resolution, coarse to fine.', type: array, items: {type: number, exclusiveMinimum: 0, maximum: 1}, minItems: 1, default: [0.25, 0.5]}
-          w_rgb: {description: 'Weight of the L1 between the composited render and the masked frame.', type: number, minimum: 0, default: 1.0}
-          w_mask: {description: 'Weight of the L1 between the rendered coverage and the label mask.', type: number, minimum: 0, default: 1.0}
-          background: {description: 'Constant RGB (0..1) both the render and the masked frame are composited onto.', type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3, default: [1.0, 1.0, 1.0]}
+          variant: {description: The NJF variant (njf.variants) whose frozen mesh colours the frames are compared with., type: string, default: njf_coarse}
+          iterations: {description: 'Adam steps per chunk of train frames and per level of `scales` (0 = off: the train poses as fitted).', type: integer, minimum: 0, default: 6}
+          scales: {description: 'Resolutions of the levels (fractions of the frame resolution), coarse to fine.', type: array, items: {type: number, exclusiveMinimum: 0, maximum: 1}, minItems: 1, default: [0.25, 0.5]}
+          w_rgb: {description: Weight of the composited-RGB L1., type: number, minimum: 0, default: 1.0}
+          w_mask: {description: Weight of the mask L1 (label masks)., type: number, minimum: 0, default: 1.0}
+          background: {description: Constant RGB (0..1) both the render and the masked frame are composited onto., type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3, default: [1.0, 1.0, 1.0]}
       train:
         description: train_gaussians (avatar.train.gaussians.GaussianConfig; loss weights the paper's GS column).
         type: object
         default: {}
         additionalProperties: false
         properties:
-          iterations: {description: 'Optimisation steps (one mini-batch of consecutive train-frame pairs each).', type: integer, minimum: 0, default: 100}
+          iterations: {description: Optimisation steps (one mini-batch of consecutive train-frame pairs each)., type: integer, minimum: 0, default: 100}
           batch_pairs: {description: 'Pairs (t-1, t) of consecutive train frames per step (2 frames rendered per pair).', type: integer, minimum: 1, default: 1}
-          lr: {description: 'Adam learning rate of psi_G and the colour field.', type: number, minimum: 0, default: 0.005}
-          lr_triplane: {description: 'Adam learning rate of the appearance tri-plane features.', type: number, minimum: 0, default: 0.05}
-          lr_opacity: {description: 'Adam learning rate of the opacity logits.', type: number, minimum: 0, default: 0.03}
-          lr_inset: {description: 'Adam learning rate of the inset of the Gaussian layer below the mesh surface, in face sizes (0 = the layer stays on the surface).', type: number, minimum: 0, default: 0.03}
-          hidden: {description: 'Hidden width of psi_G.', type: integer, minimum: 1, default: 64}
-          opacity: {description: 'Initial opacity of every Gaussian.', type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.99}
-          thickness: {description: 'Initial normal-direction scale as a fraction of the face''s in-plane scales.', type: number, minimum: 0, default: 0.1}
-          size: {description: 'Initial in-plane scales as a fraction of the face''s (the triangle''s second moments).', type: number, exclusiveMinimum: 0, default: 1.5}
-          supersample: {description: 'Samples per pixel side the Gaussians are rendered with and averaged, in training and wherever they are drawn (1 = one at each pixel centre).', type: integer, minimum: 1, maximum: 4, default: 2}
-          antialiased: {description: 'Render with the opacity-compensated low-pass filter (Mip-Splatting, gsplat''s antialiased mode) so sub-pixel Gaussians do not grow to the dilation''s size.', type: boolean, default: true}
-          upsample: {description: 'Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution).', type: integer, minimum: 1, default: 2}
-          w_rgb: {description: 'RGB L1 weight (paper 10).', type: number, minimum: 0, default: 10.0}
-          w_ssim: {description: 'D-SSIM weight (paper 2).', type: number, minimum: 0, default: 2.0}
-          w_lpips: {description: 'LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine.', type: number, minimum: 0, default: 2.0}
-          w_mask: {description: 'Weight of the coverage term: mean |alpha - label mask|_1 over the rendered train frames (0 = off).', type: number, minimum: 0, default: 10.0}
-          w_scale: {description: 'L2 weight on psi_G''s log-scale changes s, mean over entries (paper 10).', type: number, minimum: 0, default: 10.0}
-          w_offset: {description: 'L2 weight on psi_G''s offsets o, in face sizes, mean over entries (paper 1).', type: number, minimum: 0, default: 1.0}
-          w_scale_lap: {description: 'Weight of the umbrella dual Laplacian of s over the face adjacency, squared and averaged over entries as in the NJF stages (paper 5000).', type: number, minimum: 0, default: 5000.0}
-          w_offset_lap: {description: 'Weight of the umbrella dual Laplacian of o over the face adjacency, squared and averaged over entries (paper 10).', type: number, minimum: 0, default: 10.0}
-          w_residual: {description: 'Residual flow weight on the Gaussian flow map (paper 20), in normalised image coordinates ([-1, 1] across the image) as the NJF stages.', type: number, minimum: 0, default: 20.0}
-          residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: "opencv_dis"}
-          resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+          lr: {description: Adam learning rate of psi_G and the colour field., type: number, minimum: 0, default: 0.005}
+          lr_triplane: {description: Adam learning rate of the appearance tri-plane features., type: number, minimum: 0, default: 0.05}
+          lr_opacity: {description: Adam learning rate of the opacity logits., type: number, minimum: 0, default: 0.03}
+          lr_inset: {description: Adam learning rate of the layer's inset below the mesh surface (face sizes; 0 = the layer stays on it)., type: number, minimum: 0, default: 0.03}
+          hidden: {description: Hidden width of psi_G., type: integer, minimum: 1, default: 64}
+          opacity: {description: Initial opacity of every Gaussian., type: number, exclusiveMinimum: 0, exclusiveMaximum: 1, default: 0.99}
+          thickness: {description: Initial normal-direction scale as a fraction of the face's in-plane scales., type: number, minimum: 0, default: 0.1}
+          size: {description: Initial in-plane scales as a fraction of the face's (the triangle's second moments)., type: number, exclusiveMinimum: 0, default: 1.5}
+          supersample: {description: 'Samples per pixel side the Gaussians are rendered with and averaged, in training and wherever they are drawn (1 = one at each pixel centre): the 0.3 px^2 dilation then acts at the samples'' size.', type: integer, minimum: 1, maximum: 4, default: 2}
+          antialiased: {description: 'Render with the opacity-compensated low-pass filter (Mip-Splatting, gsplat''s "antialiased" mode): sub-pixel Gaussians do not grow to the dilation''s size, so silhouettes stay as sharp as the mesh''s.', type: boolean, default: true}
+          upsample: {description: Refinement factor of the appearance tri-planes copied from njf_fine (1 = their resolution)., type: integer, minimum: 1, default: 2}
+          w_rgb: {description: RGB L1 weight (paper 10)., type: number, minimum: 0, default: 10.0}
+          w_ssim: {description: D-SSIM weight (paper 2)., type: number, minimum: 0, default: 2.0}
+          w_lpips: {description: LPIPS weight (paper 2); 0 with one warning when the AlexNet weights are not on the machine., type: number, minimum: 0, default: 2.0}
+          w_mask: {description: 'Weight of the coverage term: mean |alpha - label mask|_1 over the rendered train frames (0 = off): opaque splats inside the silhouette, whatever the background colour.', type: number, minimum: 0, default: 10.0}
+          w_scale: {description: 'L2 weight on psi_G''s log-scale changes s, a mean over entries (paper 10).', type: number, minimum: 0, default: 10.0}
+          w_offset: {description: 'L2 weight on psi_G''s offsets o, in face sizes, a mean over entries (paper 1).', type: number, minimum: 0, default: 1.0}
+          w_scale_lap: {description: 'Weight of the umbrella dual Laplacian of s, squared and averaged over entries (paper 5000).', type: number, minimum: 0, default: 5000.0}
+          w_offset_lap: {description: 'Weight of the umbrella dual Laplacian of o, squared and averaged over entries (paper 10).', type: number, minimum: 0, default: 10.0}
+          w_residual: {description: Residual flow weight on the Gaussian flow map (paper 20); flows in normalised image coordinates., type: number, minimum: 0, default: 20.0}
+          residual_backend: {description: 'Residual flow estimator when no WAFT model is configured: "opencv_dis" or "opencv_farneback".', type: string, enum: [opencv_dis, opencv_farneback], default: opencv_dis}
+          resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
           lr_pose: {description: 'Adam learning rate of per-train-frame pose corrections learned with the Gaussians (radians, metres; 0 = the train poses as given).', type: number, minimum: 0, default: 0.003}
           w_pose: {description: 'L2 prior on those rotation corrections (radians squared, summed over joints, mean over frames).', type: number, minimum: 0, default: 1.0}
           w_trans: {description: 'L2 prior on those translation corrections (metres squared, mean over frames).', type: number, minimum: 0, default: 10.0}
-          pose_joints: {description: 'Joints whose train rotations are corrected: root, major or all (avatar.train.poses).', type: string, enum: [root, major, all], default: all}
-          checkpoint_every: {description: 'Save a resumable checkpoint every this many steps.', type: integer, minimum: 1, default: 50}
-          log_every: {description: 'Record the loss curve every this many steps.', type: integer, minimum: 1, default: 10}
-          seed: {description: 'Seed of the pair sampling.', type: integer, default: 0}
+          pose_joints: {description: 'Joints whose train rotations are corrected: "root", "major" or "all" (avatar.train.poses).', type: string, enum: [root, major, all], default: all}
+          checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 50}
+          log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
+          seed: {description: Seed of the pair sampling., type: integer, default: 0}
 
   rendering:
     description: evaluate_rendering (avatar.eval.rendering.RenderingConfig) for the variants that render colour.
@@ -712,15 +712,15 @@ properties:
         items:
           type: string
         default: [njf_coarse, njf_fine, ours]
-      background: {description: 'Constant RGB (0..1) the person is composited onto in prediction and target alike.', type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3, default: [1.0, 1.0, 1.0]}
-      resolution_scale: {description: 'Render and compare at this fraction of the frame resolution.', type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
-      frame_stride: {description: 'Evaluate every k-th frame of each split.', type: integer, minimum: 1, default: 1}
-      batch_frames: {description: 'Frames rendered together.', type: integer, minimum: 1, default: 4}
+      background: {description: Constant RGB (0..1) the person is composited onto in prediction and target alike., type: array, items: {type: number, minimum: 0, maximum: 1}, minItems: 3, maxItems: 3, default: [1.0, 1.0, 1.0]}
+      resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
+      frame_stride: {description: Evaluate every k-th frame of each split., type: integer, minimum: 1, default: 1}
+      batch_frames: {description: Frames rendered together., type: integer, minimum: 1, default: 4}
       rgb_iterations: {description: 'Adam steps of the test-time pose refinement against RGB and mask (label mask) per chunk of test frames at each level of rgb_scales (one count for every level, or one per level), from the variant''s refined poses (0 = measure at those poses).', type: [integer, array], minimum: 0, items: {type: integer, minimum: 0}, minItems: 1, default: [6, 6, 30]}
       rgb_scales: {description: 'Resolutions (fractions of the evaluation resolution) of that refinement''s levels, coarse to fine.', type: array, items: {type: number, exclusiveMinimum: 0, maximum: 1}, minItems: 1, default: [0.25, 0.5, 1.0]}
       rgb_deformation_every: {description: 'refinement.deformation_every of that refinement: steps between evaluations of the Gaussians'' pose-dependent appearance (psi_G, colour field), held in between (0 = every step). The variant''s pose-dependent shape is evaluated once, at the starting poses, and held through the refinement.', type: integer, minimum: 0, default: 5}
-      refine_w_rgb: {description: 'Weight of the composited-RGB L1 in that refinement.', type: number, minimum: 0, default: 1.0}
-      refine_w_mask: {description: 'Weight of the mask L1 in that refinement.', type: number, minimum: 0, default: 1.0}
+      refine_w_rgb: {description: Weight of the composited-RGB L1 in that refinement., type: number, minimum: 0, default: 1.0}
+      refine_w_mask: {description: Weight of the mask L1 in that refinement., type: number, minimum: 0, default: 1.0}
       save_images: {description: 'Write the side-by-side PNGs of the test frames (input, the variant, error).', type: boolean, default: true}
 
   refinement:
@@ -730,19 +730,19 @@ properties:
     additionalProperties: false
     properties:
       iterations: {description: Adam steps per chunk of frames., type: integer, minimum: 0, default: 50}
-      batch_frames: {description: Consecutive frames refined together in one vectorised loop., type: integer, minimum: 1, default: 10}
-      lr_pose: {description: Adam learning rate of the pose corrections (radians and metres)., type: number, minimum: 0, default: 0.003}
-      adam_eps: {description: "Adam's epsilon for the pose corrections: gradients well below it (joints the images barely see) move their corrections proportionally less instead of a full step in the direction of noise.", type: number, exclusiveMinimum: 0, default: 1.0e-5}
+      batch_frames: {description: Frames refined together in one vectorised loop (one chunk); consecutive frames., type: integer, minimum: 1, default: 10}
+      lr_pose: {description: 'Adam learning rate of the pose corrections (radians, metres).', type: number, minimum: 0, default: 0.003}
+      adam_eps: {description: 'Adam''s epsilon: a gradient well below it moves its pose correction proportionally less. Adam''s usual 1e-8 gives every correction a full step from the first one, also those the images barely see (a tenth of the joint components have gradients below 1e-5, against a median of 4e-4): their direction is noise, and a 1e-6 change of the labels moved the refined rotations by 2e-4 rad.', type: number, exclusiveMinimum: 0, default: 1.0e-05}
       w_mask: {description: Weight of the L1 silhouette loss., type: number, minimum: 0, default: 1.0}
-      w_normal: {description: Weight of the normal loss (1 - cos) times the labels' recommended weight., type: number, minimum: 0, default: 0.5}
-      w_pose: {description: Weight of the L2 prior keeping rotation corrections small., type: number, minimum: 0, default: 1.0}
-      w_trans: {description: Weight of the L2 prior keeping translation corrections small., type: number, minimum: 0, default: 10.0}
-      w_smooth: {description: Weight of the temporal jitter prior (as canonical.w_smooth) over the consecutive frames of a chunk (0 = off)., type: number, minimum: 0, default: 0.0}
-      smooth_frames: {description: Gaussian sigma in frames of the jitter prior's smoothing (as canonical.smooth_frames)., type: number, minimum: 0, default: 1.0}
-      pose_joints: {description: 'Joints whose rotations are refined: "root", "major" or "all".', type: string, enum: [root, major, all], default: all}
+      w_normal: {description: 'Weight of the normal loss (1 - cos), times the labels'' recommended normal weight.', type: number, minimum: 0, default: 0.5}
+      w_pose: {description: Weight of the L2 prior keeping rotation corrections small (radians squared)., type: number, minimum: 0, default: 1.0}
+      w_trans: {description: Weight of the L2 prior keeping translation corrections small (metres squared)., type: number, minimum: 0, default: 10.0}
+      w_smooth: {description: Weight of the temporal jitter prior over a chunk's consecutive frames (0 = each frame alone)., type: number, minimum: 0, default: 0.0}
+      smooth_frames: {description: Gaussian sigma (frames) of that prior's smoothing (avatar.train.poses.temporal_prior)., type: number, minimum: 0, default: 1.0}
+      pose_joints: {description: 'Joints whose rotations are refined: "root", "major" or "all" (avatar.train.poses.corrected_joints).', type: string, enum: [root, major, all], default: all}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
-      w_flow: {description: "Weight of the optical-flow term over consecutive frames (each test frame and the frame before it, that one held at its pose when not refined): per pair the mean L1 between the seen vertices' projected motion and the images' flow, in normalised image coordinates (0 = off).", type: number, minimum: 0, default: 1.0}
-      deformation_every: {description: "Steps between evaluations of the variant's pose-dependent canonical shape (NJF field and Poisson solve) at the step's poses, held in between with the gradient through the skinning only (0 = evaluated and differentiated every step).", type: integer, minimum: 0, default: 5}
+      w_flow: {description: 'Weight of the optical-flow term over consecutive frames (module docstring; 0 = off): per pair the mean L1 between the seen vertices'' projected motion and the images'' flow, in normalised image coordinates.', type: number, minimum: 0, default: 1.0}
+      deformation_every: {description: 'Steps between evaluations of the variant''s pose-dependent canonical shape (Variant.deformation: NJF''s Jacobian field and Poisson solve), evaluated at that step''s poses and held until the next, with the gradient through the skinning only; 0 = evaluate and differentiate it at every step. LBS variants are the same either way.', type: integer, minimum: 0, default: 5}
 
   evaluation:
     description: Geometry evaluation, metrics.csv and ablation.csv.

@@ -2,7 +2,7 @@
 # Adds subject 00007_fast to dataset synwild beside 00000_random: another seed, body, texture scale and
 # wrinkle amplitude, a fast motion (two turns, four bend cycles) and temporally correlated pose noise,
 # as a real pose estimator drifts. Sizes (frames, resolution, iterations) come from the preset before it.
-# Use: snakemake results/synwild/00007_fast/metrics.csv --cores 2 --configfile config/cpu.yaml config/second_subject.yaml
+# Use: snakemake results/synwild/00007_fast/metrics.csv --cores 2 --configfile config/second_subject.yaml
 datasets:
   synwild:
     subjects:

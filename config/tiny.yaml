@@ -41,7 +41,7 @@ report:
   spread: experiments/results/sensitivity_tiny.json
 refinement:
   iterations: 15
-# NJF at toy sizes: the cpu preset's learning rates (see cpu.yaml), the paper's loss weights.
+# NJF at toy sizes: the cpu preset's learning rates (config.yaml), the paper's loss weights.
 njf:
   coarse:
     iterations: 20
@@ -63,7 +63,7 @@ njf:
     channels: 8
     resolution_scale: 1.0
     checkpoint_every: 5  # below iterations, as in the coarse stage: a kill mid-stage resumes
-# Gaussians: the cpu preset's learning rates and refinement (see cpu.yaml), the paper's weights, at toy sizes.
+# Gaussians: the cpu preset's learning rates and refinement (config.yaml), the paper's weights, at toy sizes.
 gaussians:
   align:
     iterations: 3

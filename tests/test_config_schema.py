@@ -12,6 +12,7 @@ from snakemake.utils import validate
 from avatar.labels.classical_masks import MaskParams
 from avatar.labels.classical_normals import InflationParams
 from avatar.labels.flow_cv import DisFlow, FarnebackParams
+from avatar.config_schema import SECTIONS, expected, sync
 from avatar.io.readers import VIDEO_OPTIONS
 
 REPO = Path(__file__).resolve().parents[1]
@@ -100,17 +101,27 @@ def test_defaults_of_the_sections_leave_the_config_unchanged():
     assert cfg["flow"]["dis"] == {"finest_scale": 0}
 
 
-def test_the_cpu_preset_is_what_config_yaml_runs():
-    """config/cpu.yaml spells out config.yaml's own sizes: merged over it, it changes no value, so the main
-    command (config.yaml alone) runs the cpu preset."""
-    root = Path(__file__).resolve().parents[1] / "config"
-    base = yaml.safe_load((root / "config.yaml").read_text())
+def test_schema_defaults_and_descriptions_are_the_dataclasses():
+    """config/schema.yaml's default and description of every stage setting are its dataclass's
+    (`python -m avatar.config_schema --write` rewrites them), and config/config.yaml sets each to its default."""
+    text = Path(SCHEMA).read_text()
+    assert sync(text) == (text, [])
+    for section in SECTIONS:
+        values = BASE
+        for key in section:
+            values = values.get(key, {})
+        for key, want in expected(section).items():
+            assert values.get(key, want["default"]) == want["default"], (section, key)
 
-    def differences(over, cfg, where=""):
-        for key, value in over.items():
-            if isinstance(value, dict):
-                yield from differences(value, cfg.get(key, {}), f"{where}{key}.")
-            elif cfg.get(key) != value:
-                yield f"{where}{key}: config.yaml {cfg.get(key)!r}, cpu.yaml {value!r}"
 
-    assert list(differences(yaml.safe_load((root / "cpu.yaml").read_text()), base)) == []
+def test_schema_sync_reports_drift():
+    text = Path(SCHEMA).read_text()
+    line = next(x for x in text.splitlines() if x.startswith("      checkpoint_every:") and "default: 25}" in x)
+    drifted = text.replace(line, line.replace("default: 25}", "default: 26}").replace("Save a", "Saves a"), 1)
+    fixed, problems = sync(drifted)
+    assert fixed == text and len(problems) == 2, problems
+    assert any("body_shape.checkpoint_every: schema default 26, code 25" in p for p in problems), problems
+    seed = next(x for x in text.splitlines() if x.startswith("      seed: {description: Seed for mini-batch"))
+    _, problems = sync(text.replace(seed, seed.replace("seed:", "sed:"), 1))
+    assert any("body_shape.sed: in the schema, not a field" in p for p in problems), problems
+    assert any("body_shape.seed: a field missing from the schema" in p for p in problems), problems

@@ -25,7 +25,7 @@ LAYERS = [
     {"eval"},  # evaluates trained reconstructions: uses train's renderers and pose parameterisation
     {"export"},  # the avatar seam, GLB and PLY files
     {"animate"},  # drives an exported avatar
-    {"report", "ingest"},
+    {"report", "ingest", "config_schema"},
 ]
 RANK = {name: i for i, row in enumerate(LAYERS) for name in row}
 

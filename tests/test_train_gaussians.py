@@ -569,25 +569,8 @@ def test_coarse_to_fine_rgb_refinement_beats_one_scale(subject, tmp_path):
     assert errors[3] < 0.5 * start and errors[3] < 0.6 * errors[1], (start, errors)
 
 
-def test_config_schema_and_dataclass_defaults_agree():
-    import dataclasses
-    from pathlib import Path
-
-    import yaml
-
-    from avatar.eval.rendering import RenderingConfig
-    from avatar.eval.rgb_refine import AlignConfig
+def test_unknown_gaussian_settings_are_rejected():
     from avatar.train.gaussians import GaussianConfig
 
-    root = Path(__file__).resolve().parents[1] / "config"
-    schema = yaml.safe_load((root / "schema.yaml").read_text())["properties"]
-    config = yaml.safe_load((root / "config.yaml").read_text())
-    pairs = [(GaussianConfig, schema["gaussians"]["properties"]["train"]["properties"], config["gaussians"]["train"]),
-             (RenderingConfig, schema["rendering"]["properties"], config["rendering"]),
-             (AlignConfig, schema["gaussians"]["properties"]["align"]["properties"], config["gaussians"]["align"])]
-    for cls, props, values in pairs:
-        for f in dataclasses.fields(cls):
-            default = list(f.default) if isinstance(f.default, tuple) else f.default
-            assert props[f.name]["default"] == default and values[f.name] == default, (cls.__name__, f.name)
     with pytest.raises(ValueError, match=r"unknown settings \['w_rbg'\]"):
         GaussianConfig.from_dict({"w_rbg": 1.0})

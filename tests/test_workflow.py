@@ -118,7 +118,7 @@ def test_second_subject_overlay_is_a_config_only_subject(workdir):
     """config/second_subject.yaml adds 00007_fast beside the demo subject: its own target plans every
     stage for it alone, and its synthetic settings are valid and differ from the demo's where issue 9 asks."""
     target = "results/synwild/00007_fast/metrics.csv"
-    res = snakemake(workdir, target, "-n", "--cores", "2", "--configfile", "config/cpu.yaml", "config/second_subject.yaml")
+    res = snakemake(workdir, target, "-n", "--cores", "2", "--configfile", "config/second_subject.yaml")
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
     assert {"ingest_subject", "fit_body_shape", "fit_canonical", "train_njf_fine", "collect_metrics"} <= _rules(res.stdout)
     assert "results/synwild/00007_fast/frames.zarr" in res.stdout and "00000_random" not in res.stdout

@@ -59,9 +59,8 @@ class ShapeConfig:
     lr_schedule: str = "cosine"
     """Schedule of both learning rates (avatar.train.schedule): "constant", "linear" or "cosine"."""
     adam_eps: float = 1e-4
-    """Adam's epsilon. Scale and phenotype trade off along a flat valley of the loss, where gradients are
-    tiny; with Adam's usual 1e-8 every such direction steps by the full rate whatever its gradient, and a
-    1e-6 change of the labels grew into millimetres of the shaped body."""
+    """Adam's epsilon: large enough that the loss's flat directions (scale against phenotype) step by their
+    gradient, not by the full rate (Adam's usual 1e-8 lets a tiny label change steer them)."""
     w_mask: float = 1.0
     """Weight of the L1 silhouette loss."""
     w_normal: float = 0.5

@@ -97,7 +97,7 @@ class NJFConfig:
 
     Loss weights default to the paper's supplementary table for the coarse stage; `STAGE_DEFAULTS`
     holds the fine stage's. The paper leaves the mask and normal weights unstated: ours are below.
-    Sizes and step counts default to the cpu preset (config/cpu.yaml); config/paper.yaml has the paper's.
+    Sizes and step counts default to the cpu preset (config/config.yaml); config/paper.yaml has the paper's.
     """
 
     iterations: int = 150
