@@ -3,7 +3,7 @@
     python -m benchmarks.njf --json benchmarks/results/njf.json [--quick] [--repeats 5]
 
 The mesh is the Anny template remeshed to canonical.target_faces (the coarse mesh) and subdivided
-subdivision.levels times (the fine mesh), both read from the merged config (config.yaml + cpu.yaml);
+subdivision.levels times (the fine mesh), both read from config.yaml (with --preset's file merged over it);
 images are the template rendered with a random texture at synthetic.height x width, so masks,
 normals and flow have the sizes of the real run. Per stage, median over repeats (min as *_min_ms):
   field_ms          tri-plane + Jacobian MLPs + colour MLPs (forward)
@@ -43,9 +43,10 @@ PARTS = ("field", "poisson", "lbs", "render", "residual_flow", "losses")
 
 
 def preset(name: str) -> dict:
-    """config.yaml with the preset's blocks merged over it (one level deep, as Snakemake merges)."""
+    """config.yaml with the preset's blocks merged over it (one level deep, as Snakemake merges); "cpu" is
+    config.yaml itself."""
     cfg = yaml.safe_load((ROOT / "config" / "config.yaml").read_text())
-    over = yaml.safe_load((ROOT / "config" / f"{name}.yaml").read_text()) or {}
+    over = {} if name == "cpu" else yaml.safe_load((ROOT / "config" / f"{name}.yaml").read_text()) or {}
     for key, value in over.items():
         cfg[key] = {**cfg.get(key, {}), **value} if isinstance(value, dict) else value
     return cfg
