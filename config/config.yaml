@@ -198,7 +198,7 @@ canonical:
   resolution_scale: 1.0
   # How far each rest joint follows the mean displacement of its vertices: 0 keeps the shaped template's
   # joints, 1 moves each with its vertices (whose displacement is garment and pose compensation too).
-  joint_follow: 0.0
+  joints_follow_fit: 0.0
   # Save a resumable checkpoint every this many steps.
   checkpoint_every: 50
 
@@ -240,7 +240,7 @@ njf:
     # Adam learning rate of the pose-linear head (falls with lr_schedule like lr).
     lr_pose: 0.01
     # Screened Poisson: lambda_Phi (0 = plain Poisson) and the screening matrix (normalized: same meaning at any face count).
-    lam: 5.0
+    screening_weight: 5.0
     screen: normalized
     # Loss weights (the paper's supplementary table; mask and normal weights are ours, the paper leaves them unstated).
     # Regularisers are means over entries (umbrella Laplacians), the residual flow in normalised image coordinates.
@@ -296,7 +296,7 @@ njf:
     # Adam learning rate of the pose-linear head (falls with lr_schedule like lr).
     lr_pose: 0.01
     # Screened Poisson: lambda_Phi (0 = plain Poisson) and the screening matrix (normalized: same meaning at any face count).
-    lam: 1.0
+    screening_weight: 1.0
     screen: normalized
     # Loss weights (the paper's supplementary table; mask and normal weights are ours, the paper leaves them unstated).
     # Regularisers are means over entries (umbrella Laplacians), the residual flow in normalised image coordinates.
@@ -334,8 +334,8 @@ njf:
     njf_no_residual_coarse: {stage: coarse, switches: {w_residual: 0.0}}
     njf_no_residual: {stage: fine, coarse: njf_no_residual_coarse, switches: {w_residual: 0.0}}
     # Plain Poisson (no screening; the translation null space pinned) in both stages.
-    njf_no_screening_coarse: {stage: coarse, switches: {lam: 0.0}}
-    njf_no_screening: {stage: fine, coarse: njf_no_screening_coarse, switches: {lam: 0.0}}
+    njf_no_screening_coarse: {stage: coarse, switches: {screening_weight: 0.0}}
+    njf_no_screening: {stage: fine, coarse: njf_no_screening_coarse, switches: {screening_weight: 0.0}}
     # The fine field alone on the fine mesh: no coarse stage, no coarse features.
     njf_no_c2f: {stage: fine}
 

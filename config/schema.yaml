@@ -513,7 +513,7 @@ properties:
       flow_pairs: {description: 'Pairs of consecutive train frames the flow term compares per step, drawn from (seed, iteration); 0 = all.', type: integer, minimum: 0, default: 8}
       flow_visibility_every: {description: Steps between updates of which vertices the flow term compares (z-buffer of every train frame at the current poses)., type: integer, minimum: 1, default: 50}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 1.0}
-      joint_follow: {description: 'How far each rest joint follows the skin-weighted mean displacement of its vertices, in [0, 1]: 0 keeps the shaped template''s joints (fit_body_shape''s body model places them), 1 moves each joint with its vertices. The fitted displacement is garment, pose compensation and shape correction mixed, so its mean is a poor joint estimate (docs/architecture.md, "Canonical fit").', type: number, minimum: 0, maximum: 1, default: 0.0}
+      joints_follow_fit: {description: 'How far each rest joint follows the skin-weighted mean displacement of its vertices, in [0, 1]: 0 keeps the shaped template''s joints (fit_body_shape''s body model places them), 1 moves each joint with its vertices. The fitted displacement is garment, pose compensation and shape correction mixed, so its mean is a poor joint estimate (docs/architecture.md, "Canonical fit").', type: number, minimum: 0, maximum: 1, default: 0.0}
       checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 50}
       log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
       seed: {description: Seed for mini-batch sampling., type: integer, default: 0}
@@ -551,7 +551,7 @@ properties:
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
           hidden: {description: Hidden width of the Jacobian-field MLPs., type: integer, minimum: 1, default: 64}
           color_hidden: {description: Hidden width of the colour MLPs., type: integer, minimum: 1, default: 64}
-          lam: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 5.0}
+          screening_weight: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 5.0}
           screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: normalized}
           padding: {description: 'Tri-plane box padding, as a fraction of the mesh''s extent per side.', type: number, minimum: 0, default: 0.1}
           pose_conditioning: {description: 'What each face''s Jacobian field reads of the pose code: "local" (the joints that bend its skin, by the skinning weights: avatar.models.pose_code.joint_influence) or "global" (all 21 major joints).', type: string, enum: [local, global], default: local}
@@ -593,7 +593,7 @@ properties:
           channels: {description: 'Tri-plane channels per plane (paper: 32).', type: integer, minimum: 1, default: 32}
           hidden: {description: Hidden width of the Jacobian-field MLPs., type: integer, minimum: 1, default: 64}
           color_hidden: {description: Hidden width of the colour MLPs., type: integer, minimum: 1, default: 64}
-          lam: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 1.0}
+          screening_weight: {description: 'Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned).', type: number, minimum: 0, default: 1.0}
           screen: {description: 'Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity".', type: string, enum: [normalized, mass, identity], default: normalized}
           padding: {description: 'Tri-plane box padding, as a fraction of the mesh''s extent per side.', type: number, minimum: 0, default: 0.1}
           pose_conditioning: {description: 'What each face''s Jacobian field reads of the pose code: "local" (the joints that bend its skin, by the skinning weights: avatar.models.pose_code.joint_influence) or "global" (all 21 major joints).', type: string, enum: [local, global], default: local}
@@ -638,8 +638,8 @@ properties:
           njf_no_sdf: {stage: fine, coarse: njf_no_sdf_coarse, switches: {w_sdf: 0.0}}
           njf_no_residual_coarse: {stage: coarse, switches: {w_residual: 0.0}}
           njf_no_residual: {stage: fine, coarse: njf_no_residual_coarse, switches: {w_residual: 0.0}}
-          njf_no_screening_coarse: {stage: coarse, switches: {lam: 0.0}}
-          njf_no_screening: {stage: fine, coarse: njf_no_screening_coarse, switches: {lam: 0.0}}
+          njf_no_screening_coarse: {stage: coarse, switches: {screening_weight: 0.0}}
+          njf_no_screening: {stage: fine, coarse: njf_no_screening_coarse, switches: {screening_weight: 0.0}}
           njf_no_c2f: {stage: fine}
 
   gaussians:

@@ -125,3 +125,19 @@ def test_schema_sync_reports_drift():
     _, problems = sync(text.replace(seed, seed.replace("seed:", "sed:"), 1))
     assert any("body_shape.sed: in the schema, not a field" in p for p in problems), problems
     assert any("body_shape.seed: a field missing from the schema" in p for p in problems), problems
+
+
+def test_renamed_keys_point_to_their_new_names():
+    from avatar.settings import renamed_keys
+    from avatar.train.njf import NJFConfig
+    from avatar.train.canonical import FitConfig
+
+    with pytest.raises(ValueError, match="'lam' is now 'screening_weight'"):
+        NJFConfig.from_dict({"lam": 1.0}, "fine")
+    with pytest.raises(ValueError, match="'joint_follow' is now 'joints_follow_fit'"):
+        FitConfig.from_dict({"joint_follow": 0.5})
+    cfg = {"njf": {"coarse": {"lam": 1.0}, "variants": {"v": {"switches": {"lam": 0.0}}}}, "canonical": {"joint_follow": 1}}
+    assert renamed_keys(cfg) == ["config key njf.coarse.lam is now njf.coarse.screening_weight",
+                                 "config key njf.variants.v.switches.lam is now njf.variants.v.switches.screening_weight",
+                                 "config key canonical.joint_follow is now canonical.joints_follow_fit"]
+    assert renamed_keys(BASE) == []

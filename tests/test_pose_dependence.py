@@ -71,7 +71,7 @@ def train_and_compare(shuffle: bool, iterations: int = 50) -> tuple[float, float
     cfg = NJFConfig.from_dict({"w_rgb": 0.0, "w_ssim": 0.0, "w_lpips": 0.0, "w_residual": 0.0, "w_color_base": 0.0,
                                "w_color": 0.0, "resolution": 16, "channels": 8, "hidden": 32, "iterations": iterations})
     model = NJFModel(verts, faces, rig, resolution=cfg.resolution, channels=cfg.channels, hidden=cfg.hidden,
-                     color_hidden=8, lam=cfg.lam, screen=cfg.screen, joints=JOINTS)
+                     color_hidden=8, lam=cfg.screening_weight, screen=cfg.screen, joints=JOINTS)
     rest_n = vertex_normals(model.verts, model.faces)
     face_n = model.frames[:, :, 2]  # [F,3] the face normals (frame columns t, b, n)
     K, w2c = camera(len(rot))

@@ -75,22 +75,22 @@ def test_joint_regressor_moves_joints_with_their_vertices():
     assert np.allclose(moved[:2], shift) and np.allclose(moved[2], 0)
 
 
-def test_rest_joints_follow_their_vertices_as_far_as_joint_follow_says(subject, tmp_path):
+def test_rest_joints_follow_their_vertices_as_far_as_joints_follow_fit_says(subject, tmp_path):
     tpl_verts, tpl_faces = read_ply(subject / "mesh.ply")
     rig = read_rig(subject / "rig.zarr")
     x0, _, W, _ = canonical.prepare_mesh(tpl_verts, tpl_faces, rig, FIT["target_faces"])  # what the fit starts from
     fitted = {}
     for follow in (0.0, 1.0):
         (tmp_path / str(follow)).mkdir()
-        out, _ = run_fit(subject, tmp_path / str(follow), iterations=4, joint_follow=follow)
+        out, _ = run_fit(subject, tmp_path / str(follow), iterations=4, joints_follow_fit=follow)
         fitted[follow] = read_ply(out["mesh"])[0], read_rig(out["rig"]).rest_joints
     np.testing.assert_array_equal(fitted[0.0][1], rig.rest_joints)  # the shaped template's joints, untouched
     verts, joints = fitted[1.0]
     moved = joint_regressor(W) @ (verts - x0)  # [J,3] each joint's skin-weighted mean vertex displacement
     assert np.abs(moved).max() > 1e-3
     np.testing.assert_allclose(joints, rig.rest_joints + moved, atol=1e-5)
-    with pytest.raises(ValueError, match="joint_follow"):
-        canonical.FitConfig.from_dict({"joint_follow": 1.5})
+    with pytest.raises(ValueError, match="joints_follow_fit"):
+        canonical.FitConfig.from_dict({"joints_follow_fit": 1.5})
 
 
 def test_fit_reduces_loss_and_improves_shape_and_poses(subject, tmp_path, monkeypatch):
@@ -102,8 +102,8 @@ def test_fit_reduces_loss_and_improves_shape_and_poses(subject, tmp_path, monkey
 
     monkeypatch.setattr(canonical, "read_frames", read_without_gt)
     # The fixture's template is Anny's default body, not fit_body_shape's shaped one: its joints must
-    # follow the fitted vertices (joint_follow 1) for the root translation to come out right.
-    out, report = run_fit(subject, tmp_path, iterations=150, joint_follow=1.0)
+    # follow the fitted vertices (joints_follow_fit 1) for the root translation to come out right.
+    out, report = run_fit(subject, tmp_path, iterations=150, joints_follow_fit=1.0)
     curves = np.genfromtxt(out["curves_csv"], delimiter=",", names=True)
     assert curves["mask"][-1] < 0.7 * curves["mask"][0]
     assert json.loads(open(out["report"]).read())["faces"] == report["faces"]

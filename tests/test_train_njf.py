@@ -141,7 +141,7 @@ def test_fine_stage_starts_from_the_coarse_deformation(subject, coarse_run):
     """psi_f starts as the trained psi_c and E_f at zero: the fine mesh starts deformed like the coarse one."""
     coarse_out, _ = coarse_run
     coarse = {"model": coarse_out["model"], "mesh": str(subject / "coarse.ply"), "rig": str(subject / "rig_coarse.zarr")}
-    cfg = NJFConfig.from_dict({**FAST, "lam": 5.0}, "fine")  # the coarse stage's screening, to compare like with like
+    cfg = NJFConfig.from_dict({**FAST, "screening_weight": 5.0}, "fine")  # the coarse stage's screening, to compare like with like
     fine, _ = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
     cv, cf = read_ply(subject / "coarse.ply")
     coarse_model = load_njf(coarse_out["model"], cv, cf, read_rig(subject / "rig_coarse.zarr"))
@@ -154,7 +154,7 @@ def test_fine_stage_starts_from_the_coarse_deformation(subject, coarse_run):
     cos = (d_c * d_f).sum() / (d_c.norm() * d_f.norm())
     assert cos > 0.9 and 0.7 < d_f.norm() / d_c.norm() < 1.4, (cos, d_f.norm() / d_c.norm())
     headed, _ = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine",
-                                NJFConfig.from_dict({**FAST, "lam": 5.0, "pose_rank": 4}, "fine"), coarse, "cpu")
+                                NJFConfig.from_dict({**FAST, "screening_weight": 5.0, "pose_rank": 4}, "fine"), coarse, "cpu")
     assert headed.field.pose_linear is not None  # a fresh pose-linear head on the coarse field: J unchanged
     torch.testing.assert_close(headed.jacobians(rot), fine.jacobians(rot))
     with pytest.raises(ValueError, match="njf.fine.hidden"):
@@ -399,8 +399,8 @@ def test_linear_schedule_falls_to_zero_and_sets_both_optimisers():
 
 def test_stage_defaults_and_unknown_settings():
     coarse, fine = NJFConfig.from_dict({}, "coarse"), NJFConfig.from_dict({}, "fine")
-    assert (coarse.lam, coarse.resolution, coarse.w_sdf, coarse.w_laplacian) == (5.0, 64, 1.0, 5000.0)
-    assert (fine.lam, fine.resolution, fine.w_sdf, fine.w_laplacian, fine.w_residual) == (1.0, 128, 0.1, 30000.0, 20.0)
+    assert (coarse.screening_weight, coarse.resolution, coarse.w_sdf, coarse.w_laplacian) == (5.0, 64, 1.0, 5000.0)
+    assert (fine.screening_weight, fine.resolution, fine.w_sdf, fine.w_laplacian, fine.w_residual) == (1.0, 128, 0.1, 30000.0, 20.0)
     assert NJFConfig.from_dict({"w_sdf": 0.0}, "fine").w_sdf == 0.0
     with pytest.raises(ValueError, match="unknown settings \\['w_sfd'\\]"):
         NJFConfig.from_dict({"w_sfd": 0.0}, "coarse")

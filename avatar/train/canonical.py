@@ -8,7 +8,7 @@ The paper's pre-processing (Section 3): the canonical mesh is posed by LBS and r
 differentiable mesh renderer; rendered masks and normals are compared with the pseudo-labels.
 Vertices use the Large Steps parameterisation u = (I + lambda L) x, optimised by AdamUniform;
 pose corrections (joint rotations and root translation, per frame) use Adam. Rest joints stay the
-shaped template's by default; with `joint_follow` > 0 each moves by that fraction of the skin-weighted
+shaped template's by default; with `joints_follow_fit` > 0 each moves by that fraction of the skin-weighted
 mean displacement of its vertices. While the poses are fitted,
 the images' optical flow between consecutive train frames constrains their relative motion
 (avatar.train.pose_flow, weight w_flow; the shape is held for that term).
@@ -104,7 +104,7 @@ class FitConfig:
     the current poses)."""
     resolution_scale: float = 1.0
     """Render and compare at this fraction of the frame resolution."""
-    joint_follow: float = 0.0
+    joints_follow_fit: float = 0.0
     """How far each rest joint follows the skin-weighted mean displacement of its vertices, in [0, 1]:
     0 keeps the shaped template's joints (fit_body_shape's body model places them), 1 moves each joint
     with its vertices. The fitted displacement is garment, pose compensation and shape correction mixed,
@@ -119,8 +119,8 @@ class FitConfig:
     @classmethod
     def from_dict(cls, d: dict | None) -> "FitConfig":
         cfg = settings_from_dict(cls, d, "canonical")
-        if not 0.0 <= cfg.joint_follow <= 1.0:
-            raise ValueError(f"canonical: joint_follow must be in [0, 1], got {cfg.joint_follow}")
+        if not 0.0 <= cfg.joints_follow_fit <= 1.0:
+            raise ValueError(f"canonical: joints_follow_fit must be in [0, 1], got {cfg.joints_follow_fit}")
         return cfg
 
 
@@ -231,8 +231,8 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     parents = torch.as_tensor(rig.parents, device=device)
     x0 = torch.as_tensor(V0, device=device)
 
-    def rest_joints(x: torch.Tensor) -> torch.Tensor:  # [J,3] for vertices x [N,3] (FitConfig.joint_follow)
-        return rest_joints0 + cfg.joint_follow * (regressor @ (x - x0))
+    def rest_joints(x: torch.Tensor) -> torch.Tensor:  # [J,3] for vertices x [N,3] (FitConfig.joints_follow_fit)
+        return rest_joints0 + cfg.joints_follow_fit * (regressor @ (x - x0))
 
     pose_mask = torch.as_tensor(corrected_joints(rig, cfg.pose_joints), dtype=torch.float32, device=device)[:, None]
     axes = torch.as_tensor(bone_axes(rig), device=device)

@@ -134,7 +134,7 @@ class NJFConfig:
     """Hidden width of the Jacobian-field MLPs."""
     color_hidden: int = 64
     """Hidden width of the colour MLPs."""
-    lam: float = 5.0
+    screening_weight: float = 5.0
     """Poisson screening weight lambda_Phi (paper: 5 coarse, 1 fine); 0 = plain Poisson (translation pinned)."""
     screen: str = "normalized"
     """Screening matrix S (avatar.geometry.poisson): "normalized" (resolution- and unit-independent), "mass" or "identity"."""
@@ -207,7 +207,7 @@ class NJFConfig:
 # per texel (color_triplane_optimizer), so the fine tri-plane learns appearance (same docs, "mesh colours").
 STAGE_DEFAULTS = {
     "coarse": {},
-    "fine": {"resolution": 128, "lam": 1.0, "w_residual": 20.0, "w_sdf": 0.1, "w_laplacian": 30000.0,
+    "fine": {"resolution": 128, "screening_weight": 1.0, "w_residual": 20.0, "w_sdf": 0.1, "w_laplacian": 30000.0,
              "w_color_base": 0.1, "w_color": 0.1, "iterations": 60, "lr": 1e-3, "lr_triplane": 1e-2,
              "checkpoint_every": 20, "triplane_optimizer": "adam_uniform", "lr_schedule": "linear",
              "color_triplane_optimizer": "adam", "color_init_steps": 30},
@@ -380,7 +380,7 @@ def build_model(mesh_path, rig_path, stage: str, cfg: NJFConfig, coarse: dict | 
     with torch.random.fork_rng(devices=[]):  # the tri-plane's random init from the seed alone
         torch.manual_seed(cfg.seed)
         model = NJFModel(verts, faces, rig, level=level, resolution=cfg.resolution, channels=cfg.channels,
-                         hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.lam, screen=cfg.screen,
+                         hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.screening_weight, screen=cfg.screen,
                          padding=cfg.padding, pose_conditioning=cfg.pose_conditioning, pose_rank=cfg.pose_rank,
                          coarse_encoder=trained.encoder if trained is not None else None, device=device)
     if trained is not None:
