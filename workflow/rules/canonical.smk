@@ -15,25 +15,25 @@ rule fit_canonical:
         template=rules.build_template.output.mesh,
         models=flow_model_files,
     output:
-        mesh="results/{dataset}/{subject}/canonical/coarse.ply",
-        rig=directory("results/{dataset}/{subject}/canonical/rig_coarse.zarr"),
-        poses=directory("results/{dataset}/{subject}/canonical/poses.zarr"),
-        report="results/{dataset}/{subject}/canonical/fit_report.json",
-        curves_csv="results/{dataset}/{subject}/canonical/fit_curves.csv",
+        mesh=subject_path("canonical/coarse.ply"),
+        rig=directory(subject_path("canonical/rig_coarse.zarr")),
+        poses=directory(subject_path("canonical/poses.zarr")),
+        report=subject_path("canonical/fit_report.json"),
+        curves_csv=subject_path("canonical/fit_curves.csv"),
         curves_png=report(
-            "results/{dataset}/{subject}/canonical/fit_curves.png",
+            subject_path("canonical/fit_curves.png"),
             caption="../report/fit_curves.rst",
             category="Training",
         ),
     params:
         upstream=upstream("fit_canonical"),
         options=config["canonical"],
-        waft=lambda wildcards: label_models(wildcards).get("waft", ""),
-        checkpoint="results/{dataset}/{subject}/canonical/fit_checkpoint.pt",
+        waft=waft_model,
+        checkpoint=subject_path("canonical/fit_checkpoint.pt"),
     log:
-        "results/{dataset}/{subject}/logs/fit_canonical.log",
+        subject_path("logs/fit_canonical.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/fit_canonical.tsv"
+        subject_path("benchmarks/fit_canonical.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -46,15 +46,15 @@ rule subdivide_canonical:
         mesh=rules.fit_canonical.output.mesh,
         rig=rules.fit_canonical.output.rig,
     output:
-        mesh="results/{dataset}/{subject}/canonical/fine.ply",
-        rig=directory("results/{dataset}/{subject}/canonical/rig_fine.zarr"),
+        mesh=subject_path("canonical/fine.ply"),
+        rig=directory(subject_path("canonical/rig_fine.zarr")),
     params:
         upstream=upstream("subdivide_canonical"),
         options=config["subdivision"],
     log:
-        "results/{dataset}/{subject}/logs/subdivide_canonical.log",
+        subject_path("logs/subdivide_canonical.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/subdivide_canonical.tsv"
+        subject_path("benchmarks/subdivide_canonical.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:

@@ -14,6 +14,21 @@ from snakemake.utils import validate
 
 validate(config, schema="../../config/schema.yaml")
 
+# A subject's results folder: every path a rule writes for one subject (outputs, logs, benchmarks) is in it.
+SUBJECT = "results/{dataset}/{subject}"
+
+
+def subject_path(*parts, wildcards=None):
+    """A path in a subject's results folder SUBJECT, its parts joined with "/".
+
+    subject_path("canonical/fine.ply") is the pattern "results/{dataset}/{subject}/canonical/fine.ply" (a rule's
+    output, log or benchmark); with wildcards (a job's, or anything with .dataset and .subject) it is that
+    subject's path. Other wildcards in the parts ({variant}, {motion}) are left as they are.
+    """
+    root = SUBJECT if wildcards is None else SUBJECT.format(dataset=wildcards.dataset, subject=wildcards.subject)
+    return "/".join((root, *parts))
+
+
 # Every rule declares one thread and runs beside the next job. stage_logging caps torch's pool; the jobs'
 # numpy (OpenBLAS) and OpenMP pools read these when they load, inherited from this process. Unset, each
 # job's BLAS spun a second thread: the cpu-preset main command took ~20% longer on 2 cores (fit_canonical
@@ -50,13 +65,13 @@ GS_ALIGN = config["gaussians"]["align"]["variant"]
 # variant by refine_test_poses.
 LBS_VARIANTS = {
     "template_lbs": {
-        "mesh": "results/{dataset}/{subject}/template/mesh.ply",
-        "rig": "results/{dataset}/{subject}/template/rig.zarr",
+        "mesh": subject_path("template/mesh.ply"),
+        "rig": subject_path("template/rig.zarr"),
     },
     "canonical_lbs": {
-        "mesh": "results/{dataset}/{subject}/canonical/coarse.ply",
-        "rig": "results/{dataset}/{subject}/canonical/rig_coarse.zarr",
-        "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
+        "mesh": subject_path("canonical/coarse.ply"),
+        "rig": subject_path("canonical/rig_coarse.zarr"),
+        "poses": subject_path("canonical/poses.zarr"),
     },
 }
 
@@ -144,7 +159,7 @@ def _check_export_frame():
     before it writes anything."""
     frame = config["gaussians"]["export_frame"]
     for dataset, subject in SUBJECTS:
-        path = f"results/{dataset}/{subject}/frames.zarr"
+        path = subject_path("frames.zarr").format(dataset=dataset, subject=subject)
         count = frame_count(path)
         if count is not None and frame >= count:
             raise WorkflowError(f"config gaussians.export_frame: frame {frame} is outside {path}'s {count} frames "
@@ -217,8 +232,13 @@ def subject_rig(wildcards):
     """The template rig, for subjects whose reader retargets SMPL poses to it (else nothing)."""
     source = subject_source(wildcards)
     if source["reader"] in RETARGETING_READERS and Path(source["folder"]).exists():
-        return [f"results/{wildcards.dataset}/{wildcards.subject}/template/rig.zarr"]
+        return [subject_path("template/rig.zarr", wildcards=wildcards)]
     return []
+
+
+def ingest_rig(wildcards):
+    """ingest_subject's rig param: the path of subject_rig's rig, or None when the reader needs none."""
+    return (subject_rig(wildcards) or [None])[0]
 
 
 def subject_folder(wildcards):
@@ -233,13 +253,13 @@ def njf_variants(stage):
 
 
 NJF_OUTPUTS = {
-    "model": "results/{dataset}/{subject}/{variant}/model.pt",
-    "mesh": "results/{dataset}/{subject}/{variant}/mesh.ply",
-    "curves_csv": "results/{dataset}/{subject}/{variant}/curves.csv",
-    "curves_png": "results/{dataset}/{subject}/{variant}/curves.png",
-    "report": "results/{dataset}/{subject}/{variant}/report.json",
+    "model": subject_path("{variant}/model.pt"),
+    "mesh": subject_path("{variant}/mesh.ply"),
+    "curves_csv": subject_path("{variant}/curves.csv"),
+    "curves_png": subject_path("{variant}/curves.png"),
+    "report": subject_path("{variant}/report.json"),
 }
-NJF_CHECKPOINT = "results/{dataset}/{subject}/{variant}/checkpoint.pt"
+NJF_CHECKPOINT = subject_path("{variant}/checkpoint.pt")
 
 
 def njf_options(wildcards):
@@ -253,9 +273,9 @@ def njf_coarse_inputs(wildcards):
     base = NJF_VARIANTS[wildcards.variant].get("coarse")
     if not base:
         return {}
-    root = f"results/{wildcards.dataset}/{wildcards.subject}"
-    return {"coarse_model": f"{root}/{base}/model.pt", "coarse_mesh": f"{root}/canonical/coarse.ply",
-            "coarse_rig": f"{root}/canonical/rig_coarse.zarr"}
+    return {"coarse_model": subject_path(base, "model.pt", wildcards=wildcards),
+            "coarse_mesh": subject_path("canonical/coarse.ply", wildcards=wildcards),
+            "coarse_rig": subject_path("canonical/rig_coarse.zarr", wildcards=wildcards)}
 
 
 def njf_variant_files(variant):
@@ -264,15 +284,16 @@ def njf_variant_files(variant):
     level = NJF_VARIANTS[variant]["stage"]  # "coarse" | "fine"
     return {
         "model": NJF_OUTPUTS["model"].replace("{variant}", variant),
-        "mesh": f"results/{{dataset}}/{{subject}}/canonical/{level}.ply",
-        "rig": f"results/{{dataset}}/{{subject}}/canonical/rig_{level}.zarr",
-        "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
+        "mesh": subject_path(f"canonical/{level}.ply"),
+        "rig": subject_path(f"canonical/rig_{level}.zarr"),
+        "poses": subject_path("canonical/poses.zarr"),
     }
 
 
-def variant_kind(variant):
-    """"lbs" for the LBS variants, "njf" for every neural Jacobian field variant."""
-    return "lbs" if variant in LBS_VARIANTS else "njf"
+def variant_kind(wildcards):
+    """A job's variant kind (refine_test_poses and evaluate_geometry's kind param): "lbs" for the LBS
+    variants, "njf" for every neural Jacobian field variant."""
+    return "lbs" if wildcards.variant in LBS_VARIANTS else "njf"
 
 
 def variant_files(wildcards, with_poses=True):
@@ -299,21 +320,21 @@ def geometry_variant(variant):
 def variant_geometry_csvs(wildcards):
     """Per-variant geometry CSVs collected into metrics.csv (`ours`: its geometry variant's)."""
     return [
-        f"results/{wildcards.dataset}/{wildcards.subject}/{geometry_variant(variant)}/eval/geometry.csv"
+        subject_path(geometry_variant(variant), "eval/geometry.csv", wildcards=wildcards)
         for variant in VARIANTS
     ]
 
 
 GAUSSIAN_OUTPUTS = {
-    "model": "results/{dataset}/{subject}/gaussians/model.pt",
-    "ply": "results/{dataset}/{subject}/gaussians/canonical.ply",
-    "curves_csv": "results/{dataset}/{subject}/gaussians/curves.csv",
-    "curves_png": "results/{dataset}/{subject}/gaussians/curves.png",
-    "report": "results/{dataset}/{subject}/gaussians/report.json",
+    "model": subject_path("gaussians/model.pt"),
+    "ply": subject_path("gaussians/canonical.ply"),
+    "curves_csv": subject_path("gaussians/curves.csv"),
+    "curves_png": subject_path("gaussians/curves.png"),
+    "report": subject_path("gaussians/report.json"),
 }
 # Every frame's poses as train_gaussians leaves them: the train rows corrected with the Gaussians
 # (gaussians.train.lr_pose > 0, else as given); they drive `ours` on the train frames.
-GAUSSIAN_POSES = "results/{dataset}/{subject}/gaussians/poses.zarr"
+GAUSSIAN_POSES = subject_path("gaussians/poses.zarr")
 
 
 def njf_model_files(variant, wildcards):
@@ -336,21 +357,31 @@ def align_variant_files(wildcards):
 def rendering_files(wildcards):
     """evaluate_rendering's variant inputs: the NJF model files, the Gaussians and their train poses for
     `ours`, and the refined poses of the variant's geometry."""
-    root = f"results/{wildcards.dataset}/{wildcards.subject}"
     base = geometry_variant(wildcards.variant)
     files = {k: p.format(dataset=wildcards.dataset, subject=wildcards.subject)
              for k, p in njf_variant_files(base).items() if k != "poses"}
-    files["poses"] = f"{root}/{base}/eval/poses.zarr"
+    files["poses"] = subject_path(base, "eval/poses.zarr", wildcards=wildcards)
     if wildcards.variant == GAUSSIAN_VARIANT:
         files["gaussians"] = GAUSSIAN_OUTPUTS["model"].format(dataset=wildcards.dataset, subject=wildcards.subject)
         files["train_poses"] = GAUSSIAN_POSES.format(dataset=wildcards.dataset, subject=wildcards.subject)
     return files
 
 
+def rendering_kind(wildcards):
+    """evaluate_rendering's kind param: "gaussians" for `ours`, "njf" for the NJF variants."""
+    return "gaussians" if wildcards.variant == GAUSSIAN_VARIANT else "njf"
+
+
+def rendering_priority(wildcards):
+    """evaluate_rendering's priority: `ours`' evaluation ends the main command's longest chain
+    (CHAIN_PRIORITY); the other variants' fill the gaps."""
+    return CHAIN_PRIORITY if wildcards.variant == GAUSSIAN_VARIANT else 0
+
+
 def variant_rendering_csvs(wildcards):
     """Per-variant rendering CSVs collected into metrics.csv (the RENDERING_VARIANTS that metrics.csv lists)."""
     return [
-        f"results/{wildcards.dataset}/{wildcards.subject}/{variant}/eval/rendering.csv"
+        subject_path(variant, "eval/rendering.csv", wildcards=wildcards)
         for variant in RENDERING_VARIANTS if variant in VARIANTS
     ]
 
@@ -358,7 +389,7 @@ def variant_rendering_csvs(wildcards):
 def ablation_geometry_csvs(wildcards):
     """Per-variant geometry CSVs collected into ablation.csv."""
     return [
-        f"results/{wildcards.dataset}/{wildcards.subject}/{variant}/eval/geometry.csv"
+        subject_path(variant, "eval/geometry.csv", wildcards=wildcards)
         for variant in ABLATION_VARIANTS
     ]
 
@@ -366,7 +397,7 @@ def ablation_geometry_csvs(wildcards):
 def all_targets():
     """Every configured subject's metrics.csv, fine canonical mesh, flow, fit-quality report and Gaussian export."""
     return [
-        f"results/{d}/{s}/{name}"
+        subject_path(name).format(dataset=d, subject=s)
         for d, s in SUBJECTS
         for name in ("metrics.csv", "canonical/fine.ply", "flow.zarr", "canonical/eval/fit_quality.json",
                      "export/gaussians_canonical.ply", f"export/gaussians_frame_{config['gaussians']['export_frame']}.ply")
@@ -391,7 +422,13 @@ def label_model_files(wildcards):
 
 def flow_model_files(wildcards):
     """The configured WAFT model file."""
-    return _configured([label_models(wildcards).get("waft")])
+    return _configured([waft_model(wildcards)])
+
+
+def waft_model(wildcards):
+    """The waft param of the stages that estimate flow: the configured WAFT model path ("" = not
+    configured, the OpenCV fallback)."""
+    return label_models(wildcards).get("waft", "")
 
 
 # The avatar that export, animate and report use (config avatar.variant): its kind (avatar.export.avatar)
@@ -400,9 +437,9 @@ def flow_model_files(wildcards):
 AVATAR_MODELS = {
     "canonical_lbs": {
         "kind": "lbs",
-        "mesh": "results/{dataset}/{subject}/canonical/fine.ply",
-        "rig": "results/{dataset}/{subject}/canonical/rig_fine.zarr",
-        "poses": "results/{dataset}/{subject}/canonical/poses.zarr",
+        "mesh": subject_path("canonical/fine.ply"),
+        "rig": subject_path("canonical/rig_fine.zarr"),
+        "poses": subject_path("canonical/poses.zarr"),
     },
     # The full method: GS_GEOMETRY's NJF mesh (exports, normal maps) with the trained Gaussians (RGB).
     GAUSSIAN_VARIANT: {
@@ -426,7 +463,7 @@ def avatar_files(wildcards):
 def avatar_test_poses(wildcards):
     """The configured avatar's refined test poses (refine_test_poses of its geometry variant)."""
     variant = geometry_variant(config["avatar"]["variant"])
-    return f"results/{wildcards.dataset}/{wildcards.subject}/{variant}/eval/poses.zarr"
+    return subject_path(variant, "eval/poses.zarr", wildcards=wildcards)
 
 
 def avatar_kind(wildcards):
@@ -485,7 +522,7 @@ def export_settings(wildcards):
 def subject_animations(wildcards):
     """Every configured motion's video of one subject."""
     return [
-        f"results/{wildcards.dataset}/{wildcards.subject}/animation/{m}.mp4"
+        subject_path(f"animation/{m}.mp4", wildcards=wildcards)
         for m in MOTIONS
     ]
 
@@ -504,7 +541,11 @@ _DIGESTS = {}
 
 def upstream(rule_name):
     """The `upstream` params function of rule `rule_name` (see above)."""
-    return lambda wildcards: _upstream_digest(rule_name, dict(wildcards.items()))
+
+    def upstream_digest(wildcards):
+        return _upstream_digest(rule_name, dict(wildcards.items()))
+
+    return upstream_digest
 
 
 def _digest(value):
@@ -556,4 +597,4 @@ def _file_identity(path):
 
 def all_metrics():
     """metrics.csv of every configured subject (the batch summary's input)."""
-    return [f"results/{d}/{s}/metrics.csv" for d, s in SUBJECTS]
+    return [subject_path("metrics.csv").format(dataset=d, subject=s) for d, s in SUBJECTS]

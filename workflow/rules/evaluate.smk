@@ -11,13 +11,13 @@ rule evaluate_fit:
         rig=rules.fit_canonical.output.rig,
         poses=rules.fit_canonical.output.poses,
     output:
-        report="results/{dataset}/{subject}/canonical/eval/fit_quality.json",
+        report=subject_path("canonical/eval/fit_quality.json"),
     params:
         upstream=upstream("evaluate_fit"),
     log:
-        "results/{dataset}/{subject}/logs/evaluate_fit.log",
+        subject_path("logs/evaluate_fit.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/evaluate_fit.tsv"
+        subject_path("benchmarks/evaluate_fit.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -34,16 +34,16 @@ rule refine_test_poses:
         labels=rules.infer_labels.output.labels,
         models=flow_model_files,
     output:
-        poses=directory("results/{dataset}/{subject}/{variant}/eval/poses.zarr"),
+        poses=directory(subject_path("{variant}/eval/poses.zarr")),
     params:
         upstream=upstream("refine_test_poses"),
-        kind=lambda wildcards: variant_kind(wildcards.variant),
+        kind=variant_kind,
         options=config["refinement"],
-        waft=lambda wildcards: label_models(wildcards).get("waft", ""),
+        waft=waft_model,
     log:
-        "results/{dataset}/{subject}/logs/refine_test_poses_{variant}.log",
+        subject_path("logs/refine_test_poses_{variant}.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/refine_test_poses_{variant}.tsv"
+        subject_path("benchmarks/refine_test_poses_{variant}.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -59,15 +59,15 @@ rule evaluate_geometry:
         frames=rules.ingest_subject.output.frames,
         refined=rules.refine_test_poses.output.poses,
     output:
-        csv="results/{dataset}/{subject}/{variant}/eval/geometry.csv",
+        csv=subject_path("{variant}/eval/geometry.csv"),
     params:
         upstream=upstream("evaluate_geometry"),
-        kind=lambda wildcards: variant_kind(wildcards.variant),
+        kind=variant_kind,
         evaluation=config["evaluation"],
     log:
-        "results/{dataset}/{subject}/logs/evaluate_geometry_{variant}.log",
+        subject_path("logs/evaluate_geometry_{variant}.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/evaluate_geometry_{variant}.tsv"
+        subject_path("benchmarks/evaluate_geometry_{variant}.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -75,7 +75,7 @@ rule evaluate_geometry:
 
 
 rule evaluate_rendering:
-    priority: lambda wildcards: CHAIN_PRIORITY if wildcards.variant == GAUSSIAN_VARIANT else 0
+    priority: rendering_priority
     threads: 1
     resources:
         gpu=1,
@@ -86,17 +86,17 @@ rule evaluate_rendering:
         frames=rules.ingest_subject.output.frames,
         labels=rules.infer_labels.output.labels,
     output:
-        csv="results/{dataset}/{subject}/{variant}/eval/rendering.csv",
-        images=directory("results/{dataset}/{subject}/{variant}/eval/images"),
+        csv=subject_path("{variant}/eval/rendering.csv"),
+        images=directory(subject_path("{variant}/eval/images")),
     params:
         upstream=upstream("evaluate_rendering"),
-        kind=lambda wildcards: "gaussians" if wildcards.variant == GAUSSIAN_VARIANT else "njf",
+        kind=rendering_kind,
         options={k: v for k, v in config["rendering"].items() if k != "variants"},
         refinement=config["refinement"],
     log:
-        "results/{dataset}/{subject}/logs/evaluate_rendering_{variant}.log",
+        subject_path("logs/evaluate_rendering_{variant}.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/evaluate_rendering_{variant}.tsv"
+        subject_path("benchmarks/evaluate_rendering_{variant}.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -111,7 +111,7 @@ rule collect_metrics:
         rendering=variant_rendering_csvs,
     output:
         csv=report(
-            "results/{dataset}/{subject}/metrics.csv",
+            subject_path("metrics.csv"),
             caption="../report/metrics.rst",
             category="Metrics",
         ),
@@ -120,9 +120,9 @@ rule collect_metrics:
         variants=VARIANTS,
         rendering_variants=[v for v in RENDERING_VARIANTS if v in VARIANTS],
     log:
-        "results/{dataset}/{subject}/logs/collect_metrics.log",
+        subject_path("logs/collect_metrics.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/collect_metrics.tsv"
+        subject_path("benchmarks/collect_metrics.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -135,14 +135,14 @@ rule collect_ablation:
         frames=rules.ingest_subject.output.frames,
         geometry=ablation_geometry_csvs,
     output:
-        csv="results/{dataset}/{subject}/ablation.csv",
+        csv=subject_path("ablation.csv"),
     params:
         upstream=upstream("collect_ablation"),
         variants=ABLATION_VARIANTS,
     log:
-        "results/{dataset}/{subject}/logs/collect_ablation.log",
+        subject_path("logs/collect_ablation.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/collect_ablation.tsv"
+        subject_path("benchmarks/collect_ablation.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:

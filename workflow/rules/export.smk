@@ -10,13 +10,13 @@ rule export:
         motion_file=export_motion_file,
     output:
         glb=report(
-            "results/{dataset}/{subject}/export/avatar.glb",
+            subject_path("export/avatar.glb"),
             caption="../report/export.rst",
             category="Avatar",
         ),
-        mesh="results/{dataset}/{subject}/export/mesh_canonical.ply",
-        sequence=directory("results/{dataset}/{subject}/export/motion_frames"),
-        summary="results/{dataset}/{subject}/export/export.json",
+        mesh=subject_path("export/mesh_canonical.ply"),
+        sequence=directory(subject_path("export/motion_frames")),
+        summary=subject_path("export/export.json"),
     params:
         upstream=upstream("export"),
         kind=avatar_kind,
@@ -24,9 +24,9 @@ rule export:
         export=config["export"],
         animation=export_settings,
     log:
-        "results/{dataset}/{subject}/logs/export.log",
+        subject_path("logs/export.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/export.tsv"
+        subject_path("benchmarks/export.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -44,26 +44,26 @@ rule animate:
         motion_file=animate_motion_file,
     output:
         rgb=report(
-            "results/{dataset}/{subject}/animation/{motion}.mp4",
+            subject_path("animation/{motion}.mp4"),
             caption="../report/animation.rst",
             category="Animation",
             subcategory="{motion}",
         ),
         normals=report(
-            "results/{dataset}/{subject}/animation/{motion}_normals.mp4",
+            subject_path("animation/{motion}_normals.mp4"),
             caption="../report/animation_normals.rst",
             category="Animation",
             subcategory="{motion}",
         ),
-        summary="results/{dataset}/{subject}/animation/{motion}.json",
+        summary=subject_path("animation/{motion}.json"),
     params:
         upstream=upstream("animate"),
         kind=avatar_kind,
         animation=animate_settings,
     log:
-        "results/{dataset}/{subject}/logs/animate_{motion}.log",
+        subject_path("logs/animate_{motion}.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/animate_{motion}.tsv"
+        subject_path("benchmarks/animate_{motion}.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:

@@ -8,15 +8,15 @@ rule ingest_subject:
         folder=subject_folder,
         rig=subject_rig,
     output:
-        frames=directory("results/{dataset}/{subject}/frames.zarr"),
+        frames=directory(subject_path("frames.zarr")),
     params:
         upstream=upstream("ingest_subject"),
         source=subject_source,
-        rig=lambda wildcards: (subject_rig(wildcards) or [None])[0],
+        rig=ingest_rig,
     log:
-        "results/{dataset}/{subject}/logs/ingest_subject.log",
+        subject_path("logs/ingest_subject.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/ingest_subject.tsv"
+        subject_path("benchmarks/ingest_subject.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:

@@ -13,15 +13,15 @@ rule align_train_poses:
         labels=rules.infer_labels.output.labels,
         poses=rules.fit_canonical.output.poses,
     output:
-        poses=directory("results/{dataset}/{subject}/gaussians/aligned_poses.zarr"),
+        poses=directory(subject_path("gaussians/aligned_poses.zarr")),
     params:
         upstream=upstream("align_train_poses"),
         options=config["gaussians"]["align"],
         refinement=config["refinement"],
     log:
-        "results/{dataset}/{subject}/logs/align_train_poses.log",
+        subject_path("logs/align_train_poses.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/align_train_poses.tsv"
+        subject_path("benchmarks/align_train_poses.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -45,12 +45,12 @@ rule train_gaussians:
     params:
         upstream=upstream("train_gaussians"),
         options=config["gaussians"]["train"],
-        waft=lambda wildcards: label_models(wildcards).get("waft", ""),
-        checkpoint="results/{dataset}/{subject}/gaussians/checkpoint.pt",
+        waft=waft_model,
+        checkpoint=subject_path("gaussians/checkpoint.pt"),
     log:
-        "results/{dataset}/{subject}/logs/train_gaussians.log",
+        subject_path("logs/train_gaussians.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/train_gaussians.tsv"
+        subject_path("benchmarks/train_gaussians.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -63,13 +63,13 @@ rule export_gaussians:
         unpack(gaussian_geometry_files),
         gaussians=rules.train_gaussians.output.model,
     output:
-        ply="results/{dataset}/{subject}/export/gaussians_canonical.ply",
+        ply=subject_path("export/gaussians_canonical.ply"),
     params:
         upstream=upstream("export_gaussians"),
     log:
-        "results/{dataset}/{subject}/logs/export_gaussians.log",
+        subject_path("logs/export_gaussians.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/export_gaussians.tsv"
+        subject_path("benchmarks/export_gaussians.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -83,17 +83,17 @@ rule export_gaussians_frame:
         unpack(gaussian_geometry_files),
         gaussians=rules.train_gaussians.output.model,
         frames=rules.ingest_subject.output.frames,
-        poses=f"results/{{dataset}}/{{subject}}/{GS_GEOMETRY}/eval/poses.zarr",
+        poses=subject_path(GS_GEOMETRY, "eval/poses.zarr"),
         train_poses=rules.train_gaussians.output.poses,
     output:
-        ply=f"results/{{dataset}}/{{subject}}/export/gaussians_frame_{config['gaussians']['export_frame']}.ply",
+        ply=subject_path(f"export/gaussians_frame_{config['gaussians']['export_frame']}.ply"),
     params:
         upstream=upstream("export_gaussians_frame"),
         frame=config["gaussians"]["export_frame"],
     log:
-        "results/{dataset}/{subject}/logs/export_gaussians_frame.log",
+        subject_path("logs/export_gaussians_frame.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/export_gaussians_frame.tsv"
+        subject_path("benchmarks/export_gaussians_frame.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:

@@ -11,15 +11,15 @@ rule infer_labels:
         models=label_model_files,
         mesh=rules.build_template.output.mesh,
     output:
-        labels=directory("results/{dataset}/{subject}/labels.zarr"),
+        labels=directory(subject_path("labels.zarr")),
     params:
         upstream=upstream("infer_labels"),
         models=label_models,
         options=config["labels"],
     log:
-        "results/{dataset}/{subject}/logs/infer_labels.log",
+        subject_path("logs/infer_labels.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/infer_labels.tsv"
+        subject_path("benchmarks/infer_labels.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -33,15 +33,15 @@ rule infer_flow:
         rig=rules.build_template.output.rig,
         models=flow_model_files,
     output:
-        flow=directory("results/{dataset}/{subject}/flow.zarr"),
+        flow=directory(subject_path("flow.zarr")),
     params:
         upstream=upstream("infer_flow"),
         models=label_models,
         options=config["flow"],
     log:
-        "results/{dataset}/{subject}/logs/infer_flow.log",
+        subject_path("logs/infer_flow.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/infer_flow.tsv"
+        subject_path("benchmarks/infer_flow.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:

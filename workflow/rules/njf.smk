@@ -23,12 +23,12 @@ rule train_njf_coarse:
     params:
         upstream=upstream("train_njf_coarse"),
         options=njf_options,
-        waft=lambda wildcards: label_models(wildcards).get("waft", ""),
+        waft=waft_model,
         checkpoint=NJF_CHECKPOINT,
     log:
-        "results/{dataset}/{subject}/logs/train_njf_coarse_{variant}.log",
+        subject_path("logs/train_njf_coarse_{variant}.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/train_njf_coarse_{variant}.tsv"
+        subject_path("benchmarks/train_njf_coarse_{variant}.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
@@ -56,12 +56,12 @@ rule train_njf_fine:
     params:
         upstream=upstream("train_njf_fine"),
         options=njf_options,
-        waft=lambda wildcards: label_models(wildcards).get("waft", ""),
+        waft=waft_model,
         checkpoint=NJF_CHECKPOINT,
     log:
-        "results/{dataset}/{subject}/logs/train_njf_fine_{variant}.log",
+        subject_path("logs/train_njf_fine_{variant}.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/train_njf_fine_{variant}.tsv"
+        subject_path("benchmarks/train_njf_fine_{variant}.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:

@@ -17,7 +17,7 @@ rule report:
         spread=report_spread,
     output:
         html=report(
-            "results/{dataset}/{subject}/report.html",
+            subject_path("report.html"),
             caption="../report/report.rst",
             category="Reports",
         ),
@@ -26,9 +26,9 @@ rule report:
         kind=avatar_kind,
         options={k: v for k, v in config["report"].items() if k != "spread"},
     log:
-        "results/{dataset}/{subject}/logs/report.log",
+        subject_path("logs/report.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/report.tsv"
+        subject_path("benchmarks/report.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:

@@ -12,17 +12,17 @@ rule fit_body_shape:
         mesh=rules.build_template.output.mesh,
         rig=rules.build_template.output.rig,
     output:
-        mesh="results/{dataset}/{subject}/template/shaped.ply",
-        rig=directory("results/{dataset}/{subject}/template/shaped_rig.zarr"),
-        report="results/{dataset}/{subject}/template/shape_report.json",
+        mesh=subject_path("template/shaped.ply"),
+        rig=directory(subject_path("template/shaped_rig.zarr")),
+        report=subject_path("template/shape_report.json"),
     params:
         upstream=upstream("fit_body_shape"),
         options=config["body_shape"],
-        checkpoint="results/{dataset}/{subject}/template/shape_checkpoint.pt",
+        checkpoint=subject_path("template/shape_checkpoint.pt"),
     log:
-        "results/{dataset}/{subject}/logs/fit_body_shape.log",
+        subject_path("logs/fit_body_shape.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/fit_body_shape.tsv"
+        subject_path("benchmarks/fit_body_shape.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:

@@ -4,15 +4,15 @@
 rule build_template:
     threads: 1
     output:
-        mesh="results/{dataset}/{subject}/template/mesh.ply",
-        rig=directory("results/{dataset}/{subject}/template/rig.zarr"),
+        mesh=subject_path("template/mesh.ply"),
+        rig=directory(subject_path("template/rig.zarr")),
     params:
         upstream=upstream("build_template"),
         template=subject_template,
     log:
-        "results/{dataset}/{subject}/logs/build_template.log",
+        subject_path("logs/build_template.log"),
     benchmark:
-        "results/{dataset}/{subject}/benchmarks/build_template.tsv"
+        subject_path("benchmarks/build_template.tsv")
     conda:
         "../../envs/avatar.yaml"
     script:
