@@ -1,7 +1,8 @@
 # JacobianAvatar: one monocular video -> an animatable avatar.
 # Targets: results/{dataset}/{subject}/metrics.csv, or `all` for every configured subject.
 # Own targets (not in `all`): export (export/avatar.glb), animate (animation/{motion}.mp4),
-# report (report.html), summary (results/summary.csv); `snakemake --report report.zip <targets>` after a run.
+# report (report.html), summary (results/summary.csv), infer_flow (flow.zarr, which the report reads; no training
+# or evaluation stage does); `snakemake --report report.zip <targets>` after a run.
 
 configfile: "config/config.yaml"
 

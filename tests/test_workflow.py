@@ -68,11 +68,13 @@ def test_presets_validate(workdir, tiny_all_dry_run, preset):
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
 
 
-def test_rule_all_includes_flow_and_fine_mesh(tiny_all_dry_run):
+def test_rule_all_includes_fine_mesh_not_flow(tiny_all_dry_run):
+    """`all` builds the fine mesh and the fit-quality report; not flow.zarr, which no training or evaluation
+    stage reads (the report asks for it: test_export_animation_report_are_own_targets)."""
     res = tiny_all_dry_run
     assert res.returncode == 0, res.stderr
-    out = res.stdout + res.stderr
-    assert "infer_flow" in out and "subdivide_canonical" in out and "evaluate_fit" in out
+    rules = _rules(res.stdout)
+    assert {"subdivide_canonical", "evaluate_fit"} <= rules and "infer_flow" not in rules
 
 
 def test_ablation_target_is_off_the_main_path(workdir, tiny_all_dry_run):
@@ -99,7 +101,7 @@ def test_export_animation_report_are_own_targets(workdir, tiny_all_dry_run):
     base = "results/synwild/00000_random"
     res = snakemake(workdir, f"{base}/report.html", "summary", "-n", "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
-    assert {"export", "animate", "report", "summary", "collect_metrics"} <= _rules(res.stdout)
+    assert {"export", "animate", "report", "summary", "collect_metrics", "infer_flow"} <= _rules(res.stdout)
     assert f"{base}/animation/turn_and_bend.mp4" in res.stdout
 
 
@@ -410,7 +412,7 @@ def test_tiny_end_to_end(workdir):
     train = metrics[metrics["split"] == "train"].set_index("variant")
     assert train.loc["ours", "psnr"] > train.loc["njf_coarse", "psnr"], train[["psnr", "ssim"]]
     base = workdir / "results/synwild/00000_random"
-    for name in ["frames.zarr", "labels.zarr", "flow.zarr", "canonical/coarse.ply", "canonical/poses.zarr",
+    for name in ["frames.zarr", "labels.zarr", "canonical/coarse.ply", "canonical/poses.zarr",
                  "canonical/fine.ply", "canonical/rig_fine.zarr", "canonical/fit_report.json",
                  "canonical/fit_curves.png", "canonical/eval/fit_quality.json",
                  "template/shaped.ply", "template/shape_report.json",
@@ -419,6 +421,7 @@ def test_tiny_end_to_end(workdir):
                  "gaussians/aligned_poses.zarr", "gaussians/model.pt", "gaussians/canonical.ply",
                  "gaussians/curves.png", "gaussians/report.json", "export/gaussians_canonical.ply", "export/gaussians_frame_0.ply"]:
         assert (base / name).exists(), name
+    assert not (base / "flow.zarr").exists()  # no stage of the main command reads it; the report asks for it
     assert not (base / "canonical/fit_checkpoint.pt").exists()
     assert not (base / "template/shape_checkpoint.pt").exists()
     assert not (base / "gaussians/checkpoint.pt").exists()
@@ -426,7 +429,7 @@ def test_tiny_end_to_end(workdir):
                                                                        .query("split == 'test'"))
     quality = json.loads((base / "canonical/eval/fit_quality.json").read_text())
     assert quality["chamfer_fitted_mm"] < quality["chamfer_template_mm"]
-    for rule in ["ingest_subject", "build_template", "infer_labels", "infer_flow", "fit_body_shape", "fit_canonical",
+    for rule in ["ingest_subject", "build_template", "infer_labels", "fit_body_shape", "fit_canonical",
                  "subdivide_canonical", "evaluate_fit", "collect_metrics",
                  "align_train_poses", "train_gaussians", "export_gaussians", "export_gaussians_frame",
                  *(f"evaluate_rendering_{v}" for v in rendered),
@@ -442,12 +445,15 @@ def test_tiny_end_to_end(workdir):
                     "--configfile", "config/tiny.yaml")
     assert res.returncode == 0, res.stdout[-3000:] + res.stderr[-3000:]
     for name in ["export/avatar.glb", "export/mesh_canonical.ply", "export/motion_frames/mesh_frame_0004.ply",
-                 "animation/turn_and_bend.mp4", "animation/turn_and_bend_normals.mp4", "report.html"]:
+                 "animation/turn_and_bend.mp4", "animation/turn_and_bend_normals.mp4", "report.html",
+                 "logs/infer_flow.log", "benchmarks/infer_flow.tsv"]:
         assert (base / name).stat().st_size > 0, name
+    assert (base / "flow.zarr").is_dir()
     import cv2
 
     assert int(cv2.VideoCapture(str(base / "animation/turn_and_bend.mp4")).get(cv2.CAP_PROP_FRAME_COUNT)) == 8
     html = (base / "report.html").read_text()
     assert "SYNTHETIC" in html and "Test renders (gaussians avatar)" in html  # the full method, by default
+    assert "flow.zarr: flow" in html and "flow.zarr not found" not in html  # the flow's provenance
     summary = pd.read_csv(workdir / "results/summary.csv")
     assert set(summary["statistic"]) == {"mean", "std", "value"}

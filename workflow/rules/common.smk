@@ -395,11 +395,13 @@ def ablation_geometry_csvs(wildcards):
 
 
 def all_targets():
-    """Every configured subject's metrics.csv, fine canonical mesh, flow, fit-quality report and Gaussian export."""
+    """Every configured subject's metrics.csv, fine canonical mesh, fit-quality report and Gaussian export.
+    Not flow.zarr: no training or evaluation stage reads it (they estimate their flow themselves); the
+    report, which shows its provenance, asks for it, and it is a target of its own."""
     return [
         subject_path(name).format(dataset=d, subject=s)
         for d, s in SUBJECTS
-        for name in ("metrics.csv", "canonical/fine.ply", "flow.zarr", "canonical/eval/fit_quality.json",
+        for name in ("metrics.csv", "canonical/fine.ply", "canonical/eval/fit_quality.json",
                      "export/gaussians_canonical.ply", f"export/gaussians_frame_{config['gaussians']['export_frame']}.ply")
     ]
 

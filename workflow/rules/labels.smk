@@ -26,6 +26,9 @@ rule infer_labels:
         "../scripts/infer_labels.py"
 
 
+# Not in `all`: the stages that use flow (fit_canonical, train_njf_*, train_gaussians, refine_test_poses) estimate
+# their own from the frames, with the same WAFT model (their waft param). flow.zarr is its own target, and an
+# input of the report, which shows its provenance.
 rule infer_flow:
     threads: 1
     input:
