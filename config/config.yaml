@@ -74,7 +74,7 @@ template:
   phenotype: {}
 
 # User-provided ONNX models for the pseudo-labels (paths; empty = use the OpenCV fallback).
-# No weights ship with this tool: export your own (see docs/architecture.md, "Pseudo-labels").
+# No weights ship with this tool: export your own (see docs/architecture.md, "Pseudo-labels (infer_labels, infer_flow)").
 models:
   # Sapiens body-part segmentation (28 classes, 0 = background); foreground = argmax > 0.
   sapiens_seg: ""
@@ -290,7 +290,7 @@ njf:
     pose_conditioning: local
     # Rank of the Jacobian field's pose-linear head (latent-dependent coefficients times the pose code; 0 = none):
     # a fold's bend-times-pattern product, which the MLPs learn slowly. Off in the cpu preset: 16 learns the folds
-    # when fitted to them directly, but not from this preset's images (docs/architecture.md, "What limits the pose dependence").
+    # when fitted to them directly, but not from this preset's images (docs/notes/2026-12-25-njf-training.md, "What limits the pose dependence").
     pose_rank: 0
     # Adam learning rate of the pose-linear head (falls with lr_schedule like lr).
     lr_pose: 0.01

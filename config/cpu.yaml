@@ -38,13 +38,11 @@ njf:
 # Gaussians at CPU size: one Gaussian per fine face (24k), full-resolution renders, 100 steps, so
 # learning rates 5x (psi_G, colour field, tri-planes) paper.yaml's; opacities at 0.03 (a
 # global opacity lowered at train silhouettes leaves holes at test poses); the appearance tri-planes refined
-# 2x. Antialiased splats 1.5x the face size: with the classic dilation the sub-pixel Gaussians made the
-# silhouettes fatter than the mesh's (IoU 0.887 vs 0.921 on the test frames at step 0, PSNR 18.96 vs
-# 20.46); antialiased at 1.5x: 0.915, 20.29. Loss weights: the paper's (residual flow normalised), plus a
-# coverage term |alpha - label mask| from opacity 0.99 (an opaque interior; PSNR within +-0.06 dB).
-# Rendered with 2 x 2 samples per pixel (00000_random test PSNR of ours 22.04 -> 22.48 at 150 steps, train
-# 23.86 -> 24.39; 3 x 3: 22.52, at 1.5x the step time of 2 x 2), and 100 steps instead of 150 pay for the
-# samples' time (22.44; 100 steps without them cost 0.02 dB before).
+# 2x. Antialiased splats 1.5x the face size: with the classic dilation the sub-pixel Gaussians draw the
+# silhouettes fatter than the mesh's. Loss weights: the paper's (residual flow normalised), plus a
+# coverage term |alpha - label mask| from opacity 0.99 (an opaque interior). Rendered with 2 x 2 samples
+# per pixel (sharper edges and texture; 3 x 3 costs more than it adds), and 100 steps instead of 150 pay
+# for the samples' time. Measurements: docs/notes/2026-12-25-gaussians.md.
 gaussians:
   train:
     iterations: 100
@@ -61,9 +59,8 @@ gaussians:
     checkpoint_every: 50
 # Test-time RGB refinement of the rendering evaluation: per chunk of test frames 6 steps at 1/4 and at 1/2
 # of the resolution and 30 at the full one (coarse to fine), the shape held, the Gaussians' appearance for 5
-# steps. 6 full-resolution steps left the sharper Gaussians short of their poses (00000_random test PSNR,
-# ours / njf_fine, at 6, 18, 30, 60 full-resolution steps: 22.98 / 22.16, 23.23 / 22.30, 23.40 / 22.39,
-# 23.41 / 22.44).
+# steps. Fewer full-resolution steps leave the sharper Gaussians short of their poses; more add little
+# (docs/notes/2026-12-25-gaussians.md).
 rendering:
   rgb_iterations: [6, 6, 30]
   rgb_scales: [0.25, 0.5, 1.0]
