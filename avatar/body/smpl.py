@@ -9,9 +9,9 @@ SMPL_OFFSETS: parent-relative rest joint offsets of the mean SMPL body (beta = 0
     along the tree. SMPL-H and SMPL-X share the first 22 joints; their rest directions are close to these (not measured here).
 
 Pelvis (the point SMPL's `global_orient` rotates about and `transl` moves): J0(beta). Constants used:
-    SMPL:   J0 = (-0.0018, -0.2233, 0.0282) m (the skeleton above). The SMPL neutral model measured in
-            ../shared notes gives (-0.002, -0.241, 0.029): gender and version move J0 by ~2 cm, and beta by a
-            few cm more (height). That error is a constant offset of the whole body in the pose frame.
+    SMPL:   J0 = (-0.0018, -0.2233, 0.0282) m (the skeleton above). An SMPL neutral model's own J0 is about
+            2 cm away (gender and version move it), and beta a few cm more (height). That error is a constant
+            offset of the whole body in the pose frame.
     SMPL-X / SMPL-H: their J0 differs from SMPL's by an amount this code cannot know without the model; the
             SMPL value is used, so expect a constant offset of up to ~0.1 m. Configure the user's own
             SMPL-X model file (`pelvis_from_model_file`, npz read without pickle) for the exact J0(beta).

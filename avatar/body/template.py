@@ -16,7 +16,7 @@ Phenotype labels (Anny's own names, each a float in [0, 1] unless noted, 0.5 = A
     cupsize, firmness (0 min .. 1 max), african, asian, caucasian (mixing weights, normalised by Anny).
 
 Frames. Anny's rest pose is z-up, facing -y, the subject's left at +x (Blender convention). Our canonical
-frame (DESIGN.md section 4) is y-up, facing +z, metres, left at +x: p_canon = C p_anny + o with
+frame (docs/architecture.md, "Conventions") is y-up, facing +z, metres, left at +x: p_canon = C p_anny + o with
 C = ANNY_TO_CANONICAL (a -90 degree rotation about x) and o chosen so the lowest rest vertex is at y = 0 and
 the root joint at x = z = 0.
 

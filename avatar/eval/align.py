@@ -1,6 +1,6 @@
 """Rigid alignment of a predicted mesh to a ground-truth mesh (ICP).
 
-The geometry protocol (DESIGN section 7) aligns each posed reconstruction to the
+The geometry protocol (docs/architecture.md, "Evaluation") aligns each posed reconstruction to the
 ground-truth mesh of the same frame before measuring it, because SynWild has no
 ground-truth cameras. `align_mesh` samples the predicted surface, runs ICP against the
 exact ground-truth *surface* (closest points on triangles, not on a second point

@@ -1,4 +1,4 @@
-"""Geometry metrics between a reconstructed mesh and the ground-truth mesh (DESIGN section 7).
+"""Geometry metrics between a reconstructed mesh and the ground-truth mesh (docs/architecture.md, "Evaluation").
 
 Per frame, after optional rigid ICP alignment of the prediction to the GT (`avatar.eval.align`),
 fitted on `icp_samples` surface samples of the prediction drawn apart from the measured ones
@@ -35,11 +35,11 @@ Normal error (normal_error)
     normals, hard coverage from face_id, no antialiasing) from four orthogonal views (front,
     back, left, right) around the centre of the GT bounding sphere, with a long focal length
     framing that sphere: the camera sits at 100 sphere radii, so rays tilt at most ~0.6 deg off
-    the optical axis (at 20 radii a sphere-vs-plane NE was already 4% off its orthographic value).
+    the optical axis and the views are close to orthographic (nearer cameras bias NE).
     NE = 1 - cos(n_pred, n_gt) averaged over the pixels covered by both meshes, pooled over
     the four views (pixel-weighted). Normals are in the camera frame and signed: a flipped
     (inward-wound) prediction is penalised, unlike Vid2Avatar's |dot| normal consistency.
-    "front" is the +z direction and "up" is +y (the canonical frame, DESIGN section 4).
+    "front" is the +z direction and "up" is +y (the canonical frame, docs/architecture.md "Conventions").
 
 `geometry_metrics` measures one frame, `evaluate_sequence` a sequence (one DataFrame row per
 frame), `summarise` takes the means.
@@ -204,12 +204,9 @@ def geometry_metrics(pred_verts, pred_faces, gt_verts, gt_faces, n_samples: int 
     `icp_options` go to `avatar.eval.align.icp_to_mesh` (defaults: rtol 1e-5, so an iteration that
     improves the samples' RMS distance to the GT surface by less than 1e-5 of it stops ICP, tol 1e-5 m,
     so steps under 10 micrometres stop it, and at most 20 iterations). Point-to-plane ICP converges in the
-    distance within 4-8 iterations on the fitted variants and then only slides along the surface with
-    steps of 0.02-0.3 mm. Measured on the cpu preset's reconstructions of 00000_random (20 frames each),
-    stopping there instead of after 20 iterations moved the split means of Chamfer by at most 0.0015 mm
-    (F1 0.0002, NE 0.00002) and single frames by at most 0.015 mm on the fitted variants (canonical_lbs,
-    njf_coarse, njf_fine, njf_no_sdf), and the unfitted template_lbs, which slides for 12-16 iterations,
-    by at most 0.15% (means) and 0.7% (frames). ne_res: normal-map resolution; 0 or None skips NE (NaN).
+    distance within a few iterations and then only slides along the surface, which no longer changes the
+    metrics; the relative stop ends it there (docs/notes/2026-12-25-evaluation-and-test-time-refinement.md).
+    ne_res: normal-map resolution; 0 or None skips NE (NaN).
     Returns dict(chamfer_mm, chamfer_sq_cm2, f1_1cm, f1_2cm, normal_error, chamfer_unaligned_mm)
     (+ "transform" [4,4] when return_transform).
     """

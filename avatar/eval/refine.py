@@ -18,15 +18,14 @@ consecutive ids) are also tied by fit_canonical's jitter prior (avatar.train.pos
 the second differences of the poses' high-frequency part, so real fast motion is not smoothed away).
 
 Held shape (deformation_every = k > 0): every k-th step evaluates the variant's pose-dependent
-canonical shape (Variant.deformation: for NJF the Jacobian field and the Poisson solve, ~80% of a step's
+canonical shape (Variant.deformation: for NJF the Jacobian field and the Poisson solve, most of a step's
 time on the fine mesh) at that step's poses, without gradient, and the steps until the next evaluation
 pose it through the variant's skinning (Variant.skin): the gradient flows through LBS and rendering,
-not through the pose dependence of the shape. That dependence is small over a refinement (njf_fine,
-cpu preset: the shape moves 0.3 mm mean, 1.5 mm max, against the 27 mm mean vertex motion of the pose
-corrections). On that subject's test frames k = 5 gives the test metrics of the exact gradient (k = 0)
-within their own noise (Chamfer 8.128 vs 8.130 mm, NE 0.0485 vs 0.0486, PSNR 21.19 vs 21.20 dB; 50 vs
-60 steps of one protocol differ as much) at ~40% of the CPU time (k = 10: ~1/3, PSNR -0.05 dB).
-The losses reported before and after are those of the full variant.
+not through the pose dependence of the shape. That dependence is small over a refinement (the shape
+moves far less than the pose corrections move the vertices), so a few steps' hold gives the test
+metrics of the exact gradient (k = 0) within their noise at a fraction of the CPU time
+(docs/notes/2026-12-25-evaluation-and-test-time-refinement.md). The losses reported before and after
+are those of the full variant.
 
 Optical flow (w_flow > 0): masks and normals see each frame alone and barely see rotations that keep
 the silhouette (a limb turning about itself, the root twisting); the flow of the test video between

@@ -5,8 +5,8 @@ Two uses, one procedure (refine_rgb):
 - test time (evaluate_rendering): each variant's test poses, refined against the test frames;
 - train time (align_train_poses, before train_gaussians): the train poses the canonical fit left, refined
   with an NJF variant's mesh colours (njf_coarse: the alignment then runs beside train_njf_fine) against
-  the train frames, so the Gaussians learn their appearance from frames that agree with the geometry. A 1-2 cm texture seen at poses that are ~2.5 degrees off per joint
-  is averaged away; aligned, it stays.
+  the train frames, so the Gaussians learn their appearance from frames that agree with the geometry: a
+  centimetre-scale texture seen at poses a few degrees off per joint is averaged away; aligned, it stays.
 """
 
 import dataclasses

@@ -1,6 +1,6 @@
 """Skinned glTF 2.0 binary (GLB) of a canonical mesh and its rig, written and checked without extra dependencies.
 
-The rig maps onto glTF's skinning exactly (docs/architecture.md, "Exports"):
+The rig maps onto glTF's skinning exactly (docs/architecture.md, "Exports, animation and reports"):
 
 - one node per joint, children by `parents`; a joint's rest local transform is a pure translation
   h_j - h_parent (the root: h_root), because our rest frames carry no rotation;

@@ -8,10 +8,9 @@ Screening normalisation (`screen`):
   area. Both terms are then areas times dimensionless quantities, so lam is a pure number that
   means the same at any face count and in any length unit: a deformation of wavelength w (a plane
   wave on a flat patch) keeps 1 / (1 + lam w^2 / A) of itself, i.e. half at w = sqrt(A / lam).
-  On a body (A ~ 1.7 m^2) with lam = 5 (coarse): ~97% at 10 cm, ~79% at 30 cm, ~25% at 1 m;
-  lam = 1 (fine): ~99%, ~95%, ~63%. Short (wrinkle) scales follow J, while the body-scale shapes
-  that monocular images constrain poorly stay near the rest shape. Measured on meshes, with the
-  discretisation, in benchmarks/poisson_recovery.py.
+  On a body (A ~ 1.7 m^2) lam = 5 (coarse) halves a wave of about 58 cm, lam = 1 (fine) one of about
+  1.3 m. Short (wrinkle) scales follow J, while the body-scale shapes that monocular images constrain
+  poorly stay near the rest shape (benchmarks/poisson_recovery.py measures it on meshes).
 - "identity": S = I (the paper taken literally). On a uniform mesh I ~ M / (mean vertex area), so
   the held wavelength scales with the edge length: finer meshes are screened more strongly and
   lam = 5 freezes body-scale deformation on our meshes.

@@ -59,8 +59,8 @@ def remesh(
     """Remesh verts [n,3], faces [F,3] to about `target_faces` faces -> (V float64 [n',3], F int64 [F',3]).
 
     "isotropic" first decimates an input with more than `pre_decimate` * target_faces faces to that many:
-    the isotropic pass costs in the input's size (27k -> 1.5k faces: 10 s -> 2 s), and its result is as
-    even (edge-length spread) and within a few percent of an edge length of the original surface.
+    the isotropic pass costs in the input's size, and its result is as even (edge-length spread) and
+    within a few percent of an edge length of the original surface.
     """
     v, f = check_mesh(verts, faces, "remesh")
     if method not in ("isotropic", "decimate"):

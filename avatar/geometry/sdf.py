@@ -4,7 +4,8 @@
 carries the coarse stage's colours to its vertices with it). `closest_normals` gives the outward unit gradient of the mesh's signed distance at any point: the
 normal at the point's closest surface point. The paper samples it from a voxel grid; a grid's trilinear
 gradient is blurred over a voxel (3.3 cm at 64^3 over a body), which thin parts (fingers, ears) are
-thinner than, so the NJF stages use the exact gradient (docs/architecture.md, NJF part).
+thinner than, so the NJF stages use the exact gradient (docs/architecture.md, "Deviations from the paper";
+measurements in docs/notes/2026-12-25-njf-training.md).
 """
 
 import numpy as np

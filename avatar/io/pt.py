@@ -1,7 +1,7 @@
 """torch `.pt` files: byte-stable atomic writes, safe reads (weights_only), and a digest of their content.
 
 `torch.save` to a path names the zip archive's records after that path (`<stem>/data.pkl`), so the
-temporary file of an atomic write left its random name inside, and no two saves were byte-identical.
+temporary file of an atomic write would leave its random name inside and no two saves be byte-identical.
 Saved through an open file, the records are always `archive/...`: equal objects give equal bytes,
 whatever the target's name.
 

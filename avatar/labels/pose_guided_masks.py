@@ -11,7 +11,7 @@ template is not the subject's shape):
    covers get no reliable background. The exclusion is narrow (0.02 h): a pixel beside a person who
    turns in place is background in the frames the body is narrower there, so it gets a background
    model (left out up to the zone's width, a background disc of the head's colour beside the head
-   was taken for the person: mask IoU 0.875 -> 0.966 on a child, 0.844 -> 0.890 on a still person).
+   is taken for the person; docs/notes/2026-12-25-pseudo-labels.md).
 2. Colour model: P(foreground | RGB bin) from the histograms of the cores (P eroded by erode_fraction * h)
    and of everything outside the zones (P dilated by dilate_fraction * h) over the background frames.
    Trimap: sure foreground in the core; in the zone, probable foreground where the colour model's odds
@@ -32,7 +32,7 @@ template is not the subject's shape):
    best matches the masks is found by a grid search and the masks are made again with the scaled
    template (a child or a very tall subject is far outside any fixed margin). The passes that estimate
    the scale use neither the prior nor the narrow exclusion (both tie the masks to the projected body,
-   so a template of the wrong size kept its size: a still, tall subject's IoU fell to 0.49).
+   so a template of the wrong size would keep its size).
 5. A frame whose mask is almost empty (< warn_min_fraction of the image) or far from the projected
    body (IoU < warn_min_iou) is logged as a warning naming the frames, and listed in the provenance.
 """

@@ -1,26 +1,23 @@
-"""Residual flow for the training loss (DESIGN §6): given a rendered flow W prev -> next, ask an
-estimator for dW such that W + dW is the corrected flow prev -> next; the loss is
+"""Residual flow for the paper's residual optical-flow loss: given a rendered flow W prev -> next, ask
+an estimator for dW such that W + dW is the corrected flow prev -> next; the loss is
 |W - stopgrad(W + dW)| on foreground pixels.
 
 Backends:
 - "opencv_dis" / "opencv_farneback": I_next is warped back onto I_prev's grid by W and the estimator
   finds the remaining flow r from zero; dW = r, so W + dW = W + r on prev's grid. Seeding the
   estimator with W instead loses W's detail: OpenCV's DIS resamples an initial flow to its coarsest
-  level, so on the synthetic subject DIS "fast" seeded with the exact flow returns it with 3.4 px
-  EPE. The defaults (DIS "fast" at finest scale 1 ~3.5 ms; Farneback with 1 level, a 7 px window,
-  1 iteration ~6 ms) keep a 256x256 call under 10 ms on 2 CPU cores: the estimate only has to find
-  a small correction (a few px; raise `levels` for larger seed errors).
+  level, so even an exact seed comes back pixels off. The defaults (DIS "fast" at finest scale 1;
+  Farneback with 1 level, a 7 px window, 1 iteration) are cheap enough to call every training step:
+  the estimate only has to find a small correction (a few px; raise `levels` for larger seed errors).
 - "onnx": a WaftFlow (or a path to a WAFT-like ONNX model); seeded through its initial-flow input,
   or by warping next back by W and estimating the remaining flow (see avatar.labels.waft).
 
 Why not the exact composition r + W∘(id + r): it is exact only where r is, and a rendered W drops
 to 0 across the silhouette (background), so where the estimate r errs outward by a pixel the
 composed flow loses W, while an inward error costs nothing: r's symmetric errors become a one-sided
-pull towards smaller flow. On the synthetic subject (256 px, W = the true flow, 0 off the body) the
-composed dW along W averaged -0.12 px (DIS; Farneback -0.24) and corrected W = 0.8 F by +0.81 px and
-W = 1.2 F by -1.47 px (ideal +-1.38); with dW = r: +0.07, +1.31 and -1.05 px. In training the bias
-pulled the mesh inwards (a turning body's points move less nearer the axis): about 4 mm along the
-normal in 20 coarse steps. W + r is first-order exact where W is smooth, i.e. inside the body.
+pull towards smaller flow, which in training pulls the mesh inwards (a turning body's points move
+less nearer the axis). W + r is first-order exact where W is smooth, i.e. inside the body. The
+measurements: docs/notes/2026-12-25-pseudo-labels.md.
 
 Images are uint8 RGB [H,W,3] (float arrays are read as [0,1] and converted); W is float [H,W,2].
 numpy or torch in; torch inputs give torch dW on W's device and dtype.

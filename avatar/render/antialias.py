@@ -10,8 +10,8 @@ pixel on the far side of the midpoint is blended:
 
 which is the box-filtered coverage of a straight edge along that segment. Gradients reach the
 edge's vertices through t. An edge counts only for pairs along its dominant direction (steep
-edges for horizontal pairs, shallow ones for vertical pairs): counting both doubles the area
-gradient (notes: 1.83x too large). Silhouette edges: boundary edges, edges next to a culled face,
+edges for horizontal pairs, shallow ones for vertical pairs): counting both nearly doubles the area
+gradient. Silhouette edges: boundary edges, edges next to a culled face,
 and edges whose neighbour triangle folds over (its opposite vertex projects to the same side of the
 edge as ours). Faces the rasteriser culls (a vertex closer than `near`) have none.
 

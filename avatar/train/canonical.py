@@ -108,7 +108,7 @@ class FitConfig:
     """How far each rest joint follows the skin-weighted mean displacement of its vertices, in [0, 1]:
     0 keeps the shaped template's joints (fit_body_shape's body model places them), 1 moves each joint
     with its vertices. The fitted displacement is garment, pose compensation and shape correction mixed,
-    so its mean is a poor joint estimate (docs/architecture.md, "Canonical fit")."""
+    so its mean is a poor joint estimate (docs/notes/2026-12-25-body-shape-and-canonical-fit.md)."""
     checkpoint_every: int = 50
     """Save a resumable checkpoint every this many steps."""
     log_every: int = 10

@@ -1,14 +1,14 @@
 """Stage train_gaussians: face-anchored 3D Gaussians on the frozen njf_fine geometry (paper Sec. 3.3, eq. 8).
 
-Per train frame t (pose theta_t from canonical/poses.zarr, the poses njf_fine was trained with) the
-frozen njf_fine model's canonical shape at theta_t (Jacobian field and Poisson solve) is computed once
-(the geometry does not train here) and posed by its LBS at the frame's CORRECTED pose: per-train-frame
-corrections d_rot, d_trans (TrainPoses, avatar.train.poses' parameterisation, L2 priors w_pose, w_trans)
-learned with the Gaussians by their own Adam (lr_pose; only the batch's frames step). The fitted train
-poses are still ~2.5 degrees off per major joint, and a 1-2 cm texture learned from frames that disagree
-by about that much is averaged away; corrected against the RGB (and through the flow map, the
-residual flow), 00000_random's train PSNR rises 22.39 -> 23.75 and its test PSNR 21.64 -> 21.99 (same
-test-time protocol). The corrected poses are written to `outputs["poses"]` and drive `ours` on the
+Per train frame t (pose theta_t from poses_path: align_train_poses' aligned_poses.zarr in the workflow,
+the fitted train poses aligned against the RGB) the frozen njf_fine model's canonical shape at theta_t
+(Jacobian field and Poisson solve) is computed once (the geometry does not train here) and posed by its
+LBS at the frame's CORRECTED pose: per-train-frame corrections d_rot, d_trans (TrainPoses,
+avatar.train.poses' parameterisation, L2 priors w_pose, w_trans) learned with the Gaussians by their own
+Adam (lr_pose; only the batch's frames step). Fitted train poses are still a few degrees off per joint,
+and a centimetre-scale texture learned from frames that disagree by that much is averaged away; the
+corrections, learned against the RGB (and through the flow map, the residual flow), keep it
+(docs/notes/2026-12-25-gaussians.md). The corrected poses are written to `outputs["poses"]` and drive `ours` on the
 train frames (evaluate_rendering's train_poses); the geometry rows stay njf_fine's. The
 GaussianModel (avatar.models.gaussians) puts one Gaussian on each face and the rasteriser
 (avatar.render.gaussians) renders colour, alpha and the flow map. The loss L_GS (eq. 8, the paper's

@@ -90,9 +90,8 @@ def rendered_flow(prev_world: torch.Tensor, next_world: torch.Tensor, faces: tor
     vertices without antialiasing, so gradients reach the vertices only through delta u, never through
     which point a pixel sees or through silhouette coverage. With those paths (W rendered by the
     differentiable, antialiased renderer) the flow residual at silhouette pixels, where the estimator
-    is least reliable, moved the silhouettes: on the tiny synthetic subject 10 fine-stage steps raised the
-    ICP Chamfer from the warm start's 14.15 / 10.71 mm (train / test) to 14.89 / 11.20; at fixed points
-    14.20 / 10.56. Silhouettes are the mask loss's to fit.
+    is least reliable, moves the silhouettes and costs geometry (docs/notes/2026-12-25-njf-training.md).
+    Silhouettes are the mask loss's to fit.
     """
     du = projected_flow(prev_world, next_world, K_prev, K_next, w2c_prev, w2c_next)  # [B,N,2]
     return render_mesh(prev_world.detach(), faces, K_prev, w2c_prev, H, W, attrs={"flow": du}, antialias=False)["flow"]

@@ -24,19 +24,17 @@ Laplacian terms use the umbrella operator (x_i minus the mean of its neighbours,
 squared and averaged over vertices (faces), coordinates (channels) and frames; L_reg averages |Phi - V|
 over frames, vertices and coordinates. The paper's weights (5000 / 30000 on the Laplacian) assume this
 scale: the combinatorial Laplacian D - A summed over coordinates is about 3 * valence^2 ~ 100 times
-larger and, at those weights, held Phi at V (the fields barely moved in the cpu preset).
+larger and, at those weights, would hold Phi at V.
 
 The SDF prior's target normals are the exact SDF gradient of the initial coarse mesh (the normal at the
 closest surface point, `sdf.closest_normals`) at this level's rest face centres and vertices, computed
 once. The paper samples the gradient at the deformed points; a voxel grid's gradient is blurred over a
-voxel, and thin parts (fingers, ears, nose) are thinner than any grid a CPU affords: at 64 samples along
-the body (3.3 cm voxels) the prior disagreed with the mesh's own normals by a mean 1 - cos of 0.126 at
-Phi = V (10% of the faces, on hands and head, carried 87% of it), and the coarse stage spent its steps
-bending those parts towards the blurred normals (train Chamfer of njf_coarse 7.41 mm against
-canonical_lbs's 7.20; without the prior 7.14; 128 samples, 4x the grid's build time, 7.16). At the
-rest positions the exact gradient is the initial surface's own normal, so the prior is 0 at Phi = V
-and penalises only the normals the field turns; deformations are millimetres against centimetre
-features, so the closest point at Phi(x) is that of x (train Chamfer 7.09 mm).
+voxel, and thin parts (fingers, ears, nose) are thinner than any grid a CPU affords, so a grid prior
+disagrees with the mesh's own normals there already at Phi = V and bends those parts towards the blurred
+normals. At the rest positions the exact gradient is the initial surface's own normal, so the prior is 0
+at Phi = V and penalises only the normals the field turns; deformations are millimetres against
+centimetre features, so the closest point at Phi(x) is that of x. Measurements:
+docs/notes/2026-12-25-njf-training.md.
 
 The coarse stage trains (E_c, psi_c, psi_b, psi_r) on M_c; the fine stage trains (E_f, psi_f,
 psi_b, psi_r) on M_f with E_c frozen (z_f = E_f(x) + E_c(x), eq. 5), starting from the coarse stage's
@@ -202,9 +200,10 @@ class NJFConfig:
 # about lr whatever its gradient, so the coarse stage's larger rates would scramble the inherited solution).
 # The fine tri-plane steps with AdamUniform (each texel by its evidence; per-texel Adam moved every read
 # texel by about lr and added high-frequency noise) and both rates fall linearly to 0, so the last
-# pairs' residuals do not stay in the weights (docs/architecture.md, "Pose dependence and the fine stage").
-# Its colour starts from the coarse render (color_init_steps) and its share of the tri-plane gradient steps
-# per texel (color_triplane_optimizer), so the fine tri-plane learns appearance (same docs, "mesh colours").
+# pairs' residuals do not stay in the weights (docs/notes/2026-12-25-njf-training.md, "Pose dependence and
+# the fine stage"). Its colour starts from the coarse render (color_init_steps) and its share of the tri-plane
+# gradient steps per texel (color_triplane_optimizer), so the fine tri-plane learns appearance (same note,
+# "The fine stage's mesh colours").
 STAGE_DEFAULTS = {
     "coarse": {},
     "fine": {"resolution": 128, "lam": 1.0, "w_residual": 20.0, "w_sdf": 0.1, "w_laplacian": 30000.0,

@@ -10,15 +10,13 @@ and backward flows agree, the projected motion du = u_t - u_{t-1} (losses.projec
 with the images' flow sampled at u_{t-1}: L1 in normalised image coordinates ([-1, 1] across the image,
 as the NJF stages' residual flow), averaged over those vertices and the step's pairs. Each vertex weighs
 how much it is seen and usable (render.visibility.visibility_weights and USABLE_RAMP), continuously in the
-mesh: with yes/no per vertex, a 1e-6 change of the labels flipped vertices in or out, and the term
-jumped by 3.5e-4 where the rest of the loss had moved by 1e-5. Per vertex instead
-of a rendered flow map: a pair costs one LBS and a projection, no render (rendered maps of 2 pairs a
-step cost fit_canonical +19% CPU).
+mesh: with yes/no per vertex, a tiny change of the labels flips vertices in or out and the term jumps.
+Per vertex instead of a rendered flow map: a pair costs one LBS and a projection, no render, so many
+pairs fit in a step.
 
 The estimate is made once, not through the NJF stages' residual path (seeded with the model's own flow
-each step): on the two-bone arm of tests/test_train_canonical_flow.py (measured once, not a test) the
-residual path's loss was least with the elbow about 1 (DIS "medium") to 2-3 degrees (DIS "fast")
-over-rotated, the plain flow's within 1 degree of the truth.
+each step): seeded with the model's flow, the loss is least at an over-rotated pose, while the plain
+flow's optimum lies at the true one (docs/notes/2026-12-25-body-shape-and-canonical-fit.md).
 """
 
 import numpy as np
@@ -32,9 +30,8 @@ from avatar.train.njf import consecutive_pairs
 
 # The images' flow of each pair, estimated once: DIS refined to full resolution (flow.zarr's default).
 PLAIN_FLOW = {"preset": "medium", "finest_scale": 0}
-# Forward-backward consistency (pixels) for a pixel's flow to be compared. On the synthetic subjects' train
-# pairs (256 px, DIS as PLAIN_FLOW) it keeps 94% / 76% of the foreground of 00000_random / 00007_fast, with
-# an end-point error against the true flow of 0.45 / 0.97 px there (0.71 / 2.42 px over all the foreground).
+# Forward-backward consistency (pixels) for a pixel's flow to be compared: it keeps most of the foreground
+# and drops the pixels whose estimate is worst (docs/notes/2026-12-25-body-shape-and-canonical-fit.md).
 FB_TOLERANCE_PX = 1.0
 # A vertex's weight from the bilinear sample of the usable mask at it: 0 up to 0.9, 1 from 0.99 (all four
 # taps usable, the former hard threshold), linear between.
