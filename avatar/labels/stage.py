@@ -55,7 +55,7 @@ LABEL_OPTIONS = {
 FLOW_OPTIONS = {
     "method": "dis",  # classical fallback: "dis" or "farneback"
     "dis_preset": "medium",
-    "dis": {"finest_scale": 0},  # DisFlow overrides; refined up to full resolution (more accurate than the preset's half)
+    "dis": {"finest_scale": 0},  # DisFlow overrides; refined up to full resolution (the preset stops at half)
     "farneback": {},  # FarnebackParams overrides
     "waft_stride": DEFAULT_STRIDE,
     "batch_size": 1,
