@@ -153,6 +153,15 @@ def test_config_schema_rejects_unknown_keys(workdir):
     assert "frame_strid" in res.stdout + res.stderr
 
 
+def test_a_renamed_key_names_its_new_name(workdir):
+    (workdir / "config" / "old.yaml").write_text("njf:\n  fine:\n    lam: 2.0\ncanonical:\n  joint_follow: 0.5\n")
+    res = snakemake(workdir, TARGET, "-n", "--configfile", "config/old.yaml")
+    assert res.returncode != 0
+    out = res.stdout + res.stderr
+    assert "config key njf.fine.lam is now njf.fine.screening_weight" in out
+    assert "config key canonical.joint_follow is now canonical.joints_follow_fit" in out
+
+
 def test_rgb_steps_that_do_not_match_the_levels_fail_before_any_job(workdir):
     (workdir / "config" / "levels.yaml").write_text("rendering:\n  rgb_scales: [0.5, 1.0]\n")
     res = snakemake(workdir, TARGET, "-n", "--configfile", "config/levels.yaml")

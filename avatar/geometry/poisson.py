@@ -10,7 +10,7 @@ Screening normalisation (`screen`):
   wave on a flat patch) keeps 1 / (1 + lam w^2 / A) of itself, i.e. half at w = sqrt(A / lam).
   On a body (A ~ 1.7 m^2) lam = 5 (coarse) halves a wave of about 58 cm, lam = 1 (fine) one of about
   1.3 m. Short (wrinkle) scales follow J, while the body-scale shapes that monocular images constrain
-  poorly stay near the rest shape (benchmarks/poisson_recovery.py measures it on meshes).
+  poorly stay near the rest shape (experiments/poisson_recovery.py measures it on meshes).
 - "identity": S = I (the paper taken literally). On a uniform mesh I ~ M / (mean vertex area), so
   the held wavelength scales with the edge length: finer meshes are screened more strongly and
   lam = 5 freezes body-scale deformation on our meshes.

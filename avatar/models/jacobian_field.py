@@ -22,7 +22,7 @@ code with latent-dependent coefficients,
 (U [r,D] and V [12,r] linear maps, P_k [r,6] per joint). It is part of psi(z, theta): the same inputs,
 another layer shape. Why: a pose-dependent fold is a product of a function of the pose (the bend) and
 a function of position (the fold pattern); the MLP, whose pose enters its first layer additively,
-must build that product from ReLUs and learns it slowly (benchmarks/njf_pose_direct_fit.py,
+must build that product from ReLUs and learns it slowly (experiments/njf_pose_direct_fit.py,
 docs/notes/2026-12-25-njf-training.md "What limits the pose dependence"). V is zero-initialised (J = I at step 0
 still) and P starts small and random (std `POSE_INIT`), so V's first gradient (U z) * (P theta) is
 not zero: two zero-initialised factors would stall at the saddle.

@@ -6,7 +6,7 @@ glued to the surface and identical in every frame. Shirt: stripes crossed by a 3
 one checker cell is scale_m / 2 and a shirt stripe scale_m / 3. At the default 0.04 m and 256x256
 (about 134 px per metre at the body) that is 2.7 px and 1.8 px: high contrast, but close to the
 pixel size, so the texture partly aliases and sub-pixel motion changes it (warping a frame onto the
-next by the true flow leaves a visible error; benchmarks/labels_quality.py). The background is a seeded multi-octave colour
+next by the true flow leaves a visible error; experiments/labels_quality.py). The background is a seeded multi-octave colour
 noise with stripes and discs: colourful, but with other statistics than the body.
 """
 

@@ -11,7 +11,11 @@ from snakemake.io import apply_wildcards
 from snakemake.iocontainers import Wildcards
 from snakemake.utils import validate
 
+from avatar.settings import renamed_keys
 
+# A renamed key is named with its new name before the schema would call it unknown.
+if renamed_keys(config):
+    raise WorkflowError("; ".join(renamed_keys(config)))
 validate(config, schema="../../config/schema.yaml")
 
 # A subject's results folder: every path a rule writes for one subject (outputs, logs, benchmarks) is in it.
