@@ -115,11 +115,14 @@ def fresh_run(folder: Path, configs: list[str]) -> float:
     return snakemake(folder, configs)
 
 
-def run(preset: str, runs: int, eps: float, work: Path, twin: bool = False) -> dict:
+def run(preset: str, runs: int, eps: float, work: Path, twin: bool = False, reuse_base: bool = False) -> dict:
     configs = PRESETS[preset]
     work.mkdir(parents=True, exist_ok=True)
     base = work / f"{preset}_base"
-    times = {"base_s": fresh_run(base, configs)}
+    if reuse_base and (base / TARGET).exists():  # a finished base run of this code, kept from before
+        times = {"base_s": None}
+    else:
+        times = {"base_s": fresh_run(base, configs)}
     twins = None
     if twin:
         times["twin_s"] = fresh_run(work / f"{preset}_twin", configs)
@@ -197,6 +200,8 @@ def main(argv=None):
     ap.add_argument("--work", type=Path, default=Path("/tmp/avatar_sensitivity"), help="scratch folder")
     ap.add_argument("--out", type=Path, help="JSON result (default experiments/results/sensitivity_{preset}.json)")
     ap.add_argument("--twin", action="store_true", help="also compare two clean base runs file by file")
+    ap.add_argument("--reuse-base", action="store_true",
+                    help="keep a finished {preset}_base run in --work instead of running it again (same code only)")
     ap.add_argument("--compare", nargs="+", metavar="LABEL=JSON",
                     help="only print the test rows' ranges of earlier results side by side, e.g. before=a.json after=b.json")
     args = ap.parse_args(argv)
@@ -204,7 +209,7 @@ def main(argv=None):
         results = {label: json.loads(Path(path).read_text()) for label, path in (a.split("=", 1) for a in args.compare)}
         print(compare(results))
         return
-    result = run(args.preset, args.runs, args.eps, args.work, args.twin)
+    result = run(args.preset, args.runs, args.eps, args.work, args.twin, args.reuse_base)
     out = args.out or REPO / "experiments" / "results" / f"sensitivity_{args.preset}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1) + "\n")
