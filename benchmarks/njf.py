@@ -72,7 +72,7 @@ def make_trainer(stage: str, verts, faces, rig, cfg_all: dict, T: int, device, c
     H, W = int(round(H * cfg.resolution_scale)), int(round(W * cfg.resolution_scale))
     level = "fine" if coarse_encoder is not None else "coarse"
     model = NJFModel(verts, faces, rig, level=level, resolution=cfg.resolution, channels=cfg.channels,
-                     hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.lam, screen=cfg.screen,
+                     hidden=cfg.hidden, color_hidden=cfg.color_hidden, lam=cfg.screening_weight, screen=cfg.screen,
                      padding=cfg.padding, coarse_encoder=coarse_encoder, device=device)
     K, w2c = camera(H, W, T, device)
     rot = torch.zeros(T, rig.num_joints, 3, device=device)

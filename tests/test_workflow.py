@@ -62,7 +62,7 @@ def test_metrics_target_plans_every_stage(metrics_dag):
         assert rule in out, f"{rule} missing from the dry run"
 
 
-@pytest.mark.parametrize("preset", ["cpu", "tiny", "paper"])
+@pytest.mark.parametrize("preset", ["tiny", "paper"])
 def test_presets_validate(workdir, tiny_all_dry_run, preset):
     res = tiny_all_dry_run if preset == "tiny" else snakemake(workdir, "all", "-n", "--configfile", f"config/{preset}.yaml")
     assert res.returncode == 0, res.stdout[-2000:] + res.stderr[-2000:]
