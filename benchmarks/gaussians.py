@@ -8,7 +8,7 @@ along the normal), opacity U(0.5, 1), random colours, seen from 3 m by a camera 
 to 90% of the height. Forward = rasterize_gaussians (colour, alpha, depth); backward = gradient of a loss on
 colour and alpha w.r.t. means, quaternions, scales, opacities and colours.
 
-Reference, in the same run: the per-pixel Python loop of tests/test_render_gaussians.py (autograd
+Reference, in the same run: the per-pixel Python loop of avatar.render.gaussians_reference (autograd
 backward) on a small scene (--ref-gaussians Gaussians on the same capsule at --ref-res^2); ours renders the
 same small scene, giving `ref_ratio` = ref ms / ours ms and the largest colour difference.
 Load: the 1-minute load average before and after the cases is recorded (the machine may be shared), and
@@ -18,7 +18,6 @@ process's peak resident set (ru_maxrss) is recorded after each case, with the ri
 """
 
 import argparse
-import importlib.util
 import json
 import math
 import os
@@ -26,15 +25,13 @@ import platform
 import resource
 import statistics
 import time
-from pathlib import Path
 
 import torch
 
 from avatar.geometry.rotations import matrix_to_quaternion
 from avatar.render import camera
 from avatar.render.gaussians import rasterize_gaussians
-
-ROOT = Path(__file__).resolve().parents[1]
+from avatar.render.gaussians_reference import reference_render
 
 
 def capsule_scene(G: int, res: int, seed: int = 0, device=None) -> dict:
@@ -99,14 +96,6 @@ def time_ours(scene: dict, res: int, repeats: int, device) -> tuple[float, float
     return statistics.median(fwd[1:]), statistics.median(both[1:]), statistics.median(cpu[1:]), out
 
 
-def load_reference():
-    """The slow per-pixel reference renderer from the tests."""
-    spec = importlib.util.spec_from_file_location("gs_reference", ROOT / "tests" / "test_render_gaussians.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.reference_render
-
-
 def peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: kilobytes
 
@@ -153,7 +142,6 @@ def main() -> None:
               "device": torch.cuda.get_device_name(device) if device.type == "cuda"
               else f"cpu ({platform.processor() or platform.machine()}, {torch.get_num_threads()} threads)"}  # fmt: skip
     if not args.no_ref:
-        reference_render = load_reference()
         scene = {k: v.cpu() for k, v in capsule_scene(ref_g, ref_res).items()}
         _, ours_ms, _, ours = time_ours(scene, ref_res, args.repeats, torch.device("cpu"))
         x = _leaves(scene)
