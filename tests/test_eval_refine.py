@@ -288,7 +288,7 @@ def twist_scene(angles_deg):
     axis by angles_deg [T] at frames 0..T-1: the silhouette and the normals barely change, the texture
     moves (20 degrees: about 10 px). Returns the LBS variant, the true rotations [T,1,3], translation
     [T,3], K [T,3,3], w2c [T,4,4], images [T,H,W,3], masks [T,H,W] and normals [T,H,W,3]."""
-    from tests.test_train_canonical_flow import tube
+    from tests.helpers.meshes import tube
 
     verts, faces, colours = tube(n_along=30, n_around=24, length=0.36, radius=0.1)
     rig = Rig(["root"], np.array([-1]), np.zeros((1, 3), np.float32), np.ones((len(verts), 1), np.float32))

@@ -5,16 +5,7 @@ import torch
 
 import igl
 from avatar.geometry import operators as op
-
-
-def icosphere(level: int, seed: int | None = None, noise: float = 0.0):
-    v, f = igl.icosahedron()
-    if level:
-        v, f = igl.upsample(v, f, number_of_subdivs=level)
-    v = v / np.linalg.norm(v, axis=1, keepdims=True)
-    if seed is not None:
-        v = v + noise * np.random.default_rng(seed).normal(size=v.shape)
-    return np.ascontiguousarray(v), np.ascontiguousarray(f, dtype=np.int64)
+from tests.helpers.meshes import icosphere
 
 
 def grid_patch(n: int = 6, seed: int = 0):

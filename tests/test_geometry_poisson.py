@@ -9,13 +9,7 @@ import torch
 import igl
 from avatar.geometry import operators as op
 from avatar.geometry.poisson import CholeskyFactor, ScreenedPoisson, cholesky_solve
-
-
-def icosphere(level: int):
-    v, f = igl.icosahedron()
-    if level:
-        v, f = igl.upsample(v, f, number_of_subdivs=level)
-    return v / np.linalg.norm(v, axis=1, keepdims=True), f.astype(np.int64)
+from tests.helpers.meshes import icosphere
 
 
 def deform(v):

@@ -5,15 +5,7 @@ from scipy.spatial import cKDTree
 import igl
 from avatar.geometry.remesh import remesh
 from avatar.geometry.subdivide import mesh_quality, subdivide, subdivision_matrix
-
-
-def icosphere(level, scale=(1.0, 1.0, 1.0), noise=0.0, seed=0):
-    v, f = igl.icosahedron()
-    if level:
-        v, f = igl.upsample(v, f, number_of_subdivs=level)
-    v = v / np.linalg.norm(v, axis=1, keepdims=True)
-    v = v + noise * np.random.default_rng(seed).normal(size=v.shape)
-    return v * np.asarray(scale), f.astype(np.int64)
+from tests.helpers.meshes import icosphere
 
 
 def patch(n=5):

@@ -9,16 +9,9 @@ import pytest
 import torch
 
 from avatar.io.pt import PtError, pt_digest, read_pt, write_pt
+from tests.helpers.states import model_state
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def model_state():
-    """A model-like state: nested dicts with int and str keys, tensors of several dtypes, plain values."""
-    g = torch.Generator().manual_seed(0)
-    return {"format": "test", "meta": {"stage": "fine", "lr": 0.01, "seed": (0, 1)},
-            "state_dict": {"w": torch.randn(4, 3, generator=g), "n": torch.arange(5), "mask": torch.ones(2, dtype=torch.bool)},
-            "opt": {"state": {0: {"step": torch.tensor(3.0)}}, "param_groups": [{"lr": 0.01, "params": [0]}]}}
 
 
 def test_equal_state_gives_byte_identical_files_whatever_the_path_or_process(tmp_path):
@@ -28,7 +21,7 @@ def test_equal_state_gives_byte_identical_files_whatever_the_path_or_process(tmp
     write_pt(a, model_state())
     write_pt(b, model_state())
     assert a.read_bytes() == b.read_bytes()
-    script = ("from tests.test_io_pt import model_state; from avatar.io.pt import write_pt; "
+    script = ("from tests.helpers.states import model_state; from avatar.io.pt import write_pt; "
               f"write_pt({str(tmp_path / 'c.pt')!r}, model_state())")
     res = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=REPO,
                          env=dict(os.environ, PYTHONPATH=str(REPO)))

@@ -14,7 +14,7 @@ from avatar.io.store import read_group
 from avatar.labels.classical_normals import DEFAULT_WEIGHT
 from avatar.labels.onnx_model import SignatureError
 from avatar.labels.stage import infer_flow, infer_labels
-from test_labels_onnx import ColourSeg, CopyFlow, FrontalNormals, export
+from tests.helpers.onnx_models import ColourSeg, CopyFlow, FrontalNormals, export
 
 T, H, W = 8, 96, 112
 VEL = np.float32([3.0, 1.0])  # the blob's rigid motion, px per frame
@@ -208,8 +208,6 @@ def test_configured_model_that_is_missing_is_an_error(scene, tmp_path):
 
 def test_segmentation_with_a_dynamic_class_dimension_is_checked(scene, tmp_path):
     path, _, _ = scene
-    from test_labels_onnx import ColourSeg
-
     img = torch.zeros(1, 3, 1024, 768)
     model = tmp_path / "seg24.onnx"
     with warnings.catch_warnings():

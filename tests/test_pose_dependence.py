@@ -19,8 +19,7 @@ from avatar.render.mesh import render_mesh, vertex_normals
 from avatar.body.lbs import lbs
 from avatar.train.njf import NJFConfig, Trainer, optimisers
 from experiments import njf_pose_dependence, njf_pose_oracle, rig_joints
-
-from test_models_njf import JOINTS, toy_body
+from tests.helpers.bodies import JOINTS, toy_body
 
 H = W = 48
 BULGE_M = 0.012  # at a full bend (1 rad)

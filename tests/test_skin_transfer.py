@@ -5,14 +5,9 @@ import scipy.sparse as sp
 import igl
 from avatar.body.skin_transfer import barycentric, transfer_skin_weights
 from avatar.geometry.remesh import remesh
+from tests.helpers.meshes import icosphere
 
 DIRS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1.0]])
-
-
-def icosphere(level):
-    v, f = igl.icosahedron()
-    v, f = igl.upsample(v, f, number_of_subdivs=level)
-    return v / np.linalg.norm(v, axis=1, keepdims=True), f.astype(np.int64)
 
 
 def smooth_weights(points):

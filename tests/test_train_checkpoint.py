@@ -11,7 +11,7 @@ import torch
 from avatar.io.pt import write_pt
 from avatar.io.store import write_group
 from avatar.train.checkpoint import Checkpoint, content_hash, fingerprint, fingerprint_difference
-from tests.test_io_pt import model_state as _state
+from tests.helpers.states import model_state as _state
 
 
 def _store(path, value=1.0):

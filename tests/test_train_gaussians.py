@@ -200,7 +200,7 @@ def test_posed_export_checks_the_frame_before_loading_anything(tmp_path):
     """A frame outside frames.zarr fails with the key, the frame and the count before any model file is
     read (none exists here) or the PLY is written: the job-time check, when frames.zarr was not there
     yet as the DAG was built (tests/test_workflow.py::test_export_frame_out_of_range_fails_before_any_job)."""
-    from test_io_frames import make_frames
+    from tests.helpers.frames import make_frames
 
     write_frames(tmp_path / "frames.zarr", make_frames(T=3, gt=False))
     missing = [tmp_path / name for name in ("gs.pt", "njf.pt", "fine.ply", "rig.zarr")]

@@ -305,7 +305,7 @@ def test_export_frame_out_of_range_fails_before_any_job(workdir):
     """With the subject's frames.zarr on disk, gaussians.export_frame is checked against its frame count
     before the DAG, whatever the target; without it, the dry run plans the frame export (its job checks,
     tests/test_train_gaussians.py::test_posed_export_checks_the_frame_before_loading_anything)."""
-    from test_io_frames import make_frames
+    from tests.helpers.frames import make_frames
 
     from avatar.io.frames import write_frames
 
