@@ -5,6 +5,11 @@ worker at a time, so module fixtures are built once). Each worker keeps to one t
 never oversubscribe two cores. The files with end-to-end runs (marked slow) go first, so the two
 workers start on them together and the short files fill in behind, instead of one long run
 holding up the end of the suite.
+
+Layout, by kind: unit/ tests avatar/ in process (its shared fixtures in unit/conftest.py); workflow/ runs
+the Snakefile in subprocesses (dry runs, DAGs, lint, and the slow end-to-end runs); studies/ tests the
+code of benchmarks/ and experiments/. Builders that several test files use live in helpers/ (imported as
+tests.helpers.*; the repository root is on sys.path, pyproject's pythonpath): no test file imports another.
 """
 
 import os

@@ -1,7 +1,7 @@
 """The slow reference of the Gaussian rasteriser (avatar.render.gaussians): 3DGS written out per pixel.
 
 Per view, per pixel and per Gaussian, with explicit matrices and Python loops; autograd gives the backward.
-For checking the vectorised rasteriser (tests/test_render_gaussians.py) and timing it against
+For checking the vectorised rasteriser (tests/unit/test_render_gaussians.py) and timing it against
 (benchmarks/gaussians.py) on small scenes, never for rendering.
 """
 

@@ -186,7 +186,7 @@ wildcard_constraints:
 
 
 # Readers of SMPL-family poses retarget them to the template: their ingest needs the rig
-# (avatar.datasets.RETARGETING_READERS; tests/test_datasets.py checks the two agree).
+# (avatar.datasets.RETARGETING_READERS; tests/unit/test_datasets.py checks the two agree).
 RETARGETING_READERS = ("smpl_video", "vid2avatar", "instant_avatar", "dna_rendering")
 
 

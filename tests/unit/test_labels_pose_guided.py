@@ -7,8 +7,7 @@ import cv2
 import numpy as np
 import pytest
 
-from avatar.body.template import build_anny_template, export_template
-from avatar.io.frames import write_frames
+from avatar.body.template import build_anny_template
 from avatar.io.store import read_group
 from avatar.labels.classical_masks import MaskParams, classical_masks
 from avatar.labels.pose_guided_masks import (
@@ -123,13 +122,9 @@ def test_implausible_frames_are_named():
 
 
 @pytest.fixture(scope="module")
-def still(tmp_path_factory):
+def still(synthetic_subject):
     """A tiny subject who stands almost still, written as frames.zarr, with the default template."""
-    root = tmp_path_factory.mktemp("still")
-    frames = generate_subject(SynthConfig(n_frames=10, height=96, width=96, subdivide=0, motion="stand_still"))
-    write_frames(root / "frames.zarr", frames)
-    export_template(root / "mesh.ply", root / "rig.zarr")
-    return root, frames
+    return synthetic_subject("still", labels=False, n_frames=10, height=96, width=96, subdivide=0, motion="stand_still")
 
 
 def iou(masks, truth):

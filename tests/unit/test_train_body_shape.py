@@ -8,12 +8,10 @@ import torch
 
 from avatar.body.lbs import lbs
 from avatar.body.rig import read_rig
-from avatar.body.template import anny_rest_shape, build_anny_template, export_template
-from avatar.io.frames import write_frames
+from avatar.body.template import anny_rest_shape, build_anny_template
 from avatar.io.ply import read_ply
 from avatar.io.store import write_group
 from avatar.render.mesh import render_mesh
-from avatar.synth.subject import SynthConfig, generate_subject
 from avatar.train.body_shape import fit_body_shape, grid_scale, logits_from_phenotype, phenotype_from_logits
 
 CHILD = {"age": 0.24}  # about 1.2 m (the template is 1.63 m)
@@ -60,19 +58,15 @@ def test_grid_scale_finds_known_scale():
 
 
 @pytest.fixture(scope="module")
-def child(tmp_path_factory):
+def child(synthetic_subject):
     """A tiny synthetic child with labels from its ground truth (test frames' labels blanked out in a copy)."""
-    root = tmp_path_factory.mktemp("child")
-    frames = generate_subject(SynthConfig(n_frames=10, height=64, width=64, subdivide=0, phenotype=CHILD))
-    write_frames(root / "frames.zarr", frames)
-    write_group(root / "labels.zarr", {"masks": frames.gt.masks, "normals": frames.gt.normals}, {"normal_loss_weight": 1.0})
+    root, frames = synthetic_subject("child", n_frames=10, height=64, width=64, subdivide=0, phenotype=CHILD)
     masks = frames.gt.masks.copy()
     masks[frames.split["test"]] = 255  # nonsense on held-out frames: must change nothing
     write_group(root / "labels_test_corrupted.zarr", {"masks": masks, "normals": frames.gt.normals}, {"normal_loss_weight": 1.0})
     normals = frames.gt.normals.astype(np.float32)  # a 1e-6 change of every normal, as experiments/sensitivity.py makes
     normals += (1e-6 * np.random.default_rng(1).standard_normal(normals.shape)).astype(np.float32)
     write_group(root / "labels_perturbed.zarr", {"masks": frames.gt.masks, "normals": normals}, {"normal_loss_weight": 1.0})
-    export_template(root / "mesh.ply", root / "rig.zarr")
     return root, float(frames.gt.canonical_verts[:, 1].max())
 
 

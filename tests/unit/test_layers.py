@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-AVATAR = Path(__file__).resolve().parents[1] / "avatar"
+AVATAR = Path(__file__).resolve().parents[2] / "avatar"
 
 # Bottom to top. A package imports only packages of lower rows; packages of one row are independent.
 LAYERS = [

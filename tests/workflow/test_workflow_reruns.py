@@ -26,7 +26,7 @@ import zarr
 
 from avatar.io.compare import compare_trees
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SUBJECT = "results/synwild/00000_random"
 TARGET = f"{SUBJECT}/metrics.csv"
 

@@ -11,7 +11,7 @@ import torch
 from avatar.io.pt import PtError, pt_digest, read_pt, write_pt
 from tests.helpers.states import model_state
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 def test_equal_state_gives_byte_identical_files_whatever_the_path_or_process(tmp_path):

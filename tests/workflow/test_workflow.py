@@ -16,24 +16,9 @@ import pytest
 import yaml
 
 from avatar.synth.subject import SynthConfig
+from tests.helpers.workflow import REPO, TARGET, snakemake
 
-REPO = Path(__file__).resolve().parents[1]
-TARGET = "results/synwild/00000_random/metrics.csv"
 BASE = "results/synwild/00000_random"
-
-
-def snakemake(workdir: Path, *args: str, timeout: int = 1800) -> subprocess.CompletedProcess:
-    cmd = [sys.executable, "-m", "snakemake", "--snakefile", str(REPO / "Snakefile"),
-           "--directory", str(workdir), *args]
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env, cwd=workdir)
-
-
-@pytest.fixture
-def workdir(tmp_path):
-    """A fresh working directory with the repository's config (the Snakefile reads config/)."""
-    shutil.copytree(REPO / "config", tmp_path / "config")
-    return tmp_path
 
 
 @pytest.fixture(scope="module")
@@ -183,7 +168,7 @@ def test_missing_subject_without_fallback_fails_clearly(workdir):
 
 
 # One bad subject and one bad dataset name: the schema's name patterns themselves are checked name by
-# name in-process (tests/test_config_schema.py::test_names_that_could_escape_results_fail).
+# name in-process (tests/unit/test_config_schema.py::test_names_that_could_escape_results_fail).
 @pytest.mark.parametrize("dataset, subject", [("synwild", "../../../escaped"), ("../up", "s1")])
 def test_unsafe_names_fail_at_validation_before_any_job(workdir, dataset, subject):
     (workdir / "config" / "names.yaml").write_text(
@@ -304,7 +289,7 @@ def test_a_missing_spread_file_fails_before_any_job(workdir):
 def test_export_frame_out_of_range_fails_before_any_job(workdir):
     """With the subject's frames.zarr on disk, gaussians.export_frame is checked against its frame count
     before the DAG, whatever the target; without it, the dry run plans the frame export (its job checks,
-    tests/test_train_gaussians.py::test_posed_export_checks_the_frame_before_loading_anything)."""
+    tests/unit/test_train_gaussians.py::test_posed_export_checks_the_frame_before_loading_anything)."""
     from tests.helpers.frames import make_frames
 
     from avatar.io.frames import write_frames
@@ -338,7 +323,7 @@ def test_a_failed_frame_export_keeps_the_canonical_ply(workdir):
 
 def test_export_declares_its_ply_sequence(workdir):
     """Every file export writes is a declared output: the PLY sequence is the directory() output
-    export/motion_frames/ (tests/test_export_stage.py::test_export_folder checks that the library writes
+    export/motion_frames/ (tests/unit/test_export_stage.py::test_export_folder checks that the library writes
     nothing else)."""
     from avatar.export.stage import SEQUENCE_DIR
 

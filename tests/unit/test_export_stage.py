@@ -75,7 +75,7 @@ def test_export_folder(tmp_path):
     (tmp_path / "motion_frames" / "mesh_frame_0099.ply").write_text("stale")
     (tmp_path / "mesh_frame_0099.ply").write_text("stale")
     report = export_avatar(avatar, tmp_path, colors, clip, ply_stride=4)
-    # Only what rule export declares (tests/test_workflow.py::test_export_declares_its_ply_sequence).
+    # Only what rule export declares (tests/workflow/test_workflow.py::test_export_declares_its_ply_sequence).
     written = sorted(p.name for p in tmp_path.iterdir())
     assert written == ["avatar.glb", "export.json", "mesh_canonical.ply", SEQUENCE_DIR]
     assert sorted(p.name for p in (tmp_path / SEQUENCE_DIR).iterdir()) == [

@@ -15,7 +15,7 @@ from avatar.labels.flow_cv import DisFlow, FarnebackParams
 from avatar.config_schema import SECTIONS, expected, sync
 from avatar.io.readers import VIDEO_OPTIONS
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 SCHEMA = str(REPO / "config" / "schema.yaml")
 BASE = yaml.safe_load((REPO / "config" / "config.yaml").read_text())
 

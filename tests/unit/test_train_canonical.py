@@ -16,7 +16,6 @@ from avatar.eval.fit_quality import fit_quality
 from avatar.io.frames import read_frames, write_frames
 from avatar.io.ply import read_ply, write_ply
 from avatar.io.store import read_group, write_group
-from avatar.synth.subject import SynthConfig, generate_subject
 from avatar.train import canonical
 from avatar.eval.pose import rotation_error_deg, translation_error_cm
 from avatar.train.canonical import fit_canonical, joint_regressor
@@ -26,13 +25,9 @@ FIT = {"target_faces": 1500, "iterations": 8, "batch_frames": 2, "checkpoint_eve
 
 
 @pytest.fixture(scope="module")
-def subject(tmp_path_factory):
+def subject(synthetic_subject):
     """frames.zarr, labels.zarr (gt masks and normals) and the template of a tiny synthetic subject."""
-    root = tmp_path_factory.mktemp("subject")
-    frames = generate_subject(SynthConfig(n_frames=48, height=128, width=128, subdivide=0))
-    write_frames(root / "frames.zarr", frames)
-    write_group(root / "labels.zarr", {"masks": frames.gt.masks, "normals": frames.gt.normals},
-                {"normal_loss_weight": 1.0})
+    root, frames = synthetic_subject("subject", template=False, n_frames=48, height=128, width=128, subdivide=0)
     # The template already remeshed to the fit's face count: every fit here remeshes again (pymeshlab, the
     # costliest step of a short fit), now from 1.5k faces instead of 27k. Remeshing the full template is
     # test_geometry_remesh's and the workflow end-to-end test's.

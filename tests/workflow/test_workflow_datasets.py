@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 import torch
 
-from tests.test_workflow import REPO, TARGET, snakemake, workdir  # noqa: F401  (fixture)
+from tests.helpers.workflow import REPO, TARGET, snakemake
 
 THREE_FORMATS = """
 datasets:
@@ -43,7 +43,7 @@ datasets:
 """
 
 
-def test_dry_run_three_formats_and_two_generated_subjects(workdir):  # noqa: F811
+def test_dry_run_three_formats_and_two_generated_subjects(workdir):
     (workdir / "config" / "three.yaml").write_text(THREE_FORMATS)
     for folder in ("data/gv/clip1", "data/v2a/seq1"):
         (workdir / folder).mkdir(parents=True)
@@ -142,7 +142,7 @@ def test_tiny_end_to_end_on_real_format_data(reader_runs):
     geometry_rows = metrics[metrics["split"] == "all"]  # no ground truth: no geometry per split
     assert (geometry_rows["n_frames"] == 0).all() and geometry_rows["psnr"].isna().all()
     # Rendering metrics (NJF and Gaussian variants, not run here) use the label masks without ground
-    # truth: tests/test_train_gaussians.py::test_rendering_masks_fall_back_to_the_labels.
+    # truth: tests/unit/test_train_gaussians.py::test_rendering_masks_fall_back_to_the_labels.
     base = workdir / VIDEO
     assert (base / "canonical/coarse.ply").exists()
     report = (base / "canonical/fit_report.json").read_text()

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import torch
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 # A short run through every patched path: add_param_group (the constructor and a later group), zero_grad,
 # step (two groups, a parameter without grad), state_dict, load_state_dict; AdamUniform beside Adam.

@@ -15,21 +15,19 @@ import torch
 
 from avatar.body.lbs import lbs
 from avatar.body.rig import Rig, read_rig, write_rig
-from avatar.body.template import export_template
 from avatar.geometry.subdivide import subdivide
-from avatar.io.frames import read_frames, write_frames
+from avatar.io.frames import read_frames
 from avatar.io.pt import read_pt
 from avatar.io.ply import read_ply, write_ply
 from avatar.io.store import read_group, write_group
 from avatar.models.njf import load_njf
 from avatar.render.mesh import render_mesh
-from avatar.synth.subject import SynthConfig, generate_subject
 from avatar.train import njf
 from avatar.train.canonical import prepare_mesh
 from avatar.train.losses import mask_loss, normal_loss
 from avatar.train.njf import NJFConfig, consecutive_pairs, sample_pairs, train_njf
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 # Small and quick: 64x64 frames, a 1500-face coarse mesh, no LPIPS. The canonical mesh here is the
 # unfitted template (far from the subject), so the shape priors are weaker than the stage's defaults,
@@ -40,14 +38,10 @@ FAST = {"iterations": 40, "batch_pairs": 1, "hidden": 32, "color_hidden": 32, "r
 
 
 @pytest.fixture(scope="module")
-def subject(tmp_path_factory):
+def subject(synthetic_subject):
     """frames (frames 0-9 train, 10-13 test), labels from gt, the remeshed template as canonical mesh."""
-    root = tmp_path_factory.mktemp("njf_subject")
-    frames = generate_subject(SynthConfig(n_frames=14, height=64, width=64, subdivide=0))
-    frames.split = {"train": list(range(10)), "test": list(range(10, 14))}
-    write_frames(root / "frames.zarr", frames)
-    write_group(root / "labels.zarr", {"masks": frames.gt.masks, "normals": frames.gt.normals}, {"normal_loss_weight": 1.0})
-    export_template(root / "mesh.ply", root / "rig.zarr")
+    root, frames = synthetic_subject("njf_subject", split={"train": list(range(10)), "test": list(range(10, 14))},
+                                     n_frames=14, height=64, width=64, subdivide=0)
     tv, tf = read_ply(root / "mesh.ply")
     rig = read_rig(root / "rig.zarr")
     V, F, W, _ = prepare_mesh(tv, tf, rig, 1500)
@@ -409,7 +403,7 @@ def test_stage_defaults_and_unknown_settings():
 def test_variants_default_and_unknown_settings():
     import yaml
 
-    root = Path(__file__).resolve().parents[1] / "config"
+    root = Path(__file__).resolve().parents[2] / "config"
     schema = yaml.safe_load((root / "schema.yaml").read_text())["properties"]["njf"]["properties"]
     config = yaml.safe_load((root / "config.yaml").read_text())["njf"]
     assert schema["variants"]["default"] == config["variants"]

@@ -12,7 +12,6 @@ import torch
 from plyfile import PlyData
 
 from avatar.body.rig import Rig, read_rig, write_rig
-from avatar.body.template import export_template
 from avatar.render.image import psnr
 from avatar.eval.rendering import evaluate_rendering, evaluation_masks
 from avatar.eval.rgb_refine import VariantRenderer, composite, refine_rgb
@@ -24,7 +23,6 @@ from avatar.io.store import read_group, write_group
 from avatar.models.gaussians import GaussianModel, load_gaussians
 from avatar.models.njf import NJFModel, load_njf, save_njf
 from avatar.render.gaussians import face_scales
-from avatar.synth.subject import SynthConfig, generate_subject
 from avatar.train import gaussians as gtrain
 from avatar.train.canonical import prepare_mesh
 from avatar.train.gaussians import GaussianConfig, posed_gaussians, render_gaussians, train_gaussians
@@ -34,14 +32,10 @@ FAST = {"iterations": 24, "hidden": 16, "w_lpips": 0.0, "checkpoint_every": 8, "
 
 
 @pytest.fixture(scope="module")
-def subject(tmp_path_factory):
+def subject(synthetic_subject):
     """48x48 frames (0-7 train, 8-9 test), gt labels, an untrained NJF model (J = I: LBS) on a fine mesh."""
-    root = tmp_path_factory.mktemp("gs_subject")
-    frames = generate_subject(SynthConfig(n_frames=10, height=48, width=48, subdivide=0))
-    frames.split = {"train": list(range(8)), "test": [8, 9]}
-    write_frames(root / "frames.zarr", frames)
-    write_group(root / "labels.zarr", {"masks": frames.gt.masks, "normals": frames.gt.normals}, {"normal_loss_weight": 1.0})
-    export_template(root / "mesh.ply", root / "rig.zarr")
+    root, frames = synthetic_subject("gs_subject", split={"train": list(range(8)), "test": [8, 9]},
+                                     n_frames=10, height=48, width=48, subdivide=0)
     tv, tf = read_ply(root / "mesh.ply")
     rig = read_rig(root / "rig.zarr")
     V, F, W, _ = prepare_mesh(tv, tf, rig, 600)
@@ -199,7 +193,7 @@ def test_canonical_and_posed_exports_are_the_model_at_rest_and_at_the_frame(subj
 def test_posed_export_checks_the_frame_before_loading_anything(tmp_path):
     """A frame outside frames.zarr fails with the key, the frame and the count before any model file is
     read (none exists here) or the PLY is written: the job-time check, when frames.zarr was not there
-    yet as the DAG was built (tests/test_workflow.py::test_export_frame_out_of_range_fails_before_any_job)."""
+    yet as the DAG was built (tests/workflow/test_workflow.py::test_export_frame_out_of_range_fails_before_any_job)."""
     from tests.helpers.frames import make_frames
 
     write_frames(tmp_path / "frames.zarr", make_frames(T=3, gt=False))
