@@ -6,7 +6,7 @@ Adam in `torch._disable_dynamo`, and every built-in step in `_use_grad_for_diffe
 slower than `import torch` itself) on first use, i.e. when the first optimizer is built. Outside
 torch.compile both wrappers only call the function (graph_break is a no-op in eager mode; the disable
 context has no compiled frame to disable), so `eager_optimizers()` makes them call it directly: the
-same arithmetic, bit for bit (tests/test_eager_optim.py). For stage processes, which never compile; any
+same arithmetic, bit for bit (tests/unit/test_eager_optim.py). For stage processes, which never compile; any
 wrapper that is not the one of the torch version this was written for (2.13) is left as it is, so a
 newer torch only costs the import again.
 """
