@@ -24,7 +24,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from avatar.body.lbs import lbs
 from avatar.body.rig import read_rig, read_rig_attrs, write_rig
@@ -34,9 +33,9 @@ from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply, write_ply
 from avatar.render.mesh import render_mesh
-from avatar.train.checkpoint import Checkpoint, fingerprint
 from avatar.train.losses import mask_loss, normal_loss, normal_weights
-from avatar.train.schedule import LR_SCHEDULES, lr_factor
+from avatar.train.loop import Loop, Steps, draw
+from avatar.train.schedule import LR_SCHEDULES
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
 
@@ -150,7 +149,69 @@ def batch_ids(train: np.ndarray, batch_frames: int, seed: int, iteration: int) -
     (seed, iteration), so a resumed run draws the same batches."""
     if batch_frames <= 0 or batch_frames >= len(train):
         return train
-    return np.random.default_rng([seed, iteration]).choice(train, size=batch_frames, replace=False)
+    return train[draw(len(train), batch_frames, seed, iteration)]
+
+
+@dataclasses.dataclass
+class ShapeData:
+    """fit_body_shape's tensors on the device: every frame's targets (masks [T,H,W], normals [T,H,W,3], K [T,3,3],
+    world_to_cam [T,4,4]) and input poses (rot0 [T,J,3], trans0 [T,3]), the template's faces [F,3], skin
+    weights [N,J] and parents [J]."""
+
+    masks: torch.Tensor
+    normals: torch.Tensor
+    K: torch.Tensor
+    normal_weight: float
+    w2c: torch.Tensor
+    rot0: torch.Tensor
+    trans0: torch.Tensor
+    faces: torch.Tensor
+    weights: torch.Tensor
+    parents: torch.Tensor
+
+    def posed_unscaled(self, phen: dict, ids: torch.Tensor) -> torch.Tensor:
+        """Anny's body at phenotype `phen` ({label: [1]}) posed at frames ids [B]: [B,N,3], no scale or translation."""
+        device = self.faces.device
+        v, j = anny_rest_shape({k: p.to(device) for k, p in phen.items()})
+        zero = torch.zeros(len(ids), 3, device=device)
+        return lbs(v[0].float(), self.weights, self.rot0[ids], zero, j[0].float(), self.parents)
+
+    def iou(self, posed: torch.Tensor, ids: torch.Tensor) -> float:
+        """Mean silhouette IoU of bodies posed [B,N,3] (world) at frames ids [B] against their masks."""
+        H, W = self.masks.shape[1:]
+        out = render_mesh(posed, self.faces, self.K[ids], self.w2c[ids], H, W, antialias=False)
+        return float(silhouette_iou(out["mask"], self.masks[ids]).mean())
+
+
+class ShapeSteps(Steps):
+    """fit_body_shape's Adam steps: the batch's bodies at the model's phenotype and scale, rendered against the labels."""
+
+    show = {"scale": ".3f"}
+
+    def __init__(self, cfg: ShapeConfig, data: ShapeData, model: ShapeModel, opt, train: np.ndarray):
+        self.cfg, self.data, self.model, self.train = cfg, data, model, train
+        self.optimisers, self.rates = [opt], [(cfg.lr_shape, cfg.lr_trans)]
+        self.logit0 = model.logits.detach().clone()
+
+    def terms(self, iteration: int) -> dict[str, torch.Tensor]:
+        cfg, d, model = self.cfg, self.data, self.model
+        H, W = d.masks.shape[1:]
+        ids = torch.as_tensor(batch_ids(self.train, cfg.batch_frames, cfg.seed, iteration), device=d.faces.device)
+        posed = model.scale().float() * d.posed_unscaled(model.phenotype(), ids) + (d.trans0[ids] + model.d_trans[ids])[:, None]
+        out = render_mesh(posed, d.faces, d.K[ids], d.w2c[ids], H, W)
+        valid = normal_weights(out["mask"], d.masks[ids])
+        return {
+            "mask": cfg.w_mask * mask_loss(out["mask"], d.masks[ids]),
+            "normal": cfg.w_normal * d.normal_weight * normal_loss(out["normals"], d.normals[ids], valid),
+            "trans": cfg.w_trans * model.d_trans[ids].pow(2).sum(-1).mean(),
+            "phenotype": cfg.w_phenotype * (torch.sigmoid(model.logits) - torch.sigmoid(self.logit0)).pow(2).sum().float(),
+        }
+
+    def save(self) -> dict:
+        return {"model": self.model.state_dict(), "opt": self.optimisers[0].state_dict()}
+
+    def row(self) -> dict:
+        return {"scale": self.model.scale().item()}
 
 
 def _check_template(mesh_path, rig_path, verts: np.ndarray) -> dict[str, float]:
@@ -183,80 +244,42 @@ def fit_body_shape(frames_path, labels_path, mesh_path, rig_path, outputs: dict,
     if frames.J != rig.num_joints:
         raise ValueError(f"{frames_path}: poses have {frames.J} joints but {rig_path} has {rig.num_joints}")
     phen0 = _check_template(mesh_path, rig_path, t_verts)
-
-    faces = torch.as_tensor(t_faces, device=device)
-    weights = torch.as_tensor(rig.weights, dtype=torch.float32, device=device)
-    parents = torch.as_tensor(rig.parents, device=device)
-    w2c = torch.as_tensor(frames.world_to_cam, dtype=torch.float32, device=device)
-    rot0 = torch.as_tensor(frames.rotations, dtype=torch.float32, device=device)
-    trans0 = torch.as_tensor(frames.translation, dtype=torch.float32, device=device)
-
-    def posed_unscaled(phen: dict, ids: torch.Tensor) -> torch.Tensor:  # [B,N,3], no translation
-        v, j = anny_rest_shape({k: p.to(device) for k, p in phen.items()})
-        zero = torch.zeros(len(ids), 3, device=device)
-        return lbs(v[0].float(), weights, rot0[ids], zero, j[0].float(), parents)
+    f32 = dict(dtype=torch.float32, device=device)
+    data = ShapeData(masks, normals, K, normal_weight, torch.as_tensor(frames.world_to_cam, **f32),
+                     torch.as_tensor(frames.rotations, **f32), torch.as_tensor(frames.translation, **f32),
+                     torch.as_tensor(t_faces, device=device), torch.as_tensor(rig.weights, **f32),
+                     torch.as_tensor(rig.parents, device=device))
 
     # Scale grid on the template's own phenotype.
     gids = torch.as_tensor(train[np.unique(np.linspace(0, len(train) - 1, min(cfg.grid_frames, len(train))).round().astype(int))], device=device)
     phen0_t = {k: torch.tensor([v], dtype=torch.float64) for k, v in phen0.items()}
     with torch.no_grad():
-        posed0 = posed_unscaled(phen0_t, gids)
+        posed0 = data.posed_unscaled(phen0_t, gids)
     scales = np.linspace(cfg.scale_min, cfg.scale_max, cfg.scale_candidates)
-    scale0, grid_ious = grid_scale(posed0, trans0[gids], faces, K[gids], w2c[gids], masks[gids], H, Wd, scales)
-    log.info("scale grid: best %.3f (IoU %.3f; template IoU at scale 1: %.3f)", scale0, max(grid_ious),
-             float(silhouette_iou(render_mesh(posed0 + trans0[gids][:, None], faces, K[gids], w2c[gids], H, Wd, antialias=False)["mask"], masks[gids]).mean()))
+    scale0, grid_ious = grid_scale(posed0, data.trans0[gids], data.faces, K[gids], data.w2c[gids], masks[gids], H, Wd, scales)
+    iou_before = data.iou(posed0 + data.trans0[gids][:, None], gids)
+    log.info("scale grid: best %.3f (IoU %.3f; template IoU at scale 1: %.3f)", scale0, max(grid_ious), iou_before)
 
     model = ShapeModel(phen0, scale0, frames.T).to(device)
-    logit0 = model.logits.detach().clone()
     opt = torch.optim.Adam([{"params": [model.logits, model.log_scale], "lr": cfg.lr_shape},
                             {"params": [model.d_trans], "lr": cfg.lr_trans}], eps=cfg.adam_eps)
-    ckpt = Checkpoint(outputs["checkpoint"], fingerprint(
-        {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path},
-        dataclasses.asdict(cfg)), stage="fit_body_shape")
-    start, curves = 0, []
-    state = ckpt.load()
+    steps = ShapeSteps(cfg, data, model, opt, train)  # before resuming: its phenotype prior is the template's
+    loop = Loop("fit_body_shape", cfg, outputs["checkpoint"],
+                {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path})
+    state = loop.resume()
     if state is not None:
         model.load_state_dict(state["model"])
         opt.load_state_dict(state["opt"])
-        start, curves = state["iteration"], state["curves"]
-
-    bar = tqdm(range(start, cfg.iterations), desc="fit_body_shape", initial=start, total=cfg.iterations)
-    for it in bar:
-        for group, lr in zip(opt.param_groups, (cfg.lr_shape, cfg.lr_trans)):
-            group["lr"] = lr * lr_factor(cfg.lr_schedule, it, cfg.iterations)
-        ids = torch.as_tensor(batch_ids(train, cfg.batch_frames, cfg.seed, it), device=device)
-        posed = model.scale().float() * posed_unscaled(model.phenotype(), ids) + (trans0[ids] + model.d_trans[ids])[:, None]
-        out = render_mesh(posed, faces, K[ids], w2c[ids], H, Wd)
-        valid = normal_weights(out["mask"], masks[ids])
-        terms = {
-            "mask": cfg.w_mask * mask_loss(out["mask"], masks[ids]),
-            "normal": cfg.w_normal * normal_weight * normal_loss(out["normals"], normals[ids], valid),
-            "trans": cfg.w_trans * model.d_trans[ids].pow(2).sum(-1).mean(),
-            "phenotype": cfg.w_phenotype * (torch.sigmoid(model.logits) - torch.sigmoid(logit0)).pow(2).sum().float(),
-        }
-        loss = sum(terms.values())
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"fit_body_shape: loss became {loss.item()} at iteration {it}: {terms}")
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        if it % cfg.log_every == 0 or it == cfg.iterations - 1:
-            curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()},
-                           "scale": model.scale().item()})
-            bar.set_postfix(loss=f"{loss.item():.4f}", scale=f"{model.scale().item():.3f}")
-        if (it + 1) % cfg.checkpoint_every == 0 and it + 1 < cfg.iterations:
-            ckpt.save({"iteration": it + 1, "curves": curves, "model": model.state_dict(), "opt": opt.state_dict()})
+    loop.run(steps)
 
     with torch.no_grad():
         phen = {k: float(v) for k, v in model.phenotype().items()}
         scale = float(model.scale())
-        iou_before = float(silhouette_iou(render_mesh(posed0 + trans0[gids][:, None], faces, K[gids], w2c[gids], H, Wd, antialias=False)["mask"], masks[gids]).mean())
-        posed = scale * posed_unscaled(model.phenotype(), gids) + (trans0[gids] + model.d_trans[gids])[:, None]
-        iou_after = float(silhouette_iou(render_mesh(posed, faces, K[gids], w2c[gids], H, Wd, antialias=False)["mask"], masks[gids]).mean())
+        posed = scale * data.posed_unscaled(model.phenotype(), gids) + (data.trans0[gids] + model.d_trans[gids])[:, None]
+        iou_after = data.iou(posed, gids)
         d_trans = model.d_trans[torch.as_tensor(train, device=device)].cpu().numpy()
     shaped = build_anny_template(phen)  # Anny's own body, joints and weights at the fitted phenotype
     verts = shaped.verts * np.float32(scale)
-    rig_out = dataclasses.replace(shaped.rig, rest_joints=shaped.rig.rest_joints * np.float32(scale))
     report = {
         "phenotype": phen, "template_phenotype": phen0, "global_scale": scale, "grid_scale": scale0,
         "height_m": float(verts[:, 1].max() - verts[:, 1].min()),
@@ -265,14 +288,19 @@ def fit_body_shape(frames_path, labels_path, mesh_path, rig_path, outputs: dict,
         "silhouette_iou_template": iou_before, "silhouette_iou_shaped": iou_after,
         "translation_correction_cm_mean": float(100 * np.linalg.norm(d_trans, axis=1).mean()),
         "translation_correction_m": {str(int(t)): d_trans[i].tolist() for i, t in enumerate(train)},
-        "final_loss": curves[-1] if curves else None,
+        "final_loss": loop.final_loss,
     }
     log.info("shape report: %s", json.dumps({k: v for k, v in report.items() if k != "translation_correction_m"}))
-    provenance = {**shaped.provenance, "stage": "fit_body_shape", "global_scale": scale,
-                  "config": dataclasses.asdict(cfg), "template": str(mesh_path)}
-    write_ply(outputs["mesh"], verts, shaped.faces)
+    write_shaped(outputs, shaped, scale, report, {"config": dataclasses.asdict(cfg), "template": str(mesh_path)})
+    loop.finish()
+    return report
+
+
+def write_shaped(outputs: dict, shaped, scale: float, report: dict, provenance: dict) -> None:
+    """The shaped template (Anny's body `shaped` scaled by `scale`) -> outputs mesh and rig, and the report."""
+    rig_out = dataclasses.replace(shaped.rig, rest_joints=shaped.rig.rest_joints * np.float32(scale))
+    provenance = {**shaped.provenance, "stage": "fit_body_shape", "global_scale": scale, **provenance}
+    write_ply(outputs["mesh"], shaped.verts * np.float32(scale), shaped.faces)
     write_rig(outputs["rig"], rig_out, attrs={"provenance": provenance})
     with atomic_path(outputs["report"]) as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2))
-    ckpt.clear()
-    return report
