@@ -26,7 +26,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from avatar.body.lbs import lbs
 from avatar.body.rig import Rig, check_pose_joints, read_rig, write_rig
@@ -42,8 +41,7 @@ from avatar.io.frames import read_frames
 from avatar.io.ply import read_ply, write_ply
 from avatar.io.store import write_group
 from avatar.render.mesh import render_mesh
-from avatar.train.checkpoint import Checkpoint, fingerprint
-from avatar.train.curves import write_curves
+from avatar.train.loop import Loop, Steps, draw
 from avatar.train.losses import laplacian_loss, mask_loss, normal_loss, normal_weights
 from avatar.train.njf import scaled_images
 from avatar.train.pose_flow import PairFlow, flow_estimator
@@ -184,6 +182,147 @@ def shape_translations(report_path, train: np.ndarray) -> np.ndarray:
     return d
 
 
+@dataclasses.dataclass
+class CanonicalData:
+    """fit_canonical's tensors on the device, rows by position in the train split: targets (masks [n,H,W],
+    normals [n,H,W,3], K [n,3,3], world_to_cam [n,4,4]), start poses (rot0 [n,J,3], trans0 [n,3]), the remeshed
+    template (x0 [N,3], faces [F,3], skin weights [N,J], uniform Laplacian `lap`), its rig (rest joints [J,3],
+    parents [J], joint regressor [J,N]) and the pose parameterisation (pose_mask [J,1], bone axes [J,3])."""
+
+    masks: torch.Tensor
+    normals: torch.Tensor
+    K: torch.Tensor
+    normal_weight: float
+    w2c: torch.Tensor
+    rot0: torch.Tensor
+    trans0: torch.Tensor
+    x0: torch.Tensor
+    faces: torch.Tensor
+    weights: torch.Tensor
+    lap: torch.Tensor
+    rest_joints0: torch.Tensor
+    parents: torch.Tensor
+    regressor: torch.Tensor
+    pose_mask: torch.Tensor
+    axes: torch.Tensor
+    joints_follow_fit: float
+
+    def rest_joints(self, x: torch.Tensor) -> torch.Tensor:
+        """[J,3] for vertices x [N,3] (FitConfig.joints_follow_fit)."""
+        return self.rest_joints0 + self.joints_follow_fit * (self.regressor @ (x - self.x0))
+
+
+def canonical_data(frames, train: np.ndarray, targets: tuple, trans_start: np.ndarray, rig: Rig, V0, F, W,
+                   cfg: FitConfig, device) -> CanonicalData:
+    """CanonicalData of the train frames `train` [n]: targets = load_targets' (masks, normals, K, normal weight),
+    trans_start [n,3] their start translations, V0 [N,3], F [F,3], W [N,J] the remeshed template."""
+    masks, normals, K, normal_weight = targets
+    f32 = dict(dtype=torch.float32, device=device)
+    return CanonicalData(
+        masks, normals, K, normal_weight, torch.as_tensor(frames.world_to_cam[train], **f32),
+        torch.as_tensor(frames.rotations[train], **f32), torch.as_tensor(trans_start, device=device),
+        torch.as_tensor(V0, device=device), torch.as_tensor(F, device=device), torch.as_tensor(W, device=device),
+        to_torch_sparse(uniform_laplacian(F, len(V0)), device=device, dtype=torch.float32),
+        torch.as_tensor(rig.rest_joints, **f32), torch.as_tensor(rig.parents, device=device),
+        torch.as_tensor(joint_regressor(W), device=device),
+        torch.as_tensor(corrected_joints(rig, cfg.pose_joints), **f32)[:, None],
+        torch.as_tensor(bone_axes(rig), device=device), cfg.joints_follow_fit)
+
+
+class CanonicalSteps(Steps):
+    """fit_canonical's steps: a batch of frames rendered against the labels; the poses fitted from step start_pose
+    on, with the temporal prior and the flow term (PairFlow or None) over every train frame."""
+
+    show = {"mask": ".4f"}
+
+    def __init__(self, cfg: FitConfig, data: CanonicalData, model: CanonicalModel, opt_verts, opt_pose,
+                 flow: PairFlow | None):
+        self.cfg, self.data, self.model, self.flow = cfg, data, model, flow
+        self.opt_verts, self.opt_pose = opt_verts, opt_pose
+        self.optimisers = [opt_verts, opt_pose]
+        self.n = len(data.rot0)
+        self.start_pose = int(np.ceil(cfg.pose_start * cfg.iterations))  # the first step that fits poses
+
+    def terms(self, iteration: int) -> dict[str, torch.Tensor]:
+        cfg, d, model, it = self.cfg, self.data, self.model, iteration
+        # Batches depend only on (seed, iteration), so a resumed run repeats an uninterrupted one.
+        ids = self.ids = torch.as_tensor(draw(self.n, cfg.batch_frames, cfg.seed, it), device=d.faces.device)
+        self.posing = it >= self.start_pose
+        self.flowing = flowing = self.flow is not None and self.posing
+        H, Wd = d.masks.shape[1:]
+        x = model.verts()
+        joints = d.rest_joints(x)
+        smooth = x.sum() * 0.0
+        if cfg.w_smooth > 0 or flowing:  # these terms need every train frame's pose; the batch takes its rows
+            rot_all = corrected_rotations(d.rot0, model.d_rot, d.pose_mask, d.axes)
+            if cfg.w_smooth > 0:
+                smooth = temporal_prior(axis_angle_to_matrix(rot_all), d.trans0 + model.d_trans, cfg.smooth_frames)
+            rot = rot_all[ids]
+        else:
+            rot = corrected_rotations(d.rot0[ids], model.d_rot[ids], d.pose_mask, d.axes)
+        posed = lbs(x, d.weights, rot, d.trans0[ids] + model.d_trans[ids], joints, d.parents)
+        out = render_mesh(posed, d.faces, d.K[ids], d.w2c[ids], H, Wd)
+        valid = normal_weights(out["mask"], d.masks[ids])
+        terms = {
+            "mask": cfg.w_mask * mask_loss(out["mask"], d.masks[ids]),
+            "normal": cfg.w_normal * d.normal_weight * normal_loss(out["normals"], d.normals[ids], valid),
+            "laplacian": cfg.w_laplacian * laplacian_loss(d.lap, x - d.x0),
+            "pose": cfg.w_pose * model.d_rot[ids].pow(2).sum(-1).mean() + cfg.w_trans * model.d_trans[ids].pow(2).sum(-1).mean(),
+            "smooth": cfg.w_smooth * smooth,
+            "flow": x.sum() * 0.0,
+        }
+        if flowing:
+            terms["flow"] = self.flow_term(it, x, joints, rot_all)
+        return terms
+
+    def flow_term(self, it: int, x: torch.Tensor, joints: torch.Tensor, rot_all: torch.Tensor) -> torch.Tensor:
+        """The weighted flow term of step `it`: the shape held, the flow observes the motion (a pose term)."""
+        cfg, d, flow = self.cfg, self.data, self.flow
+        trans_all = d.trans0 + self.model.d_trans
+        if flow.visible is None or (it - self.start_pose) % cfg.flow_visibility_every == 0:
+            with torch.no_grad():
+                flow.update_visibility(lbs(x, d.weights, rot_all, trans_all, joints, d.parents), d.faces, d.K, d.w2c)
+        rows = flow.batch(cfg.flow_pairs, cfg.seed, it)
+        pair_ids = torch.as_tensor(flow.pairs[rows].T.reshape(-1), device=x.device)  # [2k]: the t-1 frames, then the t frames
+        k = len(rows)
+        posed_pairs = lbs(x.detach(), d.weights, rot_all[pair_ids], trans_all[pair_ids], joints.detach(), d.parents)
+        prev, nxt = pair_ids[:k], pair_ids[k:]
+        return cfg.w_flow * flow.loss(rows, posed_pairs[:k], posed_pairs[k:], d.K[prev], d.K[nxt], d.w2c[prev], d.w2c[nxt])
+
+    def update(self, iteration: int) -> None:
+        self.opt_verts.step()
+        if self.posing:
+            # Without the temporal prior and the flow term only the batch's frames have a gradient: Adam's
+            # momentum must not push the others, so they are put back.
+            frozen = None if self.cfg.w_smooth > 0 or self.flowing else np.setdiff1d(np.arange(self.n), self.ids.cpu().numpy())
+            step_frozen(self.opt_pose, [self.model.d_rot, self.model.d_trans], frozen)
+
+    def save(self) -> dict:
+        return {"model": self.model.state_dict(), "opt_verts": self.opt_verts.state_dict(),
+                "opt_pose": self.opt_pose.state_dict(), "flow_visible": None if self.flow is None else self.flow.visible}
+
+    def load(self, state: dict) -> None:
+        """Back to a checkpoint's state (`save`'s entries)."""
+        self.model.load_state_dict(state["model"])
+        self.opt_verts.load_state_dict(state["opt_verts"])
+        self.opt_pose.load_state_dict(state["opt_pose"])
+        if self.flow is not None and state.get("flow_visible") is not None:
+            self.flow.visible = state["flow_visible"].to(self.data.faces.device, torch.float32)
+
+    @torch.no_grad()
+    def fitted(self, rotations: np.ndarray, translation: np.ndarray, train: np.ndarray):
+        """(vertices [N,3], rest joints [J,3], rotations [T,J,3], translation [T,3]) as numpy float32: the fitted
+        shape, and every frame's input poses [T,J,3], [T,3] with the train rows replaced by the fitted ones."""
+        d, model = self.data, self.model
+        x = model.verts()
+        joints = d.rest_joints(x)
+        rotations = rotations.astype(np.float32).copy()  # [T,J,3]: test rows keep the input poses
+        translation = translation.astype(np.float32).copy()  # [T,3]
+        rotations[train] = corrected_rotations(d.rot0, model.d_rot, d.pose_mask, d.axes).cpu().numpy()
+        translation[train] = (d.trans0 + model.d_trans).cpu().numpy()
+        return x.cpu().numpy(), joints.cpu().numpy(), rotations, translation
+
+
 def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, options: dict | None = None,
                   shape_report=None, waft_model: str | None = None, base_mesh_path=None) -> dict:
     """Fit the canonical mesh and poses; write every artifact named in `outputs`.
@@ -200,8 +339,8 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     device = get_device()
     frames = read_frames(frames_path, gt=False)
     train = np.asarray(frames.split["train"], dtype=np.int64)  # [n] fitted frames, in time order
-    masks, normals, K, normal_weight = load_targets(labels_path, frames, cfg.resolution_scale, device, train)
-    H, Wd = masks.shape[1:]
+    targets = load_targets(labels_path, frames, cfg.resolution_scale, device, train)
+    H, Wd = targets[0].shape[1:]
     n = len(train)
 
     t_verts, t_faces = read_ply(mesh_path)
@@ -216,141 +355,46 @@ def fit_canonical(frames_path, labels_path, mesh_path, rig_path, outputs: dict, 
     V0, F, W, matched = prepare_mesh(t_verts, t_faces, rig, cfg.target_faces, base_verts)
 
     # Everything below is indexed by position in `train`, not by frame id.
-    w2c = torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32, device=device)
-    rot0 = torch.as_tensor(frames.rotations[train], dtype=torch.float32, device=device)
     trans_start = frames.translation[train].astype(np.float32)  # [n,3]
     if shape_report is not None:
         trans_start = trans_start + shape_translations(shape_report, train)
-    trans0 = torch.as_tensor(trans_start, device=device)
-
+    data = canonical_data(frames, train, targets, trans_start, rig, V0, F, W, cfg, device)
     model = CanonicalModel(V0, F, n, frames.J, cfg.smooth_lambda).to(device)
-    faces_t = torch.as_tensor(F, device=device)
-    weights_t = torch.as_tensor(W, device=device)
-    regressor = torch.as_tensor(joint_regressor(W), device=device)
-    rest_joints0 = torch.as_tensor(rig.rest_joints, dtype=torch.float32, device=device)
-    parents = torch.as_tensor(rig.parents, device=device)
-    x0 = torch.as_tensor(V0, device=device)
-
-    def rest_joints(x: torch.Tensor) -> torch.Tensor:  # [J,3] for vertices x [N,3] (FitConfig.joints_follow_fit)
-        return rest_joints0 + cfg.joints_follow_fit * (regressor @ (x - x0))
-
-    pose_mask = torch.as_tensor(corrected_joints(rig, cfg.pose_joints), dtype=torch.float32, device=device)[:, None]
-    axes = torch.as_tensor(bone_axes(rig), device=device)
-    lap = to_torch_sparse(uniform_laplacian(F, len(V0)), device=device, dtype=torch.float32)
     opt_verts = AdamUniform([model.u], lr=cfg.lr_verts)
     opt_pose = torch.optim.Adam([model.d_rot, model.d_trans], lr=cfg.lr_pose)
 
     flow = None
     if cfg.w_flow > 0:
-        flow = PairFlow(train, scaled_images(frames.images[train], H, Wd, device), masks, flow_estimator(waft_model))
+        flow = PairFlow(train, scaled_images(frames.images[train], H, Wd, device), data.masks, flow_estimator(waft_model))
         if len(flow) == 0:
             raise ValueError(f"{frames_path}: canonical.w_flow > 0 but the train split {train[:10].tolist()} has no "
                              "two consecutive frames")
 
-    ckpt = Checkpoint(outputs["checkpoint"], fingerprint(
-        {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path,
-         **({"base_mesh": base_mesh_path} if base_mesh_path is not None else {}),
-         **({"shape_report": shape_report} if shape_report is not None else {}),
-         **({"waft": waft_model} if waft_model and flow is not None else {})},
-        dataclasses.asdict(cfg)), stage="fit_canonical")
-    start, curves = 0, []
-    state = ckpt.load()
+    steps = CanonicalSteps(cfg, data, model, opt_verts, opt_pose, flow)
+    loop = Loop("fit_canonical", cfg, outputs["checkpoint"], {
+        "frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path,
+        **({"base_mesh": base_mesh_path} if base_mesh_path is not None else {}),
+        **({"shape_report": shape_report} if shape_report is not None else {}),
+        **({"waft": waft_model} if waft_model and flow is not None else {})})
+    state = loop.resume()
     if state is not None:
-        model.load_state_dict(state["model"])
-        opt_verts.load_state_dict(state["opt_verts"])
-        opt_pose.load_state_dict(state["opt_pose"])
-        start, curves = state["iteration"], state["curves"]
-        if flow is not None and state.get("flow_visible") is not None:
-            flow.visible = state["flow_visible"].to(device, torch.float32)
+        steps.load(state)
+    loop.run(steps)
 
-    start_pose = int(np.ceil(cfg.pose_start * cfg.iterations))  # the first step that fits poses
-    bar = tqdm(range(start, cfg.iterations), desc="fit_canonical", initial=start, total=cfg.iterations)
-    for it in bar:
-        # Batches depend only on (seed, iteration), so a resumed run repeats an uninterrupted one.
-        ids = np.random.default_rng([cfg.seed, it]).choice(n, size=min(cfg.batch_frames, n), replace=False)
-        ids = torch.as_tensor(ids, device=device)
-        posing = it >= start_pose
-        flowing = flow is not None and posing
-        x = model.verts()
-        joints = rest_joints(x)
-        smooth = x.sum() * 0.0
-        if cfg.w_smooth > 0 or flowing:  # these terms need every train frame's pose; the batch takes its rows
-            rot_all = corrected_rotations(rot0, model.d_rot, pose_mask, axes)
-            if cfg.w_smooth > 0:
-                smooth = temporal_prior(axis_angle_to_matrix(rot_all), trans0 + model.d_trans, cfg.smooth_frames)
-            rot = rot_all[ids]
-        else:
-            rot = corrected_rotations(rot0[ids], model.d_rot[ids], pose_mask, axes)
-        posed = lbs(x, weights_t, rot, trans0[ids] + model.d_trans[ids], joints, parents)
-        out = render_mesh(posed, faces_t, K[ids], w2c[ids], H, Wd)
-        valid = normal_weights(out["mask"], masks[ids])
-        terms = {
-            "mask": cfg.w_mask * mask_loss(out["mask"], masks[ids]),
-            "normal": cfg.w_normal * normal_weight * normal_loss(out["normals"], normals[ids], valid),
-            "laplacian": cfg.w_laplacian * laplacian_loss(lap, x - x0),
-            "pose": cfg.w_pose * model.d_rot[ids].pow(2).sum(-1).mean() + cfg.w_trans * model.d_trans[ids].pow(2).sum(-1).mean(),
-            "smooth": cfg.w_smooth * smooth,
-            "flow": x.sum() * 0.0,
-        }
-        if flowing:  # the shape held: the flow observes the motion, a pose term
-            trans_all = trans0 + model.d_trans
-            if flow.visible is None or (it - start_pose) % cfg.flow_visibility_every == 0:
-                with torch.no_grad():
-                    flow.update_visibility(lbs(x, weights_t, rot_all, trans_all, joints, parents), faces_t, K, w2c)
-            rows = flow.batch(cfg.flow_pairs, cfg.seed, it)
-            pair_ids = torch.as_tensor(flow.pairs[rows].T.reshape(-1), device=device)  # [2k]: the t-1 frames, then the t frames
-            k = len(rows)
-            posed_pairs = lbs(x.detach(), weights_t, rot_all[pair_ids], trans_all[pair_ids], joints.detach(), parents)
-            prev, nxt = pair_ids[:k], pair_ids[k:]
-            terms["flow"] = cfg.w_flow * flow.loss(rows, posed_pairs[:k], posed_pairs[k:], K[prev], K[nxt], w2c[prev], w2c[nxt])
-        loss = sum(terms.values())
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"fit_canonical: loss became {loss.item()} at iteration {it}: {terms}")
-        opt_verts.zero_grad()
-        opt_pose.zero_grad()
-        loss.backward()
-        opt_verts.step()
-        if posing:
-            # Without the temporal prior and the flow term only the batch's frames have a gradient: Adam's
-            # momentum must not push the others, so they are put back.
-            frozen = None if cfg.w_smooth > 0 or flowing else np.setdiff1d(np.arange(n), ids.cpu().numpy())
-            step_frozen(opt_pose, [model.d_rot, model.d_trans], frozen)
-        if it % cfg.log_every == 0 or it == cfg.iterations - 1:
-            curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
-            bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
-        if (it + 1) % cfg.checkpoint_every == 0 and it + 1 < cfg.iterations:
-            ckpt.save({
-                "iteration": it + 1, "curves": curves, "model": model.state_dict(),
-                "opt_verts": opt_verts.state_dict(), "opt_pose": opt_pose.state_dict(),
-                "flow_visible": None if flow is None else flow.visible,
-            })
-
-    with torch.no_grad():
-        x = model.verts()
-        joints = rest_joints(x)
-        rotations = frames.rotations.astype(np.float32).copy()  # [T,J,3]: test rows keep the input poses
-        translation = frames.translation.astype(np.float32).copy()  # [T,3]
-        rotations[train] = corrected_rotations(rot0, model.d_rot, pose_mask, axes).cpu().numpy()
-        translation[train] = (trans0 + model.d_trans).cpu().numpy()
-    verts = x.cpu().numpy()
-    fitted_rig = Rig(list(rig.joint_names), rig.parents.copy(), joints.cpu().numpy(), W)
-
+    verts, joints, rotations, translation = steps.fitted(frames.rotations, frames.translation, train)
     report = {"faces": int(len(F)), "vertices": int(len(V0)), "iterations": cfg.iterations,
               "fitted_frames": int(n), "skin_weights_matched": float(np.mean(matched)),
-              "final_loss": curves[-1] if curves else None}
+              "final_loss": loop.final_loss}
     log.info("fit report: %s", json.dumps(report))
-
     provenance = {"stage": "fit_canonical", "config": dataclasses.asdict(cfg), "template": str(mesh_path),
                   "shape_report": None if shape_report is None else str(shape_report)}
     write_ply(outputs["mesh"], verts, F)
-    write_rig(outputs["rig"], fitted_rig, attrs={"provenance": provenance})
+    write_rig(outputs["rig"], Rig(list(rig.joint_names), rig.parents.copy(), joints, W), attrs={"provenance": provenance})
     write_group(outputs["poses"], {"rotations": rotations, "translation": translation},
                 attrs={"provenance": provenance, "fitted_frames": train.tolist(),
                        "layout": "rotations [T,J,3] axis-angle local; translation [T,3] metres; "
                                  "rows fitted_frames (the train split) are fitted, the others are the input poses"})
-    write_curves(curves, outputs["curves_csv"], outputs["curves_png"], "fit_canonical")
     with atomic_path(outputs["report"]) as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2))
-    ckpt.clear()  # done: nothing left to resume
+    loop.finish(outputs["curves_csv"], outputs["curves_png"])  # curves written; nothing left to resume
     return report
-
