@@ -57,7 +57,6 @@ from pathlib import Path
 import numpy as np
 import torch
 import torch.nn.functional as F
-from tqdm import tqdm
 
 from avatar.body.lbs import lbs
 from avatar.body.rig import read_rig
@@ -73,11 +72,9 @@ from avatar.labels.residual import ResidualFlow
 from avatar.models.njf import NJFModel, load_njf, save_njf
 from avatar.render.image import dssim_loss, load_lpips, lpips_loss, lpips_unavailable_reason
 from avatar.render.mesh import render_mesh
-from avatar.train.checkpoint import Checkpoint, fingerprint
-from avatar.train.curves import write_curves
+from avatar.train.loop import Loop, Steps, draw, set_rates
 from avatar.train.losses import (deformation_l1_loss, laplacian_loss, mask_loss, masked_rgb, normal_loss, normal_weights,
                                  rendered_flow, residual_flow_loss, rgb_l1_loss, sdf_normal_loss)
-from avatar.train.schedule import lr_factor
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
 
@@ -237,8 +234,7 @@ def consecutive_pairs(train: list[int]) -> np.ndarray:
 
 def sample_pairs(pairs: np.ndarray, n: int, seed: int, iteration: int) -> np.ndarray:
     """n pairs (without repetition when there are enough) drawn from (seed, iteration) alone -> [n,2]."""
-    rng = np.random.default_rng([seed, iteration])
-    return pairs[rng.choice(len(pairs), size=min(n, len(pairs)), replace=False)]
+    return pairs[draw(len(pairs), n, seed, iteration)]
 
 
 def scaled_images(images: np.ndarray, H: int, W: int, device) -> torch.Tensor:
@@ -479,10 +475,12 @@ def step_optimisers(opts: list[torch.optim.Optimizer], planes: list, color_grad:
 def set_learning_rates(opts: list[torch.optim.Optimizer], cfg: NJFConfig, iteration: int) -> None:
     """Set the tri-plane, MLP (and colour tri-plane) learning rates (the order of `optimisers`) for `iteration`: a function of
     the iteration alone, so a resumed run has the same rates."""
-    f = lr_factor(cfg.lr_schedule, iteration, cfg.iterations)
-    for o, rates in zip(opts, ((cfg.lr_triplane,), (cfg.lr, cfg.lr_pose), (cfg.lr_triplane,))):
-        for group, lr in zip(o.param_groups, rates):
-            group["lr"] = lr * f
+    set_rates(opts, base_rates(cfg), cfg.lr_schedule, iteration, cfg.iterations)
+
+
+def base_rates(cfg: NJFConfig) -> list[tuple[float, ...]]:
+    """The base learning rates of `optimisers`' param groups, one tuple per optimiser."""
+    return [(cfg.lr_triplane,), (cfg.lr, cfg.lr_pose), (cfg.lr_triplane,)]
 
 
 def residual_estimator(cfg: NJFConfig, waft_model: str | None) -> ResidualFlow:
@@ -490,6 +488,38 @@ def residual_estimator(cfg: NJFConfig, waft_model: str | None) -> ResidualFlow:
     if waft_model:
         return ResidualFlow("onnx", model=waft_model)
     return ResidualFlow(cfg.residual_backend)
+
+
+class NJFSteps(Steps):
+    """train_njf's steps: a batch of consecutive train-frame pairs (positions [P,2]) through the Trainer's
+    L_mesh; color_init and before (the colour fit's and the starting losses' summaries) go in the checkpoint."""
+
+    show = {"mask": ".4f"}
+
+    def __init__(self, cfg: NJFConfig, trainer: Trainer, pairs: np.ndarray, opts: list, planes: list):
+        self.cfg, self.trainer, self.pairs, self.planes = cfg, trainer, pairs, planes
+        self.optimisers, self.rates = opts, base_rates(cfg)
+        self.color_init, self.before = "off", None
+
+    def terms(self, iteration: int) -> dict[str, torch.Tensor]:
+        cfg = self.cfg
+        batch = torch.as_tensor(sample_pairs(self.pairs, cfg.batch_pairs, cfg.seed, iteration), device=self.trainer.K.device)
+        return self.trainer.step(batch)
+
+    def update(self, iteration: int) -> None:
+        color = self.trainer.color_planes
+        step_optimisers(self.optimisers, self.planes, None if color is None else color.grad)
+
+    def save(self) -> dict:
+        return {"color_init": self.color_init, "before": self.before, "model": self.trainer.model.state_dict(),
+                "opt": [o.state_dict() for o in self.optimisers]}
+
+    def load(self, state: dict) -> None:
+        """Back to a checkpoint's state (`save`'s entries)."""
+        self.trainer.model.load_state_dict(state["model"])
+        for o, o_state in zip(self.optimisers, state["opt"]):
+            o.load_state_dict(o_state)
+        self.color_init, self.before = state["color_init"], state["before"]
 
 
 def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mesh_path, outputs: dict,
@@ -525,49 +555,22 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
         normal_weight, sdf_targets(model, *read_ply(sdf_mesh_path)), residual_estimator(cfg, waft_model) if cfg.w_residual > 0 else None, lpips_model)
 
     planes, others, pose_head = trainable(model)
-    opts = optimisers(planes, others, cfg, pose_head)
+    steps = NJFSteps(cfg, trainer, pairs, optimisers(planes, others, cfg, pose_head), planes)
     inputs = {"frames": frames_path, "labels": labels_path, "mesh": mesh_path, "rig": rig_path,
               "poses": poses_path, "sdf_mesh": sdf_mesh_path}
     if coarse is not None:
         inputs.update({f"coarse_{k}": v for k, v in coarse.items()})
     if waft_model:
         inputs["waft"] = waft_model
-    ckpt = Checkpoint(outputs["checkpoint"], fingerprint(inputs, {"stage": stage, **dataclasses.asdict(cfg)}),
-                      stage=f"train_njf_{stage}")
-    start, curves = 0, []
-    state = ckpt.load()
+    loop = Loop(f"train_njf_{stage}", cfg, outputs["checkpoint"], inputs, {"stage": stage, **dataclasses.asdict(cfg)})
+    state = loop.resume()
     if state is not None:  # the colour fit and the starting losses were done before its first step
-        model.load_state_dict(state["model"])
-        for o, o_state in zip(opts, state["opt"]):
-            o.load_state_dict(o_state)
-        start, curves, color_init, before = state["iteration"], state["curves"], state["color_init"], state["before"]
+        steps.load(state)
     else:
-        color_init = "off"
         if trained is not None and cfg.color_init_steps > 0:  # deterministic, from the seed and the coarse model
-            color_init = fit_base_colors(model, carried_base_colors(model, trained), cfg)
-        before = trainer.label_losses(np.arange(len(train)))  # the model the steps start from
-
-    t0 = time.perf_counter()
-    bar = tqdm(range(start, cfg.iterations), desc=f"train_njf_{stage}", initial=start, total=cfg.iterations)
-    for it in bar:
-        set_learning_rates(opts, cfg, it)
-        batch = torch.as_tensor(sample_pairs(pairs, cfg.batch_pairs, cfg.seed, it), device=device)
-        terms = trainer.step(batch)
-        loss = sum(terms.values())
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"train_njf_{stage}: loss became {loss.item()} at iteration {it}: "
-                                     f"{ {k: v.item() for k, v in terms.items()} }")
-        for o in opts:
-            o.zero_grad()
-        loss.backward()
-        step_optimisers(opts, planes, None if trainer.color_planes is None else trainer.color_planes.grad)
-        if it % cfg.log_every == 0 or it == cfg.iterations - 1:
-            curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
-            bar.set_postfix(loss=f"{loss.item():.4f}", mask=f"{terms['mask'].item():.4f}")
-        if (it + 1) % cfg.checkpoint_every == 0 and it + 1 < cfg.iterations:
-            ckpt.save({"iteration": it + 1, "curves": curves, "color_init": color_init, "before": before,
-                       "model": model.state_dict(), "opt": [o.state_dict() for o in opts]})
-    seconds = time.perf_counter() - t0
+            steps.color_init = fit_base_colors(model, carried_base_colors(model, trained), cfg)
+        steps.before = trainer.label_losses(np.arange(len(train)))  # the model the steps start from
+    loop.run(steps)
 
     after = trainer.label_losses(np.arange(len(train)))
     with torch.no_grad():
@@ -578,12 +581,12 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
     report = {
         "stage": stage, "variant": variant, "iterations": cfg.iterations, "faces": int(model.faces.shape[0]),
         "vertices": int(model.verts.shape[0]), "train_frames": len(train), "pairs": int(len(pairs)),
-        "builds_on_coarse": coarse is not None, "color_init": color_init, "lpips": "used" if lpips_model is not None else f"off: {lpips_reason}",
+        "builds_on_coarse": coarse is not None, "color_init": steps.color_init, "lpips": "used" if lpips_model is not None else f"off: {lpips_reason}",
         "residual_flow": trainer.residual.provenance() if trainer.residual is not None else "off",
-        "seconds_per_step": seconds / max(cfg.iterations - start, 1),
-        "train_label_losses_before": before, "train_label_losses_after": after,
+        "seconds_per_step": loop.seconds_per_step,
+        "train_label_losses_before": steps.before, "train_label_losses_after": after,
         "mean_abs_deformation_mm": float(1000 * (phi[0] - model.verts).norm(dim=-1).mean()),
-        "final_loss": curves[-1] if curves else None,
+        "final_loss": loop.final_loss,
     }
     log.info("train_njf_%s report: %s", stage, json.dumps(report))
     meta = {"stage": stage, "variant": variant, "config": dataclasses.asdict(cfg),
@@ -591,8 +594,7 @@ def train_njf(frames_path, labels_path, mesh_path, rig_path, poses_path, sdf_mes
     save_njf(outputs["model"], model, meta)
     write_ply(outputs["mesh"], phi[0].cpu().numpy(), model.faces.cpu().numpy(),
               vertex_colors=c_b.clamp(0, 1).cpu().numpy())
-    write_curves(curves, outputs["curves_csv"], outputs["curves_png"], f"train_njf_{stage} ({variant})")
     with atomic_path(outputs["report"]) as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2))
-    ckpt.clear()
+    loop.finish(outputs["curves_csv"], outputs["curves_png"], f"train_njf_{stage} ({variant})")
     return report
