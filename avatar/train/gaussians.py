@@ -40,13 +40,11 @@ deformation_every holds it). Only train frames are read (read_frames(gt=False), 
 import dataclasses
 import json
 import logging
-import time
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
-from tqdm import tqdm
 
 from avatar.body.rig import read_rig
 from avatar.device import get_device
@@ -63,8 +61,7 @@ from avatar.models.njf import load_njf
 from avatar.render.gaussians import rasterize_gaussians
 from avatar.render.image import dssim_loss, load_lpips, lpips_loss, lpips_unavailable_reason
 from avatar.settings import settings_from_dict
-from avatar.train.checkpoint import Checkpoint, fingerprint
-from avatar.train.curves import write_curves
+from avatar.train.loop import Loop, Steps, step_rng
 from avatar.train.losses import laplacian_loss, masked_rgb, projected_flow, residual_flow_loss, rgb_l1_loss
 from avatar.train.njf import consecutive_pairs, sample_pairs, scaled_images
 from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen
@@ -259,8 +256,7 @@ def step_backgrounds(n: int, seed: int, iteration: int, device) -> torch.Tensor:
     """n random background colours [n,3] in [0,1] drawn from (seed, iteration) alone. A new colour behind
     every rendered frame makes the coverage match the mask (a fixed black one would let dark regions
     stay half transparent, which shows over any other background)."""
-    rng = np.random.default_rng([seed, iteration, 1])
-    return torch.as_tensor(rng.random((n, 3)), dtype=torch.float32, device=device)
+    return torch.as_tensor(step_rng(seed, iteration, 1).random((n, 3)), dtype=torch.float32, device=device)
 
 
 def canonical_gaussians(model: GaussianModel) -> dict:
@@ -283,6 +279,58 @@ def write_gaussians_ply(path, gaussians: dict) -> None:
     """posed_gaussians' dict -> the reference 3DGS PLY (avatar.io.gaussian_ply)."""
     write_gaussian_ply(path, gaussians["means"], gaussians["quats"], gaussians["scales"], gaussians["opacities"],
                        gaussians["colors"])
+
+
+def gaussian_optimisers(model: GaussianModel, poses: TrainPoses, cfg: GaussianConfig):
+    """(Adam of the Gaussians: tri-plane features, MLPs, opacity logits, inset, each at its rate; Adam of the
+    train pose corrections, or None when lr_pose is 0)."""
+    groups = {"planes": [], "opacity": [model.opacity_logit], "mlp": []}
+    for n, p in model.named_parameters():
+        if p.requires_grad and n not in ("opacity_logit", "inset"):
+            groups["planes" if "encoder." in n else "mlp"].append(p)
+    opt = torch.optim.Adam([{"params": groups["planes"], "lr": cfg.lr_triplane},
+                            {"params": groups["mlp"], "lr": cfg.lr},
+                            {"params": groups["opacity"], "lr": cfg.lr_opacity},
+                            {"params": [model.inset], "lr": cfg.lr_inset}])
+    opt_pose = torch.optim.Adam(poses.parameters(), lr=cfg.lr_pose) if cfg.lr_pose > 0 else None
+    return opt, opt_pose
+
+
+class GaussianSteps(Steps):
+    """train_gaussians' steps: a batch of consecutive train-frame pairs (positions [P,2]) over random
+    backgrounds through the trainer's L_GS; the pose corrections (opt_pose, or None) step for the batch's frames."""
+
+    show = {"rgb": ".4f"}
+
+    def __init__(self, cfg: GaussianConfig, trainer: GaussianTrainer, pairs: np.ndarray, opt, opt_pose):
+        self.cfg, self.trainer, self.pairs, self.opt, self.opt_pose = cfg, trainer, pairs, opt, opt_pose
+        self.optimisers = [opt] + ([opt_pose] if opt_pose is not None else [])
+
+    def terms(self, iteration: int) -> dict[str, torch.Tensor]:
+        cfg, device = self.cfg, self.trainer.K.device
+        self.batch = torch.as_tensor(sample_pairs(self.pairs, cfg.batch_pairs, cfg.seed, iteration), device=device)
+        return self.trainer.step(self.batch, step_backgrounds(2 * len(self.batch), cfg.seed, iteration, device))
+
+    def update(self, iteration: int) -> None:
+        self.opt.step()
+        if self.opt_pose is not None:
+            # Only the batch's frames have a gradient: Adam's momentum must not move the others.
+            poses = self.trainer.poses
+            frozen = np.setdiff1d(np.arange(len(poses.rot0)), self.batch.cpu().numpy())
+            step_frozen(self.opt_pose, [poses.d_rot, poses.d_trans], frozen)
+
+    def save(self) -> dict:
+        return {"model": self.trainer.model.trainable_state(), "opt": self.opt.state_dict(),
+                "poses": self.trainer.poses.state_dict(),
+                "opt_pose": self.opt_pose.state_dict() if self.opt_pose is not None else None}
+
+    def load(self, state: dict) -> None:
+        """Back to a checkpoint's state (`save`'s entries)."""
+        self.trainer.model.load_state_dict(state["model"], strict=False)
+        self.opt.load_state_dict(state["opt"])
+        self.trainer.poses.load_state_dict(state["poses"])
+        if self.opt_pose is not None:
+            self.opt_pose.load_state_dict(state["opt_pose"])
 
 
 def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, poses_path, outputs: dict,
@@ -324,59 +372,18 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
         torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32, device=device), shape, poses,
         residual, lpips_model)
 
-    groups = {"planes": [], "opacity": [model.opacity_logit], "mlp": []}
-    for n, p in model.named_parameters():
-        if p.requires_grad and n not in ("opacity_logit", "inset"):
-            groups["planes" if "encoder." in n else "mlp"].append(p)
-    opt = torch.optim.Adam([{"params": groups["planes"], "lr": cfg.lr_triplane},
-                            {"params": groups["mlp"], "lr": cfg.lr},
-                            {"params": groups["opacity"], "lr": cfg.lr_opacity},
-                            {"params": [model.inset], "lr": cfg.lr_inset}])
-    opt_pose = torch.optim.Adam(poses.parameters(), lr=cfg.lr_pose) if cfg.lr_pose > 0 else None
+    opt, opt_pose = gaussian_optimisers(model, poses, cfg)
+    steps = GaussianSteps(cfg, trainer, pairs, opt, opt_pose)
     inputs = {"frames": frames_path, "labels": labels_path, "njf_model": njf_model, "mesh": mesh_path,
               "rig": rig_path, "poses": poses_path}
     if waft_model:
         inputs["waft"] = waft_model
-    ckpt = Checkpoint(outputs["checkpoint"], fingerprint(inputs, dataclasses.asdict(cfg)), stage="train_gaussians")
-    start, curves = 0, []
-    state = ckpt.load()
+    loop = Loop("train_gaussians", cfg, outputs["checkpoint"], inputs)
+    state = loop.resume()
     if state is not None:
-        model.load_state_dict(state["model"], strict=False)
-        opt.load_state_dict(state["opt"])
-        poses.load_state_dict(state["poses"])
-        if opt_pose is not None:
-            opt_pose.load_state_dict(state["opt_pose"])
-        start, curves = state["iteration"], state["curves"]
+        steps.load(state)
+    loop.run(steps)
 
-    t0 = time.perf_counter()
-    bar = tqdm(range(start, cfg.iterations), desc="train_gaussians", initial=start, total=cfg.iterations)
-    for it in bar:
-        batch = torch.as_tensor(sample_pairs(pairs, cfg.batch_pairs, cfg.seed, it), device=device)
-        terms = trainer.step(batch, step_backgrounds(2 * len(batch), cfg.seed, it, device))
-        loss = sum(terms.values())
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"train_gaussians: loss became {loss.item()} at iteration {it}: "
-                                     f"{ {k: v.item() for k, v in terms.items()} }")
-        opt.zero_grad()
-        if opt_pose is not None:
-            opt_pose.zero_grad()
-        loss.backward()
-        opt.step()
-        if opt_pose is not None:
-            # Only the batch's frames have a gradient: Adam's momentum must not move the others.
-            step_frozen(opt_pose, [poses.d_rot, poses.d_trans], np.setdiff1d(np.arange(len(train)), batch.cpu().numpy()))
-        if it % cfg.log_every == 0 or it == cfg.iterations - 1:
-            curves.append({"iteration": it, "total": loss.item(), **{k: v.item() for k, v in terms.items()}})
-            bar.set_postfix(loss=f"{loss.item():.4f}", rgb=f"{terms['rgb'].item():.4f}")
-        if (it + 1) % cfg.checkpoint_every == 0 and it + 1 < cfg.iterations:
-            ckpt.save({"iteration": it + 1, "curves": curves, "model": model.trainable_state(), "opt": opt.state_dict(),
-                       "poses": poses.state_dict(), "opt_pose": opt_pose.state_dict() if opt_pose is not None else None})
-    seconds = time.perf_counter() - t0
-
-    with torch.no_grad():
-        rot_fit, trans_fit = poses(torch.arange(len(train), device=device))
-    rot_np, trans_np = rot_np.astype(np.float32).copy(), trans_np.astype(np.float32).copy()
-    rot_np[train], trans_np[train] = rot_fit.cpu().numpy(), trans_fit.cpu().numpy()
     canonical = canonical_gaussians(model)
     lpips_reason = lpips_unavailable_reason() if cfg.w_lpips > 0 else "weight 0"
     report = {
@@ -384,28 +391,39 @@ def train_gaussians(frames_path, labels_path, njf_model, mesh_path, rig_path, po
         "iterations": cfg.iterations, "train_frames": len(train), "pairs": int(len(pairs)), "resolution": [H, W],
         "lpips": "used" if lpips_model is not None else f"off: {lpips_reason}",
         "residual_flow": residual.provenance() if residual is not None else "off",
-        "seconds_per_step": seconds / max(cfg.iterations - start, 1),
+        "seconds_per_step": loop.seconds_per_step,
         "mean_opacity": float(canonical["opacities"].mean()),
         "inset_face_sizes": model.inset.item(),
         "inset_mm": (model.inset * model.face_size.mean()).item() * 1000.0,
         "train_poses": "corrected with the Gaussians" if opt_pose is not None else "as given",
         "pose_correction_deg": float(torch.rad2deg(poses.d_rot.detach().norm(dim=-1)).mean()),
         "translation_correction_cm": float(100 * poses.d_trans.detach().norm(dim=-1).mean()),
-        "final_loss": curves[-1] if curves else None,
+        "final_loss": loop.final_loss,
     }
     log.info("train_gaussians report: %s", json.dumps(report))
     meta = {"config": dataclasses.asdict(cfg), "njf_model": str(njf_model), "mesh": str(mesh_path), "poses": str(poses_path)}
     save_gaussians(outputs["model"], model, meta)
     write_gaussians_ply(outputs["ply"], canonical)
-    write_group(outputs["poses"], {"rotations": rot_np, "translation": trans_np}, attrs={
-        "provenance": {"stage": "train_gaussians", "poses": str(poses_path), "config": dataclasses.asdict(cfg)},
-        "layout": "rotations [T,J,3] axis-angle local; translation [T,3] metres; train rows corrected with the "
-                  "Gaussians (lr_pose > 0), the others as in the input poses"})
-    write_curves(curves, outputs["curves_csv"], outputs["curves_png"], "train_gaussians")
+    write_train_poses(outputs["poses"], poses, rot_np, trans_np, train,
+                      {"stage": "train_gaussians", "poses": str(poses_path), "config": dataclasses.asdict(cfg)})
     with atomic_path(outputs["report"]) as tmp:
         Path(tmp).write_text(json.dumps(report, indent=2))
-    ckpt.clear()
+    loop.finish(outputs["curves_csv"], outputs["curves_png"])
     return report
+
+
+def write_train_poses(path, poses: TrainPoses, rotations: np.ndarray, translation: np.ndarray, train: np.ndarray,
+                      provenance: dict) -> None:
+    """Every frame's poses (rotations [T,J,3], translation [T,3]) with the train rows `train` [n] replaced by
+    the corrected ones (`poses`, rows by position in train) -> poses.zarr at `path`."""
+    with torch.no_grad():
+        rot_fit, trans_fit = poses(torch.arange(len(train), device=poses.rot0.device))
+    rotations, translation = rotations.astype(np.float32).copy(), translation.astype(np.float32).copy()
+    rotations[train], translation[train] = rot_fit.cpu().numpy(), trans_fit.cpu().numpy()
+    write_group(path, {"rotations": rotations, "translation": translation}, attrs={
+        "provenance": provenance,
+        "layout": "rotations [T,J,3] axis-angle local; translation [T,3] metres; train rows corrected with the "
+                  "Gaussians (lr_pose > 0), the others as in the input poses"})
 
 
 def export_canonical_gaussians(gaussians_model, njf_model, mesh_path, rig_path, out_ply) -> dict:
