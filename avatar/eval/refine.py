@@ -49,7 +49,6 @@ import logging
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
 from avatar.device import get_device
 from avatar.geometry.rotations import axis_angle_to_matrix
@@ -57,6 +56,7 @@ from avatar.eval.variants import Variant, load_variant
 from avatar.io.frames import read_frames
 from avatar.io.store import read_group, write_group
 from avatar.render.mesh import render_mesh
+from avatar.train.loop import check_finite, progress as progress_bar
 from avatar.train.losses import normal_weights
 from avatar.train.njf import scaled_images
 from avatar.train.pose_flow import PairFlow, flow_estimator
@@ -170,6 +170,107 @@ def flow_term(variant: Variant, frame_ids, refined, images, masks, rotations, tr
     return FlowTerm(pairs, rows, rot, trans, K, w2c)
 
 
+class ChunkRefiner:
+    """refine_poses' frames on the device and their losses; `refine(idx, bar)` refines the frames at rows idx.
+
+    rot0 [B,J,3], trans0 [B,3]: the initial poses; K [B,3,3], w2c [B,4,4], masks [B,H,W], normals [B,H,W,3];
+    frame_loss, flow, shapes: refine_poses' arguments (flow None when its term is off). With the flow term,
+    held_rot [E,J,3], held_trans [E,3] are every flow frame's poses, the refined ones updated chunk by chunk.
+    """
+
+    def __init__(self, variant: Variant, cfg: RefineConfig, rot0, trans0, K, w2c, masks, normals,
+                 normal_weight: float, frame_loss, flow: FlowTerm | None, shapes: torch.Tensor | None):
+        f32 = dict(dtype=torch.float32, device=variant.device)
+        self.variant, self.cfg, self.frame_loss, self.flow, self.shapes = variant, cfg, frame_loss, flow, shapes
+        self.rot0, self.trans0, self.K, self.w2c, self.masks, self.normals = rot0, trans0, K, w2c, masks, normals
+        self.pose_mask = torch.as_tensor(corrected_joints(variant.rig, cfg.pose_joints), **f32)[:, None]  # [J,1]
+        self.axes = torch.as_tensor(bone_axes(variant.rig), **f32)  # [J,3]
+        self.w_normal = cfg.w_normal * normal_weight
+        if flow is not None:
+            self.held_rot, self.held_trans = flow.rotations.clone(), flow.translation.clone()  # refined as they go
+
+    def flow_pairs(self, idx: np.ndarray) -> dict:
+        """The flow pairs whose later frame is in the chunk idx [b]; their earlier frame in the chunk or held."""
+        flow, dev = self.flow, self.variant.device
+        e_idx = flow.rows[idx]
+        pair_rows = np.nonzero(np.isin(flow.pairs.pairs[:, 1], e_idx))[0]
+        prev_e, next_e = flow.pairs.pairs[pair_rows, 0], flow.pairs.pairs[pair_rows, 1]
+        held = np.unique(prev_e[~np.isin(prev_e, e_idx)])
+        in_chunk = {int(e): k for k, e in enumerate(e_idx)}
+        in_chunk.update({int(e): len(idx) + k for k, e in enumerate(held)})
+        with torch.no_grad():
+            held_posed = self.variant.posed(self.held_rot[held], self.held_trans[held]) if len(held) else None
+        return {"rows": pair_rows, "prev_e": prev_e, "next_e": next_e, "held_posed": held_posed,
+                "prev_at": torch.as_tensor([in_chunk[int(e)] for e in prev_e], dtype=torch.long, device=dev),
+                "next_at": torch.as_tensor([in_chunk[int(e)] for e in next_e], dtype=torch.long, device=dev)}
+
+    def flow_loss(self, posed: torch.Tensor, p: dict) -> torch.Tensor:
+        """[k] per pair of the chunk (`flow_pairs`' p), the chunk's frames posed [b,N,3]."""
+        f = self.flow
+        both = posed if p["held_posed"] is None else torch.cat([posed, p["held_posed"]])
+        return f.pairs.pair_losses(p["rows"], both[p["prev_at"]], posed[p["next_at"]], f.K[p["prev_e"]],
+                                   f.K[p["next_e"]], f.world_to_cam[p["prev_e"]], f.world_to_cam[p["next_e"]])
+
+    def image_loss(self, posed, rot, trans, idx_t, refresh=True) -> torch.Tensor:
+        """Per frame [b]: frame_loss's, or the weighted mask and normal terms."""
+        if self.frame_loss is not None:
+            return self.frame_loss(posed, rot, trans, idx_t, refresh)
+        H, W = self.masks.shape[1:]
+        out = render_mesh(posed, self.variant.faces, self.K[idx_t], self.w2c[idx_t], H, W)
+        m, n = frame_losses(out, self.masks[idx_t], self.normals[idx_t])
+        return self.cfg.w_mask * m + self.w_normal * n
+
+    def pose(self, rot, trans, idx_t) -> torch.Tensor:
+        """Posed world vertices [b,N,3], the chunk's shapes held when given."""
+        return self.variant.posed(rot, trans) if self.shapes is None else self.variant.skin(self.shapes[idx_t], rot, trans)
+
+    def refine(self, idx: np.ndarray, bar) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Refine the frames at rows idx [b] -> (rotations [b,J,3], translation [b,3], image loss before [b]
+        and after [b], on the CPU)."""
+        cfg, variant = self.cfg, self.variant
+        idx_t = torch.as_tensor(idx, device=variant.device)
+        rot0, trans0 = self.rot0[idx_t], self.trans0[idx_t]
+        d_rot = torch.zeros(len(idx), rot0.shape[1], 3, dtype=torch.float32, device=variant.device, requires_grad=True)
+        d_trans = torch.zeros(len(idx), 3, dtype=torch.float32, device=variant.device, requires_grad=True)
+        opt = torch.optim.Adam([d_rot, d_trans], lr=cfg.lr_pose, eps=cfg.adam_eps)
+        pairs = self.flow_pairs(idx) if self.flow is not None else None
+        before = None
+        for it in range(cfg.iterations):
+            rot = corrected_rotations(rot0, d_rot, self.pose_mask, self.axes)
+            trans = trans0 + d_trans
+            refresh = cfg.deformation_every == 0 or it % cfg.deformation_every == 0
+            if cfg.deformation_every == 0 or self.shapes is not None:
+                posed = self.pose(rot, trans, idx_t)
+            else:
+                if refresh:
+                    with torch.no_grad():
+                        shape = variant.deformation(rot)  # [b,N,3] at this step's poses, then held
+                posed = variant.skin(shape, rot, trans)
+            image = self.image_loss(posed, rot, trans, idx_t, refresh)
+            if it == 0:  # at the initial poses (d_rot = d_trans = 0)
+                before = image.detach().cpu()
+            per_frame = image + cfg.w_pose * d_rot.pow(2).sum((1, 2)) + cfg.w_trans * d_trans.pow(2).sum(1)
+            loss = per_frame.sum()
+            if pairs is not None and len(pairs["rows"]):
+                loss = loss + cfg.w_flow * self.flow_loss(posed, pairs).sum()
+            if cfg.w_smooth > 0:
+                loss = loss + cfg.w_smooth * temporal_prior(axis_angle_to_matrix(rot), trans, cfg.smooth_frames)
+            check_finite(f"refine_poses ({variant.name})", loss)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            bar.update(1)
+        with torch.no_grad():
+            rot = corrected_rotations(rot0, d_rot, self.pose_mask, self.axes)
+            trans = trans0 + d_trans
+            if cfg.iterations == 0:
+                before = self.image_loss(self.pose(rot0, trans0, idx_t), rot0, trans0, idx_t).cpu()
+            after = self.image_loss(self.pose(rot, trans, idx_t), rot, trans, idx_t).cpu()
+            if self.flow is not None:
+                self.held_rot[self.flow.rows[idx]], self.held_trans[self.flow.rows[idx]] = rot, trans
+        return rot, trans, before, after
+
+
 def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, masks, normals,
                  normal_weight: float = 1.0, options: dict | None = None, progress: str | None = None,
                  frame_loss=None, flow: FlowTerm | None = None,
@@ -178,7 +279,7 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
 
     rotations [B,J,3] and translation [B,3]: the initial poses; K [B,3,3] (at the labels'
     resolution), world_to_cam [B,4,4], masks [B,H,W] in [0,1], normals [B,H,W,3] (camera frame).
-    Frames are refined in chunks of `batch_frames`, each chunk in one vectorised loop.
+    Frames are refined in chunks of `batch_frames`, each chunk in one vectorised loop (ChunkRefiner).
     Returns (rotations [B,J,3], translation [B,3] float32 numpy, info) with info["loss_before"],
     info["loss_after"]: the per-frame image loss (mask + weighted normal terms) [B] lists.
     frame_loss (optional): callable (posed world vertices [b,N,3], rotations [b,J,3], translation [b,3],
@@ -190,8 +291,7 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
     the frames before them; the frames must then be in time order, so an earlier chunk is refined first.
     """
     cfg = RefineConfig.from_dict(options)
-    dev = variant.device
-    f32 = dict(dtype=torch.float32, device=dev)
+    f32 = dict(dtype=torch.float32, device=variant.device)
     rot0 = torch.as_tensor(np.asarray(rotations), **f32)
     trans0 = torch.as_tensor(np.asarray(translation), **f32)
     K, w2c = torch.as_tensor(K, **f32), torch.as_tensor(world_to_cam, **f32)
@@ -200,90 +300,21 @@ def refine_poses(variant: Variant, rotations, translation, K, world_to_cam, mask
     if not (K.shape[0] == w2c.shape[0] == masks.shape[0] == normals.shape[0] == trans0.shape[0] == B):
         raise ValueError(f"refine_poses: {B} poses but K {tuple(K.shape)}, world_to_cam {tuple(w2c.shape)}, "
                          f"masks {tuple(masks.shape)}, normals {tuple(normals.shape)}, translation {tuple(trans0.shape)}")
-    H, W = masks.shape[1:]
     if shapes is not None and shapes.shape != (B, variant.num_verts, 3):
         raise ValueError(f"refine_poses: shapes must be [{B},{variant.num_verts},3], got {tuple(shapes.shape)}")
-    pose_mask = torch.as_tensor(corrected_joints(variant.rig, cfg.pose_joints), **f32)[:, None]  # [J,1]
-    axes = torch.as_tensor(bone_axes(variant.rig), **f32)  # [J,3]
-    w_normal = cfg.w_normal * normal_weight
     use_flow = flow is not None and cfg.w_flow > 0 and len(flow.pairs) > 0
-    if use_flow:
-        if len(flow.rows) != B:
-            raise ValueError(f"refine_poses: the flow term has {len(flow.rows)} refined frames, the poses {B}")
-        held_rot, held_trans = flow.rotations.clone(), flow.translation.clone()  # [E,J,3], [E,3]: refined as they go
+    if use_flow and len(flow.rows) != B:
+        raise ValueError(f"refine_poses: the flow term has {len(flow.rows)} refined frames, the poses {B}")
+    refiner = ChunkRefiner(variant, cfg, rot0, trans0, K, w2c, masks, normals, normal_weight, frame_loss,
+                           flow if use_flow else None, shapes)
 
     out_rot, out_trans = rot0.clone(), trans0.clone()
     before, after = torch.zeros(B), torch.zeros(B)
     chunks = [np.arange(a, min(a + cfg.batch_frames, B)) for a in range(0, B, cfg.batch_frames)]
-    bar = tqdm(total=len(chunks) * cfg.iterations, desc=progress, disable=progress is None)
+    bar = progress_bar(progress, len(chunks) * cfg.iterations)
     for idx in chunks:
-        idx_t = torch.as_tensor(idx, device=dev)
-        d_rot = torch.zeros(len(idx), rot0.shape[1], 3, **f32, requires_grad=True)
-        d_trans = torch.zeros(len(idx), 3, **f32, requires_grad=True)
-        opt = torch.optim.Adam([d_rot, d_trans], lr=cfg.lr_pose, eps=cfg.adam_eps)
-
-        if use_flow:  # the pairs whose later frame is in the chunk; their earlier frame in the chunk or held
-            e_idx = flow.rows[idx]
-            pair_rows = np.nonzero(np.isin(flow.pairs.pairs[:, 1], e_idx))[0]
-            prev_e, next_e = flow.pairs.pairs[pair_rows, 0], flow.pairs.pairs[pair_rows, 1]
-            held = np.unique(prev_e[~np.isin(prev_e, e_idx)])
-            in_chunk = {int(e): k for k, e in enumerate(e_idx)}
-            in_chunk.update({int(e): len(idx) + k for k, e in enumerate(held)})
-            prev_at = torch.as_tensor([in_chunk[int(e)] for e in prev_e], dtype=torch.long, device=dev)
-            next_at = torch.as_tensor([in_chunk[int(e)] for e in next_e], dtype=torch.long, device=dev)
-            with torch.no_grad():
-                held_posed = variant.posed(held_rot[held], held_trans[held]) if len(held) else None
-
-        def flow_loss(posed):  # [k] per pair of the chunk
-            both = posed if held_posed is None else torch.cat([posed, held_posed])
-            return flow.pairs.pair_losses(pair_rows, both[prev_at], posed[next_at], flow.K[prev_e], flow.K[next_e],
-                                          flow.world_to_cam[prev_e], flow.world_to_cam[next_e])
-
-        def image_loss(posed, rot, trans, refresh=True):  # per frame [b]
-            if frame_loss is not None:
-                return frame_loss(posed, rot, trans, idx_t, refresh)
-            out = render_mesh(posed, variant.faces, K[idx_t], w2c[idx_t], H, W)
-            m, n = frame_losses(out, masks[idx_t], normals[idx_t])
-            return cfg.w_mask * m + w_normal * n
-
-        def pose(rot, trans):  # posed world vertices [b,N,3], the chunk's shapes held when given
-            return variant.posed(rot, trans) if shapes is None else variant.skin(shapes[idx_t], rot, trans)
-
-        for it in range(cfg.iterations):
-            rot = corrected_rotations(rot0[idx_t], d_rot, pose_mask, axes)
-            trans = trans0[idx_t] + d_trans
-            refresh = cfg.deformation_every == 0 or it % cfg.deformation_every == 0
-            if cfg.deformation_every == 0 or shapes is not None:
-                posed = pose(rot, trans)
-            else:
-                if refresh:
-                    with torch.no_grad():
-                        shape = variant.deformation(rot)  # [b,N,3] at this step's poses, then held
-                posed = variant.skin(shape, rot, trans)
-            image = image_loss(posed, rot, trans, refresh)
-            if it == 0:  # at the initial poses (d_rot = d_trans = 0)
-                before[idx] = image.detach().cpu()
-            per_frame = image + cfg.w_pose * d_rot.pow(2).sum((1, 2)) + cfg.w_trans * d_trans.pow(2).sum(1)
-            loss = per_frame.sum()
-            if use_flow and len(pair_rows):
-                loss = loss + cfg.w_flow * flow_loss(posed).sum()
-            if cfg.w_smooth > 0:
-                loss = loss + cfg.w_smooth * temporal_prior(axis_angle_to_matrix(rot), trans, cfg.smooth_frames)
-            if not torch.isfinite(loss):
-                raise FloatingPointError(f"refine_poses ({variant.name}): loss became {loss.item()}")
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            bar.update(1)
-        with torch.no_grad():
-            rot = corrected_rotations(rot0[idx_t], d_rot, pose_mask, axes)
-            trans = trans0[idx_t] + d_trans
-            if cfg.iterations == 0:
-                before[idx] = image_loss(pose(rot0[idx_t], trans0[idx_t]), rot0[idx_t], trans0[idx_t]).cpu()
-            after[idx] = image_loss(pose(rot, trans), rot, trans).cpu()
-            out_rot[idx_t], out_trans[idx_t] = rot, trans
-            if use_flow:
-                held_rot[flow.rows[idx]], held_trans[flow.rows[idx]] = rot, trans
+        idx_t = torch.as_tensor(idx, device=variant.device)
+        out_rot[idx_t], out_trans[idx_t], before[idx], after[idx] = refiner.refine(idx, bar)
     bar.close()
     info = {"loss_before": before.tolist(), "loss_after": after.tolist()}
     return out_rot.cpu().numpy(), out_trans.cpu().numpy(), info
