@@ -507,7 +507,7 @@ properties:
       w_trans: {description: Weight of the L2 prior that keeps translation corrections small (metres squared)., type: number, minimum: 0, default: 10.0}
       pose_start: {description: 'Fraction of the iterations during which poses stay fixed, so the shape first absorbs the template-subject difference instead of the poses compensating for it.', type: number, minimum: 0, maximum: 1, default: 0.5}
       pose_joints: {description: 'Joints whose rotations are corrected: "root" (global orientation), "major" (root, spine, neck, head, limbs) or "all" (joints the images barely see get no image gradient and keep their input poses).', type: string, enum: [root, major, all], default: all}
-      w_smooth: {description: 'Weight of the temporal jitter prior on the corrected poses (avatar.train.poses.temporal_prior: squared second differences over consecutive frames of the rotation matrices'' and the root translation''s high-frequency part; 0 = off).', type: number, minimum: 0, default: 30.0}
+      w_smooth: {description: 'Weight of the temporal jitter prior on the corrected poses (avatar.reconstruction.poses.temporal_prior: squared second differences over consecutive frames of the rotation matrices'' and the root translation''s high-frequency part; 0 = off).', type: number, minimum: 0, default: 30.0}
       smooth_frames: {description: 'Gaussian sigma (frames) of that prior''s smoothing: motion slower than about 1/(2 pi sigma) cycles per frame counts as real and is not penalised; faster changes count as jitter.', type: number, minimum: 0, default: 1.0}
       w_flow: {description: 'Weight of the optical-flow term on pairs of consecutive train frames (avatar.train.pose_flow: each seen vertex''s projected motion t-1 -> t against the images'' flow, estimated once; L1 in normalised image coordinates; 0 = off). Active while the poses are fitted; the shape gets no gradient from it.', type: number, minimum: 0, default: 1.0}
       flow_pairs: {description: 'Pairs of consecutive train frames the flow term compares per step, drawn from (seed, iteration); 0 = all.', type: integer, minimum: 0, default: 8}
@@ -695,7 +695,7 @@ properties:
           lr_pose: {description: 'Adam learning rate of per-train-frame pose corrections learned with the Gaussians (radians, metres; 0 = the train poses as given).', type: number, minimum: 0, default: 0.003}
           w_pose: {description: 'L2 prior on those rotation corrections (radians squared, summed over joints, mean over frames).', type: number, minimum: 0, default: 1.0}
           w_trans: {description: 'L2 prior on those translation corrections (metres squared, mean over frames).', type: number, minimum: 0, default: 10.0}
-          pose_joints: {description: 'Joints whose train rotations are corrected: "root", "major" or "all" (avatar.train.poses).', type: string, enum: [root, major, all], default: all}
+          pose_joints: {description: 'Joints whose train rotations are corrected: "root", "major" or "all" (avatar.reconstruction.poses).', type: string, enum: [root, major, all], default: all}
           checkpoint_every: {description: Save a resumable checkpoint every this many steps., type: integer, minimum: 1, default: 50}
           log_every: {description: Record the loss curve every this many steps., type: integer, minimum: 1, default: 10}
           seed: {description: Seed of the pair sampling., type: integer, default: 0}
@@ -738,8 +738,8 @@ properties:
       w_pose: {description: Weight of the L2 prior keeping rotation corrections small (radians squared)., type: number, minimum: 0, default: 1.0}
       w_trans: {description: Weight of the L2 prior keeping translation corrections small (metres squared)., type: number, minimum: 0, default: 10.0}
       w_smooth: {description: Weight of the temporal jitter prior over a chunk's consecutive frames (0 = each frame alone)., type: number, minimum: 0, default: 0.0}
-      smooth_frames: {description: Gaussian sigma (frames) of that prior's smoothing (avatar.train.poses.temporal_prior)., type: number, minimum: 0, default: 1.0}
-      pose_joints: {description: 'Joints whose rotations are refined: "root", "major" or "all" (avatar.train.poses.corrected_joints).', type: string, enum: [root, major, all], default: all}
+      smooth_frames: {description: Gaussian sigma (frames) of that prior's smoothing (avatar.reconstruction.poses.temporal_prior)., type: number, minimum: 0, default: 1.0}
+      pose_joints: {description: 'Joints whose rotations are refined: "root", "major" or "all" (avatar.reconstruction.poses.corrected_joints).', type: string, enum: [root, major, all], default: all}
       resolution_scale: {description: Render and compare at this fraction of the frame resolution., type: number, exclusiveMinimum: 0, maximum: 1, default: 0.5}
       w_flow: {description: 'Weight of the optical-flow term over consecutive frames (module docstring; 0 = off): per pair the mean L1 between the seen vertices'' projected motion and the images'' flow, in normalised image coordinates.', type: number, minimum: 0, default: 1.0}
       deformation_every: {description: 'Steps between evaluations of the variant''s pose-dependent canonical shape (Variant.deformation: NJF''s Jacobian field and Poisson solve), evaluated at that step''s poses and held until the next, with the gradient through the skinning only; 0 = evaluate and differentiate it at every step. LBS variants are the same either way.', type: integer, minimum: 0, default: 5}

@@ -19,7 +19,7 @@ from avatar.animate.pose_range import out_of_range_frames
 from avatar.animate.render import render_views
 from avatar.datasets.motions import Clip, clip_for
 from avatar.device import get_device
-from avatar.export.avatar import Avatar, load_avatar
+from avatar.reconstruction import Avatar, load_avatar
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import open_frames
 from avatar.io.poses import variant_poses

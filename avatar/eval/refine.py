@@ -5,7 +5,7 @@ The paper's protocol for held-out frames: shapes and networks stay frozen; only 
 match the frame's pseudo-labels (labels.zarr: never ground truth). Every variant is refined the
 same way from the same input poses, so the variants are compared on equal terms.
 
-The pose parameterisation is fit_canonical's (avatar.train.poses): per-frame corrections d_rot
+The pose parameterisation is fit_canonical's (avatar.reconstruction.poses): per-frame corrections d_rot
 [B,J,3] and d_trans [B,3], the root's rotation correction added to its axis-angle, other joints
 turned by their swing (twist about the bone removed). Per frame t the loss is
 
@@ -14,7 +14,7 @@ turned by their swing (twist about the bone removed). Per frame t the loss is
 
 summed over the frames of a chunk, so each frame's gradient is its own (the frames of a chunk are
 rendered in one batch, vectorised). With w_smooth > 0 the chunk's frames (taken in the given order,
-consecutive ids) are also tied by fit_canonical's jitter prior (avatar.train.poses.temporal_prior:
+consecutive ids) are also tied by fit_canonical's jitter prior (avatar.reconstruction.poses.temporal_prior:
 the second differences of the poses' high-frequency part, so real fast motion is not smoothed away).
 
 Held shape (deformation_every = k > 0): every k-th step evaluates the variant's pose-dependent
@@ -52,15 +52,15 @@ import torch
 
 from avatar.device import get_device
 from avatar.geometry.rotations import axis_angle_to_matrix
-from avatar.eval.variants import Variant, load_variant
+from avatar.reconstruction import Variant, load_variant
 from avatar.io.frames import read_frames
 from avatar.io.store import read_group, write_group
 from avatar.render.mesh import render_mesh
 from avatar.train.loop import check_finite, progress as progress_bar
 from avatar.train.losses import normal_weights
-from avatar.train.njf import scaled_images
+from avatar.reconstruction.frames import scaled_images
 from avatar.train.pose_flow import PairFlow, flow_estimator
-from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, temporal_prior
+from avatar.reconstruction.poses import bone_axes, corrected_joints, corrected_rotations, temporal_prior
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
 
@@ -93,9 +93,9 @@ class RefineConfig:
     w_smooth: float = 0.0
     """Weight of the temporal jitter prior over a chunk's consecutive frames (0 = each frame alone)."""
     smooth_frames: float = 1.0
-    """Gaussian sigma (frames) of that prior's smoothing (avatar.train.poses.temporal_prior)."""
+    """Gaussian sigma (frames) of that prior's smoothing (avatar.reconstruction.poses.temporal_prior)."""
     pose_joints: str = "all"
-    """Joints whose rotations are refined: "root", "major" or "all" (avatar.train.poses.corrected_joints)."""
+    """Joints whose rotations are refined: "root", "major" or "all" (avatar.reconstruction.poses.corrected_joints)."""
     resolution_scale: float = 0.5
     """Render and compare at this fraction of the frame resolution."""
     w_flow: float = 1.0

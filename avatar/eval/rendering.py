@@ -28,7 +28,7 @@ import pandas as pd
 import torch
 
 from avatar.device import get_device
-from avatar.eval.rgb_refine import KINDS, VariantRenderer, composite, held_shapes, label_masks, level_steps, refine_rgb
+from avatar.eval.rgb_refine import VariantRenderer, composite, held_shapes, label_masks, level_steps, refine_rgb
 from avatar.eval.stage import evaluation_frames
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import read_frames
@@ -37,7 +37,8 @@ from avatar.io.store import read_array
 from avatar.io.video import scale_intrinsics
 from avatar.render.image import load_lpips, lpips_unavailable_reason, psnr, ssim
 from avatar.settings import settings_from_dict
-from avatar.train.njf import scaled_images
+from avatar.reconstruction import RENDERED
+from avatar.reconstruction.frames import scaled_images
 
 log = logging.getLogger(__name__)
 
@@ -111,8 +112,8 @@ def evaluate_rendering(frames_path, labels_path, kind: str, variant_paths: dict,
     """
     import cv2
 
-    if kind not in KINDS:
-        raise ValueError(f"evaluate_rendering ({variant}): kind must be one of {KINDS}, got {kind!r}")
+    if kind not in RENDERED:
+        raise ValueError(f"evaluate_rendering ({variant}): kind must be one of {RENDERED}, got {kind!r}")
     cfg = RenderingConfig.from_dict(options)
     device = get_device()
     frames = read_frames(frames_path, gt=True)

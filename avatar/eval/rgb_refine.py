@@ -18,20 +18,17 @@ from torch.nn import functional as F
 
 from avatar.device import get_device
 from avatar.eval.refine import refine_poses
-from avatar.eval.variants import load_variant
+from avatar.reconstruction import RENDERED, load_variant
 from avatar.io.frames import read_frames
 from avatar.io.poses import variant_poses
 from avatar.io.store import read_array, write_group
 from avatar.io.video import scale_intrinsics
-from avatar.models.gaussians import load_gaussians
 from avatar.render.mesh import render_mesh
 from avatar.settings import settings_from_dict
-from avatar.train.gaussians import render_gaussians
-from avatar.train.njf import scaled_images
+from avatar.render.gaussians import render_gaussians
+from avatar.reconstruction.frames import scaled_images
 
 log = logging.getLogger(__name__)
-
-KINDS = ("njf", "gaussians")
 
 
 class VariantRenderer:
@@ -40,12 +37,10 @@ class VariantRenderer:
     "gaussians": avatar.models.gaussians on the njf model (paths["gaussians"]), avatar.render.gaussians."""
 
     def __init__(self, kind: str, paths: dict, name: str, device):
-        if kind not in KINDS:
-            raise ValueError(f"{name}: renderer kind must be one of {KINDS}, got {kind!r}")
-        self.variant = load_variant("njf", paths, name=name, device=device)
-        self.gaussians = None
-        if kind == "gaussians":
-            self.gaussians = load_gaussians(paths["gaussians"], self.variant.model).eval().requires_grad_(False)
+        if kind not in RENDERED:
+            raise ValueError(f"{name}: renderer kind must be one of {RENDERED}, got {kind!r}")
+        self.variant = load_variant(kind, paths, name=name, device=device)
+        self.gaussians = getattr(self.variant, "gaussians", None)  # GaussianVariant's
 
     def __call__(self, rot, trans, K, w2c, H, W, posed=None, held=None):
         """posed (optional): the variant's world vertices [B,N,3] at (rot, trans), when already computed;

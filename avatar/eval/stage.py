@@ -1,6 +1,6 @@
 """Stage evaluate_geometry: pose a variant's mesh on every evaluation frame and measure it against gt.
 
-Every variant goes through avatar.eval.variants (load_variant -> Variant.posed), driven by its own
+Every variant goes through avatar.reconstruction (load_variant -> Variant.posed), driven by its own
 poses: the poses.zarr refine_test_poses wrote for it (train rows: the variant's train poses; test
 rows: refined at test time against the test frames' labels), so all variants are measured alike.
 Pose errors against gt: rot_err_deg (mean geodesic angle over all joints), rot_err_major_deg (over
@@ -15,7 +15,6 @@ import logging
 
 import numpy as np
 import pandas as pd
-import torch
 
 from avatar.body.template import major_joints
 from avatar.device import get_device
@@ -23,9 +22,9 @@ from avatar.eval.geometry import METRIC_COLUMNS as GEOMETRY_COLUMNS
 from avatar.eval.geometry import evaluate_sequence
 from avatar.eval.pose import rotation_errors_deg, translation_errors_cm
 from avatar.io.atomic import atomic_path
-from avatar.eval.variants import LBSVariant, Variant, load_variant
 from avatar.io.frames import read_frames
 from avatar.io.poses import variant_poses
+from avatar.reconstruction import load_variant, pose_frames
 
 log = logging.getLogger(__name__)
 
@@ -38,29 +37,11 @@ def evaluation_frames(split: dict, stride: int, train_stride: int = 1) -> dict[s
             for name, ids in split.items() if len(ids)}
 
 
-def pose_frames(variant: Variant, rotations, translation, batch: int = 8) -> np.ndarray:
-    """The variant posed on every frame: rotations [T,J,3], translation [T,3] -> [T,N,3] float32 numpy."""
-    out = []
-    with torch.no_grad():
-        for start in range(0, len(rotations), batch):
-            rot = torch.as_tensor(rotations[start : start + batch], dtype=torch.float32, device=variant.device)
-            tr = torch.as_tensor(translation[start : start + batch], dtype=torch.float32, device=variant.device)
-            out.append(variant.posed(rot, tr).cpu().numpy())
-    return np.concatenate(out, 0)
-
-
-def pose_mesh(verts, rig, rotations, translation, batch: int = 8) -> np.ndarray:
-    """LBS-pose canonical `verts` [N,3] with `rig` on every frame: rotations [T,J,3],
-    translation [T,3] -> [T,N,3] float32 numpy."""
-    variant = LBSVariant("lbs", verts, np.zeros((0, 3), np.int64), rig, get_device())
-    return pose_frames(variant, rotations, translation, batch)
-
-
 def evaluate_geometry(frames_path, kind: str, variant_paths: dict, variant: str, out_csv, options: dict,
                       poses_path=None) -> pd.DataFrame:
     """Write one row per evaluated frame (with its split) to `out_csv`.
 
-    kind and variant_paths: as avatar.eval.variants.load_variant takes them; poses_path: the
+    kind and variant_paths: as avatar.reconstruction.load_variant takes them; poses_path: the
     variant's poses.zarr (None: the input poses).
     """
     frames = read_frames(frames_path, gt=True)

@@ -23,8 +23,8 @@ import numpy as np
 
 from avatar.body.rig import Rig
 from avatar.datasets.motions import Clip, clip_for
-from avatar.eval.stage import pose_mesh
-from avatar.export.avatar import Avatar, load_avatar
+from avatar.reconstruction import pose_mesh
+from avatar.reconstruction import Avatar, load_avatar
 from avatar.export.colors import bake_vertex_colors
 from avatar.export.glb import accessor_array, dense_weights, read_glb, skin_glb, top_k_weights, validate_glb, write_glb
 from avatar.io.atomic import atomic_path

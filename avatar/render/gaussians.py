@@ -459,3 +459,10 @@ def face_scales(verts: torch.Tensor, faces: torch.Tensor, thickness: float = 0.1
     local = (tri - centre[..., None, :]) @ frame  # [...,F,3,3] vertex offsets in (t, b, n)
     sd = torch.sqrt((local[..., :2] ** 2).sum(-2) / 12)  # [...,F,2]
     return torch.cat([sd, thickness * sd.mean(-1, keepdim=True)], -1)
+
+
+def render_gaussians(gs: dict, K: torch.Tensor, w2c: torch.Tensor, H: int, W: int, attrs=None, background=None,
+                     antialiased: bool = False, supersample: int = 1) -> dict:
+    """Rasterise a GaussianModel output `gs` (B frames) into cameras K [B,3,3], w2c [B,4,4]."""
+    return rasterize_gaussians(gs["means"], gs["quats"], gs["scales"], gs["opacities"], gs["colors"], K, w2c, H, W,
+                               attrs=attrs, background=background, antialiased=antialiased, supersample=supersample)

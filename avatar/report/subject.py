@@ -21,7 +21,7 @@ import torch
 from avatar.animate.camera import motion_cameras
 from avatar.animate.render import render_views
 from avatar.device import get_device
-from avatar.export.avatar import Avatar, load_avatar
+from avatar.reconstruction import Avatar, load_avatar
 from avatar.io.atomic import atomic_path
 from avatar.io.frames import open_frames
 from avatar.io.poses import variant_poses

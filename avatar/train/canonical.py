@@ -43,9 +43,9 @@ from avatar.io.store import write_group
 from avatar.render.mesh import render_mesh
 from avatar.train.loop import Loop, Steps, draw
 from avatar.train.losses import laplacian_loss, mask_loss, normal_loss, normal_weights
-from avatar.train.njf import scaled_images
+from avatar.reconstruction.frames import scaled_images
 from avatar.train.pose_flow import PairFlow, flow_estimator
-from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen, temporal_prior
+from avatar.reconstruction.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen, temporal_prior
 from avatar.train.targets import load_targets
 from avatar.settings import settings_from_dict
 
@@ -85,7 +85,7 @@ class FitConfig:
     """Joints whose rotations are corrected: "root" (global orientation), "major" (root, spine, neck,
     head, limbs) or "all" (joints the images barely see get no image gradient and keep their input poses)."""
     w_smooth: float = 30.0
-    """Weight of the temporal jitter prior on the corrected poses (avatar.train.poses.temporal_prior:
+    """Weight of the temporal jitter prior on the corrected poses (avatar.reconstruction.poses.temporal_prior:
     squared second differences over consecutive frames of the rotation matrices' and the root
     translation's high-frequency part; 0 = off)."""
     smooth_frames: float = 1.0

@@ -4,7 +4,7 @@ Per train frame t (pose theta_t from poses_path: align_train_poses' aligned_pose
 the fitted train poses aligned against the RGB) the frozen njf_fine model's canonical shape at theta_t
 (Jacobian field and Poisson solve) is computed once (the geometry does not train here) and posed by its
 LBS at the frame's CORRECTED pose: per-train-frame corrections d_rot, d_trans (TrainPoses,
-avatar.train.poses' parameterisation, L2 priors w_pose, w_trans) learned with the Gaussians by their own
+avatar.reconstruction.poses' parameterisation, L2 priors w_pose, w_trans) learned with the Gaussians by their own
 Adam (lr_pose; only the batch's frames step). Fitted train poses are still a few degrees off per joint,
 and a centimetre-scale texture learned from frames that disagree by that much is averaged away; the
 corrections, learned against the RGB (and through the flow map, the residual flow), keep it
@@ -58,13 +58,14 @@ from avatar.io.store import write_group
 from avatar.labels.residual import ResidualFlow
 from avatar.models.gaussians import GaussianModel, load_gaussians, save_gaussians
 from avatar.models.njf import load_njf
-from avatar.render.gaussians import rasterize_gaussians
+from avatar.render.gaussians import render_gaussians
 from avatar.render.image import dssim_loss, load_lpips, lpips_loss, lpips_unavailable_reason
 from avatar.settings import settings_from_dict
 from avatar.train.loop import Loop, Steps, step_rng
 from avatar.train.losses import laplacian_loss, masked_rgb, projected_flow, residual_flow_loss, rgb_l1_loss
-from avatar.train.njf import consecutive_pairs, sample_pairs, scaled_images
-from avatar.train.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen
+from avatar.reconstruction.frames import consecutive_pairs, scaled_images
+from avatar.train.njf import sample_pairs
+from avatar.reconstruction.poses import bone_axes, corrected_joints, corrected_rotations, step_frozen
 from avatar.train.targets import load_targets
 
 log = logging.getLogger(__name__)
@@ -135,7 +136,7 @@ class GaussianConfig:
     w_trans: float = 10.0
     """L2 prior on those translation corrections (metres squared, mean over frames)."""
     pose_joints: str = "all"
-    """Joints whose train rotations are corrected: "root", "major" or "all" (avatar.train.poses)."""
+    """Joints whose train rotations are corrected: "root", "major" or "all" (avatar.reconstruction.poses)."""
     checkpoint_every: int = 50
     """Save a resumable checkpoint every this many steps."""
     log_every: int = 10
@@ -148,13 +149,6 @@ class GaussianConfig:
         return settings_from_dict(cls, d, "gaussians")
 
 
-def render_gaussians(gs: dict, K: torch.Tensor, w2c: torch.Tensor, H: int, W: int, attrs=None, background=None,
-                     antialiased: bool = False, supersample: int = 1) -> dict:
-    """Rasterise a GaussianModel output `gs` (B frames) into cameras K [B,3,3], w2c [B,4,4]."""
-    return rasterize_gaussians(gs["means"], gs["quats"], gs["scales"], gs["opacities"], gs["colors"], K, w2c, H, W,
-                               attrs=attrs, background=background, antialiased=antialiased, supersample=supersample)
-
-
 def load_geometry(njf_model, mesh_path, rig_path, device):
     """The frozen njf_fine model on its canonical fine mesh and rig."""
     verts, faces = read_ply(mesh_path)
@@ -162,7 +156,7 @@ def load_geometry(njf_model, mesh_path, rig_path, device):
 
 
 class TrainPoses(nn.Module):
-    """Per-train-frame pose corrections around the input poses (avatar.train.poses' parameterisation:
+    """Per-train-frame pose corrections around the input poses (avatar.reconstruction.poses' parameterisation:
     rotations [T',J,3], translation [T',3]; corrected joints per `joints`, "root" | "major" | "all")."""
 
     def __init__(self, rotations: torch.Tensor, translation: torch.Tensor, rig, joints: str = "all"):

@@ -56,7 +56,6 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from avatar.body.lbs import lbs
 from avatar.body.rig import read_rig
@@ -71,6 +70,7 @@ from avatar.io.poses import variant_poses
 from avatar.labels.residual import ResidualFlow
 from avatar.models.njf import NJFModel, load_njf, save_njf
 from avatar.render.image import dssim_loss, load_lpips, lpips_loss, lpips_unavailable_reason
+from avatar.reconstruction.frames import consecutive_pairs, scaled_images
 from avatar.render.mesh import render_mesh
 from avatar.train.loop import Loop, Steps, draw, set_rates
 from avatar.train.losses import (deformation_l1_loss, laplacian_loss, mask_loss, masked_rgb, normal_loss, normal_weights,
@@ -225,24 +225,9 @@ def _timed(timer: dict | None, name: str, device: torch.device):
     timer[name] = timer.get(name, 0.0) + time.perf_counter() - t0
 
 
-def consecutive_pairs(train: list[int]) -> np.ndarray:
-    """[P,2] pairs (t-1, t) with both frames in `train`."""
-    s = set(int(t) for t in train)
-    pairs = [(t - 1, t) for t in sorted(s) if t - 1 in s]
-    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-
-
 def sample_pairs(pairs: np.ndarray, n: int, seed: int, iteration: int) -> np.ndarray:
     """n pairs (without repetition when there are enough) drawn from (seed, iteration) alone -> [n,2]."""
     return pairs[draw(len(pairs), n, seed, iteration)]
-
-
-def scaled_images(images: np.ndarray, H: int, W: int, device) -> torch.Tensor:
-    """uint8 [T,H0,W0,3] -> float [T,H,W,3] in [0,1] at the training resolution (area filter)."""
-    x = torch.as_tensor(images, device=device).permute(0, 3, 1, 2).float() / 255.0
-    if x.shape[-2:] != (H, W):
-        x = F.interpolate(x, size=(H, W), mode="area")
-    return x.permute(0, 2, 3, 1).contiguous()
 
 
 class Trainer:

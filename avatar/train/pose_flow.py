@@ -26,7 +26,7 @@ from avatar.labels.residual import ResidualFlow
 from avatar.render.camera import project, world_to_camera
 from avatar.render.visibility import sample_image, visibility_weights
 from avatar.train.losses import projected_flow
-from avatar.train.njf import consecutive_pairs
+from avatar.reconstruction.frames import consecutive_pairs
 
 # The images' flow of each pair, estimated once: DIS refined to full resolution (flow.zarr's default).
 PLAIN_FLOW = {"preset": "medium", "finest_scale": 0}

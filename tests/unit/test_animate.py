@@ -13,8 +13,8 @@ from avatar.animate.pose_range import joint_angles, out_of_range_frames
 from avatar.animate.stage import animate, frame_ranges
 from avatar.body.rig import Rig
 from avatar.datasets.motions import MotionError, load_motion, read_aist, read_amass, read_gvhmr, resample
-from avatar.eval.stage import pose_mesh
-from avatar.export.avatar import Avatar
+from avatar.reconstruction import pose_mesh
+from avatar.reconstruction import Avatar
 
 # A stick figure with the Anny joint names the procedural motions look up (canonical: y-up, facing +z).
 STICK = {

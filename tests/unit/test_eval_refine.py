@@ -8,7 +8,7 @@ import trimesh
 from avatar.body.rig import Rig, write_rig
 from avatar.eval.pose import rotation_errors_deg
 from avatar.eval.refine import RefineConfig, flow_term, frame_losses, refine_poses, refine_test_poses
-from avatar.eval.variants import LBSVariant, load_variant
+from avatar.reconstruction import LBSVariant, load_variant
 from avatar.io import frames as fr
 from avatar.io.ply import write_ply
 from avatar.io.store import read_group, write_group

@@ -8,8 +8,9 @@ import torch
 
 from avatar.body.rig import Rig
 from avatar.datasets.motions import Clip
-from avatar.eval.stage import pose_mesh
-from avatar.export.avatar import Avatar, load_avatar, ply_colors
+from avatar.reconstruction import pose_mesh
+from avatar.reconstruction import Avatar, load_avatar
+from avatar.reconstruction.avatar import ply_colors
 from avatar.export.colors import bake_vertex_colors, fill_unseen
 from avatar.export.glb import read_glb, validate_glb
 from avatar.export.stage import SEQUENCE_DIR, export_avatar

@@ -21,9 +21,10 @@ LAYERS = [
     {"body"},
     {"render"},
     {"labels", "models", "synth"},
+    {"reconstruction"},  # the posed-avatar seam (kinds, variants, avatars), pose corrections, frames at render size
     {"datasets", "train"},  # datasets: subject and motion readers (the builtin motions are synth's)
-    {"eval"},  # evaluates trained reconstructions: uses train's renderers and pose parameterisation
-    {"export"},  # the avatar seam, GLB and PLY files
+    {"eval", "export"},  # eval: evaluates reconstructions (still uses train's losses, flow, targets, loop);
+    # export: GLB and PLY files of an avatar
     {"animate"},  # drives an exported avatar
     {"report", "ingest", "config_schema"},
 ]

@@ -13,8 +13,8 @@ import pytest
 import torch
 
 from avatar.body.rig import Rig
-from avatar.eval.stage import pose_mesh
-from avatar.export.avatar import Avatar
+from avatar.reconstruction import pose_mesh
+from avatar.reconstruction import Avatar
 from avatar.io.frames import Frames, open_frames, write_frames
 from avatar.io.store import write_group
 from avatar.io.video import VideoWriter

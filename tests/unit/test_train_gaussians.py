@@ -25,7 +25,8 @@ from avatar.models.njf import NJFModel, load_njf, save_njf
 from avatar.render.gaussians import face_scales
 from avatar.train import gaussians as gtrain
 from avatar.train.canonical import prepare_mesh
-from avatar.train.gaussians import GaussianConfig, posed_gaussians, render_gaussians, train_gaussians
+from avatar.render.gaussians import render_gaussians
+from avatar.train.gaussians import GaussianConfig, posed_gaussians, train_gaussians
 
 FAST = {"iterations": 24, "hidden": 16, "w_lpips": 0.0, "checkpoint_every": 8, "log_every": 4, "lr": 0.01,
         "lr_triplane": 0.05, "upsample": 2}
@@ -315,7 +316,7 @@ def test_residual_flow_term_is_resolution_independent(subject):
     """The residual flow is measured in normalised image coordinates (as the NJF stages): a residual of the
     same fraction of the image weighs the same at 48 and 24 pixels, w * 2c per component."""
     from avatar.io.video import scale_intrinsics
-    from avatar.train.njf import scaled_images
+    from avatar.reconstruction.frames import scaled_images
 
     njf = njf_of(subject)
     model = GaussianModel(njf, hidden=8)
@@ -462,7 +463,7 @@ def test_evaluate_rendering_rows_and_images(subject, tmp_path):
     assert pd.read_csv(tmp_path / "ours.csv").shape == (10, 7)
     assert sorted(p.name for p in (tmp_path / "images").iterdir()) == ["0008.png", "0009.png"]
     # The same model as the animation avatar `ours`: njf_fine's posing, these Gaussians.
-    from avatar.export.avatar import load_avatar
+    from avatar.reconstruction import load_avatar
 
     avatar = load_avatar("gaussians", **paths, gaussians=out["model"])
     frames = read_frames(subject / "frames.zarr", gt=False)

@@ -25,7 +25,8 @@ from avatar.render.mesh import render_mesh
 from avatar.train import njf
 from avatar.train.canonical import prepare_mesh
 from avatar.train.losses import mask_loss, normal_loss
-from avatar.train.njf import NJFConfig, consecutive_pairs, sample_pairs, train_njf
+from avatar.reconstruction.frames import consecutive_pairs, scaled_images
+from avatar.train.njf import NJFConfig, sample_pairs, train_njf
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -347,7 +348,7 @@ def test_trainer_splits_the_triplane_gradient_into_geometry_and_colour(subject, 
         model, _ = njf.build_model(subject / "fine.ply", subject / "rig_fine.zarr", "fine", cfg, coarse, "cpu")
         with torch.no_grad():
             model.encoder.planes.normal_(0.0, 0.01, generator=torch.Generator().manual_seed(0))  # as after a few steps
-        trainer = njf.Trainer(model, cfg, njf.scaled_images(frames.images[train], 64, 64, "cpu"), masks, normals, K,
+        trainer = njf.Trainer(model, cfg, scaled_images(frames.images[train], 64, 64, "cpu"), masks, normals, K,
                               torch.as_tensor(frames.world_to_cam[train], dtype=torch.float32),
                               torch.as_tensor(frames.rotations[train]), torch.as_tensor(frames.translation[train]),
                               nw, njf.sdf_targets(model, *read_ply(subject / "coarse.ply")), None)

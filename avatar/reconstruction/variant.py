@@ -1,22 +1,24 @@
-"""Variants: one interface, "variant -> posed mesh at frame t", for every reconstruction evaluated.
+"""Variants: "the reconstruction posed at frame t" as a differentiable posed mesh (evaluation's side).
 
 A Variant holds a frozen reconstruction (nothing in it is trained here) and poses it:
 
-    v = load_variant("lbs", {"mesh": ..., "rig": ...})
+    v = load_variant("lbs", {"mesh": ..., "rig": ...})  # avatar.reconstruction.kinds
     verts = v.posed(rotations, translation)  # [B,J,3], [B,3] -> [B,N,3] world, differentiable in the poses
     # the same in two steps: the pose-dependent canonical shape, then the skinning
     verts = v.skin(v.deformation(rotations), rotations, translation)
     v.faces                                  # [F,3] int64
     v.rig                                    # the skeleton the poses drive (joint names, parents, rest joints)
 
-Kinds:
-- "lbs" (template_lbs, canonical_lbs): a mesh and its rig, posed by linear blend skinning.
-- "njf" (njf_coarse, njf_fine and the ablations): avatar.models.njf.NJFModel, posed by its Jacobian
-  field, Poisson solve and LBS; paths model (model.pt, self-contained: a fine model holds its frozen
-  coarse encoder), mesh and rig (the level's canonical mesh and rig it was trained on). It also
+Classes per kind (the registry, avatar.reconstruction.kinds, says which kind loads which):
+- LBSVariant ("lbs": template_lbs, canonical_lbs): a mesh and its rig, posed by linear blend skinning.
+- NJFVariant ("njf": njf_coarse, njf_fine and the ablations): avatar.models.njf.NJFModel, posed by its
+  Jacobian field, Poisson solve and LBS; paths model (model.pt, self-contained: a fine model holds its
+  frozen coarse encoder), mesh and rig (the level's canonical mesh and rig it was trained on). It also
   renders colour: .colors(posed) -> [B,N,3].
+- GaussianVariant ("gaussians": `ours`): njf_fine's NJFVariant plus its trained Gaussians
+  (paths gaussians: their model.pt), .gaussians (avatar.models.gaussians.GaussianModel, frozen).
 
-Evaluation (avatar.eval.stage) and test-time pose refinement (avatar.eval.refine) use only this
+Evaluation (avatar.eval.stage), test-time pose refinement (avatar.eval.refine, rgb_refine) use only this
 interface, so every variant is measured and refined alike.
 """
 
@@ -29,9 +31,8 @@ from avatar.body.lbs import lbs
 from avatar.body.rig import Rig, read_rig
 from avatar.device import get_device
 from avatar.io.ply import read_ply
+from avatar.models.gaussians import load_gaussians
 from avatar.models.njf import load_njf
-
-KINDS = ("lbs", "njf")
 
 
 class Variant(ABC):
@@ -103,13 +104,18 @@ class NJFVariant(Variant):
         return self.model.colors(posed)[1]
 
 
-def load_variant(kind: str, paths: dict, name: str | None = None, device=None) -> Variant:
-    """The variant of `kind` ("lbs" or "njf") from its files `paths` (see the module docstring)."""
-    if kind not in KINDS:
-        raise ValueError(f"variant {name or ''}: unknown kind {kind!r}; known: {list(KINDS)}")
-    device = device if device is not None else get_device()
-    name = name or kind
-    missing = [k for k in (("mesh", "rig") if kind == "lbs" else ("model", "mesh", "rig")) if not paths.get(k)]
+
+class GaussianVariant(NJFVariant):
+    """njf_fine's NJFVariant with the Gaussians trained on it (`ours`); the posed mesh stays the NJF one."""
+
+    def __init__(self, name: str, model, faces: np.ndarray, num_verts: int, rig: Rig, device, gaussians_path):
+        super().__init__(name, model, faces, num_verts, rig, device)
+        self.gaussians = load_gaussians(gaussians_path, self.model).eval().requires_grad_(False)
+
+
+def read_variant_files(paths: dict, name: str, required: tuple[str, ...]):
+    """The canonical mesh (verts, faces) and rig of `paths`, checked to match; `required`: keys paths must have."""
+    missing = [k for k in required if not paths.get(k)]
     if missing:
         raise ValueError(f"variant {name}: paths lack {missing} (got {sorted(paths)})")
     verts, faces = read_ply(paths["mesh"])
@@ -117,7 +123,39 @@ def load_variant(kind: str, paths: dict, name: str | None = None, device=None) -
     if len(rig.weights) != len(verts):
         raise ValueError(f"variant {name}: {paths['rig']} weights cover {len(rig.weights)} vertices "
                          f"but {paths['mesh']} has {len(verts)}")
-    if kind == "lbs":
-        return LBSVariant(name, verts, faces, rig, device)
+    return verts, faces, rig
+
+
+def lbs_variant(paths: dict, name: str, device, required=("mesh", "rig")) -> LBSVariant:
+    verts, faces, rig = read_variant_files(paths, name, required)
+    return LBSVariant(name, verts, faces, rig, device)
+
+
+def njf_variant(paths: dict, name: str, device, required=("model", "mesh", "rig")) -> NJFVariant:
+    verts, faces, rig = read_variant_files(paths, name, required)
     model = load_njf(paths["model"], verts, faces, rig, device=device)
     return NJFVariant(name, model, faces, len(verts), rig, device)
+
+
+def gaussian_variant(paths: dict, name: str, device, required=("model", "mesh", "rig", "gaussians")) -> GaussianVariant:
+    verts, faces, rig = read_variant_files(paths, name, required)
+    model = load_njf(paths["model"], verts, faces, rig, device=device)
+    return GaussianVariant(name, model, faces, len(verts), rig, device, paths["gaussians"])
+
+
+def pose_frames(variant: Variant, rotations, translation, batch: int = 8) -> np.ndarray:
+    """The variant posed on every frame: rotations [T,J,3], translation [T,3] -> [T,N,3] float32 numpy."""
+    out = []
+    with torch.no_grad():
+        for start in range(0, len(rotations), batch):
+            rot = torch.as_tensor(rotations[start : start + batch], dtype=torch.float32, device=variant.device)
+            tr = torch.as_tensor(translation[start : start + batch], dtype=torch.float32, device=variant.device)
+            out.append(variant.posed(rot, tr).cpu().numpy())
+    return np.concatenate(out, 0)
+
+
+def pose_mesh(verts, rig, rotations, translation, batch: int = 8) -> np.ndarray:
+    """LBS-pose canonical `verts` [N,3] with `rig` on every frame: rotations [T,J,3],
+    translation [T,3] -> [T,N,3] float32 numpy."""
+    variant = LBSVariant("lbs", verts, np.zeros((0, 3), np.int64), rig, get_device())
+    return pose_frames(variant, rotations, translation, batch)

@@ -1,4 +1,7 @@
-"""The avatar a user drives: a canonical mesh, its rig, and a posed-mesh function.
+"""Avatars: "the reconstruction posed at frame t" as the mesh a user drives (export, animation, report).
+
+An Avatar is a canonical mesh, its rig, and a posed-mesh function (numpy in, numpy out, no gradients);
+the registry avatar.reconstruction.kinds says which loader here each kind uses.
 
 Exports and animation only need `Avatar.posed(rotations, translation)`; each kind of avatar supplies it.
 "lbs" (template_lbs, canonical_lbs) poses the canonical mesh by linear blend skinning. "njf" (njf_fine,
@@ -19,8 +22,8 @@ import torch
 
 from avatar.body.rig import Rig, read_rig
 from avatar.device import get_device
-from avatar.eval.stage import pose_mesh
 from avatar.io.ply import read_ply, read_ply_data
+from avatar.reconstruction.variant import pose_mesh
 
 
 @dataclass
@@ -105,20 +108,3 @@ def load_gaussian_avatar(model, mesh, rig, gaussians) -> Avatar:
     avatar.splats, avatar.kind = partial(_splats, splat_model), "gaussians"
     return avatar
 
-
-AVATAR_KINDS = {"lbs": load_lbs_avatar, "njf": load_njf_avatar, "gaussians": load_gaussian_avatar}
-
-
-def load_avatar(kind: str, colors_path=None, **paths) -> Avatar:
-    """The avatar of kind `kind` from its files ("lbs": mesh=, rig=; "njf": model=, mesh=, rig=; "gaussians":
-    model=, mesh=, rig=, gaussians=). An avatar
-    without colours of its own takes those of `colors_path` (the export's mesh_canonical.ply) when given."""
-    if kind not in AVATAR_KINDS:
-        raise ValueError(f"avatar kind {kind!r} is not one of {sorted(AVATAR_KINDS)}")
-    avatar = AVATAR_KINDS[kind](**paths)
-    if avatar.colors is None and colors_path is not None:
-        colors = ply_colors(colors_path)
-        if colors is not None and len(colors) != len(avatar.verts):
-            raise ValueError(f"{colors_path}: {len(colors)} coloured vertices but the avatar has {len(avatar.verts)}")
-        avatar.colors = colors
-    return avatar

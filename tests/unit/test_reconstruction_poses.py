@@ -1,10 +1,10 @@
-"""The temporal jitter prior on pose trajectories (avatar.train.poses.smooth_over_frames, temporal_prior)."""
+"""The temporal jitter prior on pose trajectories (avatar.reconstruction.poses.smooth_over_frames, temporal_prior)."""
 
 import numpy as np
 import torch
 
 from avatar.geometry.rotations import axis_angle_to_matrix
-from avatar.train.poses import smooth_over_frames, temporal_prior
+from avatar.reconstruction.poses import smooth_over_frames, temporal_prior
 
 
 def smooth_reference(x: np.ndarray, sigma: float) -> np.ndarray:
