@@ -63,9 +63,9 @@ GAUSSIAN_VARIANT = "ours"
 GS_GEOMETRY = config["gaussians"]["geometry"]
 GS_ALIGN = config["gaussians"]["align"]["variant"]
 
-# What each variant is made of (avatar.eval.variants.load_variant): its kind and files. "poses" are
-# the variant's train poses (the ones fitted with the canonical shape); without them a variant is
-# driven by the input poses (template_lbs: nothing was fitted). Test frames get poses refined per
+# What each variant is made of (avatar.reconstruction.load_variant): its files (its kind:
+# reconstruction_kind). "poses" are the variant's train poses (the ones fitted with the canonical
+# shape); without them a variant is driven by the input poses (template_lbs: nothing was fitted). Test frames get poses refined per
 # variant by refine_test_poses.
 LBS_VARIANTS = {
     "template_lbs": {
@@ -294,10 +294,19 @@ def njf_variant_files(variant):
     }
 
 
+def reconstruction_kind(variant):
+    """The reconstruction kind (avatar.reconstruction.KINDS) of a variant, the one place the workflow
+    decides it: "gaussians" for `ours`, "lbs" for the LBS variants, "njf" for every neural Jacobian
+    field variant."""
+    if variant == GAUSSIAN_VARIANT:
+        return "gaussians"
+    return "lbs" if variant in LBS_VARIANTS else "njf"
+
+
 def variant_kind(wildcards):
-    """A job's variant kind (refine_test_poses and evaluate_geometry's kind param): "lbs" for the LBS
-    variants, "njf" for every neural Jacobian field variant."""
-    return "lbs" if wildcards.variant in LBS_VARIANTS else "njf"
+    """A job's reconstruction kind (the kind param of refine_test_poses, evaluate_geometry and
+    evaluate_rendering)."""
+    return reconstruction_kind(wildcards.variant)
 
 
 def variant_files(wildcards, with_poses=True):
@@ -371,11 +380,6 @@ def rendering_files(wildcards):
     return files
 
 
-def rendering_kind(wildcards):
-    """evaluate_rendering's kind param: "gaussians" for `ours`, "njf" for the NJF variants."""
-    return "gaussians" if wildcards.variant == GAUSSIAN_VARIANT else "njf"
-
-
 def rendering_priority(wildcards):
     """evaluate_rendering's priority: `ours`' evaluation ends the main command's longest chain
     (CHAIN_PRIORITY); the other variants' fill the gaps."""
@@ -437,19 +441,17 @@ def waft_model(wildcards):
     return label_models(wildcards).get("waft", "")
 
 
-# The avatar that export, animate and report use (config avatar.variant): its kind (avatar.export.avatar)
-# and files. njf_fine joins once its training stage lands: kind "njf", files mesh (the fine canonical
+# The avatar that export, animate and report use (config avatar.variant): its files (its kind:
+# reconstruction_kind). njf_fine joins once its training stage lands: files mesh (the fine canonical
 # mesh it was trained on), rig, poses and model (its model.pt).
 AVATAR_MODELS = {
     "canonical_lbs": {
-        "kind": "lbs",
         "mesh": subject_path("canonical/fine.ply"),
         "rig": subject_path("canonical/rig_fine.zarr"),
         "poses": subject_path("canonical/poses.zarr"),
     },
     # The full method: GS_GEOMETRY's NJF mesh (exports, normal maps) with the trained Gaussians (RGB).
     GAUSSIAN_VARIANT: {
-        "kind": "gaussians",
         **njf_variant_files(GS_GEOMETRY),
         "gaussians": GAUSSIAN_OUTPUTS["model"],
     },
@@ -462,7 +464,6 @@ def avatar_files(wildcards):
     return {
         key: path.format(dataset=wildcards.dataset, subject=wildcards.subject)
         for key, path in spec.items()
-        if key != "kind"
     }
 
 
@@ -473,8 +474,8 @@ def avatar_test_poses(wildcards):
 
 
 def avatar_kind(wildcards):
-    """Kind of the configured avatar (the loader in avatar.export.avatar)."""
-    return AVATAR_MODELS[config["avatar"]["variant"]]["kind"]
+    """Kind of the configured avatar (export, animate and report's kind param)."""
+    return reconstruction_kind(config["avatar"]["variant"])
 
 
 # Motion sources that read a file (avatar.datasets.motions.READERS). The file is an input of the jobs that

@@ -90,7 +90,7 @@ rule evaluate_rendering:
         images=directory(subject_path("{variant}/eval/images")),
     params:
         upstream=upstream("evaluate_rendering"),
-        kind=rendering_kind,
+        kind=variant_kind,
         options={k: v for k, v in config["rendering"].items() if k != "variants"},
         refinement=config["refinement"],
     log:
