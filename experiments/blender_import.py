@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from avatar.export.glb import accessor_array, read_glb
-from experiments.paths import portable
+from experiments.paths import portable, write_json
 
 BLENDER_SIDE = r'''
 import os, sys, json, bpy, numpy as np
@@ -121,9 +121,7 @@ def main(argv=None):
         errors.append(float(np.linalg.norm(posed[k] - ref, axis=1).max()))
     report.update(glb=portable(args.glb), max_error_m_per_keyframe=errors, max_error_m=max(errors) if errors else None)
     print(json.dumps(report, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2))
+    write_json(report, args.json)
 
 
 if __name__ == "__main__":

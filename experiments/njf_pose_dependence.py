@@ -42,7 +42,7 @@ from avatar.io.store import read_group
 from avatar.models.njf import load_njf
 from avatar.render.mesh import vertex_normals
 from avatar.synth.subject import SynthConfig, clothed_body
-from experiments.paths import portable
+from experiments.paths import portable, write_json
 
 SITES = ("elbow", "knee")
 
@@ -180,9 +180,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     result = measure(args.results, args.variants)
     print(json.dumps(result, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2))
+    write_json(result, args.json)
 
 
 if __name__ == "__main__":

@@ -39,7 +39,7 @@ from avatar.io.ply import write_ply
 from avatar.io.store import read_group, write_group
 from avatar.train.njf import train_njf
 from experiments import njf_pose_dependence
-from experiments.paths import portable
+from experiments.paths import portable, write_json
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -143,9 +143,7 @@ def main(argv=None):
         bench = {**njf_pose_dependence.measure(dst), "results": dst.name}  # the folder under SCRATCH
         result["settings"][setting] = {"cpu_seconds": seconds, **bench}
         print(json.dumps({setting: result["settings"][setting]}, indent=1), flush=True)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2))
+    write_json(result, args.json)
 
 
 if __name__ == "__main__":

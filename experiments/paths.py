@@ -5,6 +5,7 @@ A folder inside the repository is stored relative to it. A folder outside it is 
 pipeline ran in), and any other folder (a scratch subfolder) by its name alone.
 """
 
+import json
 import os
 from pathlib import Path
 
@@ -21,3 +22,10 @@ def portable(path) -> str:
     if "results" in parts:
         return Path(*parts[len(parts) - 1 - parts[::-1].index("results"):]).as_posix()
     return given.name
+
+
+def write_json(result: dict, path) -> None:
+    """`result` as indented JSON at `path` (its folder made); nothing when `path` is None."""
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_text(json.dumps(result, indent=2))

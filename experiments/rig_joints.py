@@ -22,7 +22,7 @@ from avatar.body.rig import read_rig
 from avatar.body.template import major_joints
 from avatar.io.frames import read_frames
 from experiments.njf_pose_dependence import synthetic_body
-from experiments.paths import portable
+from experiments.paths import portable, write_json
 
 RIGS = {"shaped": "template/shaped_rig.zarr", "canonical": "canonical/rig_coarse.zarr"}
 
@@ -66,9 +66,7 @@ def main(argv=None):
         raise SystemExit(f"rig_joints: two folders are stored under one name: {names}")
     result = {name: measure(r) for name, r in zip(names, args.results)}
     print(json.dumps(result, indent=2))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2))
+    write_json(result, args.json)
 
 
 if __name__ == "__main__":

@@ -14,8 +14,9 @@ from snakemake.utils import validate
 from avatar.settings import renamed_keys
 
 # A renamed key is named with its new name before the schema would call it unknown.
-if renamed_keys(config):
-    raise WorkflowError("; ".join(renamed_keys(config)))
+RENAMED_KEYS = renamed_keys(config)
+if RENAMED_KEYS:
+    raise WorkflowError("; ".join(RENAMED_KEYS))
 validate(config, schema="../../config/schema.yaml")
 
 # A subject's results folder: every path a rule writes for one subject (outputs, logs, benchmarks) is in it.
